@@ -1,0 +1,30 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'sprayer_control'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(include=['sprayer_control*', 'sprayer_sim*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    # The ROS 2 runtime (rclpy, messages) comes from ROS or from requirements-ros.txt,
+    # never from here: PyPI wheels would shadow an apt-installed ROS.
+    install_requires=['setuptools', 'numpy', 'scipy', 'daqp', 'pyyaml', 'matplotlib', 'tqdm'],
+    zip_safe=True,
+    maintainer='Sprayer control maintainers',
+    maintainer_email='maintainers@users.noreply.sprayercontrol.example',
+    description='Flow (constrained GPC) and boom-height control for agricultural sprayers.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'sprayer-gpc-design = sprayer_control.gpc_design_cli:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Controllers for the sprayer loops: constrained GPC for the spray-liquid flow."""

@@ -1,0 +1,151 @@
+"""The spray-liquid flow controller: a constrained GPC in the flow model's units.
+
+ROS-free. :class:`FlowController` is what the ``flow_controller`` node steps; its
+configuration is a plain dict keyed by the node's parameter names
+(:data:`FLOW_CONTROLLER_PARAMS`), so the node, the YAML file, the design CLI and the tests
+all speak the same names. Units: duty Dv [%] in, flow [l/min] out.
+"""
+
+from dataclasses import dataclass
+import math
+
+from sprayer_control.gpc import GpcController, GpcDesign, GpcTuning
+from sprayer_control.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
+from sprayer_control.params import merged, ParamSpec
+from sprayer_control.qp import InputBounds, make_solver, SOLVERS
+
+FLOW_CONTROLLER_PARAMS = (
+    ParamSpec('sample_time_s', SEED_FLOW_MODEL.sample_time_s,
+              'Control period Ts [s]; the design model is sampled at it.',
+              lo=1e-3, hi=60.0, read_only=True),
+    ParamSpec('model_a', SEED_FLOW_MODEL.a,
+              'Design model A(z^-1) from z^0, monic (seed eq 14).'),
+    ParamSpec('model_b', SEED_FLOW_MODEL.b,
+              'Design model B(z^-1) from z^0 [l/min per % duty]; a leading 0 is the sampling '
+              'delay.'),
+    ParamSpec('model_delay', SEED_FLOW_MODEL.delay + LOOP_DELAY,
+              'Extra delay d [samples]; 1 is the loop\'s own: a command at t_k acts on the '
+              'measurement of t_(k-1).', lo=0, hi=100),
+    ParamSpec('n1', 1, 'First predicted sample in the cost, N1 (from k+1).', lo=1, hi=1000),
+    ParamSpec('n2', 20, 'Last predicted sample in the cost, N2 (prediction horizon).',
+              lo=1, hi=1000),
+    ParamSpec('nu', 3, 'Control horizon Nu (1 <= Nu <= N2).', lo=1, hi=1000),
+    ParamSpec('lambda', 1.0, 'Weight λ on Δu² (>= 0).', lo=0.0, hi=1e12),
+    ParamSpec('delta', 15.0, 'Weight δ on the error² (> 0).', lo=0.0, hi=1e12),
+    ParamSpec('t_filter', (1.0,),
+              'T-filter T(z^-1) from z^0, monic, roots inside the unit circle; [1.0] for '
+              'none, e.g. [1.0, -0.8].'),
+    ParamSpec('u_min_pct', -100.0, 'Lower bound on the valve duty Dv [%].', lo=-100.0, hi=100.0),
+    ParamSpec('u_max_pct', 100.0, 'Upper bound on the valve duty Dv [%].', lo=-100.0, hi=100.0),
+    ParamSpec('du_min_pct', -math.inf, 'Lower bound on ΔDv per sample [%]; -.inf for none.',
+              hi=0.0),
+    ParamSpec('du_max_pct', math.inf, 'Upper bound on ΔDv per sample [%]; .inf for none.',
+              lo=0.0),
+    ParamSpec('solver', 'exact',
+              'QP solver: exact (DAQP), pgs (projected Gauss-Seidel), gpad (seed Alg. 1).',
+              choices=SOLVERS),
+    ParamSpec('gpad_alpha', 1.0, 'GPAD step scaling α, 0 < α <= 1 (L = α ||C S^-1 Cᵀ||_F).',
+              lo=0.0, hi=1.0),
+    ParamSpec('gpad_stop', 'seed',
+              'GPAD stopping test: seed (Alg. 1, one-sided; accepts early feasible points) or '
+              'gap (duality gap and violation <= e0).', choices=('seed', 'gap')),
+    ParamSpec('e0', 0.1, 'PGS / GPAD stopping tolerance e0 on wᵀ(CΔu - r_t).', lo=0.0, hi=1e12),
+    ParamSpec('max_iter', 300, 'PGS / GPAD iteration budget int_max.', lo=1, hi=1_000_000),
+    ParamSpec('max_setpoint_lpm', 100.0, 'Setpoints above this are clamped to it [l/min].',
+              lo=0.0, hi=1e6),
+)
+
+
+@dataclass
+class FlowControllerParts:
+    """A validated configuration turned into its parts (see :meth:`FlowController.prepare`)."""
+
+    config: dict
+    design: GpcDesign
+    bounds: InputBounds
+    solver: object
+
+
+@dataclass
+class FlowStep:
+    """One control instant.
+
+    duty_pct: applied valve duty Dv [%]; mode: 'control', 'hold_no_measurement' or
+    'hold_no_setpoint'; setpoint_lpm / flow_lpm: what the step used (None when absent);
+    result: the GPC's StepResult when mode is 'control'.
+    """
+
+    duty_pct: float
+    mode: str
+    setpoint_lpm: float = None
+    flow_lpm: float = None
+    result: object = None
+
+
+def design_from_config(config):
+    """The :class:`GpcDesign` of a parameter dict (only the model and tuning keys are read)."""
+    model = PolyModel(config['model_a'], config['model_b'], config['model_delay'],
+                      config['sample_time_s'])
+    tuning = GpcTuning(n2=config['n2'], nu=config['nu'], lam=config['lambda'],
+                       delta=config['delta'], n1=config['n1'], t=tuple(config['t_filter']))
+    return GpcDesign(model, tuning)
+
+
+class FlowController:
+    """Constrained GPC on the valve duty, held while it has no measurement or no setpoint.
+
+    ``config``: parameter values by :data:`FLOW_CONTROLLER_PARAMS` name (missing ones take
+    their defaults). Raises ValueError with the reason for an invalid configuration.
+    """
+
+    def __init__(self, config=None, u0_pct=0.0):
+        parts = self.prepare(config or {})
+        self.parts = parts
+        self.gpc = GpcController(parts.design, parts.bounds, parts.solver, u0=u0_pct)
+
+    @property
+    def config(self):
+        """The configuration in use."""
+        return self.parts.config
+
+    @staticmethod
+    def prepare(config):
+        """Validate ``config`` and build its parts without touching a running controller."""
+        config = merged(FLOW_CONTROLLER_PARAMS, dict(config))
+        design = design_from_config(config)
+        bounds = InputBounds(config['u_min_pct'], config['u_max_pct'],
+                             config['du_min_pct'], config['du_max_pct'])
+        solver = make_solver(config['solver'], design.S, bounds, alpha=config['gpad_alpha'],
+                             e0=config['e0'], max_iter=config['max_iter'],
+                             gpad_stop=config['gpad_stop'])
+        return FlowControllerParts(config, design, bounds, solver)
+
+    def apply(self, parts):
+        """Switch to prepared parts from the next step on, bumplessly."""
+        self.gpc.configure(parts.design, parts.bounds, parts.solver)
+        self.parts = parts
+
+    def reconfigure(self, changes):
+        """Validate and apply ``changes`` (a dict of parameter values) in one go."""
+        config = dict(self.config)
+        config.update(changes)
+        self.apply(self.prepare(config))
+
+    @property
+    def duty_pct(self):
+        """The last applied duty [%]."""
+        return self.gpc.u
+
+    def step(self, setpoint_lpm, flow_lpm):
+        """One control instant with the current setpoint and measurement [l/min].
+
+        Either may be None (not received yet): the duty is then held.
+        """
+        if flow_lpm is None:
+            return FlowStep(self.gpc.u, 'hold_no_measurement', setpoint_lpm, None)
+        if setpoint_lpm is None:
+            self.gpc.hold(flow_lpm)
+            return FlowStep(self.gpc.u, 'hold_no_setpoint', None, flow_lpm)
+        r = min(float(setpoint_lpm), self.config['max_setpoint_lpm'])
+        result = self.gpc.step(r, flow_lpm)
+        return FlowStep(result.u, 'control', r, flow_lpm, result)

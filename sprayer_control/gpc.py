@@ -1,0 +1,332 @@
+"""Generalized Predictive Control in Rossiter's Toeplitz/Hankel form (seed 000 §2).
+
+The CARIMA model is ``A Δy(k) = z^-d B Δu(k) + T ε(k)`` with ``Ã = AΔ``. With
+``n = z^-d B`` written ``n1 z^-1 + n2 z^-2 + ...`` the predictor is
+
+    y→(k+1) = H Δu→(k) + P Δu←(k-1) + Q y←(k)
+
+with ``H = C_A^-1 C_n``, ``P = C_A^-1 H_n``, ``Q = -C_A^-1 H_A`` (C = lower-triangular
+Toeplitz, H_ = Hankel), ``y←(k) = [y(k) ... y(k-na)]`` and
+``Δu←(k-1) = [Δu(k-1) ... Δu(k-nb+1)]``. A T-filter replaces P and Q by
+``P̃ = C_T P - H H_T`` and ``Q̃ = C_T Q + H_T`` acting on the filtered past ``Δu/T``, ``y/T``.
+
+The cost ``J = δ Σ_{N1..N2} e² + λ Σ_{1..Nu} Δu²`` gives the compact law
+``Δu→ = -S^-1 a`` with ``S = δ H1ᵀH1 + λI`` and ``a = X [Δu←; y←; r]``,
+``X = [δH1ᵀP, δH1ᵀQ, -δH1ᵀL]`` (seed eq 6), H1 the rows N1..N2 and first Nu columns of H.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import toeplitz
+from scipy.signal import lfilter, lfiltic
+
+from sprayer_control.model import PolyModel
+
+
+def lower_toeplitz(coeffs, n):
+    """n x n lower-triangular Toeplitz matrix whose first column starts with ``coeffs``."""
+    col = np.zeros(n)
+    c = np.asarray(coeffs, dtype=float)[:n]
+    col[:c.size] = c
+    return toeplitz(col, np.zeros(n))
+
+
+def hankel_tail(coeffs, n, m):
+    """n x m Hankel matrix with entry (i, j) = coeffs[i + j] (zero past the end)."""
+    c = np.asarray(coeffs, dtype=float)
+    out = np.zeros((n, m))
+    for i in range(n):
+        k = c[i:i + m]
+        out[i, :k.size] = k
+    return out
+
+
+def validate_t_filter(t):
+    """Return T as a monic coefficient array, or raise ValueError if it is unusable."""
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)):
+        raise ValueError(f'T must be a non-empty list of finite coefficients, got {t.tolist()}')
+    if not np.isclose(t[0], 1.0):
+        raise ValueError(f'T must be monic (t0 = 1), got t0 = {t[0]}')
+    if t.size > 1:
+        roots = np.roots(t)
+        if roots.size and np.max(np.abs(roots)) >= 1.0:
+            raise ValueError(
+                f'T must have all roots inside the unit circle (the past signals are filtered '
+                f'by 1/T); roots {np.round(roots, 4).tolist()}')
+    return t
+
+
+@dataclass(frozen=True)
+class GpcTuning:
+    """GPC horizons and weights.
+
+    n1, n2: first and last predicted sample of the cost, counted from k+1 (1 <= n1 <= n2).
+    nu: control horizon (1 <= nu <= n2).
+    lam: weight λ on Δu² (>= 0; λ = 0 needs H1 of full column rank).
+    delta: weight δ on e² (> 0).
+    t: T-filter coefficients from z^0, ``[1]`` for none.
+    """
+
+    n2: int = 20
+    nu: int = 3
+    lam: float = 1.0
+    delta: float = 1.0
+    n1: int = 1
+    t: tuple = (1.0,)
+
+    def __post_init__(self):
+        for name in ('n1', 'n2', 'nu'):
+            v = getattr(self, name)
+            if int(v) != v:
+                raise ValueError(f'{name} must be a whole number, got {v}')
+            object.__setattr__(self, name, int(v))
+        if self.n1 < 1:
+            raise ValueError(f'N1 must be >= 1, got {self.n1}')
+        if self.n2 < self.n1:
+            raise ValueError(f'N2 ({self.n2}) must be >= N1 ({self.n1})')
+        if not 1 <= self.nu <= self.n2:
+            raise ValueError(f'Nu must be in [1, N2 = {self.n2}], got {self.nu}')
+        if not np.isfinite(self.lam) or self.lam < 0.0:
+            raise ValueError(f'lambda must be >= 0, got {self.lam}')
+        if not np.isfinite(self.delta) or self.delta <= 0.0:
+            raise ValueError(f'delta must be > 0, got {self.delta}')
+        object.__setattr__(self, 't', tuple(validate_t_filter(self.t).tolist()))
+        object.__setattr__(self, 'lam', float(self.lam))
+        object.__setattr__(self, 'delta', float(self.delta))
+
+
+@dataclass
+class GpcDesign:
+    """The predictor and control-law matrices of one (model, tuning) pair.
+
+    Attributes (Np = N2, rows of the cost are N1..N2):
+      H (Np x Np), P (Np x n_du), Q (Np x n_y): predictor, with P, Q the T-filtered
+        P̃, Q̃ when T != 1 (then the past signals fed to :meth:`a_vector` are Δu/T, y/T).
+      S (Nu x Nu), X (Nu x (n_du + n_y + 1)): compact law, columns of X ordered Δu←, y←, r.
+      n_du = len(Δu←), n_y = len(y←).
+    """
+
+    model: PolyModel
+    tuning: GpcTuning
+    H: np.ndarray = field(init=False, repr=False)
+    P: np.ndarray = field(init=False, repr=False)
+    Q: np.ndarray = field(init=False, repr=False)
+    S: np.ndarray = field(init=False, repr=False)
+    X: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        m, tu = self.model, self.tuning
+        n = m.numerator
+        if n[0] != 0.0:
+            raise ValueError('the GPC model must be strictly proper (b0 = 0 or delay >= 1)')
+        nb_coeffs = n[1:]                      # n1 .. n_nb
+        nb = nb_coeffs.size
+        a_tilde = np.convolve(m.a, [1.0, -1.0])
+        na = m.na
+        t = np.asarray(tu.t)
+        nt = t.size - 1
+        npred = tu.n2
+
+        c_a = lower_toeplitz(a_tilde, npred)
+        h_a = hankel_tail(a_tilde[1:], npred, na + 1)
+        c_n = lower_toeplitz(nb_coeffs, npred)
+        n_du = max(nb - 1, nt)
+        n_y = max(na + 1, nt)
+        h_n = hankel_tail(nb_coeffs[1:], npred, n_du)
+        H = np.linalg.solve(c_a, c_n)
+        P = np.linalg.solve(c_a, h_n)
+        Q = np.zeros((npred, n_y))
+        Q[:, :na + 1] = -np.linalg.solve(c_a, h_a)
+        if nt > 0:
+            c_t = lower_toeplitz(t, npred)
+            P = c_t @ P - H @ hankel_tail(t[1:], npred, n_du)
+            Q = c_t @ Q + hankel_tail(t[1:], npred, n_y)
+        rows = slice(tu.n1 - 1, tu.n2)
+        h1 = H[rows, :tu.nu]
+        d = tu.delta
+        S = d * h1.T @ h1 + tu.lam * np.eye(tu.nu)
+        if np.linalg.cond(S) > 1e12:
+            raise ValueError(
+                'S = δ H1ᵀH1 + λI is singular: with λ = 0 the rows N1..N2 must see every '
+                'move of the control horizon (increase N2 or λ, or decrease Nu)')
+        X = np.hstack([d * h1.T @ P[rows], d * h1.T @ Q[rows],
+                       -d * h1.sum(axis=0)[:, None]])
+        self.H, self.P, self.Q, self.S, self.X = H, P, Q, S, X
+        self.n_du, self.n_y = n_du, n_y
+
+    @property
+    def filtered(self):
+        """True when a T-filter other than 1 is in use."""
+        return len(self.tuning.t) > 1
+
+    def unconstrained_gain(self):
+        """First row of ``-S^-1 X``: ``Δu(k) = K [Δu←; y←; r]`` without constraints."""
+        return -np.linalg.solve(self.S, self.X)[0]
+
+    def a_vector(self, du_past, y_past, r):
+        """``a = X [Δu←; y←; r]`` (shape Nu) for the (filtered, if T != 1) past signals."""
+        return self.X[:, :self.n_du] @ du_past + self.X[:, self.n_du:-1] @ y_past + \
+            self.X[:, -1] * r
+
+    def polynomial_law(self):
+        """The unconstrained law as polynomials in z^-1.
+
+        ``(T - C) Δũ = F ỹ + g r`` with ``Δũ = Δu/T``, ``ỹ = y/T``, so that
+        ``Δu = (F y + g T r) / (T - C)``. Returns ``(c, f, g)``: c = [0, c1, ...] (C from
+        z^0), f = [f0, f1, ...] (F from z^0) and the reference gain g.
+        """
+        k = self.unconstrained_gain()
+        c = np.concatenate([[0.0], k[:self.n_du]])
+        f = k[self.n_du:self.n_du + self.n_y]
+        return c, f, float(k[-1])
+
+    def closed_loop_poles(self, plant=None):
+        """Poles of the unconstrained loop with ``plant`` (default: the design model).
+
+        Roots of ``AΔ(T - C) - z^-d B F``: with the design model they are the nominal
+        closed-loop poles and include the roots of T.
+        """
+        plant = self.model if plant is None else plant
+        c, f, _ = self.polynomial_law()
+        t = np.asarray(self.tuning.t)
+        n = max(t.size, c.size)
+        t_minus_c = np.zeros(n)
+        t_minus_c[:t.size] += t
+        t_minus_c[:c.size] -= c
+        lhs = np.convolve(np.convolve(plant.a, [1.0, -1.0]), t_minus_c)
+        rhs = np.convolve(plant.numerator, f)
+        m = max(lhs.size, rhs.size)
+        char = np.zeros(m)
+        char[:lhs.size] += lhs
+        char[:rhs.size] -= rhs
+        return np.roots(np.trim_zeros(char, 'b'))
+
+    def as_dict(self):
+        """Matrices as nested lists, for JSON output."""
+        return {
+            'S': self.S.tolist(), 'X': self.X.tolist(), 'H': self.H.tolist(),
+            'P': self.P.tolist(), 'Q': self.Q.tolist(),
+            'columns': {'du_past': self.n_du, 'y_past': self.n_y, 'r': 1},
+        }
+
+
+@dataclass
+class StepResult:
+    """One controller step.
+
+    u: applied input [model u units], within the bounds. du: u - u(k-1).
+    r, y: reference and measurement used. qp: the solver's :class:`~sprayer_control.qp.QpResult`.
+    saturated: True when u sits on u_min or u_max.
+    """
+
+    u: float
+    du: float
+    r: float
+    y: float
+    qp: object
+    saturated: bool
+
+
+class _History:
+    """Most-recent-first history of a scalar signal and of its 1/T-filtered version."""
+
+    def __init__(self, length):
+        self.raw = np.zeros(length)
+        self.filt = np.zeros(length)
+
+    def fill(self, value, t):
+        self.raw[:] = value
+        self.filt[:] = value / float(np.sum(t))
+
+    def push(self, value, t):
+        """Append a sample; the filtered sample is ``value - Σ t_i filt(k-i)``."""
+        self.raw[1:] = self.raw[:-1]
+        self.raw[0] = value
+        past = self.filt[:t.size - 1]
+        filtered = value - float(t[1:] @ past) if t.size > 1 else value
+        self.filt[1:] = self.filt[:-1]
+        self.filt[0] = filtered
+
+    def refilter(self, t):
+        """Recompute the filtered history for a new T from the raw one (oldest first),
+        starting from the steady state of the oldest sample."""
+        x = self.raw[::-1]
+        if t.size == 1:
+            self.filt[:] = self.raw
+            return
+        y0 = x[0] / float(np.sum(t))
+        zi = lfiltic([1.0], t, y=np.full(t.size - 1, y0), x=np.full(1, x[0]))
+        y, _ = lfilter([1.0], t, x, zi=zi)
+        self.filt[:] = y[::-1]
+
+
+class GpcController:
+    """Constrained GPC that steps once per sample: ``step(r, y) -> StepResult``.
+
+    design: :class:`GpcDesign`; bounds: :class:`~sprayer_control.qp.InputBounds`;
+    solver: a :class:`~sprayer_control.qp.ControlQp` built for ``design.S`` and ``bounds``
+    (see :func:`~sprayer_control.qp.make_solver`). The memory holds the measured y and the
+    applied Δu, so :meth:`configure` can swap the design, bounds or solver between two
+    steps without a bump: u continues from the last applied value and the past signals
+    are re-filtered for a new T.
+    """
+
+    HISTORY = 256
+
+    def __init__(self, design, bounds, solver, u0=0.0):
+        self._y = _History(self.HISTORY)
+        self._du = _History(self.HISTORY)
+        self.initialized = False
+        self.u = float(u0)
+        self.design = self.bounds = self.solver = None
+        self.configure(design, bounds, solver)
+
+    def configure(self, design, bounds, solver):
+        """Use a new design, bounds and solver from the next step on."""
+        if solver.S.shape != design.S.shape or not np.allclose(solver.S, design.S):
+            raise ValueError('the solver was built for a different design (S differs)')
+        if solver.bounds != bounds:
+            raise ValueError('the solver was built for different bounds')
+        new_t = np.asarray(design.tuning.t)
+        old_t = None if self.design is None else np.asarray(self.design.tuning.t)
+        self.design, self.bounds, self.solver = design, bounds, solver
+        self._t = new_t
+        if self.initialized and (old_t is None or old_t.shape != new_t.shape or
+                                 not np.array_equal(old_t, new_t)):
+            self._y.refilter(new_t)
+            self._du.refilter(new_t)
+
+    def reset(self, y0, u0=None):
+        """Start from steady state: past outputs all ``y0``, past increments zero."""
+        if u0 is not None:
+            self.u = float(u0)
+        self._y.fill(float(y0), self._t)
+        self._du.fill(0.0, self._t)
+        self.initialized = True
+
+    def step(self, r, y):
+        """Compute and apply the input for this sample from reference r and measurement y."""
+        if not self.initialized:
+            self.reset(y)
+        d = self.design
+        self._y.push(float(y), self._t)
+        a = d.a_vector(self._du.filt[:d.n_du], self._y.filt[:d.n_y], float(r))
+        qp = self.solver.solve(a, self.u)
+        u_prev = self.u
+        u = self.bounds.clip(u_prev, u_prev + float(qp.du[0]))
+        du = u - u_prev
+        self._du.push(du, self._t)
+        self.u = u
+        span = self.bounds.u_max - self.bounds.u_min
+        saturated = min(u - self.bounds.u_min, self.bounds.u_max - u) <= 1e-9 * span
+        return StepResult(u, du, float(r), float(y), qp, saturated)
+
+    def hold(self, y):
+        """Record a sample during which the input was held (Δu = 0), e.g. while the
+        controller waits for a setpoint, so that a later :meth:`step` starts bumplessly."""
+        if not self.initialized:
+            self.reset(y)
+        self._y.push(float(y), self._t)
+        self._du.push(0.0, self._t)

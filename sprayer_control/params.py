@@ -1,0 +1,117 @@
+"""Parameter specifications shared by the nodes, their YAML files and the README.
+
+A :class:`ParamSpec` is plain data (no rclpy): the node declares it as a ROS parameter,
+the docs table is generated from it, and the core's config classes read the same names.
+"""
+
+from dataclasses import dataclass
+import math
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One node parameter.
+
+    name: ROS parameter name; default: value and type (float, int, bool, str, or a tuple
+    of float / str for arrays); description: one line, with the unit; lo, hi: inclusive
+    range for numbers (None: unbounded on that side); choices: allowed strings;
+    read_only: set only at start-up.
+    """
+
+    name: str
+    default: object
+    description: str
+    lo: float = None
+    hi: float = None
+    choices: tuple = ()
+    read_only: bool = False
+    array_of: type = float
+
+    @property
+    def kind(self):
+        """'double', 'integer', 'bool', 'string', 'double_array' or 'string_array'."""
+        d = self.default
+        if isinstance(d, bool):
+            return 'bool'
+        if isinstance(d, int):
+            return 'integer'
+        if isinstance(d, float):
+            return 'double'
+        if isinstance(d, str):
+            return 'string'
+        if isinstance(d, tuple):
+            return 'string_array' if self.array_of is str else 'double_array'
+        raise TypeError(f'{self.name}: unsupported default {d!r}')
+
+    def check(self, value):
+        """Raise ValueError if ``value`` is outside the range or choices."""
+        if self.choices:
+            values = value if isinstance(value, (list, tuple)) else [value]
+            for v in values:
+                if v not in self.choices:
+                    raise ValueError(f'{self.name} must be one of {list(self.choices)}, got {v!r}')
+        if self.kind in ('double', 'integer'):
+            if isinstance(value, float) and math.isnan(value):
+                raise ValueError(f'{self.name} is NaN')
+            if self.lo is not None and value < self.lo:
+                raise ValueError(f'{self.name} must be >= {self.lo}, got {value}')
+            if self.hi is not None and value > self.hi:
+                raise ValueError(f'{self.name} must be <= {self.hi}, got {value}')
+
+    def range_text(self):
+        """The range or choices as README text."""
+        if self.choices:
+            return ' / '.join(self.choices)
+        if self.lo is None and self.hi is None:
+            return ''
+        lo = '-inf' if self.lo is None else f'{self.lo:g}'
+        hi = 'inf' if self.hi is None else f'{self.hi:g}'
+        return f'[{lo}, {hi}]'
+
+    def default_text(self):
+        """The default as README / YAML text."""
+        return format_value(self.default)
+
+
+def format_value(v):
+    """A parameter value as YAML text (floats keep their point, inf is .inf)."""
+    if isinstance(v, (tuple, list)):
+        return '[' + ', '.join(format_value(x) for x in v) + ']'
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, float):
+        if math.isinf(v):
+            return '.inf' if v > 0 else '-.inf'
+        return repr(v)
+    if isinstance(v, str):
+        return f"'{v}'"
+    return str(v)
+
+
+def defaults(specs):
+    """``{name: default}`` for a sequence of specs."""
+    return {s.name: s.default for s in specs}
+
+
+def merged(specs, values):
+    """Defaults overlaid with ``values``; unknown names raise ValueError; every value is
+    checked against its spec."""
+    known = {s.name: s for s in specs}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f'unknown parameter(s) {unknown}; known: {sorted(known)}')
+    out = defaults(specs)
+    out.update(values)
+    for name, value in out.items():
+        known[name].check(value)
+    return out
+
+
+def markdown_table(specs):
+    """A README table of the specs."""
+    lines = ['| parameter | default | range | description |', '| --- | --- | --- | --- |']
+    for s in specs:
+        ro = ' (read-only)' if s.read_only else ''
+        lines.append(f'| `{s.name}` | `{s.default_text()}` | {s.range_text()} | '
+                     f'{s.description}{ro} |')
+    return '\n'.join(lines)

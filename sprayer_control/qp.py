@@ -1,0 +1,300 @@
+"""Constrained GPC step: the quadratic program and its three solvers.
+
+Each step solves ``min ½ Δuᵀ S Δu + aᵀ Δu`` over the control horizon subject to the
+amplitude bounds ``u_min <= u(k-1) + Σ_{0..i} Δu <= u_max`` (seed eq 13: ``C Δu <= r_t``
+with ``C = [M_E; -M_E]``) and, optionally, ``du_min <= Δu <= du_max``.
+
+* :class:`ExactQp` solves it exactly with DAQP (MIT licence), posed as a box QP in
+  ``v = M_E Δu`` (the future inputs relative to u(k-1)): the dual of the ±M_E form is
+  singular, the box form is well conditioned.
+* :class:`Pgs`, projected Gauss-Seidel on the dual, stops after the first sweep that moves
+  no multiplier by e0 or more, or after ``max_iter`` sweeps.
+* :class:`Gpad`, the accelerated dual gradient projection of seed Algorithm 1 with the step
+  scaling α. With ``stop='seed'`` it stops at the first iteration j >= 1 where
+  ``wᵀ(C Δu - r_t) < e0`` (the seed's test ``wᵀs < e0/L``). That test is one-sided: it
+  also accepts a feasible point that is not optimal, and with α < 1 (longer steps that
+  overshoot into the feasible set) it does so early; that is what shrinks the time spent
+  saturated in seed §6. ``stop='gap'`` instead requires ε-optimality: violation <= e0 and
+  ``|wᵀ(C Δu - r_t)|`` (the duality gap) <= e0. Both give up after ``max_iter``.
+
+Every result carries the violation and, for the dual methods, the duality gap of the point
+returned, so its optimality can be judged whatever the stopping test.
+
+Solvers return what they found; the controller clips the applied input to its bounds.
+"""
+
+from dataclasses import dataclass
+import math
+
+import daqp
+import numpy as np
+
+SOLVERS = ('exact', 'pgs', 'gpad')
+
+_DAQP_STATUS = {1: 'optimal', 2: 'optimal', -1: 'infeasible', -2: 'cycling',
+                -3: 'unbounded', -4: 'max_iter', -5: 'nonconvex', -6: 'overdetermined'}
+
+
+@dataclass(frozen=True)
+class InputBounds:
+    """Bounds on the input u and on its increment Δu per sample, in the model's u units.
+
+    ``du_min``/``du_max`` may be infinite (no rate bound). ``u_min < u_max`` and
+    ``du_min <= 0 <= du_max`` (holding the input must be allowed).
+    """
+
+    u_min: float
+    u_max: float
+    du_min: float = -math.inf
+    du_max: float = math.inf
+
+    def __post_init__(self):
+        for name in ('u_min', 'u_max', 'du_min', 'du_max'):
+            if math.isnan(getattr(self, name)):
+                raise ValueError(f'{name} is NaN')
+        if not (math.isfinite(self.u_min) and math.isfinite(self.u_max)):
+            raise ValueError('u_min and u_max must be finite')
+        if self.u_min >= self.u_max:
+            raise ValueError(f'u_min ({self.u_min}) must be below u_max ({self.u_max})')
+        if self.du_min > 0.0 or self.du_max < 0.0 or self.du_min >= self.du_max:
+            raise ValueError(
+                f'Δu bounds must satisfy du_min <= 0 <= du_max with du_min < du_max, got '
+                f'[{self.du_min}, {self.du_max}]')
+
+    @property
+    def rate_limited(self):
+        """True when a finite Δu bound is set."""
+        return math.isfinite(self.du_min) or math.isfinite(self.du_max)
+
+    def clip(self, u_prev, u):
+        """Nearest input to ``u`` within the bounds; the amplitude bound takes priority."""
+        u = min(max(u, u_prev + self.du_min), u_prev + self.du_max)
+        return min(max(u, self.u_min), self.u_max)
+
+
+@dataclass
+class QpResult:
+    """What a solver returned for one step.
+
+    du: the increments over the control horizon, shape (Nu,), as the solver left them.
+    iterations: iterations performed (0 when the unconstrained optimum was feasible).
+    status: 'optimal' | 'converged' | 'max_iter' | 'infeasible' | ... (DAQP's flags).
+    violation: largest constraint violation of ``du`` before clipping [u units], >= 0.
+    gap: duality gap ``f(du) - g(φ)`` between the cost of ``du`` and the dual function at
+      the method's last multipliers φ >= 0 (dual methods; 0 for the exact solver). With
+      violation 0 the cost of ``du`` exceeds the optimum by at most ``gap``.
+    """
+
+    du: np.ndarray
+    iterations: int
+    status: str
+    violation: float
+    gap: float = 0.0
+
+
+class ControlQp:
+    """The GPC step's QP for a fixed S and bounds; ``solve(a, u_prev)`` per sample."""
+
+    name = 'abstract'
+
+    def __init__(self, S, bounds):
+        S = np.asarray(S, dtype=float)
+        self.S = S
+        self.bounds = bounds
+        nu = S.shape[0]
+        self.nu = nu
+        self.S_inv = np.linalg.inv(S)
+        m_e = np.tril(np.ones((nu, nu)))
+        rows = [m_e, -m_e]
+        self._du_rows = []
+        if math.isfinite(bounds.du_max):
+            rows.append(np.eye(nu))
+            self._du_rows.append(('max', bounds.du_max))
+        if math.isfinite(bounds.du_min):
+            rows.append(-np.eye(nu))
+            self._du_rows.append(('min', -bounds.du_min))
+        self.C = np.vstack(rows)
+        self._r_const = np.concatenate(
+            [np.full(nu, bounds.u_max), np.full(nu, -bounds.u_min)]
+            + [np.full(nu, v) for _, v in self._du_rows])
+        self._r_sign = np.concatenate(
+            [-np.ones(nu), np.ones(nu), np.zeros(nu * len(self._du_rows))])
+
+    def rhs(self, u_prev):
+        """``r_t`` of ``C Δu <= r_t`` for the previous applied input."""
+        return self._r_const + self._r_sign * u_prev
+
+    def violation(self, du, u_prev):
+        """Largest violation of ``C du <= r_t`` (0 when feasible)."""
+        return max(0.0, float(np.max(self.C @ du - self.rhs(u_prev))))
+
+    def solve(self, a, u_prev):
+        """Return a :class:`QpResult` for ``a`` (shape Nu) and the previous input."""
+        raise NotImplementedError
+
+
+class ExactQp(ControlQp):
+    """Exact solution with DAQP in the coordinates ``v = M_E Δu`` (box bounds on v)."""
+
+    name = 'exact'
+
+    def __init__(self, S, bounds):
+        super().__init__(S, bounds)
+        nu = self.nu
+        self._d = np.eye(nu) - np.eye(nu, k=-1)          # Δu = D v, D = M_E^-1
+        self._hv = np.ascontiguousarray(self._d.T @ self.S @ self._d)
+        if bounds.rate_limited:
+            self._a = np.ascontiguousarray(self._d)
+            self._gen_hi = np.full(nu, bounds.du_max)
+            self._gen_lo = np.full(nu, bounds.du_min)
+        else:
+            self._a = np.zeros((0, nu))
+            self._gen_hi = self._gen_lo = np.zeros(0)
+        self._sense = np.zeros(nu + self._a.shape[0], dtype=np.intc)
+
+    def solve(self, a, u_prev):
+        du_free = -self.S_inv @ a
+        if self.violation(du_free, u_prev) == 0.0:
+            return QpResult(du_free, 0, 'optimal', 0.0)
+        fv = np.ascontiguousarray(self._d.T @ a)
+        hi = np.concatenate([np.full(self.nu, self.bounds.u_max - u_prev), self._gen_hi])
+        lo = np.concatenate([np.full(self.nu, self.bounds.u_min - u_prev), self._gen_lo])
+        v, _, flag, info = daqp.solve(self._hv, fv, self._a, hi, lo, self._sense.copy())
+        status = _DAQP_STATUS.get(int(flag), f'daqp_{int(flag)}')
+        if status != 'optimal':
+            return QpResult(du_free, int(info['iterations']), status,
+                            self.violation(du_free, u_prev))
+        du = self._d @ np.asarray(v)
+        return QpResult(du, int(info['iterations']), status, self.violation(du, u_prev))
+
+
+class _DualSolver(ControlQp):
+    """Shared set-up of the dual methods: ``M = C S^-1 Cᵀ`` and the stopping test."""
+
+    def __init__(self, S, bounds, e0=0.1, max_iter=300):
+        super().__init__(S, bounds)
+        validate_options(1.0, e0, max_iter, 'seed')
+        self.e0 = float(e0)
+        self.max_iter = int(max_iter)
+        self._sict = self.S_inv @ self.C.T
+        self.M = self.C @ self._sict
+
+    def _gap(self, du, phi, du_free, a, rt):
+        """``f(du) - g(phi)``: a bound on the suboptimality of a feasible ``du`` (phi >= 0)."""
+        x = du_free - self._sict @ phi
+        dual = 0.5 * x @ self.S @ x + a @ x + phi @ (self.C @ x - rt)
+        return float(0.5 * du @ self.S @ du + a @ du - dual)
+
+
+class Pgs(_DualSolver):
+    """Projected Gauss-Seidel on the dual ``min_{φ>=0} ½φᵀMφ + φᵀ(r_t - C Δu_free)``.
+
+    One iteration is a sweep over every multiplier; it stops when a sweep changes none of
+    them by e0 or more.
+    """
+
+    name = 'pgs'
+
+    def __init__(self, S, bounds, e0=0.1, max_iter=300):
+        super().__init__(S, bounds, e0, max_iter)
+        self._diag = np.diag(self.M).copy()
+
+    def solve(self, a, u_prev):
+        du_free = -self.S_inv @ a
+        rt = self.rhs(u_prev)
+        M, diag = self.M, self._diag
+        phi = np.zeros(M.shape[0])
+        grad = rt - self.C @ du_free              # ∇ of the dual = -(C Δu(φ) - r_t)
+        status = 'max_iter'
+        j = 0
+        while j < self.max_iter:
+            largest = 0.0
+            for i in range(phi.size):
+                new = max(0.0, phi[i] - grad[i] / diag[i])
+                step = new - phi[i]
+                if step != 0.0:
+                    phi[i] = new
+                    grad += M[:, i] * step
+                    largest = max(largest, abs(step))
+            j += 1
+            if largest < self.e0:
+                status = 'converged'
+                break
+        du = du_free - self._sict @ phi
+        return QpResult(du, j, status, self.violation(du, u_prev),
+                        self._gap(du, phi, du_free, a, rt))
+
+
+class Gpad(_DualSolver):
+    """Accelerated dual gradient projection, seed Algorithm 1 with step scaling α.
+
+    ``L = α ||C S^-1 Cᵀ||_F``; α < 1 takes longer steps than the Lipschitz-safe 1/L.
+    stop: 'seed' (Algorithm 1's test) or 'gap' (ε-optimality), see the module docstring.
+    """
+
+    name = 'gpad'
+    STOPS = ('seed', 'gap')
+
+    def __init__(self, S, bounds, alpha=1.0, e0=0.1, max_iter=300, stop='seed'):
+        super().__init__(S, bounds, e0, max_iter)
+        validate_options(alpha, e0, max_iter, stop)
+        self.alpha = float(alpha)
+        self.stop = stop
+        self.L = self.alpha * float(np.linalg.norm(self.M, 'fro'))
+
+    def solve(self, a, u_prev):
+        du_free = -self.S_inv @ a
+        rt = self.rhs(u_prev)
+        inv_l = 1.0 / self.L
+        phi = np.zeros(self.C.shape[0])
+        phi_prev = phi
+        status = 'max_iter'
+        du = du_free
+        j = 0
+        seed_test = self.stop == 'seed'
+        w = phi
+        while j < self.max_iter:
+            gamma = 0.0 if j == 0 else (j - 1.0) / (j + 2.0)
+            w = phi + gamma * (phi - phi_prev)
+            du = du_free - self._sict @ w
+            residual = self.C @ du - rt
+            j += 1
+            if j > 1:
+                complementarity = float(w @ residual)
+                if seed_test:
+                    done = complementarity < self.e0
+                else:
+                    done = abs(complementarity) <= self.e0 and residual.max() <= self.e0
+                if done:
+                    status = 'converged'
+                    break
+            phi_prev, phi = phi, np.maximum(w + residual * inv_l, 0.0)
+        return QpResult(du, j, status, self.violation(du, u_prev),
+                        self._gap(du, np.maximum(w, 0.0), du_free, a, rt))
+
+
+def validate_options(alpha, e0, max_iter, gpad_stop):
+    """Raise ValueError for an invalid solver option, whichever solver is selected."""
+    if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+        raise ValueError(f'GPAD alpha must be in (0, 1], got {alpha}')
+    if not (math.isfinite(e0) and e0 > 0.0):
+        raise ValueError(f'e0 must be > 0, got {e0}')
+    if int(max_iter) != max_iter or max_iter < 1:
+        raise ValueError(f'max_iter must be a whole number >= 1, got {max_iter}')
+    if gpad_stop not in Gpad.STOPS:
+        raise ValueError(f'GPAD stop must be one of {Gpad.STOPS}, got {gpad_stop!r}')
+
+
+def make_solver(name, S, bounds, *, alpha=1.0, e0=0.1, max_iter=300, gpad_stop='seed'):
+    """Build the solver called ``name`` ('exact', 'pgs' or 'gpad') for S and the bounds.
+
+    Every option is validated, including those the chosen solver does not use.
+    """
+    validate_options(alpha, e0, max_iter, gpad_stop)
+    if name == 'exact':
+        return ExactQp(S, bounds)
+    if name == 'pgs':
+        return Pgs(S, bounds, e0=e0, max_iter=max_iter)
+    if name == 'gpad':
+        return Gpad(S, bounds, alpha=alpha, e0=e0, max_iter=max_iter, stop=gpad_stop)
+    raise ValueError(f'unknown solver {name!r}; choose one of {", ".join(SOLVERS)}')

@@ -1,0 +1,102 @@
+"""The flow controller core in closed loop, without ROS: hold modes and bumpless switching."""
+
+import numpy as np
+import pytest
+
+from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS, FlowController
+from sprayer_sim.flow_loop import scenario_figures, simulate_flow_loop
+from sprayer_sim.flow_plant import flow_rig_from_config
+from sprayer_sim.scenario import SEED_FLOW_SETPOINT_LPM
+
+
+def run_with_switch(changes, switch_k, reset=False, steps=150, setpoint=15.0):
+    """Duty sequence of a 15 l/min run where the tuning changes before step ``switch_k``."""
+    ctrl = FlowController()
+    plant, meter = flow_rig_from_config()
+    duty, meas, out = ctrl.duty_pct, None, []
+    for k in range(1, steps + 1):
+        if k == switch_k and changes is not None:
+            if reset:
+                config = dict(ctrl.config)
+                config.update(changes)
+                ctrl = FlowController(config, u0_pct=duty)
+                ctrl.gpc.reset(0.0)              # a rebuild that forgets the loop's past
+            else:
+                ctrl.reconfigure(changes)
+        flow = plant.step(duty)
+        step = ctrl.step(setpoint, meas)
+        duty = step.duty_pct
+        meas = meter.measure(flow).flow_lpm
+        out.append(duty)
+    return np.array(out)
+
+
+@pytest.mark.parametrize('changes', [
+    {'lambda': 5.0}, {'t_filter': (1.0, -0.8)}, {'nu': 5, 'n2': 30}, {'solver': 'pgs'},
+    {'solver': 'gpad', 'gpad_alpha': 0.2}, {'delta': 1.0, 'n1': 2},
+    {'model_b': (0.0, 0.0, 0.0, 0.003, 0.0002)},
+])
+def test_valid_changes_in_steady_state_are_bumpless(changes):
+    base = run_with_switch(None, 0)
+    switched = run_with_switch(changes, 100)
+    assert np.max(np.abs(switched[:99] - base[:99])) == 0.0
+    # In steady state the duty barely moves at the switch...
+    assert abs(switched[99] - switched[98]) < 0.05
+    # ...whereas a controller rebuilt without the loop's memory jumps.
+    rebuilt = run_with_switch(changes, 100, reset=True)
+    assert abs(rebuilt[99] - rebuilt[98]) > 1.0
+
+
+def closed_loop(setpoint_from, steps=90):
+    ctrl = FlowController()
+    plant, meter = flow_rig_from_config()
+    duty, meas, modes, duties = ctrl.duty_pct, None, [], []
+    for k in range(steps):
+        flow = plant.step(duty)
+        step = ctrl.step(15.0 if k >= setpoint_from else None, meas)
+        duty, meas = step.duty_pct, meter.measure(flow).flow_lpm
+        modes.append(step.mode)
+        duties.append(duty)
+    return modes, np.array(duties)
+
+
+def test_hold_until_a_setpoint_then_control_as_if_it_had_just_started():
+    modes, duties = closed_loop(30)
+    assert modes[0] == 'hold_no_measurement'
+    assert set(modes[1:30]) == {'hold_no_setpoint'}
+    assert set(modes[30:]) == {'control'}
+    assert np.all(duties[:30] == 0.0)
+    # The memory kept tracking the plant at rest: the response is the one of a controller
+    # that had the setpoint from the first measurement on, 29 samples later.
+    _, ref = closed_loop(0)
+    np.testing.assert_allclose(duties[30:], ref[1:61], atol=1e-9)
+
+
+def test_setpoint_is_clamped_to_the_configured_maximum():
+    ctrl = FlowController({'max_setpoint_lpm': 40.0})
+    step = ctrl.step(80.0, 0.0)
+    assert step.setpoint_lpm == 40.0
+
+
+def test_invalid_reconfiguration_leaves_the_controller_untouched():
+    ctrl = FlowController()
+    before = dict(ctrl.config)
+    design = ctrl.parts.design
+    for bad in ({'nu': 25}, {'lambda': -1.0}, {'t_filter': (1.0, -1.5)},
+                {'u_min_pct': 50.0, 'u_max_pct': 10.0}, {'solver': 'osqp'},
+                {'model_a': (1.0, float('nan'))}, {'gpad_alpha': 0.0}):
+        with pytest.raises(ValueError):
+            ctrl.reconfigure(bad)
+        assert ctrl.config == before and ctrl.parts.design is design
+
+
+def test_core_seed_scenario_has_the_seed_shape():
+    plant, meter = flow_rig_from_config()
+    tr = simulate_flow_loop(FlowController(), plant, meter, SEED_FLOW_SETPOINT_LPM, 60.0)
+    f = scenario_figures(tr)
+    assert f['max_violation_pct'] == 0.0
+    assert 0.0 < f['saturated_pct'] < 10.0              # Dv pinned at 100 % early on
+    assert np.max(tr.duty_pct) == pytest.approx(100.0)
+    assert abs(tr.flow_lpm[-1] - 15.0) < 0.01          # integral action: no offset
+    assert abs(tr.flow_lpm[(tr.t_s > 38) & (tr.t_s < 42)] - 20.0).max() < 0.02
+    assert {s.name for s in FLOW_CONTROLLER_PARAMS} >= {'lambda', 'delta', 'solver', 'e0'}

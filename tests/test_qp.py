@@ -1,0 +1,158 @@
+"""The constrained step's QP: exact solver against enumeration, dual methods, bounds."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from sprayer_control.gpc import GpcController, GpcDesign, GpcTuning
+from sprayer_control.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
+from sprayer_control.qp import ExactQp, Gpad, InputBounds, make_solver, Pgs
+
+
+def enumerate_qp(S, a, u_prev, b):
+    """Second method: the exact box QP by enumerating which of v = M_E Δu sit on a bound.
+
+    Only amplitude bounds (no Δu bounds). Returns Δu.
+    """
+    nu = S.shape[0]
+    D = np.eye(nu) - np.eye(nu, k=-1)
+    H, f = D.T @ S @ D, D.T @ a
+    lo, hi = b.u_min - u_prev, b.u_max - u_prev
+    best, best_cost = None, math.inf
+    for pattern in itertools.product((None, lo, hi), repeat=nu):
+        fixed = [i for i, p in enumerate(pattern) if p is not None]
+        free = [i for i, p in enumerate(pattern) if p is None]
+        v = np.zeros(nu)
+        for i in fixed:
+            v[i] = pattern[i]
+        if free:
+            rhs = -f[free] - H[np.ix_(free, fixed)] @ v[fixed]
+            v[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        if np.any(v < lo - 1e-9) or np.any(v > hi + 1e-9):
+            continue
+        cost = 0.5 * v @ H @ v + f @ v
+        if cost < best_cost:
+            best, best_cost = v, cost
+    return D @ best
+
+
+def random_problem(rng, nu):
+    m = rng.normal(size=(nu, nu))
+    S = m @ m.T + 0.2 * np.eye(nu)
+    a = rng.normal(scale=50.0, size=nu)
+    u_prev = rng.uniform(-120.0, 120.0)
+    return S, a, u_prev
+
+
+@pytest.mark.parametrize('nu', [1, 2, 3, 4])
+def test_exact_qp_matches_enumeration(nu):
+    rng = np.random.default_rng(nu)
+    b = InputBounds(-100.0, 100.0)
+    for _ in range(200):
+        S, a, u_prev = random_problem(rng, nu)
+        res = ExactQp(S, b).solve(a, u_prev)
+        assert res.status == 'optimal'
+        np.testing.assert_allclose(res.du, enumerate_qp(S, a, u_prev, b), atol=1e-7)
+        assert res.violation <= 1e-9
+
+
+def test_exact_qp_honours_rate_bounds():
+    rng = np.random.default_rng(7)
+    b = InputBounds(-100.0, 100.0, du_min=-5.0, du_max=3.0)
+    for _ in range(200):
+        S, a, u_prev = random_problem(rng, 3)
+        u_prev = float(np.clip(u_prev, -100, 100))
+        res = ExactQp(S, b).solve(a, u_prev)
+        assert res.status == 'optimal'
+        assert np.all(res.du <= 3.0 + 1e-8) and np.all(res.du >= -5.0 - 1e-8)
+        u = u_prev + np.cumsum(res.du)
+        assert np.all(u <= 100 + 1e-8) and np.all(u >= -100 - 1e-8)
+
+
+@pytest.mark.parametrize('solver', ['pgs', 'gpad'])
+def test_dual_methods_converge_to_the_exact_solution(solver):
+    rng = np.random.default_rng(11)
+    b = InputBounds(-100.0, 100.0)
+    for _ in range(100):
+        S, a, u_prev = random_problem(rng, 3)
+        u_prev = float(np.clip(u_prev, -100, 100))
+        exact = ExactQp(S, b).solve(a, u_prev).du
+        res = make_solver(solver, S, b, e0=1e-10, max_iter=100000,
+                          gpad_stop='gap').solve(a, u_prev)
+        assert res.status == 'converged'
+        np.testing.assert_allclose(res.du, exact, atol=1e-3)
+
+
+def test_gap_bounds_the_suboptimality_of_what_a_dual_method_returns():
+    """The reported gap is a certificate: cost(du) - cost(exact) <= gap (+ violation slack)."""
+    rng = np.random.default_rng(12)
+    b = InputBounds(-100.0, 100.0)
+    stopped_early = 0
+    for _ in range(300):
+        S, a, u_prev = random_problem(rng, 3)
+        u_prev = float(np.clip(u_prev, -100, 100))
+        exact = ExactQp(S, b).solve(a, u_prev).du
+        for solver in (Pgs(S, b), Gpad(S, b), Gpad(S, b, alpha=0.2)):
+            res = solver.solve(a, u_prev)
+            if res.violation > 0.0:
+                continue
+            cost = 0.5 * res.du @ S @ res.du + a @ res.du
+            best = 0.5 * exact @ S @ exact + a @ exact
+            assert best - 1e-6 <= cost <= best + res.gap + 1e-6
+            stopped_early += res.gap > 1.0
+    assert stopped_early > 0      # the seed's one-sided test does stop at suboptimal points
+
+
+def test_solvers_report_iterations_and_exit_reason():
+    model = SEED_FLOW_MODEL.with_delay(LOOP_DELAY)
+    d = GpcDesign(model, GpcTuning(n2=20, nu=3, lam=1.0, delta=15.0))
+    b = InputBounds(-100.0, 100.0)
+    a = d.a_vector(np.zeros(d.n_du), np.zeros(d.n_y), 15.0)      # the seed's first step
+    for s in (Pgs(d.S, b), Gpad(d.S, b), Gpad(d.S, b, alpha=0.2)):
+        res = s.solve(a, 0.0)
+        assert res.status == 'converged' and 1 <= res.iterations <= 300
+    res = Gpad(d.S, b, e0=1e-12, max_iter=3).solve(a, 0.0)
+    assert (res.status, res.iterations) == ('max_iter', 3)
+
+
+@pytest.mark.parametrize('solver, opts', [('exact', {}), ('pgs', {'max_iter': 1}),
+                                          ('gpad', {'max_iter': 1}),
+                                          ('gpad', {'alpha': 0.05, 'max_iter': 2})])
+def test_applied_input_is_always_within_bounds(solver, opts):
+    """Whatever a solver returns within its budget, u stays within its bounds."""
+    rng = np.random.default_rng(5)
+    model = PolyModel((1.0, -1.8, 0.81), (0.0, 0.4, 0.3), 1, 0.1)
+    d = GpcDesign(model, GpcTuning(n2=10, nu=3, lam=0.1, delta=1.0))
+    b = InputBounds(-2.0, 3.0, du_min=-0.5, du_max=0.4)
+    ctrl = GpcController(d, b, make_solver(solver, d.S, b, **opts))
+    u_prev = 0.0
+    for _ in range(500):
+        res = ctrl.step(rng.uniform(-10, 10), rng.normal(scale=5.0))
+        assert -2.0 <= res.u <= 3.0
+        assert -0.5 - 1e-12 <= res.u - u_prev <= 0.4 + 1e-12
+        u_prev = res.u
+
+
+@pytest.mark.parametrize('kwargs, reason', [
+    (dict(u_min=1.0, u_max=1.0), 'must be below'),
+    (dict(u_min=2.0, u_max=1.0), 'must be below'),
+    (dict(u_min=math.nan, u_max=1.0), 'NaN'),
+    (dict(u_min=0.0, u_max=1.0, du_min=0.1), 'du_min <= 0 <= du_max'),
+    (dict(u_min=-math.inf, u_max=1.0), 'finite'),
+])
+def test_bounds_validation(kwargs, reason):
+    with pytest.raises(ValueError, match=reason):
+        InputBounds(**kwargs)
+
+
+def test_solver_option_validation():
+    S = np.eye(2)
+    b = InputBounds(-1.0, 1.0)
+    with pytest.raises(ValueError, match='alpha'):
+        Gpad(S, b, alpha=0.0)
+    with pytest.raises(ValueError, match='e0'):
+        Pgs(S, b, e0=0.0)
+    with pytest.raises(ValueError, match='unknown solver'):
+        make_solver('quadprog', S, b)
