@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint clean
+.PHONY: venv demo test lint docs clean
 
 venv: $(STAMP)
 
@@ -15,11 +15,19 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py pa
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
+## Seed 000's flow scenario through the node graph on simulated time: table + out/flow_demo.png
+demo: $(STAMP)
+	$(PY) -m sprayer_sim.flow_demo --out out/flow_demo.png
+
 test: $(STAMP)
 	$(PY) -m pytest -q tests
 
 lint: $(STAMP)
-	$(PY) -m flake8 sprayer_control sprayer_sim tests setup.py
+	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tests setup.py
+
+## Regenerate the README's executables / topics / parameters tables.
+docs: $(STAMP)
+	$(PY) -m msg_defs.docs README.md --write
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info

@@ -7,7 +7,7 @@ package_name = 'sprayer_control'
 setup(
     name=package_name,
     version='0.1.0',
-    packages=find_packages(include=['sprayer_control*', 'sprayer_sim*']),
+    packages=find_packages(include=['sprayer_control*', 'sprayer_sim*', 'msg_defs*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -21,10 +21,13 @@ setup(
     maintainer_email='maintainers@users.noreply.sprayercontrol.example',
     description='Flow (constrained GPC) and boom-height control for agricultural sprayers.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            'flow_controller = sprayer_control.flow_controller_node:main',
+            'flow_plant = sprayer_sim.flow_plant_node:main',
+            'sim_clock = sprayer_sim.sim_clock_node:main',
             'sprayer-gpc-design = sprayer_control.gpc_design_cli:main',
+            'sprayer-flow-demo = sprayer_sim.flow_demo:main',
         ],
     },
 )

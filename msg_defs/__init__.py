@@ -1,0 +1,172 @@
+"""The topic contract: every topic of the package with its type, QoS, unit and rate.
+
+Nodes, tests and the README table all read this module; nothing else spells a topic
+name. Values on the wire are SI (REP 103). ROS 2 has no standard stamped scalar, so
+stamped signals travel as ``sensor_msgs/JointState`` with one named entry (the
+``joint`` below) and the value in the field named by ``field``.
+
+Names are relative (they follow the node's namespace) except ``/clock`` and
+``/diagnostics``.
+
+Timing rule of every consumer of a stamped topic: at instant t it uses the newest sample
+stamped strictly before t (:class:`StampedBuffer`). On a machine that is the latest
+reading; on simulated time it makes the graph deterministic, a sample published at the
+same instant being used at the next one.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+#: m^3/s to l/min.
+LPM_PER_M3S = 60000.0
+
+#: Sensor streams: best effort, keep last 5 (rclpy's qos_profile_sensor_data).
+SENSOR_QOS = qos_profile_sensor_data
+#: Commands: reliable, keep last 10.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+#: Setpoints: reliable and latched, so a controller started later gets the last one.
+SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: /clock: reliable, keep last 1 (rclpy's time source subscribes best effort, depth 1).
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: /diagnostics: reliable, keep last 10.
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the contract.
+
+    name: topic name; msg_type: message class; qos: QoS profile; unit: unit of ``field``;
+    rate: when it is published; field: where the value sits in the message;
+    joint: for JointState topics, the entry name in ``name[0]``; description: what it is.
+    """
+
+    name: str
+    msg_type: type
+    qos: QoSProfile
+    unit: str
+    rate: str
+    field: str
+    description: str
+    joint: str = ''
+
+    @property
+    def type_name(self):
+        """``package/msg/Type`` as ``ros2 topic`` prints it."""
+        module = self.msg_type.__module__.split('.')[0]
+        return f'{module}/msg/{self.msg_type.__name__}'
+
+
+FLOW_SETPOINT = Topic(
+    'flow/setpoint', Float64, SETPOINT_QOS, 'm^3/s', 'on change (latched)', 'data',
+    'Target spray-liquid flow. 15 l/min = 2.5e-4 m^3/s.')
+FLOW_MEASURED = Topic(
+    'flow/measured', JointState, SENSOR_QOS, 'm^3/s; m^3', 'every flow_plant sample_time_s',
+    'velocity[0]; position[0]',
+    'Flowmeter reading: velocity[0] the flow [m^3/s], position[0] the totalised volume '
+    '[m^3]. header.stamp is the sample time.', joint='flowmeter')
+FLOW_VALVE_COMMAND = Topic(
+    'flow/valve_command', JointState, COMMAND_QOS, '1 (fraction of full PWM)',
+    'every flow_controller sample_time_s', 'effort[0]',
+    'Proportional-valve motor command: PWM duty Dv as a fraction, -1 (close) .. 1 (open). '
+    'header.stamp is the control instant.', joint='flow_valve')
+FLOW_TRUE = Topic(
+    'flow/true', JointState, SENSOR_QOS, 'm^3/s', 'every flow_plant sample_time_s',
+    'velocity[0]', 'Simulation only: the true flow the flowmeter sees, for analysis.',
+    joint='flow_true')
+DIAGNOSTICS = Topic(
+    '/diagnostics', DiagnosticArray, DIAGNOSTICS_QOS, '-', '1 Hz per node', 'status[]',
+    'Health of each node: level OK / WARN / ERROR / STALE and key-values (solver, '
+    'iterations, saturation, step compute time).')
+CLOCK = Topic(
+    '/clock', Clock, CLOCK_QOS, 's', 'every sim_clock step_s (simulation only)', 'clock',
+    'Simulated time, published by sim_clock; nodes follow it with use_sim_time.')
+
+#: Every topic of the contract, in README order.
+TOPICS = (FLOW_SETPOINT, FLOW_MEASURED, FLOW_VALVE_COMMAND, FLOW_TRUE, DIAGNOSTICS, CLOCK)
+
+
+def by_name(name):
+    """The :class:`Topic` called ``name`` (leading '/' ignored for relative names)."""
+    for topic in TOPICS:
+        if topic.name == name or topic.name == name.lstrip('/'):
+            return topic
+    raise KeyError(f'no topic {name!r} in msg_defs; known: {[t.name for t in TOPICS]}')
+
+
+def joint_state(topic, stamp, *, position=None, velocity=None, effort=None):
+    """A JointState for ``topic`` with one entry; ``stamp`` a builtin_interfaces Time."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = [topic.joint]
+    if position is not None:
+        msg.position = [float(position)]
+    if velocity is not None:
+        msg.velocity = [float(velocity)]
+    if effort is not None:
+        msg.effort = [float(effort)]
+    return msg
+
+
+def joint_value(topic, msg, field):
+    """The value of ``topic.joint`` in ``msg.<field>`` ('position', 'velocity', 'effort').
+
+    Raises ValueError when the message does not carry it.
+    """
+    try:
+        index = list(msg.name).index(topic.joint)
+    except ValueError:
+        raise ValueError(f'{topic.name}: no entry named {topic.joint!r} in {list(msg.name)}')
+    values = getattr(msg, field)
+    if index >= len(values):
+        raise ValueError(f'{topic.name}: {topic.joint!r} has no {field}')
+    return float(values[index])
+
+
+def stamp_ns(msg):
+    """``msg.header.stamp`` in integer nanoseconds."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def publisher(node, topic):
+    """``node.create_publisher`` for a Topic of the contract."""
+    return node.create_publisher(topic.msg_type, topic.name, topic.qos)
+
+
+def subscription(node, topic, callback):
+    """``node.create_subscription`` for a Topic of the contract."""
+    return node.create_subscription(topic.msg_type, topic.name, callback, topic.qos)
+
+
+class StampedBuffer:
+    """The last few (stamp_ns, value) samples of a stream, in arrival order."""
+
+    def __init__(self, maxlen=16):
+        self._samples = deque(maxlen=maxlen)
+
+    def add(self, stamp_ns, value):
+        self._samples.append((stamp_ns, value))
+
+    def latest_before(self, t_ns):
+        """``(stamp_ns, value)`` of the newest sample stamped strictly before ``t_ns``, or
+        None."""
+        best = None
+        for sample in self._samples:
+            if sample[0] < t_ns and (best is None or sample[0] >= best[0]):
+                best = sample
+        return best

@@ -1,0 +1,148 @@
+"""``sprayer-flow-demo`` (``make demo``): seed 000's flow scenario through the node graph.
+
+1. Reference 15 l/min, 20 l/min at t = 20 s, 15 l/min at t = 42 s, |Dv| <= 100 %, N2 = 20,
+   Nu = 3, λ = 1, δ = 15, e0 = 0.1, int_max = 300, with the exact QP, PGS, GPAD α = 1 and
+   GPAD α = 0.2 (seed Fig. 5).
+2. A 15 l/min step with white flowmeter noise, with and without T = 1 - 0.8 z^-1
+   (seed §6.1).
+
+Every run is the flow_controller, flow_plant and sim_clock nodes talking over DDS on
+simulated time. Prints the tables and writes the plots.
+"""
+
+import argparse
+import os
+
+import numpy as np
+from tqdm import tqdm
+
+from sprayer_sim.flow_graph import run_flow_graph
+from sprayer_sim.flow_loop import noise_figures, scenario_figures
+from sprayer_sim.scenario import Schedule
+
+#: (label, flow_controller parameter overrides) of the seed scenario's runs.
+SEED_RUNS = (
+    ('exact QP', {'solver': 'exact'}),
+    ('PGS', {'solver': 'pgs'}),
+    ('GPAD a=1', {'solver': 'gpad', 'gpad_alpha': 1.0}),
+    ('GPAD a=0.2', {'solver': 'gpad', 'gpad_alpha': 0.2}),
+)
+#: The noise experiment: flowmeter noise std [l/min], duration [s], statistics from [s].
+NOISE_STD_LPM = 0.5
+NOISE_DURATION_S = 60.0
+NOISE_FROM_S = 15.0
+NOISE_RUNS = (('T = 1', {'t_filter': (1.0,)}), ('T = 1 - 0.8 z^-1', {'t_filter': (1.0, -0.8)}))
+
+
+def run_seed_scenario(progress=None):
+    """{label: FlowGraphRun} for :data:`SEED_RUNS`."""
+    out = {}
+    for label, params in SEED_RUNS:
+        out[label] = run_flow_graph(controller=params)
+        if progress:
+            progress.update()
+    return out
+
+
+def run_noise_experiment(progress=None, noise_std_lpm=NOISE_STD_LPM, seed=1):
+    """{label: FlowGraphRun} for :data:`NOISE_RUNS` (same noise sequence in each run)."""
+    out = {}
+    plant = {'flowmeter_noise_std_lpm': noise_std_lpm, 'flowmeter_seed': seed}
+    for label, params in NOISE_RUNS:
+        out[label] = run_flow_graph(controller=params, plant=plant,
+                                    setpoint_lpm=Schedule(((0.0, 15.0),)),
+                                    duration_s=NOISE_DURATION_S)
+        if progress:
+            progress.update()
+    return out
+
+
+def seed_table(runs):
+    """The seed scenario's table as text, with each solver's difference from the exact QP."""
+    ref = runs['exact QP'].trace
+    head = (f'{"solver":<11} {"IAE":>8} {"dIAE":>7} {"max|dy|":>8} {"overshoot":>9} '
+            f'{"settle":>7} {"sat":>6} {"viol":>5} {"iter":>10} {"step p50/p99":>14} '
+            f'{"RTF":>5}')
+    units = (f'{"":<11} {"l/min.s":>8} {"%":>7} {"l/min":>8} {"%":>9} {"s":>7} {"%":>6} '
+             f'{"%":>5} {"mean/max":>10} {"us":>14} {"x":>5}')
+    lines = [head, units]
+    ref_iae = scenario_figures(ref)['iae_lpm_s']
+    for label, run in runs.items():
+        f = scenario_figures(run.trace)
+        dy = float(np.max(np.abs(run.trace.flow_lpm - ref.flow_lpm)))
+        d_iae = 100.0 * (f['iae_lpm_s'] - ref_iae) / ref_iae
+        lines.append(
+            f'{label:<11} {f["iae_lpm_s"]:8.3f} {d_iae:+7.2f} {dy:8.4f} '
+            f'{f["overshoot_pct"]:9.2f} {f["settling_s"]:7.1f} {f["saturated_pct"]:6.1f} '
+            f'{f["max_violation_pct"]:5.1g} {f["iterations_mean"]:5.2f}/{f["iterations_max"]:<4d} '
+            f'{f["step_p50_us"]:6.0f}/{f["step_p99_us"]:<7.0f} {run.sim_s / run.wall_s:5.0f}')
+    return '\n'.join(lines)
+
+
+def noise_table(runs):
+    """The T-filter experiment as text."""
+    lines = [f'{"T-filter":<18} {"var(duty) %^2":>14} {"var(flow error) (l/min)^2":>26}']
+    for label, run in runs.items():
+        f = noise_figures(run.trace, NOISE_FROM_S)
+        lines.append(f'{label:<18} {f["duty_var_pct2"]:14.3f} {f["flow_error_var_lpm2"]:26.4f}')
+    return '\n'.join(lines)
+
+
+def plot(seed_runs, noise_runs, path):
+    """Seed Fig. 5-like plot (flow and duty per solver) and the noise runs, in one PNG."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex='col')
+    for label, run in seed_runs.items():
+        tr = run.trace
+        axes[0, 0].plot(tr.t_s, tr.flow_lpm, label=label)
+        axes[1, 0].step(tr.t_s, tr.duty_pct, where='post', label=label)
+    tr = next(iter(seed_runs.values())).trace
+    axes[0, 0].plot(tr.t_s, tr.setpoint_lpm, 'k--', lw=0.8, label='setpoint')
+    axes[0, 0].set(title='Seed 000 scenario (Fig. 5)', ylabel='flow [l/min]')
+    axes[1, 0].set(xlabel='t [s]', ylabel='valve duty Dv [%]')
+    for label, run in noise_runs.items():
+        tr = run.trace
+        axes[0, 1].plot(tr.t_s, tr.measured_lpm, lw=0.6, alpha=0.6, label=f'measured, {label}')
+        axes[0, 1].plot(tr.t_s, tr.flow_lpm, label=f'true, {label}')
+        axes[1, 1].step(tr.t_s, tr.duty_pct, where='post', label=label)
+    axes[0, 1].set(title=f'Flowmeter noise {NOISE_STD_LPM} l/min (seed §6.1)',
+                   ylabel='flow [l/min]')
+    axes[1, 1].set(xlabel='t [s]', ylabel='valve duty Dv [%]')
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    """Entry point; returns 0."""
+    p = argparse.ArgumentParser(prog='sprayer-flow-demo', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--out', default='out/flow_demo.png', help='PNG to write')
+    args = p.parse_args(argv)
+    with tqdm(total=len(SEED_RUNS) + len(NOISE_RUNS), desc='graph runs', unit='run') as bar:
+        seed_runs = run_seed_scenario(bar)
+        noise_runs = run_noise_experiment(bar)
+    print('\nSeed 000 scenario: 15 -> 20 l/min at 20 s -> 15 l/min at 42 s, |Dv| <= 100 %, '
+          'N2=20 Nu=3 lambda=1 delta=15 e0=0.1 int_max=300')
+    print('(dIAE, max|dy|: against the exact QP; overshoot and settling (2 %) of the first '
+          'step; sat: control steps on a bound; viol: largest bound violation; RTF: simulated '
+          '/ wall time)')
+    print(seed_table(seed_runs))
+    missed = sum(r.missed for r in list(seed_runs.values()) + list(noise_runs.values()))
+    print(f'lock-step messages missed over all runs: {missed}')
+    print(f'\n15 l/min step with flowmeter noise (std {NOISE_STD_LPM} l/min, exact QP), '
+          f'statistics over t >= {NOISE_FROM_S:g} s:')
+    print(noise_table(noise_runs))
+    plot(seed_runs, noise_runs, args.out)
+    print(f'\nplot: {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,37 @@
+"""The README and config files are what msg_defs and the declarations generate."""
+
+import subprocess
+import sys
+
+import msg_defs
+from msg_defs import docs
+
+
+def test_generated_docs_and_yaml_are_up_to_date(repo):
+    assert docs.stale_files(str(repo / 'README.md')) == [], 'run `make docs`'
+
+
+def test_readme_names_every_executable_topic_and_the_quick_start(repo):
+    text = (repo / 'README.md').read_text()
+    for name, _, _ in docs.executables():
+        assert f'`{name}`' in text
+    for topic in msg_defs.TOPICS:
+        assert f'`{topic.name}`' in text
+    assert 'make demo' in text and 'make test' in text
+
+
+def test_no_topic_name_is_spelled_outside_msg_defs(repo):
+    """msg_defs is the only place that names a topic."""
+    names = [t.name for t in msg_defs.TOPICS]
+    for path in list((repo / 'sprayer_control').glob('*.py')) + \
+            list((repo / 'sprayer_sim').glob('*.py')):
+        source = path.read_text()
+        for name in names:
+            assert f"'{name}'" not in source, f'{path.name} spells {name}'
+
+
+def test_lint():
+    proc = subprocess.run([sys.executable, '-m', 'flake8', 'sprayer_control', 'sprayer_sim',
+                           'msg_defs', 'tests', 'setup.py'], capture_output=True, text=True,
+                          cwd=docs.__file__.rsplit('/msg_defs/', 1)[0])
+    assert proc.returncode == 0, proc.stdout + proc.stderr

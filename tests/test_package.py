@@ -1,0 +1,112 @@
+"""The package installs the ROS way: colcon build, ament index, executables, YAML files."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+from ament_index_python.packages import get_package_prefix
+import pytest
+import rclpy
+from rclpy.context import Context
+
+from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS
+from sprayer_control.flow_controller_node import FlowControllerNode
+from sprayer_control.params import defaults
+from sprayer_sim.flow_plant import FLOW_PLANT_PARAMS
+from sprayer_sim.flow_plant_node import FlowPlantNode
+
+PKG = 'sprayer_control'
+EXECUTABLES = ('flow_controller', 'flow_plant', 'sim_clock', 'sprayer-gpc-design',
+               'sprayer-flow-demo')
+
+
+@pytest.fixture(scope='module')
+def colcon_install(repo, tmp_path_factory):
+    """``colcon build`` of the package into a temporary directory; returns the install base."""
+    base = tmp_path_factory.mktemp('colcon')
+    colcon = shutil.which('colcon', path=os.path.dirname(sys.executable))
+    assert colcon, 'colcon is installed with requirements-dev.txt'
+    listing = subprocess.run([colcon, '--log-base', str(base / 'log'), 'list', '--paths',
+                              str(repo)], capture_output=True, text=True, check=True).stdout
+    assert listing.split()[:3] == [PKG, str(repo), '(ros.ament_python)'], listing
+    subprocess.run([colcon, '--log-base', str(base / 'log'), 'build', '--paths', str(repo),
+                    '--build-base', str(base / 'build'), '--install-base', str(base / 'install')],
+                   check=True, capture_output=True, text=True, cwd=base)
+    return base / 'install'
+
+
+def test_every_executable_resolves_like_ros2_run(colcon_install, monkeypatch):
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(colcon_install / PKG))
+    prefix = get_package_prefix(PKG)
+    assert prefix == str(colcon_install / PKG)
+    for exe in EXECUTABLES:
+        path = os.path.join(prefix, 'lib', PKG, exe)
+        assert os.access(path, os.X_OK), path
+    share = colcon_install / PKG / 'share' / PKG
+    assert (share / 'package.xml').exists()
+    assert (share / 'config' / 'flow.yaml').exists()
+    assert (share / 'config' / 'flow_sim.yaml').exists()
+
+
+def test_installed_cli_runs(colcon_install):
+    exe = colcon_install / PKG / 'lib' / PKG / 'sprayer-gpc-design'
+    out = subprocess.run([str(exe), '--json'], capture_output=True, text=True, check=True,
+                         env=_env(colcon_install)).stdout
+    assert '"S"' in out
+
+
+def _env(install):
+    env = dict(os.environ)
+    site = next((install / PKG / 'lib').glob('python3*/site-packages'))
+    env['PYTHONPATH'] = os.pathsep.join([str(site), env.get('PYTHONPATH', '')])
+    env['AMENT_PREFIX_PATH'] = str(install / PKG)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(os.getpid() % 90 + 5)
+    return env
+
+
+def test_installed_node_starts_and_stops_cleanly_on_sigint(colcon_install):
+    exe = colcon_install / PKG / 'lib' / PKG / 'flow_plant'
+    proc = subprocess.Popen([str(exe)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=_env(colcon_install))
+    time.sleep(2.0)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=15)
+    assert proc.returncode == 0, err
+    assert 'Traceback' not in out + err
+
+
+def test_invalid_startup_parameters_fail_with_a_reason(colcon_install):
+    exe = colcon_install / PKG / 'lib' / PKG / 'flow_controller'
+    proc = subprocess.run([str(exe), '--ros-args', '-p', 'nu:=40'], capture_output=True,
+                          text=True, timeout=30, env=_env(colcon_install))
+    assert proc.returncode == 1
+    assert 'Nu must be in' in proc.stdout + proc.stderr
+    assert 'Traceback' not in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize('node_cls, specs, files', [
+    (FlowControllerNode, FLOW_CONTROLLER_PARAMS, ['flow.yaml']),
+    (FlowPlantNode, FLOW_PLANT_PARAMS, ['flow.yaml', 'flow_sim.yaml']),
+])
+def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
+        repo, node_cls, specs, files):
+    args = ['--ros-args']
+    for f in files:
+        args += ['--params-file', str(repo / 'config' / f)]
+    context = Context()
+    rclpy.init(args=args, context=context, domain_id=os.getpid() % 90 + 5)
+    try:
+        node = node_cls(context=context)
+        for name, default in defaults(specs).items():
+            value = node.get_parameter(name).value
+            value = tuple(value) if isinstance(value, (list, tuple)) or hasattr(
+                value, 'tolist') else value
+            assert value == default, name
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
