@@ -15,9 +15,10 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py pa
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-## Seed 000's flow scenario through the node graph on simulated time: table + out/flow_demo.png
+## Seeds 000 and 001 through the node graphs on simulated time: tables + out/*.png
 demo: $(STAMP)
 	$(PY) -m sprayer_sim.flow_demo --out out/flow_demo.png
+	$(PY) -m sprayer_sim.boom_demo --out out/boom_demo.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -15,7 +15,8 @@ setup(
     ],
     # The ROS 2 runtime (rclpy, messages) comes from ROS or from requirements-ros.txt,
     # never from here: PyPI wheels would shadow an apt-installed ROS.
-    install_requires=['setuptools', 'numpy', 'scipy', 'daqp', 'pyyaml', 'matplotlib', 'tqdm'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'daqp', 'control', 'pyyaml', 'matplotlib',
+                      'tqdm'],
     zip_safe=True,
     maintainer='Sprayer control maintainers',
     maintainer_email='maintainers@users.noreply.sprayercontrol.example',
@@ -28,6 +29,12 @@ setup(
             'sim_clock = sprayer_sim.sim_clock_node:main',
             'sprayer-gpc-design = sprayer_control.gpc_design_cli:main',
             'sprayer-flow-demo = sprayer_sim.flow_demo:main',
+            'boom_controller = sprayer_control.boom_controller_node:main',
+            'boom_plant = sprayer_sim.boom_plant_node:main',
+            'ultrasonic_sensor = sprayer_sim.ultrasonic_node:main',
+            'sprayer-boom-analyze = sprayer_control.boom_cli:analyze_main',
+            'sprayer-tune-boom = sprayer_control.boom_cli:tune_main',
+            'sprayer-boom-demo = sprayer_sim.boom_demo:main',
         ],
     },
 )

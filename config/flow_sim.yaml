@@ -43,6 +43,8 @@ sim_clock:
     lockstep_periods_s: [0.3, 0.3]
     # Wall time a tick waits for its lock-step messages before moving on [s].
     lockstep_timeout_s: 2.0
+    # Wall time after which a tick still waiting is published again [s].
+    republish_s: 0.1
     # Wall time to wait after every lock-step publisher is seen, before t > 0 [s].
     start_delay_s: 0.3
     # Scenario event times [s].

@@ -21,7 +21,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, Range
 from std_msgs.msg import Float64
 
 #: m^3/s to l/min.
@@ -33,10 +33,11 @@ SENSOR_QOS = qos_profile_sensor_data
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-#: Setpoints: reliable and latched, so a controller started later gets the last one.
+#: Setpoints: reliable, not latched (volatile), so any publisher matches, `ros2 topic pub`
+#: included; a controller started later holds until it receives one.
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                           reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                          durability=DurabilityPolicy.VOLATILE)
 #: /clock: reliable, keep last 1 (rclpy's time source subscribes best effort, depth 1).
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
@@ -73,7 +74,7 @@ class Topic:
 
 
 FLOW_SETPOINT = Topic(
-    'flow/setpoint', Float64, SETPOINT_QOS, 'm^3/s', 'on change (latched)', 'data',
+    'flow/setpoint', Float64, SETPOINT_QOS, 'm^3/s', 'on change', 'data',
     'Target spray-liquid flow. 15 l/min = 2.5e-4 m^3/s.')
 FLOW_MEASURED = Topic(
     'flow/measured', JointState, SENSOR_QOS, 'm^3/s; m^3', 'every flow_plant sample_time_s',
@@ -89,6 +90,26 @@ FLOW_TRUE = Topic(
     'flow/true', JointState, SENSOR_QOS, 'm^3/s', 'every flow_plant sample_time_s',
     'velocity[0]', 'Simulation only: the true flow the flowmeter sees, for analysis.',
     joint='flow_true')
+BOOM_HEIGHT = Topic(
+    'boom/height', Range, SENSOR_QOS, 'm', 'every ultrasonic_sensor period_s', 'range',
+    'Ultrasonic boom height (REP 117: -Inf too close, +Inf no echo, NaN invalid; use only '
+    'min_range <= range <= max_range). header.stamp is when the reading is produced; it '
+    'describes the ground one latency (echo round trip + processing) earlier.')
+BOOM_CYLINDER = Topic(
+    'boom/cylinder', JointState, SENSOR_QOS, 'm; m/s', 'every boom_plant sample_time_s',
+    'position[0]; velocity[0]', 'Boom-lift cylinder position and speed.',
+    joint='boom_cylinder')
+BOOM_VALVE_COMMAND = Topic(
+    'boom/valve_command', JointState, COMMAND_QOS, 'V', 'every boom_controller sample_time_s',
+    'effort[0]', 'Servo-valve voltage command. header.stamp is the control instant.',
+    joint='boom_servo_valve')
+BOOM_HEIGHT_SETPOINT = Topic(
+    'boom/height_setpoint', Float64, SETPOINT_QOS, 'm', 'on change', 'data',
+    'Target boom height above the ground (or canopy, in crop mode).')
+BOOM_TRUE_HEIGHT = Topic(
+    'boom/true_height', JointState, SENSOR_QOS, 'm', 'every boom_plant sample_time_s',
+    'position[0]', 'Simulation only: the true distance from the height sensor to the soil.',
+    joint='boom_sensor')
 DIAGNOSTICS = Topic(
     '/diagnostics', DiagnosticArray, DIAGNOSTICS_QOS, '-', '1 Hz per node', 'status[]',
     'Health of each node: level OK / WARN / ERROR / STALE and key-values (solver, '
@@ -98,7 +119,8 @@ CLOCK = Topic(
     'Simulated time, published by sim_clock; nodes follow it with use_sim_time.')
 
 #: Every topic of the contract, in README order.
-TOPICS = (FLOW_SETPOINT, FLOW_MEASURED, FLOW_VALVE_COMMAND, FLOW_TRUE, DIAGNOSTICS, CLOCK)
+TOPICS = (FLOW_SETPOINT, FLOW_MEASURED, FLOW_VALVE_COMMAND, FLOW_TRUE, BOOM_HEIGHT_SETPOINT,
+          BOOM_HEIGHT, BOOM_CYLINDER, BOOM_VALVE_COMMAND, BOOM_TRUE_HEIGHT, DIAGNOSTICS, CLOCK)
 
 
 def by_name(name):

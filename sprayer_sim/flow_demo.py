@@ -110,7 +110,13 @@ def plot(seed_runs, noise_runs, path):
     axes[0, 1].set(title=f'Flowmeter noise {NOISE_STD_LPM} l/min (seed §6.1)',
                    ylabel='flow [l/min]')
     axes[1, 1].set(xlabel='t [s]', ylabel='valve duty Dv [%]')
-    for ax in axes.flat:
+    save_figure(fig, path)
+
+
+def save_figure(fig, path):
+    """Grid and legend on every axis, then write ``fig`` to ``path`` (PNG) and close it."""
+    import matplotlib.pyplot as plt
+    for ax in fig.axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()

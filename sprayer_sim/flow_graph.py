@@ -7,8 +7,6 @@ from the controller's per-step records.
 """
 
 from dataclasses import dataclass
-import time
-
 import msg_defs
 from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow_controller_node import FlowControllerNode
@@ -76,13 +74,7 @@ def run_flow_graph(controller=None, plant=None, setpoint_lpm=SEED_FLOW_SETPOINT_
         nodes = {'controller': ctrl, 'plant': plant_node, 'clock': clock, 'recorder': recorder}
         if on_built:
             on_built(graph, nodes)
-        graph.spin_until(lambda: clock.now_ns > 0, wall_timeout_s)
-        t0 = time.monotonic()
-        graph.spin_until(lambda: clock.done, wall_timeout_s)
-        wall = time.monotonic() - t0
-        # Let the last tick's messages reach the recorder.
-        end = time.monotonic() + 0.2
-        graph.spin_until(lambda: time.monotonic() > end, 5.0)
+        wall = graph.run_clock(clock, wall_timeout_s)
         msgs = recorder.messages
         true = {s: msg_defs.joint_value(msg_defs.FLOW_TRUE, m, 'velocity') * msg_defs.LPM_PER_M3S
                 for s, m in msgs[msg_defs.FLOW_TRUE.name]}

@@ -20,6 +20,8 @@ from sprayer_sim.flow_plant import FLOW_PLANT_PARAMS, flow_rig_from_config
 class FlowPlantNode(Node):
     """The flow plant simulator node; ``kwargs`` go to :class:`rclpy.node.Node`."""
 
+    MAX_CATCH_UP = 100
+
     def __init__(self, **kwargs):
         super().__init__('flow_plant', **kwargs)
         values = declare_specs(self, FLOW_PLANT_PARAMS)
@@ -27,6 +29,7 @@ class FlowPlantNode(Node):
         self._ts = values['sample_time_s']
         self._commands = msg_defs.StampedBuffer()        # duty [%]
         self._duty_pct = 0.0
+        self._last_ns = None
         self._volume_m3 = 0.0
         self._last_reading = None
         self._out_of_range = 0
@@ -57,11 +60,19 @@ class FlowPlantNode(Node):
         newest = self._commands.latest_before(t_ns)
         if newest is not None:
             self._duty_pct = newest[1]
-        flow = self.plant.step(self._duty_pct)
+        # Physics does not skip: a late timer (lost tick, wall-time hiccup) advances the
+        # plant by every sample period that has passed, at most MAX_CATCH_UP.
+        periods = 1
+        if self._last_ns is not None and t_ns > self._last_ns:
+            periods = min(max(1, round((t_ns - self._last_ns) / (self._ts * 1e9))),
+                          self.MAX_CATCH_UP)
+        self._last_ns = t_ns
+        for _ in range(periods):
+            flow = self.plant.step(self._duty_pct)
         reading = self.meter.measure(flow)
         self._last_reading = reading
         self._out_of_range += reading.status != 'ok'
-        self._volume_m3 += reading.flow_lpm / msg_defs.LPM_PER_M3S * self._ts
+        self._volume_m3 += reading.flow_lpm / msg_defs.LPM_PER_M3S * self._ts * periods
         stamp = now.to_msg()
         self._measured_pub.publish(msg_defs.joint_state(
             msg_defs.FLOW_MEASURED, stamp, position=self._volume_m3,

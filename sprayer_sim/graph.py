@@ -13,6 +13,7 @@ import time
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
@@ -54,15 +55,21 @@ class SimGraph:
     """A node graph in a private context. Use as a context manager.
 
     domain_id: DDS domain (default :func:`pick_domain_id`); discovery is limited to
-    localhost unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is already set.
+    localhost unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is already set. executor: 'events'
+    (rclpy's EventsExecutor, 3-4x faster here) or 'single' (SingleThreadedExecutor, what
+    ``rclpy.spin`` uses); both run the graph to the same result.
     """
 
-    def __init__(self, domain_id=None):
+    EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
+
+    def __init__(self, domain_id=None, executor='events'):
+        if executor not in self.EXECUTORS:
+            raise ValueError(f'executor must be one of {sorted(self.EXECUTORS)}')
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.domain_id = pick_domain_id() if domain_id is None else domain_id
         self.context = Context()
         rclpy.init(context=self.context, domain_id=self.domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = self.EXECUTORS[executor](context=self.context)
         self.nodes = []
 
     def add(self, node_cls, *, sim_time=True, params=None, **kwargs):
@@ -74,6 +81,9 @@ class SimGraph:
         for name, value in (params or {}).items():
             if isinstance(value, tuple):
                 value = list(value)
+            if isinstance(value, list) and not value:
+                raise ValueError(f'{name}: an empty list has no ROS parameter type; leave it '
+                                 'out to keep an empty default')
             overrides.append(Parameter(name, value=value))
         node = node_cls(context=self.context, parameter_overrides=overrides, **kwargs)
         self.nodes.append(node)
@@ -91,6 +101,18 @@ class SimGraph:
             if time.monotonic() > deadline:
                 raise TimeoutError(f'graph condition not reached within {timeout_s} s')
             self.executor.spin_once(timeout_sec=0.05)
+
+    def run_clock(self, clock, timeout_s, settle_s=0.2):
+        """Spin until the sim_clock node ``clock`` starts, then until it is done, then
+        ``settle_s`` more wall seconds so the last tick's messages arrive; return the wall
+        time from the first tick to the last [s]."""
+        self.spin_until(lambda: clock.now_ns > 0, timeout_s)
+        t0 = time.monotonic()
+        self.spin_until(lambda: clock.done, timeout_s)
+        wall = time.monotonic() - t0
+        end = time.monotonic() + settle_s
+        self.spin_until(lambda: time.monotonic() > end, settle_s + 5.0)
+        return wall
 
     def close(self):
         """Destroy every node and shut the context down."""

@@ -2,7 +2,9 @@
 
 ROS-free. Time is integer nanoseconds. A lock-step topic with period p is *due* at every
 tick t > 0 that is a multiple of p; the clock does not publish the next tick until every
-topic due at t has delivered a message stamped t (or a wall-clock timeout expires).
+topic due at t has delivered a message since the tick was published (or a wall-clock
+timeout expires). Messages are counted, not matched by stamp: a sensor publishes at t a
+reading stamped with its earlier acquisition time.
 """
 
 from dataclasses import dataclass
@@ -46,9 +48,9 @@ class Barrier:
         self.t_ns = t_ns
         self.pending = set(names)
 
-    def offer(self, name, stamp_ns):
-        """Count a message; return True when it completes the barrier."""
-        if name in self.pending and stamp_ns >= self.t_ns:
+    def offer(self, name):
+        """Count a message on ``name``; return True when it completes the barrier."""
+        if name in self.pending:
             self.pending.discard(name)
             return not self.pending
         return False

@@ -2,11 +2,13 @@
 
 Publishes ``/clock`` in steps of ``step_s``. Each lock-step topic (``lockstep_topics`` with
 its period in ``lockstep_periods_s``) is awaited at every tick that is a multiple of its
-period: the next tick is published only when a message stamped with the current tick has
-arrived on every topic due, so no control step is lost or doubled and the simulation runs
+period: the next tick is published only when a message has arrived on every topic due
+since the tick was published, so no control step is lost or doubled and the simulation runs
 as fast as the graph computes (``real_time_factor`` 0) or paced to a multiple of wall
 time. A topic that does not deliver within ``lockstep_timeout_s`` of wall time is counted
-as missed and the clock moves on. Scenario events (``events_*``) are published on their
+as missed and the clock moves on; the tick is re-published meanwhile every
+``republish_s``, since rclpy's time source takes /clock best effort and a lost tick would
+otherwise stall a node. Scenario events (``events_*``) are published on their
 setpoint topics just before the first tick at or after their time.
 
 The clock holds t = 0 until every lock-step topic has a publisher, then waits
@@ -44,6 +46,9 @@ SIM_CLOCK_PARAMS = (
               read_only=True),
     ParamSpec('lockstep_timeout_s', 2.0,
               'Wall time a tick waits for its lock-step messages before moving on [s].',
+              lo=1e-3, hi=3600.0, read_only=True),
+    ParamSpec('republish_s', 0.1,
+              'Wall time after which a tick still waiting is published again [s].',
               lo=1e-3, hi=3600.0, read_only=True),
     ParamSpec('start_delay_s', 0.5,
               'Wall time to wait after every lock-step publisher is seen, before t > 0 [s].',
@@ -85,6 +90,7 @@ class SimClockNode(Node):
         self._rtf = v['real_time_factor']
         self._duration_ns = to_ns(v['duration_s'])
         self._timeout_s = v['lockstep_timeout_s']
+        self._republish_s = v['republish_s']
         self._start_delay_s = v['start_delay_s']
 
         self._clock_pub = msg_defs.publisher(self, msg_defs.CLOCK)
@@ -101,8 +107,6 @@ class SimClockNode(Node):
         self._lockstep = []
         for name in topics:
             topic = msg_defs.by_name(name)
-            if not hasattr(topic.msg_type(), 'header'):
-                raise ValueError(f'lock-step topic {name} has no header stamp')
             msg_defs.subscription(self, topic, lambda msg, n=name: self._on_lockstep(n, msg))
             self._lockstep.append(topic.name)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
@@ -122,6 +126,7 @@ class SimClockNode(Node):
         self._publish_clock(0)
 
     def _publish_clock(self, t_ns):
+        self._last_publish_wall = time.monotonic()
         self._clock_pub.publish(msg_defs.CLOCK.msg_type(clock=_time_msg(t_ns)))
 
     def _publish_events(self, t_ns):
@@ -132,8 +137,7 @@ class SimClockNode(Node):
             pub.wait_for_all_acked(Duration(seconds=1.0))
 
     def _on_lockstep(self, name, msg):
-        if self._barrier.offer(name, msg_defs.stamp_ns(msg)) and self._state == 'running' \
-                and self._rtf == 0.0:
+        if self._barrier.offer(name) and self._state == 'running' and self._rtf == 0.0:
             self._advance()
 
     def _graph_ready(self):
@@ -159,6 +163,8 @@ class SimClockNode(Node):
             return
         if not self._barrier.complete:
             if wall - self._tick_wall < self._timeout_s:
+                if wall - self._last_publish_wall >= self._republish_s:
+                    self._publish_clock(self.now_ns)
                 return
             self.missed += len(self._barrier.pending)
             self.get_logger().warning(

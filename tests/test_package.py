@@ -12,15 +12,22 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
+from sprayer_control.boom_controller import BOOM_CONTROLLER_PARAMS
+from sprayer_control.boom_controller_node import BoomControllerNode
 from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow_controller_node import FlowControllerNode
 from sprayer_control.params import defaults
 from sprayer_sim.flow_plant import FLOW_PLANT_PARAMS
+from sprayer_sim.boom_plant import BOOM_PLANT_PARAMS
+from sprayer_sim.boom_plant_node import BoomPlantNode
 from sprayer_sim.flow_plant_node import FlowPlantNode
+from sprayer_sim.ultrasonic import ULTRASONIC_PARAMS
+from sprayer_sim.ultrasonic_node import UltrasonicSensorNode
 
 PKG = 'sprayer_control'
 EXECUTABLES = ('flow_controller', 'flow_plant', 'sim_clock', 'sprayer-gpc-design',
-               'sprayer-flow-demo')
+               'sprayer-flow-demo', 'boom_controller', 'boom_plant', 'ultrasonic_sensor',
+               'sprayer-boom-analyze', 'sprayer-tune-boom', 'sprayer-boom-demo')
 
 
 @pytest.fixture(scope='module')
@@ -49,6 +56,7 @@ def test_every_executable_resolves_like_ros2_run(colcon_install, monkeypatch):
     assert (share / 'package.xml').exists()
     assert (share / 'config' / 'flow.yaml').exists()
     assert (share / 'config' / 'flow_sim.yaml').exists()
+    assert (share / 'config' / 'boom_sim.yaml').exists()
 
 
 def test_installed_cli_runs(colcon_install):
@@ -92,6 +100,9 @@ def test_invalid_startup_parameters_fail_with_a_reason(colcon_install):
 @pytest.mark.parametrize('node_cls, specs, files', [
     (FlowControllerNode, FLOW_CONTROLLER_PARAMS, ['flow.yaml']),
     (FlowPlantNode, FLOW_PLANT_PARAMS, ['flow.yaml', 'flow_sim.yaml']),
+    (BoomControllerNode, BOOM_CONTROLLER_PARAMS, ['boom.yaml']),
+    (BoomPlantNode, BOOM_PLANT_PARAMS, ['boom.yaml', 'boom_sim.yaml']),
+    (UltrasonicSensorNode, ULTRASONIC_PARAMS, ['boom_sim.yaml']),
 ])
 def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
         repo, node_cls, specs, files):
@@ -107,6 +118,25 @@ def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
             value = tuple(value) if isinstance(value, (list, tuple)) or hasattr(
                 value, 'tolist') else value
             assert value == default, name
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_tuner_output_loads_into_the_boom_node(tmp_path):
+    from sprayer_control.boom_cli import tune_main
+    out = tmp_path / 'tuned.yaml'
+    assert tune_main(['--criterion', 'ise', '--particles', '20', '--iterations', '3',
+                      '--out', str(out), '--quiet']) == 0
+    context = Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(out)], context=context,
+               domain_id=os.getpid() % 90 + 5)
+    try:
+        import yaml
+        wanted = yaml.safe_load(out.read_text())['boom_controller']['ros__parameters']
+        node = BoomControllerNode(context=context)
+        assert node.controller.tuning.kp == pytest.approx(wanted['kp'])
+        assert node.controller.tuning.tf == pytest.approx(wanted['tf_s'])
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)

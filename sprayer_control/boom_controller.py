@@ -1,0 +1,215 @@
+"""Boom-height cascade controller (seed 001), discrete and ROS-free.
+
+Outer loop: PID with a filtered derivative, ``Cb = Kp + Ki/s + Kd s/(Tf s + 1)``, on the
+boom height [m]; its output is the cylinder position reference [m]. Inner loop: P on the
+cylinder position, ``v = Kph (x_ref - x)`` [V], limited to the servo-valve range.
+
+* The derivative acts on the measurement, so a setpoint change gives no derivative kick;
+  it is the Tustin discretisation of ``Kd s/(Tf s + 1)`` (scipy.signal.cont2discrete).
+* Anti-windup of the outer integrator against the valve limits: 'back_calculation' (the
+  integrator tracks the reference the saturated inner loop can follow, with time
+  constant ``tracking_time_s``), 'conditional' (it stops while the valve is saturated and
+  the error pushes further into saturation) or 'none'.
+* Gain changes are bumpless: the integrator absorbs the change of the proportional term.
+* A missing or invalid height reading holds the cylinder reference; a missing cylinder
+  reading stops the valve (0 V).
+"""
+
+from dataclasses import dataclass, field
+import math
+
+from scipy import signal
+
+from sprayer_control.boom_model import SEED_KPH, SEED_PID
+from sprayer_control.params import merged, ParamSpec
+
+ANTI_WINDUP = ('back_calculation', 'conditional', 'none')
+
+BOOM_CONTROLLER_PARAMS = (
+    ParamSpec('sample_time_s', 0.01,
+              'Control period [s]: 10 samples per period of the 7.8 Hz boom mode, twice the '
+              'sensor rate.', lo=1e-4, hi=1.0, read_only=True),
+    ParamSpec('kp', SEED_PID[0], 'Outer PID proportional gain [m of cylinder / m of height].',
+              lo=0.0, hi=100.0),
+    ParamSpec('ki', SEED_PID[1], 'Outer PID integral gain [1/s].', lo=0.0, hi=100.0),
+    ParamSpec('kd', SEED_PID[2], 'Outer PID derivative gain [s].', lo=0.0, hi=100.0),
+    ParamSpec('tf_s', SEED_PID[3], 'Derivative filter time constant Tf [s] (> 0).', lo=1e-4,
+              hi=100.0),
+    ParamSpec('kph', SEED_KPH, 'Inner loop proportional gain on the cylinder [V/m].',
+              lo=1e-6, hi=1e4),
+    ParamSpec('valve_min_v', -10.0, 'Servo-valve command lower limit [V].', lo=-100.0,
+              hi=100.0),
+    ParamSpec('valve_max_v', 10.0, 'Servo-valve command upper limit [V].', lo=-100.0,
+              hi=100.0),
+    ParamSpec('anti_windup', 'back_calculation',
+              'Outer integrator anti-windup: back_calculation, conditional or none.',
+              choices=ANTI_WINDUP),
+    ParamSpec('tracking_time_s', 0.5, 'Back-calculation tracking time constant [s].',
+              lo=1e-4, hi=1e3),
+    ParamSpec('height_setpoint_m', 1.0,
+              'Target boom height above the ground or canopy [m] until a setpoint arrives.',
+              lo=0.0, hi=10.0),
+    ParamSpec('min_setpoint_m', 0.3, 'Setpoints below this are clamped to it [m].', lo=0.0,
+              hi=10.0),
+    ParamSpec('max_setpoint_m', 2.5, 'Setpoints above this are clamped to it [m].', lo=0.0,
+              hi=10.0),
+)
+
+
+@dataclass(frozen=True)
+class BoomTuning:
+    """Validated controller settings (see :data:`BOOM_CONTROLLER_PARAMS` for units)."""
+
+    ts: float
+    kp: float
+    ki: float
+    kd: float
+    tf: float
+    kph: float
+    v_min: float
+    v_max: float
+    anti_windup: str
+    tracking_time: float
+    setpoint: float
+    setpoint_min: float
+    setpoint_max: float
+    config: dict = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        for name, value in self.__dict__.items():
+            if isinstance(value, float) and math.isnan(value):
+                raise ValueError(f'{name} is NaN')
+        if not (self.ts > 0 and self.tf > 0 and self.kph > 0 and self.tracking_time > 0):
+            raise ValueError('sample_time_s, tf_s, kph and tracking_time_s must be > 0')
+        if min(self.kp, self.ki, self.kd) < 0:
+            raise ValueError('PID gains must be >= 0')
+        if not self.v_min < 0.0 < self.v_max:
+            raise ValueError(f'valve limits must satisfy valve_min_v < 0 < valve_max_v, got '
+                             f'[{self.v_min}, {self.v_max}]')
+        if not self.setpoint_min <= self.setpoint_max:
+            raise ValueError(f'min_setpoint_m ({self.setpoint_min}) must not exceed '
+                             f'max_setpoint_m ({self.setpoint_max})')
+        if self.anti_windup not in ANTI_WINDUP:
+            raise ValueError(f'anti_windup must be one of {ANTI_WINDUP}')
+
+    @classmethod
+    def from_config(cls, config):
+        c = merged(BOOM_CONTROLLER_PARAMS, dict(config))
+        return cls(c['sample_time_s'], c['kp'], c['ki'], c['kd'], c['tf_s'], c['kph'],
+                   c['valve_min_v'], c['valve_max_v'], c['anti_windup'],
+                   c['tracking_time_s'], c['height_setpoint_m'], c['min_setpoint_m'],
+                   c['max_setpoint_m'], c)
+
+    def derivative_filter(self):
+        """(b0, b1, a1) of the Tustin ``Kd s/(Tf s + 1)``:
+        D(k) = b0 u(k) + b1 u(k-1) - a1 D(k-1)."""
+        num, den, _ = signal.cont2discrete(([self.kd, 0.0], [self.tf, 1.0]), self.ts,
+                                           method='bilinear')
+        num = num.ravel() / den[0]
+        return float(num[0]), float(num[1]), float(den[1] / den[0])
+
+
+@dataclass
+class BoomStep:
+    """One control instant: valve command [V], cylinder reference [m], whether the valve
+    command was limited, the setpoint and height used [m], and the mode ('control',
+    'hold_no_height', 'stop_no_cylinder')."""
+
+    voltage_v: float
+    cylinder_ref_m: float
+    saturated: bool
+    setpoint_m: float
+    height_m: float
+    mode: str
+
+
+class BoomController:
+    """The cascade; ``config`` is a dict of :data:`BOOM_CONTROLLER_PARAMS` values."""
+
+    def __init__(self, config=None):
+        self.tuning = self.prepare(config or {})
+        self._coeffs = self.tuning.derivative_filter()
+        self.setpoint_m = self.tuning.setpoint
+        self._i = 0.0           # integral term [m]
+        self._d = 0.0           # derivative term [m]
+        self._y_prev = None
+        self._e = 0.0
+        self.cylinder_ref_m = 0.0
+        self.voltage_v = 0.0
+
+    @staticmethod
+    def prepare(config):
+        """Validate ``config`` (raise ValueError) and return its :class:`BoomTuning`."""
+        return BoomTuning.from_config(config)
+
+    def apply(self, tuning):
+        """Switch to new settings between two steps, bumplessly."""
+        old = self.tuning
+        # The integrator takes over the change of the proportional term.
+        self._i += (old.kp - tuning.kp) * self._e
+        if tuning.setpoint != old.setpoint:
+            self.setpoint_m = tuning.setpoint
+        self.tuning = tuning
+        self._coeffs = tuning.derivative_filter()
+
+    @property
+    def config(self):
+        """The parameter values in use."""
+        return self.tuning.config
+
+    def reconfigure(self, changes):
+        """Validate and apply a dict of parameter changes."""
+        config = dict(self.config)
+        config.update(changes)
+        self.apply(self.prepare(config))
+
+    def set_setpoint(self, height_m):
+        """Set the target height [m], clamped to [min_setpoint_m, max_setpoint_m]; return it.
+
+        Raises ValueError for a non-finite value.
+        """
+        if not math.isfinite(height_m):
+            raise ValueError(f'height setpoint must be finite, got {height_m}')
+        t = self.tuning
+        self.setpoint_m = min(max(float(height_m), t.setpoint_min), t.setpoint_max)
+        return self.setpoint_m
+
+    def step(self, height_m, cylinder_m):
+        """One control instant with the latest valid height [m] and cylinder position [m]
+        (None when absent); returns a :class:`BoomStep`."""
+        t = self.tuning
+        r = self.setpoint_m
+        if cylinder_m is None:
+            self.voltage_v = 0.0
+            return BoomStep(0.0, self.cylinder_ref_m, False, r, height_m, 'stop_no_cylinder')
+        mode = 'control'
+        if height_m is None:
+            mode = 'hold_no_height'
+            x_ref = self.cylinder_ref_m
+        else:
+            e = r - height_m
+            if self._y_prev is None:
+                # Engage without a jump: start from the cylinder's present position.
+                self._y_prev = height_m
+                self._i = cylinder_m - t.kp * e
+            b0, b1, a1 = self._coeffs
+            self._d = -b0 * height_m - b1 * self._y_prev - a1 * self._d
+            self._y_prev = height_m
+            self._e = e
+            x_ref = t.kp * e + self._i + self._d
+        v = t.kph * (x_ref - cylinder_m)
+        v_sat = min(max(v, t.v_min), t.v_max)
+        saturated = v_sat != v
+        if mode == 'control':
+            if t.anti_windup == 'back_calculation':
+                achievable = cylinder_m + v_sat / t.kph
+                self._i += t.ts * (t.ki * self._e + (achievable - x_ref) / t.tracking_time)
+            elif t.anti_windup == 'conditional':
+                pushing = (v > t.v_max and self._e > 0) or (v < t.v_min and self._e < 0)
+                if not pushing:
+                    self._i += t.ts * t.ki * self._e
+            else:
+                self._i += t.ts * t.ki * self._e
+        self.cylinder_ref_m = x_ref
+        self.voltage_v = v_sat
+        return BoomStep(v_sat, x_ref, saturated, r, height_m, mode)

@@ -1,0 +1,109 @@
+"""Boom-height plant models of seed 001, shared by the tuner and the boom simulator.
+
+* Hydraulics: servo-valve voltage [V] to cylinder position [m],
+  ``Gh = Kux Kq / (K3 s³ + K2 s² + K1 s)`` built from the physical parameters (seed Annex A:
+  poles 0, -1.882, -3273.9), and its second-order reduction (the two slow partial
+  fractions): ``(-2.4313e-4 s + 0.79554) / (s² + 1.88209 s)``.
+* Flexible boom: cylinder position [m] to boom height at the sensor [m], a 6th-order fit to
+  a finite-element sweep (modes near 7.8, 16.5 and 20.1 Hz, static gain 10.006).
+
+Transfer functions are ``(num, den)`` coefficient arrays in descending powers of s.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from scipy import signal
+
+
+@dataclass(frozen=True)
+class HydraulicParams:
+    """Servo-valve and cylinder parameters, seed 001 Annex A (SI units).
+
+    m [kg] boom mass; length [m] boom length; lp [m] pivot to cylinder attachment;
+    lsh [m] pivot to cylinder sensor; alpha_deg cylinder line to boom angle; damping
+    B [N·s/m]; bulk modulus beta [Pa]; rho oil density (the listing's value); a1 [m²]
+    piston area; ps [Pa] supply pressure; vt [m³] total volume; cd discharge coefficient;
+    w [m] valve area gradient; po [Pa] load pressure at the operating point; xo [m] spool
+    position at the operating point; ctp [m³/(s·Pa)] total leakage; kux [m/V] spool
+    position per volt.
+    """
+
+    m: float = 114.0
+    length: float = 10.0
+    lp: float = 0.7
+    lsh: float = 0.7
+    alpha_deg: float = 70.0
+    B: float = 3e3
+    beta: float = 7e8
+    rho: float = 0.8838
+    a1: float = 3.848e-3
+    ps: float = 100e5
+    vt: float = 0.3 * 3.848e-3
+    cd: float = 0.6
+    w: float = 5e-3
+    po: float = 70e5
+    xo: float = 2e-3
+    ctp: float = 5e-10
+    kux: float = 1.0 / 2400.0
+
+    def coefficients(self):
+        """``(Kq, Kc, K3, K2, K1)`` as in the Annex A listing."""
+        al = math.radians(self.alpha_deg)
+        j = self.m * self.length ** 2 / 3.0
+        root = math.sqrt((self.ps - self.po) / self.rho)
+        kq = self.cd * self.w * root
+        kc = self.cd * self.xo * self.w * root / (2.0 * self.ps - self.po)
+        k3 = self.vt * j / (self.lsh * 4.0 * self.beta * self.a1 * math.sin(al) * self.lp)
+        k2 = ((kc * j / self.lsh) + (self.ctp * j / self.lsh) +
+              (self.vt * self.B * self.lp / (4.0 * self.beta * self.lsh))) / (
+                  self.lp * math.sin(al) * self.a1)
+        k1 = kc * self.B / (self.a1 * self.lsh * math.sin(al)) + \
+            (self.a1 * self.lp / self.lsh) + \
+            (self.ctp * self.B / (self.a1 * self.lsh * math.sin(al)))
+        return kq, kc, k3, k2, k1
+
+
+def hydraulic_tf(params=HydraulicParams()):
+    """Third-order ``Gh(s)`` [m/V] from the physical parameters."""
+    kq, _, k3, k2, k1 = params.coefficients()
+    return np.array([params.kux * kq]), np.array([k3, k2, k1, 0.0])
+
+
+def reduce_hydraulic(num, den, fast_pole_rad_s=100.0):
+    """Second-order reduction: the sum of the partial fractions whose poles are slower than
+    ``fast_pole_rad_s`` (the seed's ``r(2)/(s-p(2)) + r(3)/(s-p(3))``)."""
+    r, p, k = signal.residue(num, den)
+    keep = np.abs(p) < fast_pole_rad_s
+    if np.any(k) or keep.sum() != 2:
+        raise ValueError(f'expected two slow poles and no direct term, got poles {p}')
+    n, d = signal.invres(r[keep], p[keep], [])
+    return np.real(n) / np.real(d[0]), np.real(d) / np.real(d[0])
+
+
+#: Reduced hydraulics as printed in seed 001 eq 3.5 and the PSO listing.
+SEED_REDUCED_HYDRAULICS = (np.array([-0.0002431, 0.7955]), np.array([1.0, 1.882, 0.0]))
+
+#: Flexible boom, cylinder position [m] to boom height at the sensor [m] (seed 001).
+FLEX_BOOM = (21.51 * np.array([-1.653e6, 1.864e9, 1.93e11]),
+             np.array([1.0, 53.3, 2.956e4, 9.708e5, 2.393e8, 2.257e9, 4.149e11]))
+
+#: Inner-loop proportional gain on the cylinder position [V/m] (seed 001).
+SEED_KPH = 3.25
+#: Outer PID of seed 001 eq 4.2: Kp [-], Ki [1/s], Kd [s], Tf [s].
+SEED_PID = (0.37, 0.25, 0.101, 0.174)
+#: Derivative filter time constant used by seed 001's PSO code [s].
+SEED_PSO_TF = 1.0 / 5.7368
+
+
+def modes_hz(den=FLEX_BOOM[1]):
+    """Natural frequencies [Hz] of the complex pole pairs of ``den``, ascending."""
+    poles = np.roots(den)
+    return np.sort(np.abs(poles[poles.imag > 0])) / (2.0 * np.pi)
+
+
+def dc_gain(tf):
+    """Static gain of a stable ``(num, den)``."""
+    num, den = tf
+    return float(num[-1] / den[-1])

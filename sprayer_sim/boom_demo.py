@@ -1,0 +1,109 @@
+"""``sprayer-boom-demo`` (part of ``make demo``): seed 001's boom-height loop.
+
+1. PSO tuning of the outer PID for ITSE with seed 001's settings (seeded, timed).
+2. The continuous-time figures of the eq 4.2 PID and of the PSO-ITSE PID.
+3. The contour-ridge crossing at 15 km/h and 30 deg through the node graph on simulated
+   time (boom_controller, boom_plant, ultrasonic_sensor, sim_clock) with both PIDs, with a
+   pendulum-suspended boom (roll isolated, the default) and a rigidly mounted one (seed
+   Fig. 29's geometry).
+
+Prints the tables and writes the plot.
+"""
+
+import argparse
+
+from sprayer_control.boom_cli import analyze
+from sprayer_control.boom_model import SEED_PID
+from sprayer_control.boom_tuning import tune
+from sprayer_sim.boom_graph import run_boom_graph
+from sprayer_sim.boom_loop import boom_figures
+from sprayer_sim.flow_demo import save_figure
+
+CROSSING_S = 10.0
+PSO_SEED = 0
+
+
+def runs(itse_gains):
+    """[(label, FlowGraphRun)] of the crossing with each PID and mount."""
+    pids = (('eq 4.2', dict(zip(('kp', 'ki', 'kd', 'tf_s'), SEED_PID))),
+            ('PSO-ITSE', itse_gains))
+    out = []
+    for mount, roll in (('pendulum', 0.0), ('rigid', 1.0)):
+        for name, gains in pids:
+            out.append((f'{name}, {mount}',
+                        run_boom_graph(controller=gains, plant={'roll_transmission': roll},
+                                       duration_s=CROSSING_S)))
+    return out
+
+
+def crossing_table(results):
+    head = (f'{"PID, boom mount":<20} {"RMS":>6} {"max dev":>8} {"+-10cm":>7} {"+-25cm":>7} '
+            f'{"min h":>7} {"valve sat":>9} {"RTF":>5}')
+    units = f'{"":<20} {"m":>6} {"m":>8} {"%":>7} {"%":>7} {"m":>7} {"%":>9} {"x":>5}'
+    lines = [head, units]
+    for label, run in results:
+        f = boom_figures(run.trace)
+        contact = ' ground contact' if f['min_height_m'] <= 0.0 else ''
+        lines.append(f'{label:<20} {f["rms_error_m"]:6.3f} {f["max_deviation_m"]:8.3f} '
+                     f'{100 * f["within_10cm"]:7.1f} {100 * f["within_25cm"]:7.1f} '
+                     f'{f["min_height_m"]:7.3f} {f["valve_saturated_pct"]:9.1f} '
+                     f'{run.sim_s / run.wall_s:5.1f}{contact}')
+    return '\n'.join(lines)
+
+
+def plot(results, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(3, 2, figsize=(13, 8.5), sharex=True)
+    for col, mount in enumerate(('pendulum', 'rigid')):
+        for label, run in results:
+            if not label.endswith(mount):
+                continue
+            p, c = run.trace.plant, run.trace.control
+            name = label.split(',')[0]
+            axes[0, col].plot(p['t_s'], p['height_m'], label=f'height, {name}')
+            axes[1, col].plot(p['t_s'], p['cylinder_m'], label=name)
+            axes[2, col].step(c['t_s'], c['voltage_v'], where='post', label=name)
+        p = results[0][1].trace.plant
+        axes[0, col].plot(p['t_s'], p['ground_m'], 'k:', lw=1, label='ground under sensor')
+        axes[0, col].axhline(1.0, color='k', ls='--', lw=0.8)
+        axes[0, col].axhline(0.0, color='r', lw=0.8)
+        axes[0, col].set(title=f'Contour ridge at 15 km/h, 30 deg; {mount} boom mount',
+                         ylabel='sensor height [m]')
+        axes[1, col].set(ylabel='cylinder [m]')
+        axes[2, col].set(ylabel='servo-valve [V]', xlabel='t [s]')
+    save_figure(fig, path)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog='sprayer-boom-demo', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--out', default='out/boom_demo.png', help='PNG to write')
+    args = p.parse_args(argv)
+    result = tune('itse', seed=PSO_SEED)
+    kp, ki, kd = result.gains
+    print(f'PSO (seed {PSO_SEED}, 300 particles x 50 iterations): ITSE = {result.cost:.5f} '
+          f'with Kp {kp:.4f} Ki {ki:.4f} Kd {kd:.4f}, in {result.wall_s:.1f} s')
+    itse = {'kp': kp, 'ki': ki, 'kd': kd, 'tf_s': result.tf}
+    print('\nUnit step of the seed\'s closed loop (reduced hydraulics), t in [0, 10] s:')
+    print(f'{"PID":<9} {"IAE":>7} {"ISE":>7} {"ITAE":>7} {"ITSE":>7} {"rise s":>7} '
+          f'{"settle s":>8} {"overshoot %":>11} {"GM dB":>6} {"PM deg":>6}')
+    for name, (a, b, c, d) in (('eq 4.2', SEED_PID), ('PSO-ITSE', (kp, ki, kd, result.tf))):
+        f = analyze(a, b, c, d)
+        print(f'{name:<9} {f["IAE"]:7.4f} {f["ISE"]:7.4f} {f["ITAE"]:7.4f} {f["ITSE"]:7.4f} '
+              f'{f["rise_time_s"]:7.3f} {f["settling_time_s"]:8.3f} {f["overshoot_pct"]:11.2f} '
+              f'{f["gain_margin_db"]:6.1f} {f["phase_margin_deg"]:6.1f}')
+    results = runs(itse)
+    print(f'\nContour ridge (1 m x 6 m) crossed at 15 km/h and 30 deg, {CROSSING_S:g} s, target '
+          '1 m, through the node graph (true sensor height; pendulum: vehicle roll isolated, '
+          'rigid: seed Fig. 29):')
+    print(crossing_table(results))
+    print(f'lock-step messages missed: {sum(r.missed for _, r in results)}')
+    plot(results, args.out)
+    print(f'\nplot: {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,97 @@
+"""``boom_plant``: the simulated cylinder, flexible boom and field crossing as a ROS 2 node.
+
+Subscribes ``boom/valve_command``; every ``sample_time_s`` it advances the plant to now
+with the newest command stamped strictly before now (0 V until one arrives), the base
+motion of the field profile sampled at every internal step, and publishes the cylinder
+position on ``boom/cylinder`` and the true sensor height on ``boom/true_height``.
+"""
+
+import math
+
+from rclpy.node import Node
+
+import msg_defs
+from sprayer_control import diagnostics
+from sprayer_control.node_runner import run
+from sprayer_control.ros_params import declare_specs
+from sprayer_sim.boom_loop import BoomPlantStepper
+from sprayer_sim.boom_plant import BOOM_PLANT_PARAMS, boom_rig_from_config
+
+
+class BoomPlantNode(Node):
+    """The boom plant simulator node; ``kwargs`` go to :class:`rclpy.node.Node`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('boom_plant', **kwargs)
+        values = declare_specs(self, BOOM_PLANT_PARAMS)
+        self.plant, self.motion = boom_rig_from_config(values)
+        self._stepper = BoomPlantStepper(self.plant, self.motion, values['sample_time_s'])
+        self._commands = msg_defs.StampedBuffer()        # valve voltage [V]
+        self._voltage_v = 0.0
+        self._t0_ns = None
+        self._prev = None
+        self._min_height = math.inf
+        self.rejected_messages = 0
+        msg_defs.subscription(self, msg_defs.BOOM_VALVE_COMMAND, self._on_command)
+        self._cylinder_pub = msg_defs.publisher(self, msg_defs.BOOM_CYLINDER)
+        self._true_pub = msg_defs.publisher(self, msg_defs.BOOM_TRUE_HEIGHT)
+        self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
+        self.create_timer(values['sample_time_s'], self._on_timer)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _on_command(self, msg):
+        try:
+            v = msg_defs.joint_value(msg_defs.BOOM_VALVE_COMMAND, msg, 'effort')
+        except ValueError as exc:
+            self.rejected_messages += 1
+            self.get_logger().warning(f'ignored valve command: {exc}',
+                                      throttle_duration_sec=5.0)
+            return
+        if math.isfinite(v):
+            self._commands.add(msg_defs.stamp_ns(msg), v)
+        else:
+            self.rejected_messages += 1
+
+    def _on_timer(self):
+        now = self.get_clock().now()
+        t_ns = now.nanoseconds
+        if self._t0_ns is None:
+            # The field crossing starts when the node starts (t = 0 on simulated time).
+            self._t0_ns = t_ns - self._stepper.period_ns
+        newest = self._commands.latest_before(t_ns)
+        if newest is not None:
+            self._voltage_v = newest[1]
+        cyl, height, _ = self._stepper.advance(t_ns - self._t0_ns, self._voltage_v)
+        self._min_height = min(self._min_height, height)
+        speed = 0.0
+        if self._prev is not None and t_ns > self._prev[0]:
+            speed = (cyl - self._prev[1]) / ((t_ns - self._prev[0]) * 1e-9)
+        self._prev = (t_ns, cyl)
+        stamp = now.to_msg()
+        self._cylinder_pub.publish(msg_defs.joint_state(
+            msg_defs.BOOM_CYLINDER, stamp, position=cyl, velocity=speed))
+        self._true_pub.publish(msg_defs.joint_state(
+            msg_defs.BOOM_TRUE_HEIGHT, stamp, position=height))
+
+    def _publish_diagnostics(self):
+        p = self.plant
+        level, message = diagnostics.OK, 'simulating'
+        if p.height_m <= 0.0 or self._min_height <= 0.0:
+            level, message = diagnostics.ERROR, 'the boom has touched the ground'
+        elif abs(p.voltage_v) >= p.valve_limit_v:
+            level, message = diagnostics.WARN, 'servo-valve input saturated'
+        values = {'height_m': p.height_m, 'min_height_m': self._min_height,
+                  'cylinder_m': p.cylinder_m, 'valve_v': p.voltage_v,
+                  'rejected_messages': self.rejected_messages}
+        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
+            diagnostics.status(f'{self.get_name()}: boom plant', 'boom', level, message,
+                               values)]))
+
+
+def main(args=None):
+    """Entry point of ``ros2 run sprayer_control boom_plant``."""
+    return run(BoomPlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

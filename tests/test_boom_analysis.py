@@ -1,0 +1,114 @@
+"""Boom-loop analysis and PSO tuning against seed 001's tables and python-control."""
+
+import json
+
+import control
+import numpy as np
+import pytest
+import yaml
+
+from sprayer_control.boom_analysis import CascadeEvaluator, figures_from_step
+from sprayer_control.boom_cli import analyze_main, tune_main
+from sprayer_control.boom_model import (FLEX_BOOM, SEED_KPH, SEED_PSO_TF,
+                                        SEED_REDUCED_HYDRAULICS)
+from sprayer_control.boom_tuning import PsoSettings, tune
+
+TF = SEED_PSO_TF
+# Seed 001 Table 4 (PSO gains and their cost) and Table 5 (eq 4.2's costs).
+TABLE4 = {'iae': ((0.29140, 0.55496, 0.20604), 0.27527),
+          'ise': ((0.28185, 0.57167, 0.29929), 0.13660),
+          'itae': ((0.26913, 0.49032, 0.14878), 0.09065),
+          'itse': ((0.26883, 0.61123, 0.29583), 0.01564)}
+TABLE5 = {'IAE': 0.4798, 'ISE': 0.2081, 'ITAE': 0.5167, 'ITSE': 0.0463}
+
+
+def cli_json(capsys, args):
+    assert analyze_main(args + ['--json']) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize('criterion, tol', [('iae', 2e-4), ('ise', 2e-4), ('itae', 2e-4),
+                                            ('itse', 2.5e-4)])
+def test_table4_costs_from_the_cli(capsys, criterion, tol):
+    (kp, ki, kd), cost = TABLE4[criterion]
+    out = cli_json(capsys, ['--kp', str(kp), '--ki', str(ki), '--kd', str(kd), '--tf', str(TF)])
+    assert out[criterion.upper()] == pytest.approx(cost, abs=tol)
+    for key in ('IAE', 'ISE', 'ITAE', 'ITSE', 'rise_time_s', 'settling_time_s',
+                'overshoot_pct', 'peak_time_s', 'gain_margin_db', 'phase_margin_deg', 'stable'):
+        assert key in out
+    assert out['stable'] is True
+
+
+def test_eq42_gives_table5(capsys):
+    out = cli_json(capsys, [])          # defaults: seed eq 4.2
+    for key, value in TABLE5.items():
+        assert out[key] == pytest.approx(value, rel=0.006)
+    assert 40.0 < out['phase_margin_deg'] < 60.0 and out['gain_margin_db'] > 10.0
+
+
+def python_control_step(kp, ki, kd, tf, t):
+    s = control.tf('s')
+    h = control.feedback(SEED_KPH * control.tf(*SEED_REDUCED_HYDRAULICS), 1) * \
+        control.tf(*FLEX_BOOM)
+    loop = control.feedback((kp + ki / s + kd * s / (tf * s + 1)) * h, 1)
+    return control.step_response(loop, t).outputs
+
+
+def test_batch_step_response_matches_python_control():
+    """Second method: python-control's step response of feedback(Cb H, 1)."""
+    ev = CascadeEvaluator()
+    gains = np.array([TABLE4[c][0] for c in TABLE4] + [(0.37, 0.25, 0.101)])
+    y, stable = ev.step(gains[:, 0], gains[:, 1], gains[:, 2], TF)
+    assert stable.all()
+    for g, row in zip(gains, y):
+        np.testing.assert_allclose(row, python_control_step(*g, TF, ev.t), atol=1e-8)
+
+
+def test_unstable_gains_are_flagged_and_cost_one():
+    ev = CascadeEvaluator()
+    f = ev.figures(np.array([0.3, 0.0]), np.array([0.5, 3.0]), np.array([0.2, 0.0]), TF)
+    assert f.stable.tolist() == [True, False]
+    assert f.cost('iae')[1] == 1.0 and np.isnan(f.IAE[1])
+
+
+def test_figures_definitions_on_a_known_response():
+    t = np.linspace(0, 10, 10001)
+    y = 1 - np.exp(-t)                         # first order, tau = 1 s
+    f = figures_from_step(t, y[None].copy(), np.array([True]))
+    assert f.IAE[0] == pytest.approx(1.0, abs=1e-4)            # ∫ e^-t
+    assert f.ISE[0] == pytest.approx(0.5, abs=1e-4)
+    assert f.ITAE[0] == pytest.approx(1.0, abs=1e-3)           # ∫ t e^-t
+    assert f.rise_time_s[0] == pytest.approx(np.log(9), abs=2e-3)
+    assert f.settling_time_s[0] == pytest.approx(np.log(50), abs=2e-3)
+    assert f.overshoot_pct[0] < 1e-6
+
+
+@pytest.mark.parametrize('criterion, tol', [('iae', 1e-3), ('itae', 1e-3), ('ise', 2e-3),
+                                            ('itse', 2e-3)])
+def test_pso_lands_on_the_published_cost(criterion, tol):
+    result = tune(criterion, seed=1)
+    assert result.cost == pytest.approx(TABLE4[criterion][1], abs=tol)
+    assert result.evaluations == 300 * 50
+    assert result.figures['overshoot_pct'] <= 12.5 and result.figures['rise_time_s'] <= 0.86
+
+
+def test_pso_is_reproducible_and_validates_its_settings():
+    small = PsoSettings(particles=30, iterations=5)
+    a, b = tune('ise', small, seed=7), tune('ise', small, seed=7)
+    assert a.gains == b.gains and a.history == b.history
+    assert tune('ise', small, seed=8).gains != a.gains
+    with pytest.raises(ValueError, match='bounds'):
+        PsoSettings(lower=(0, 0, 0), upper=(2, 0, 0.3))
+    with pytest.raises(ValueError, match='criterion'):
+        tune('mse', small)
+
+
+def test_tune_cli_writes_a_parameter_file(tmp_path, capsys):
+    out = tmp_path / 'boom.yaml'
+    assert tune_main(['--criterion', 'itae', '--seed', '2', '--particles', '40',
+                      '--iterations', '8', '--out', str(out), '--quiet']) == 0
+    text = capsys.readouterr().out
+    assert 'closed loops in' in text and 'wall time' in text
+    params = yaml.safe_load(out.read_text())['boom_controller']['ros__parameters']
+    assert set(params) == {'kp', 'ki', 'kd', 'tf_s'}
+    assert tune_main(['--criterion', 'itae', '--lower', '0,0,0', '--upper', '1,0,1']) == 2
