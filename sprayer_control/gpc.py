@@ -218,7 +218,7 @@ class StepResult:
 
     u: applied input [model u units], within the bounds. du: u - u(k-1).
     r, y: reference and measurement used. qp: the solver's :class:`~sprayer_control.qp.QpResult`.
-    saturated: True when u sits on u_min or u_max.
+    saturated: True when u sits on a finite u_min or u_max.
     """
 
     u: float
@@ -319,9 +319,7 @@ class GpcController:
         du = u - u_prev
         self._du.push(du, self._t)
         self.u = u
-        span = self.bounds.u_max - self.bounds.u_min
-        saturated = min(u - self.bounds.u_min, self.bounds.u_max - u) <= 1e-9 * span
-        return StepResult(u, du, float(r), float(y), qp, saturated)
+        return StepResult(u, du, float(r), float(y), qp, self.bounds.on_bound(u))
 
     def hold(self, y):
         """Record a sample during which the input was held (Δu = 0), e.g. while the

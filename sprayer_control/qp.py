@@ -39,8 +39,10 @@ _DAQP_STATUS = {1: 'optimal', 2: 'optimal', -1: 'infeasible', -2: 'cycling',
 class InputBounds:
     """Bounds on the input u and on its increment Δu per sample, in the model's u units.
 
-    ``du_min``/``du_max`` may be infinite (no rate bound). ``u_min < u_max`` and
-    ``du_min <= 0 <= du_max`` (holding the input must be allowed).
+    Any bound may be infinite: ``u_min = -inf`` is no lower bound (an integrating plant
+    that is only limited above), ``du_min``/``du_max`` infinite is no rate bound. Only the
+    finite ones become constraints of the QP. ``u_min < u_max`` and
+    ``du_min <= 0 <= du_max`` (holding the input must be allowed); NaN is rejected.
     """
 
     u_min: float
@@ -52,14 +54,17 @@ class InputBounds:
         for name in ('u_min', 'u_max', 'du_min', 'du_max'):
             if math.isnan(getattr(self, name)):
                 raise ValueError(f'{name} is NaN')
-        if not (math.isfinite(self.u_min) and math.isfinite(self.u_max)):
-            raise ValueError('u_min and u_max must be finite')
         if self.u_min >= self.u_max:
             raise ValueError(f'u_min ({self.u_min}) must be below u_max ({self.u_max})')
         if self.du_min > 0.0 or self.du_max < 0.0 or self.du_min >= self.du_max:
             raise ValueError(
                 f'Δu bounds must satisfy du_min <= 0 <= du_max with du_min < du_max, got '
                 f'[{self.du_min}, {self.du_max}]')
+
+    @property
+    def amplitude_limited(self):
+        """True when u_min or u_max is finite."""
+        return math.isfinite(self.u_min) or math.isfinite(self.u_max)
 
     @property
     def rate_limited(self):
@@ -70,6 +75,16 @@ class InputBounds:
         """Nearest input to ``u`` within the bounds; the amplitude bound takes priority."""
         u = min(max(u, u_prev + self.du_min), u_prev + self.du_max)
         return min(max(u, self.u_min), self.u_max)
+
+    def on_bound(self, u):
+        """True when ``u`` sits on a finite amplitude bound (within 1e-9 of the range, or
+        of the bound's magnitude when the range is unbounded)."""
+        span = self.u_max - self.u_min
+        if not math.isfinite(span):
+            span = max([1.0] + [abs(b) for b in (self.u_min, self.u_max) if math.isfinite(b)])
+        tol = 1e-9 * span
+        return (math.isfinite(self.u_max) and u >= self.u_max - tol) or \
+            (math.isfinite(self.u_min) and u <= self.u_min + tol)
 
 
 @dataclass
@@ -105,20 +120,33 @@ class ControlQp:
         self.nu = nu
         self.S_inv = np.linalg.inv(S)
         m_e = np.tril(np.ones((nu, nu)))
-        rows = [m_e, -m_e]
-        self._du_rows = []
+        # Only finite bounds become rows: an infinite right-hand side would poison the dual
+        # methods (inf multipliers' gradients, inf - inf) and mean nothing anyway.
+        rows, r_const, r_sign = [], [], []
+        if math.isfinite(bounds.u_max):
+            rows.append(m_e)
+            r_const.append(np.full(nu, bounds.u_max))
+            r_sign.append(-np.ones(nu))
+        if math.isfinite(bounds.u_min):
+            rows.append(-m_e)
+            r_const.append(np.full(nu, -bounds.u_min))
+            r_sign.append(np.ones(nu))
         if math.isfinite(bounds.du_max):
             rows.append(np.eye(nu))
-            self._du_rows.append(('max', bounds.du_max))
+            r_const.append(np.full(nu, bounds.du_max))
+            r_sign.append(np.zeros(nu))
         if math.isfinite(bounds.du_min):
             rows.append(-np.eye(nu))
-            self._du_rows.append(('min', -bounds.du_min))
-        self.C = np.vstack(rows)
-        self._r_const = np.concatenate(
-            [np.full(nu, bounds.u_max), np.full(nu, -bounds.u_min)]
-            + [np.full(nu, v) for _, v in self._du_rows])
-        self._r_sign = np.concatenate(
-            [-np.ones(nu), np.ones(nu), np.zeros(nu * len(self._du_rows))])
+            r_const.append(np.full(nu, -bounds.du_min))
+            r_sign.append(np.zeros(nu))
+        self.C = np.vstack(rows) if rows else np.zeros((0, nu))
+        self._r_const = np.concatenate(r_const) if rows else np.zeros(0)
+        self._r_sign = np.concatenate(r_sign) if rows else np.zeros(0)
+
+    @property
+    def constrained(self):
+        """False when every bound is infinite: the QP is the unconstrained law."""
+        return self.C.shape[0] > 0
 
     def rhs(self, u_prev):
         """``r_t`` of ``C Δu <= r_t`` for the previous applied input."""
@@ -126,6 +154,8 @@ class ControlQp:
 
     def violation(self, du, u_prev):
         """Largest violation of ``C du <= r_t`` (0 when feasible)."""
+        if not self.constrained:
+            return 0.0
         return max(0.0, float(np.max(self.C @ du - self.rhs(u_prev))))
 
     def solve(self, a, u_prev):
@@ -157,6 +187,8 @@ class ExactQp(ControlQp):
         if self.violation(du_free, u_prev) == 0.0:
             return QpResult(du_free, 0, 'optimal', 0.0)
         fv = np.ascontiguousarray(self._d.T @ a)
+        # An infinite amplitude bound stays an infinite box bound on v: DAQP treats
+        # |bound| >= 1e30 (inf included) as absent, so no row is ever made of it.
         hi = np.concatenate([np.full(self.nu, self.bounds.u_max - u_prev), self._gen_hi])
         lo = np.concatenate([np.full(self.nu, self.bounds.u_min - u_prev), self._gen_lo])
         v, _, flag, info = daqp.solve(self._hv, fv, self._a, hi, lo, self._sense.copy())
@@ -201,6 +233,8 @@ class Pgs(_DualSolver):
 
     def solve(self, a, u_prev):
         du_free = -self.S_inv @ a
+        if not self.constrained:
+            return QpResult(du_free, 0, 'optimal', 0.0)
         rt = self.rhs(u_prev)
         M, diag = self.M, self._diag
         phi = np.zeros(M.shape[0])
@@ -244,6 +278,8 @@ class Gpad(_DualSolver):
 
     def solve(self, a, u_prev):
         du_free = -self.S_inv @ a
+        if not self.constrained:
+            return QpResult(du_free, 0, 'optimal', 0.0)
         rt = self.rhs(u_prev)
         inv_l = 1.0 / self.L
         phi = np.zeros(self.C.shape[0])

@@ -140,11 +140,81 @@ def test_applied_input_is_always_within_bounds(solver, opts):
     (dict(u_min=2.0, u_max=1.0), 'must be below'),
     (dict(u_min=math.nan, u_max=1.0), 'NaN'),
     (dict(u_min=0.0, u_max=1.0, du_min=0.1), 'du_min <= 0 <= du_max'),
-    (dict(u_min=-math.inf, u_max=1.0), 'finite'),
+    (dict(u_min=0.0, u_max=-math.inf), 'must be below'),
+    (dict(u_min=math.inf, u_max=math.inf), 'must be below'),
+    (dict(u_min=-math.inf, u_max=math.nan), 'NaN'),
 ])
 def test_bounds_validation(kwargs, reason):
     with pytest.raises(ValueError, match=reason):
         InputBounds(**kwargs)
+
+
+def enumerate_one_sided(S, a, u_prev, u_max):
+    """Second method for an upper bound only: v = M_E Δu <= u_max - u_prev, enumerating
+    which components sit on it."""
+    nu = S.shape[0]
+    D = np.eye(nu) - np.eye(nu, k=-1)
+    H, f = D.T @ S @ D, D.T @ a
+    hi = u_max - u_prev
+    best, best_cost = None, math.inf
+    for on in itertools.product((False, True), repeat=nu):
+        fixed = [i for i in range(nu) if on[i]]
+        free = [i for i in range(nu) if not on[i]]
+        v = np.full(nu, hi)
+        if free:
+            rhs = -f[free] - H[np.ix_(free, fixed)] @ v[fixed]
+            v[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        if np.any(v > hi + 1e-9):
+            continue
+        cost = 0.5 * v @ H @ v + f @ v
+        if cost < best_cost:
+            best, best_cost = v, cost
+    return D @ best
+
+
+@pytest.mark.parametrize('solver', ['exact', 'pgs', 'gpad'])
+def test_an_infinite_lower_bound_is_no_constraint(solver):
+    """u_min = -inf: only the u_max rows exist, and every solver finds the one-sided QP's
+    optimum (the integrating case of seed 002 has no lower bound)."""
+    rng = np.random.default_rng(21)
+    b = InputBounds(-math.inf, 1.0)
+    opts = {} if solver == 'exact' else dict(e0=1e-10, max_iter=100000, gpad_stop='gap')
+    for _ in range(100):
+        S, a, u_prev = random_problem(rng, 3)
+        u_prev = min(u_prev, 1.0)
+        qp = make_solver(solver, S, b, **opts)
+        assert qp.C.shape == (3, 3) and np.all(np.isfinite(qp.rhs(u_prev)))
+        res = qp.solve(a, u_prev)
+        assert res.status in ('optimal', 'converged')
+        np.testing.assert_allclose(res.du, enumerate_one_sided(S, a, u_prev, 1.0),
+                                   atol=1e-7 if solver == 'exact' else 1e-3)
+        assert np.isfinite(res.gap)
+
+
+def test_no_finite_bound_at_all_is_the_unconstrained_law():
+    rng = np.random.default_rng(22)
+    b = InputBounds(-math.inf, math.inf)
+    for name in ('exact', 'pgs', 'gpad'):
+        S, a, u_prev = random_problem(rng, 3)
+        qp = make_solver(name, S, b)
+        assert not qp.constrained
+        res = qp.solve(a, u_prev)
+        np.testing.assert_allclose(res.du, -np.linalg.solve(S, a), rtol=1e-12)
+        assert (res.iterations, res.violation) == (0, 0.0)
+
+
+def test_saturation_flag_with_a_one_sided_bound():
+    model = PolyModel((1.0, -1.0), (0.0, 0.5), 0, 1.0)           # an integrator
+    d = GpcDesign(model, GpcTuning(n2=10, nu=3, lam=0.1))
+    b = InputBounds(-math.inf, 1.0)
+    ctrl = GpcController(d, b, make_solver('exact', d.S, b))
+    up = ctrl.step(100.0, 0.0)
+    assert up.u == pytest.approx(1.0) and up.saturated
+    ctrl.reset(0.0, 0.0)
+    down = ctrl.step(-100.0, 0.0)
+    assert down.u < -1.0 and not down.saturated
+    free = InputBounds(-math.inf, math.inf)
+    assert not free.on_bound(1e300) and not free.on_bound(-1e300)
 
 
 def test_solver_option_validation():
