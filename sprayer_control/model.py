@@ -9,6 +9,7 @@ on purpose.
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import cont2discrete
 
 
 def _as_coefficients(values, name):
@@ -82,6 +83,39 @@ class PolyModel:
         a1 = float(np.sum(self.a))
         b1 = float(np.sum(self.b))
         return np.inf if a1 == 0.0 else b1 / a1
+
+
+def zoh_model(num, den, sample_time_s, dead_time_s=0.0):
+    """The exact zero-order-hold sampling of ``num(s)/den(s) · e^(-dead_time_s s)``.
+
+    num, den: coefficients in descending powers of s (den of degree >= num's);
+    sample_time_s: Ts [s]; dead_time_s: a whole number of samples [s] (a fractional
+    delay needs the modified z-transform, which this does not do).
+    Returns a :class:`PolyModel` with ``delay = dead_time_s / Ts`` and B from z^0, so a
+    strictly proper plant gets the leading 0 of its sampling delay: seed 002's printed
+    ``P(z) = N(z)/D(z) z^-k`` of relative degree 1 is ``b = [0, n0, n1, ...]``, delay k.
+    """
+    num = _as_coefficients(num, 'numerator')
+    den = _as_coefficients(den, 'denominator')
+    if den[0] == 0.0:
+        raise ValueError('the denominator must have a non-zero leading coefficient')
+    if np.trim_zeros(num, 'f').size > den.size:
+        raise ValueError('the continuous model must be proper (deg num <= deg den)')
+    if not np.isfinite(sample_time_s) or sample_time_s <= 0.0:
+        raise ValueError(f'sample_time_s must be > 0, got {sample_time_s}')
+    samples = dead_time_s / sample_time_s
+    if not np.isfinite(samples) or samples < -1e-9 or abs(samples - round(samples)) > 1e-9:
+        raise ValueError(f'dead time {dead_time_s} s is not a whole number of samples of '
+                         f'{sample_time_s} s')
+    bd, ad, _ = cont2discrete((num, den), sample_time_s, method='zoh')
+    b = np.atleast_1d(np.squeeze(bd)).astype(float)
+    a = np.atleast_1d(np.squeeze(ad)).astype(float)
+    b, a = b / a[0], a / a[0]
+    # A strictly proper plant samples to b0 = 0; round-off may leave a tiny residue that
+    # would read as a direct feed-through.
+    if abs(b[0]) < 1e-12 * max(1.0, float(np.max(np.abs(b)))):
+        b[0] = 0.0
+    return PolyModel(a=a, b=b, delay=int(round(samples)), sample_time_s=sample_time_s)
 
 
 class PolySimulator:
