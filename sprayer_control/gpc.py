@@ -22,6 +22,7 @@ from scipy.linalg import toeplitz
 from scipy.signal import lfilter, lfiltic
 
 from sprayer_control.model import PolyModel
+from sprayer_control.qp import QpResult
 
 
 def lower_toeplitz(coeffs, n):
@@ -249,6 +250,12 @@ class _History:
         self.filt[1:] = self.filt[:-1]
         self.filt[0] = filtered
 
+    def shift_newest(self, delta):
+        """Add ``delta`` to the newest sample. Its filtered value is the raw one minus terms
+        of the past, so it moves by the same ``delta``."""
+        self.raw[0] += delta
+        self.filt[0] += delta
+
     def refilter(self, t):
         """Recompute the filtered history for a new T from the raw one (oldest first),
         starting from the steady state of the oldest sample."""
@@ -263,68 +270,142 @@ class _History:
 
 
 class GpcController:
-    """Constrained GPC that steps once per sample: ``step(r, y) -> StepResult``.
+    """GPC that steps once per sample: ``step(r, y) -> StepResult``.
 
     design: :class:`GpcDesign`; bounds: :class:`~sprayer_control.qp.InputBounds`;
-    solver: a :class:`~sprayer_control.qp.ControlQp` built for ``design.S`` and ``bounds``
-    (see :func:`~sprayer_control.qp.make_solver`). The memory holds the measured y and the
-    applied Δu, so :meth:`configure` can swap the design, bounds or solver between two
-    steps without a bump: u continues from the last applied value and the past signals
-    are re-filtered for a new T.
+    solver (see :func:`~sprayer_control.qp.make_solver`): either a
+    :class:`~sprayer_control.qp.ControlQp` built for ``design.S`` and ``bounds`` (the
+    constrained GPC), or an :class:`~sprayer_control.qp.ExplicitLaw`: the unconstrained law
+    ``Δu = K x`` (the equivalent filtered Smith predictor, seed 002) with anti-windup:
+
+    * ``psf_none``: no anti-windup; the controller integrates its own, never clipped Δu
+      and the plant gets that u clipped.
+    * ``psf_sat`` (seed Alg 3): the memory holds the applied input, so it is the
+      unconstrained GPC clipped; equal to the constrained GPC whenever Nu = 1.
+    * ``psf_incremental`` (Alg 4): the memory holds the computed, unclipped Δu and
+      ``u = sat(u(k-1) + Δu)``.
+    * ``psf_output_mod`` (Alg 5): as ``psf_sat``, and when the input is clipped the
+      measurement kept in memory is replaced by the y* that would have asked for the
+      applied input (seed eq 3.26): ``y* = y + (Δu_applied - Δu_computed) / K_y0``, in the
+      filtered domain when T != 1.
+
+    Every memory is kept up to date at every step whatever runs: the measured y, the applied
+    Δu, the Δu the explicit laws computed (the applied one when the running law computes
+    none), the output-modified y (the measured one unless Alg 5 clipped) and the internal
+    u of ``psf_none`` (the applied one unless it runs). So :meth:`configure` can swap the
+    design, bounds or solver between two steps without a bump: u continues from the last
+    applied value, the past signals are re-filtered for a new T, and a law switched in
+    finds the memory it would have had if the input had been its own.
     """
 
     HISTORY = 256
 
     def __init__(self, design, bounds, solver, u0=0.0):
-        self._y = _History(self.HISTORY)
-        self._du = _History(self.HISTORY)
+        self._y = _History(self.HISTORY)          # measured y
+        self._du = _History(self.HISTORY)         # applied Δu
+        self._du_law = _History(self.HISTORY)     # Δu computed by psf_none / psf_incremental
+        self._y_mod = _History(self.HISTORY)      # y, or y* where psf_output_mod clipped
         self.initialized = False
         self.u = float(u0)
+        self._u_free = self.u                     # psf_none's unclipped u
         self.design = self.bounds = self.solver = None
         self.configure(design, bounds, solver)
 
-    def configure(self, design, bounds, solver):
-        """Use a new design, bounds and solver from the next step on."""
+    @staticmethod
+    def check(design, bounds, solver):
+        """Raise ValueError unless ``solver`` fits ``design`` and ``bounds``; returns the
+        unconstrained gain K (shape n_du + n_y + 1) for an explicit law, else None."""
         if solver.S.shape != design.S.shape or not np.allclose(solver.S, design.S):
             raise ValueError('the solver was built for a different design (S differs)')
         if solver.bounds != bounds:
             raise ValueError('the solver was built for different bounds')
+        if not solver.explicit:
+            return None
+        k = design.unconstrained_gain()
+        if solver.name == 'psf_output_mod' and \
+                abs(k[design.n_du]) <= 1e-12 * float(np.max(np.abs(k))):
+            raise ValueError('psf_output_mod needs a law that weighs y(k): its gain on y(k) '
+                             'is 0, so no modified output can match a clipped input')
+        return k
+
+    def configure(self, design, bounds, solver):
+        """Use a new design, bounds and solver from the next step on."""
+        k = self.check(design, bounds, solver)
         new_t = np.asarray(design.tuning.t)
         old_t = None if self.design is None else np.asarray(self.design.tuning.t)
         self.design, self.bounds, self.solver = design, bounds, solver
+        self._law = solver.name if solver.explicit else None
+        if k is not None:
+            n_du, n_y = design.n_du, design.n_y
+            self._k_du, self._k_y, self._k_r = k[:n_du], k[n_du:n_du + n_y], float(k[-1])
         self._t = new_t
         if self.initialized and (old_t is None or old_t.shape != new_t.shape or
                                  not np.array_equal(old_t, new_t)):
-            self._y.refilter(new_t)
-            self._du.refilter(new_t)
+            for history in (self._y, self._du, self._du_law, self._y_mod):
+                history.refilter(new_t)
 
     def reset(self, y0, u0=None):
         """Start from steady state: past outputs all ``y0``, past increments zero."""
         if u0 is not None:
             self.u = float(u0)
-        self._y.fill(float(y0), self._t)
-        self._du.fill(0.0, self._t)
+        self._u_free = self.u
+        for history in (self._y, self._y_mod):
+            history.fill(float(y0), self._t)
+        for history in (self._du, self._du_law):
+            history.fill(0.0, self._t)
         self.initialized = True
 
     def step(self, r, y):
         """Compute and apply the input for this sample from reference r and measurement y."""
         if not self.initialized:
             self.reset(y)
-        d = self.design
-        self._y.push(float(y), self._t)
-        a = d.a_vector(self._du.filt[:d.n_du], self._y.filt[:d.n_y], float(r))
-        qp = self.solver.solve(a, self.u)
+        d, t = self.design, self._t
+        r, y = float(r), float(y)
+        self._y.push(y, t)
+        self._y_mod.push(y, t)
         u_prev = self.u
-        u = self.bounds.clip(u_prev, u_prev + float(qp.du[0]))
+        if self._law is None:
+            a = d.a_vector(self._du.filt[:d.n_du], self._y.filt[:d.n_y], r)
+            qp = self.solver.solve(a, u_prev)
+            u = self.bounds.clip(u_prev, u_prev + float(qp.du[0]))
+            du_law = u - u_prev
+        else:
+            qp, u, du_law = self._explicit(r, u_prev)
         du = u - u_prev
-        self._du.push(du, self._t)
+        self._du.push(du, t)
+        self._du_law.push(du_law, t)
         self.u = u
-        return StepResult(u, du, float(r), float(y), qp, self.bounds.on_bound(u))
+        if self._law != 'psf_none':
+            self._u_free = u
+        return StepResult(u, du, r, y, qp, self.bounds.on_bound(u))
+
+    def _explicit(self, r, u_prev):
+        """One step of the explicit law: (QpResult, applied u, Δu for the law memory)."""
+        law, n_du, n_y = self._law, self.design.n_du, self.design.n_y
+        own = law in ('psf_none', 'psf_incremental')       # laws that remember their own Δu
+        du_past = (self._du_law if own else self._du).filt[:n_du]
+        y_past = (self._y_mod if law == 'psf_output_mod' else self._y).filt[:n_y]
+        du_law = float(self._k_du @ du_past + self._k_y @ y_past) + self._k_r * r
+        if law == 'psf_none':
+            self._u_free += du_law
+            u_asked = self._u_free
+        else:
+            u_asked = u_prev + du_law
+        u = self.bounds.clip(u_prev, u_asked)
+        if law == 'psf_output_mod' and u != u_asked:
+            # y*(k) such that K x* = the applied Δu: only the y(k) term of x changes.
+            self._y_mod.shift_newest((u - u_asked) / self._k_y[0])
+        qp = QpResult(np.array([u_asked - u_prev]), 0, 'explicit',
+                      self.bounds.violation(u_prev, u_asked))
+        return qp, u, (du_law if own else u - u_prev)
 
     def hold(self, y):
         """Record a sample during which the input was held (Δu = 0), e.g. while the
         controller waits for a setpoint, so that a later :meth:`step` starts bumplessly."""
         if not self.initialized:
             self.reset(y)
-        self._y.push(float(y), self._t)
-        self._du.push(0.0, self._t)
+        for history in (self._y, self._y_mod):
+            history.push(float(y), self._t)
+        for history in (self._du, self._du_law):
+            history.push(0.0, self._t)
+        self._u_free = self.u

@@ -21,6 +21,10 @@ Every result carries the violation and, for the dual methods, the duality gap of
 returned, so its optimality can be judged whatever the stopping test.
 
 Solvers return what they found; the controller clips the applied input to its bounds.
+
+:class:`ExplicitLaw` is no QP: it selects one of :data:`EXPLICIT_LAWS`, the unconstrained
+GPC run as its equivalent filtered Smith predictor with an anti-windup scheme (seed 002
+§3.3), which :class:`~sprayer_control.gpc.GpcController` steps with one dot product.
 """
 
 from dataclasses import dataclass
@@ -30,6 +34,9 @@ import daqp
 import numpy as np
 
 SOLVERS = ('exact', 'pgs', 'gpad')
+#: The explicit laws (seed 002 §3.3): PSF without anti-windup, with saturation of the
+#: controller's memory (Alg 3), incremental (Alg 4), output modification (Alg 5).
+EXPLICIT_LAWS = ('psf_none', 'psf_sat', 'psf_incremental', 'psf_output_mod')
 
 _DAQP_STATUS = {1: 'optimal', 2: 'optimal', -1: 'infeasible', -2: 'cycling',
                 -3: 'unbounded', -4: 'max_iter', -5: 'nonconvex', -6: 'overdetermined'}
@@ -76,6 +83,11 @@ class InputBounds:
         u = min(max(u, u_prev + self.du_min), u_prev + self.du_max)
         return min(max(u, self.u_min), self.u_max)
 
+    def violation(self, u_prev, u):
+        """How far ``u`` (after ``u_prev``) is outside the amplitude or rate bounds, >= 0."""
+        du = u - u_prev
+        return max(0.0, u - self.u_max, self.u_min - u, du - self.du_max, self.du_min - du)
+
     def on_bound(self, u):
         """True when ``u`` sits on a finite amplitude bound (within 1e-9 of the range, or
         of the bound's magnitude when the range is unbounded)."""
@@ -111,6 +123,7 @@ class ControlQp:
     """The GPC step's QP for a fixed S and bounds; ``solve(a, u_prev)`` per sample."""
 
     name = 'abstract'
+    explicit = False
 
     def __init__(self, S, bounds):
         S = np.asarray(S, dtype=float)
@@ -309,6 +322,27 @@ class Gpad(_DualSolver):
                         self._gap(du, np.maximum(w, 0.0), du_free, a, rt))
 
 
+class ExplicitLaw:
+    """Selects the explicit law ``name`` (one of :data:`EXPLICIT_LAWS`) for a
+    :class:`~sprayer_control.gpc.GpcController`; nothing is solved.
+
+    It carries the S and bounds it was made for, like a QP solver, so the controller's
+    consistency checks and a bumpless switch between QP solvers and explicit laws work the
+    same way. The law itself needs the design's unconstrained gain and the controller's
+    memories: the controller runs it.
+    """
+
+    explicit = True
+
+    def __init__(self, name, S, bounds):
+        if name not in EXPLICIT_LAWS:
+            raise ValueError(f'unknown explicit law {name!r}; choose one of '
+                             f'{", ".join(EXPLICIT_LAWS)}')
+        self.name = name
+        self.S = np.asarray(S, dtype=float)
+        self.bounds = bounds
+
+
 def validate_options(alpha, e0, max_iter, gpad_stop):
     """Raise ValueError for an invalid solver option, whichever solver is selected."""
     if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
@@ -322,15 +356,19 @@ def validate_options(alpha, e0, max_iter, gpad_stop):
 
 
 def make_solver(name, S, bounds, *, alpha=1.0, e0=0.1, max_iter=300, gpad_stop='seed'):
-    """Build the solver called ``name`` ('exact', 'pgs' or 'gpad') for S and the bounds.
+    """Build the solver called ``name`` ('exact', 'pgs' or 'gpad', or one of
+    :data:`EXPLICIT_LAWS`) for S and the bounds.
 
     Every option is validated, including those the chosen solver does not use.
     """
     validate_options(alpha, e0, max_iter, gpad_stop)
+    if name in EXPLICIT_LAWS:
+        return ExplicitLaw(name, S, bounds)
     if name == 'exact':
         return ExactQp(S, bounds)
     if name == 'pgs':
         return Pgs(S, bounds, e0=e0, max_iter=max_iter)
     if name == 'gpad':
         return Gpad(S, bounds, alpha=alpha, e0=e0, max_iter=max_iter, stop=gpad_stop)
-    raise ValueError(f'unknown solver {name!r}; choose one of {", ".join(SOLVERS)}')
+    raise ValueError(f'unknown solver {name!r}; choose one of '
+                     f'{", ".join(SOLVERS + EXPLICIT_LAWS)}')
