@@ -29,7 +29,7 @@ flow_controller:
     du_min_pct: -.inf
     # Upper bound on ΔDv per sample [%]; .inf for none.
     du_max_pct: .inf
-    # QP solver: exact (DAQP), pgs (projected Gauss-Seidel), gpad (seed Alg. 1).
+    # Control law. QP solvers: exact (DAQP), pgs (projected Gauss-Seidel), gpad (seed 000 Alg. 1); explicit PSF laws with anti-windup (seed 002): psf_sat (Alg. 3), psf_incremental (Alg. 4), psf_output_mod (Alg. 5).
     solver: 'exact'
     # GPAD step scaling α, 0 < α <= 1 (L = α ||C S^-1 Cᵀ||_F).
     gpad_alpha: 1.0

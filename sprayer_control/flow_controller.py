@@ -1,4 +1,5 @@
-"""The spray-liquid flow controller: a constrained GPC in the flow model's units.
+"""The spray-liquid flow controller: a constrained GPC, or its explicit PSF laws, in the flow
+model's units.
 
 ROS-free. :class:`FlowController` is what the ``flow_controller`` node steps; its
 configuration is a plain dict keyed by the node's parameter names
@@ -13,6 +14,10 @@ from sprayer_control.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
 from sprayer_control.params import merged, ParamSpec
 from sprayer_control.qp import InputBounds, make_solver, SOLVERS
+
+#: The node's solver choices: the QP solvers and the explicit laws with anti-windup. The PSF
+#: without anti-windup (psf_none) is left out on purpose: it winds up on the valve's limits.
+FLOW_SOLVERS = SOLVERS + ('psf_sat', 'psf_incremental', 'psf_output_mod')
 
 FLOW_CONTROLLER_PARAMS = (
     ParamSpec('sample_time_s', SEED_FLOW_MODEL.sample_time_s,
@@ -42,8 +47,10 @@ FLOW_CONTROLLER_PARAMS = (
     ParamSpec('du_max_pct', math.inf, 'Upper bound on ΔDv per sample [%]; .inf for none.',
               lo=0.0),
     ParamSpec('solver', 'exact',
-              'QP solver: exact (DAQP), pgs (projected Gauss-Seidel), gpad (seed Alg. 1).',
-              choices=SOLVERS),
+              'Control law. QP solvers: exact (DAQP), pgs (projected Gauss-Seidel), gpad '
+              '(seed 000 Alg. 1); explicit PSF laws with anti-windup (seed 002): psf_sat '
+              '(Alg. 3), psf_incremental (Alg. 4), psf_output_mod (Alg. 5).',
+              choices=FLOW_SOLVERS),
     ParamSpec('gpad_alpha', 1.0, 'GPAD step scaling α, 0 < α <= 1 (L = α ||C S^-1 Cᵀ||_F).',
               lo=0.0, hi=1.0),
     ParamSpec('gpad_stop', 'seed',
@@ -92,7 +99,8 @@ def design_from_config(config):
 
 
 class FlowController:
-    """Constrained GPC on the valve duty, held while it has no measurement or no setpoint.
+    """GPC on the valve duty (a QP solver or an explicit PSF law, parameter ``solver``),
+    held while it has no measurement or no setpoint.
 
     ``config``: parameter values by :data:`FLOW_CONTROLLER_PARAMS` name (missing ones take
     their defaults). Raises ValueError with the reason for an invalid configuration.
@@ -118,6 +126,7 @@ class FlowController:
         solver = make_solver(config['solver'], design.S, bounds, alpha=config['gpad_alpha'],
                              e0=config['e0'], max_iter=config['max_iter'],
                              gpad_stop=config['gpad_stop'])
+        GpcController.check(design, bounds, solver)     # what configure() would refuse
         return FlowControllerParts(config, design, bounds, solver)
 
     def apply(self, parts):

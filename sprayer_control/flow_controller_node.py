@@ -1,7 +1,9 @@
-"""``flow_controller``: the constrained-GPC spray-liquid flow loop as a ROS 2 node.
+"""``flow_controller``: the spray-liquid flow loop (constrained GPC or PSF law) as a ROS 2 node.
 
 Subscribes ``flow/setpoint`` and ``flow/measured``, publishes ``flow/valve_command`` every
-``sample_time_s`` on its timer and its health on ``/diagnostics`` every second. Each
+``sample_time_s`` on its timer and its health on ``/diagnostics`` every second. The
+``solver`` parameter picks a QP solver of the constrained GPC or one of the explicit laws
+(the equivalent filtered Smith predictor with anti-windup), switchable at run time. Each
 control instant t uses the newest measurement stamped strictly before t (the timing rule
 of ``msg_defs``). Parameters: see
 :data:`~sprayer_control.flow_controller.FLOW_CONTROLLER_PARAMS`; an invalid update is
@@ -116,7 +118,7 @@ class FlowControllerNode(Node):
             level, message = diagnostics.WARN, 'holding the valve: no flow measurement yet'
         elif w.modes.get('hold_no_setpoint'):
             level, message = diagnostics.WARN, 'holding the valve: no flow setpoint yet'
-        elif any(k not in ('optimal', 'converged') for k in w.statuses):
+        elif any(k not in ('optimal', 'converged', 'explicit') for k in w.statuses):
             level, message = diagnostics.WARN, 'solver did not converge on some steps'
         elif w.stale:
             level, message = diagnostics.WARN, 'some steps reused an old measurement'

@@ -2,12 +2,15 @@
 
 1. Reference 15 l/min, 20 l/min at t = 20 s, 15 l/min at t = 42 s, |Dv| <= 100 %, N2 = 20,
    Nu = 3, λ = 1, δ = 15, e0 = 0.1, int_max = 300, with the exact QP, PGS, GPAD α = 1 and
-   GPAD α = 0.2 (seed Fig. 5).
+   GPAD α = 0.2 (seed Fig. 5), and the explicit laws of seed 002 (the unconstrained GPC as
+   a filtered Smith predictor with anti-windup: Alg 3, 4 and 5).
 2. A 15 l/min step with white flowmeter noise, with and without T = 1 - 0.8 z^-1
    (seed §6.1).
+3. The compute time of one control step of each, ROS-free, over repeated runs of 1., and
+   its ratio to the exact QP's.
 
-Every run is the flow_controller, flow_plant and sim_clock nodes talking over DDS on
-simulated time. Prints the tables and writes the plots.
+Every run of 1. and 2. is the flow_controller, flow_plant and sim_clock nodes talking over
+DDS on simulated time. Prints the tables and writes the plots.
 """
 
 import argparse
@@ -16,9 +19,11 @@ import os
 import numpy as np
 from tqdm import tqdm
 
+from sprayer_control.flow_controller import FlowController
 from sprayer_sim.flow_graph import run_flow_graph
-from sprayer_sim.flow_loop import noise_figures, scenario_figures
-from sprayer_sim.scenario import Schedule
+from sprayer_sim.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
+from sprayer_sim.flow_plant import flow_rig_from_config
+from sprayer_sim.scenario import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM, Schedule
 
 #: (label, flow_controller parameter overrides) of the seed scenario's runs.
 SEED_RUNS = (
@@ -26,7 +31,12 @@ SEED_RUNS = (
     ('PGS', {'solver': 'pgs'}),
     ('GPAD a=1', {'solver': 'gpad', 'gpad_alpha': 1.0}),
     ('GPAD a=0.2', {'solver': 'gpad', 'gpad_alpha': 0.2}),
+    ('PSF sat', {'solver': 'psf_sat'}),
+    ('PSF incr', {'solver': 'psf_incremental'}),
+    ('PSF outmod', {'solver': 'psf_output_mod'}),
 )
+#: Repetitions of the ROS-free seed scenario per run of SEED_RUNS for the timing table.
+TIMING_REPEATS = 10
 #: The noise experiment: flowmeter noise std [l/min], duration [s], statistics from [s].
 NOISE_STD_LPM = 0.5
 NOISE_DURATION_S = 60.0
@@ -61,7 +71,7 @@ def seed_table(runs):
     """The seed scenario's table as text, with each solver's difference from the exact QP."""
     ref = runs['exact QP'].trace
     head = (f'{"solver":<11} {"IAE":>8} {"dIAE":>7} {"max|dy|":>8} {"overshoot":>9} '
-            f'{"settle":>7} {"sat":>6} {"viol":>5} {"iter":>10} {"step p50/p99":>14} '
+            f'{"settle":>7} {"sat":>6} {"viol":>5} {"iter":>10} {"step p50/max":>14} '
             f'{"RTF":>5}')
     units = (f'{"":<11} {"l/min.s":>8} {"%":>7} {"l/min":>8} {"%":>9} {"s":>7} {"%":>6} '
              f'{"%":>5} {"mean/max":>10} {"us":>14} {"x":>5}')
@@ -75,7 +85,41 @@ def seed_table(runs):
             f'{label:<11} {f["iae_lpm_s"]:8.3f} {d_iae:+7.2f} {dy:8.4f} '
             f'{f["overshoot_pct"]:9.2f} {f["settling_s"]:7.1f} {f["saturated_pct"]:6.1f} '
             f'{f["max_violation_pct"]:5.1g} {f["iterations_mean"]:5.2f}/{f["iterations_max"]:<4d} '
-            f'{f["step_p50_us"]:6.0f}/{f["step_p99_us"]:<7.0f} {run.sim_s / run.wall_s:5.0f}')
+            f'{f["step_p50_us"]:6.0f}/{f["step_max_us"]:<7.0f} {run.sim_s / run.wall_s:5.0f}')
+    return '\n'.join(lines)
+
+
+def time_steps(repeats=TIMING_REPEATS, progress=None):
+    """Wall time of the control steps [µs] of each of :data:`SEED_RUNS` on the seed scenario,
+    ROS-free (:func:`~sprayer_sim.flow_loop.simulate_flow_loop`), the runs interleaved so
+    every law sees the same machine: {label: (times, solved)} where solved flags the steps
+    on which a QP solver iterated (its unconstrained optimum was infeasible)."""
+    out = {label: ([], []) for label, _ in SEED_RUNS}
+    for _ in range(repeats):
+        for label, params in SEED_RUNS:
+            tr = simulate_flow_loop(FlowController(params), *flow_rig_from_config(),
+                                    SEED_FLOW_SETPOINT_LPM, SEED_FLOW_DURATION_S)
+            ctl = np.array([m == 'control' for m in tr.mode])
+            out[label][0].append(tr.compute_s[ctl] * 1e6)
+            out[label][1].append(tr.iterations[ctl] > 0)
+        if progress:
+            progress.update()
+    return {label: (np.concatenate(t), np.concatenate(s)) for label, (t, s) in out.items()}
+
+
+def timing_table(times):
+    """Step-time percentiles per law and their ratio to the exact QP's, as text."""
+    ref = times['exact QP'][0]
+    ref_p50, ref_max = np.percentile(ref, 50), np.max(ref)
+    lines = [f'{"solver":<11} {"steps":>6} {"p50":>7} {"p99":>7} {"max":>7} '
+             f'{"exact/this p50":>15} {"max":>6}   QP solved: steps, p50',
+             f'{"":<11} {"":>6} {"us":>7} {"us":>7} {"us":>7} {"x":>15} {"x":>6}']
+    for label, (t, solved) in times.items():
+        qp = (f'{100.0 * np.mean(solved):5.1f} %, {np.percentile(t[solved], 50):5.0f} us'
+              if solved.any() else '      -')
+        lines.append(f'{label:<11} {t.size:6d} {np.percentile(t, 50):7.1f} '
+                     f'{np.percentile(t, 99):7.1f} {np.max(t):7.0f} '
+                     f'{ref_p50 / np.percentile(t, 50):15.2f} {ref_max / np.max(t):6.2f}   {qp}')
     return '\n'.join(lines)
 
 
@@ -125,20 +169,26 @@ def main(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--out', default='out/flow_demo.png', help='PNG to write')
     args = p.parse_args(argv)
-    with tqdm(total=len(SEED_RUNS) + len(NOISE_RUNS), desc='graph runs', unit='run') as bar:
+    with tqdm(total=len(SEED_RUNS) + len(NOISE_RUNS) + TIMING_REPEATS, desc='runs',
+              unit='run') as bar:
         seed_runs = run_seed_scenario(bar)
         noise_runs = run_noise_experiment(bar)
+        times = time_steps(progress=bar)
     print('\nSeed 000 scenario: 15 -> 20 l/min at 20 s -> 15 l/min at 42 s, |Dv| <= 100 %, '
           'N2=20 Nu=3 lambda=1 delta=15 e0=0.1 int_max=300')
     print('(dIAE, max|dy|: against the exact QP; overshoot and settling (2 %) of the first '
-          'step; sat: control steps on a bound; viol: largest bound violation; RTF: simulated '
-          '/ wall time)')
+          'step; sat: control steps on a bound; viol: largest bound violation; step: wall time '
+          'of a control step in the node; RTF: simulated / wall time)')
     print(seed_table(seed_runs))
     missed = sum(r.missed for r in list(seed_runs.values()) + list(noise_runs.values()))
     print(f'lock-step messages missed over all runs: {missed}')
     print(f'\n15 l/min step with flowmeter noise (std {NOISE_STD_LPM} l/min, exact QP), '
           f'statistics over t >= {NOISE_FROM_S:g} s:')
     print(noise_table(noise_runs))
+    print(f'\nCompute time of one control step (FlowController.step, Python), seed scenario '
+          f'without ROS, {TIMING_REPEATS} runs each, interleaved; "QP solved": steps on which '
+          f'the solver iterated:')
+    print(timing_table(times))
     plot(seed_runs, noise_runs, args.out)
     print(f'\nplot: {args.out}')
     return 0

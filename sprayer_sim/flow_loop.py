@@ -95,7 +95,7 @@ def scenario_figures(trace, u_min_pct=-100.0, u_max_pct=100.0, first_step_end_s=
     saturated_pct: control steps with the duty on a bound [%];
     max_violation_pct: largest duty excursion outside the bounds [%];
     iterations_mean, iterations_max: solver iterations per control step;
-    step_p50_us, step_p99_us: wall time of a control step [µs].
+    step_p50_us, step_p99_us, step_max_us: wall time of a control step [µs].
     """
     from sprayer_sim import metrics
     ctl = np.array([m == 'control' for m in trace.mode])
@@ -104,7 +104,7 @@ def scenario_figures(trace, u_min_pct=-100.0, u_max_pct=100.0, first_step_end_s=
     first = t < first_step_end_s
     target = r[first & ctl][0] if np.any(first & ctl) else np.nan
     overshoot, settling = metrics.step_response_figures(t[first], y[first], 0.0, target)
-    p50, p99 = metrics.percentiles(trace.compute_s[ctl] * 1e6)
+    p50, p99, p100 = metrics.percentiles(trace.compute_s[ctl] * 1e6, (50, 99, 100))
     return {
         'iae_lpm_s': metrics.iae(t, err),
         'overshoot_pct': overshoot,
@@ -115,6 +115,7 @@ def scenario_figures(trace, u_min_pct=-100.0, u_max_pct=100.0, first_step_end_s=
         'iterations_max': int(np.max(trace.iterations[ctl])) if ctl.any() else 0,
         'step_p50_us': p50,
         'step_p99_us': p99,
+        'step_max_us': p100,
     }
 
 

@@ -65,7 +65,13 @@ def test_seed_scenario_claims(seed_runs):
     for label, run in seed_runs.items():
         assert fig[label]['iterations_max'] <= 300
         assert run.missed == 0
-        assert set(run.trace.status) <= {'optimal', 'converged', 'hold_no_measurement'}
+        explicit = label.startswith('PSF')
+        assert set(run.trace.status) <= ({'explicit'} if explicit else {'optimal', 'converged'}
+                                         ) | {'hold_no_measurement'}
+        if explicit:
+            # The explicit laws (seed 002) track like the constrained GPC on this scenario.
+            assert fig[label]['iterations_max'] == 0
+            assert abs(fig[label]['iae_lpm_s'] / fig['exact QP']['iae_lpm_s'] - 1.0) < 0.05
 
 
 def test_every_published_command_is_within_bounds(seed_runs):
@@ -109,12 +115,43 @@ def test_parameter_updates_in_a_running_graph():
     assert abs(run.trace.duty_pct[k] - run.trace.duty_pct[k - 1]) < 0.05
 
 
+def test_switching_to_the_explicit_laws_in_a_running_graph():
+    """solver set at run time to psf_sat at 30 s, psf_output_mod at 45 s and back to exact
+    at 51 s: the graph follows the core controller reconfigured between the same steps, and
+    the duty does not jump at the switches."""
+    switches = {30: 'psf_sat', 45: 'psf_output_mod', 51: 'exact'}
+    results = []
+
+    def hook(graph, nodes):
+        ctrl = nodes['controller']
+
+        def observer(rec):
+            law = switches.get(rec.t_ns / 1e9)
+            if law:
+                results.append(ctrl.set_parameters([Parameter('solver', value=law)])[0])
+        ctrl.step_observers.append(observer)
+
+    run = run_flow_graph(on_built=hook)
+    assert [r.successful for r in results] == [True] * 3
+    ref = core_reference(changes={t + 0.1: {'solver': law} for t, law in switches.items()})
+    np.testing.assert_allclose(run.trace.duty_pct, ref.duty_pct, atol=1e-9)
+    status, duty = run.trace.status, run.trace.duty_pct
+    exact = core_reference().duty_pct
+    for t, law in switches.items():
+        k = int(round((t + 0.3) / 0.3)) - 1                    # first step of the new law
+        assert status[k] == ('optimal' if law == 'exact' else 'explicit')
+        assert status[k - 1] == ('optimal' if t == 30 else 'explicit')
+        # No bump: the duty moves at the switch as the loop that never switched does.
+        assert abs((duty[k] - duty[k - 1]) - (exact[k] - exact[k - 1])) < 0.05
+
+
 @pytest.mark.parametrize('name, value, reason', [
     ('nu', 25, 'Nu must be in'),
     ('lambda', -1.0, 'lambda'),
     ('t_filter', [1.0, -1.25], 'unit circle'),
     ('u_min_pct', 120.0, ''),
     ('solver', 'quadprog', 'must be one of'),
+    ('solver', 'psf_none', 'must be one of'),
     ('gpad_alpha', 1.5, ''),
     ('model_a', [1.0, float('nan')], 'non-finite'),
     ('sample_time_s', 0.1, 'read-only'),
@@ -157,10 +194,11 @@ def test_nodes_run_on_wall_time_without_a_clock():
         assert 0.03 < np.median(np.diff(stamps)) < 0.08
 
 
-def test_diagnostics_report_solver_iterations_saturation_and_timing():
+@pytest.mark.parametrize('solver', ['gpad', 'psf_incremental'])
+def test_diagnostics_report_solver_iterations_saturation_and_timing(solver):
     def hook(graph, nodes):
         hook.rec = graph.record([msg_defs.DIAGNOSTICS], name='diagnostics_recorder')
-    run_flow_graph(controller={'solver': 'gpad'}, on_built=hook, duration_s=12.0)
+    run_flow_graph(controller={'solver': solver}, on_built=hook, duration_s=12.0)
     statuses = [st for _, msg in hook.rec.messages['/diagnostics'] for st in msg.status
                 if st.name == 'flow_controller: flow GPC']
     assert len(statuses) >= 10
@@ -168,7 +206,9 @@ def test_diagnostics_report_solver_iterations_saturation_and_timing():
     for key in ('solver', 'iterations_mean', 'iterations_max', 'saturated_pct',
                 'step_time_p50_us', 'step_time_max_us', 'duty_pct', 'flow_lpm'):
         assert key in values
-    assert values['solver'].startswith('gpad')
+    assert values['solver'].startswith(solver)
+    if solver.startswith('psf'):
+        assert values['iterations_max'] == '0' and values['solver_status'].startswith('explicit')
     assert statuses[0].level == DiagnosticStatus.WARN
     assert 'no flow measurement' in statuses[0].message
     assert statuses[-1].level == DiagnosticStatus.OK

@@ -35,6 +35,8 @@ def run_with_switch(changes, switch_k, reset=False, steps=150, setpoint=15.0):
     {'lambda': 5.0}, {'t_filter': (1.0, -0.8)}, {'nu': 5, 'n2': 30}, {'solver': 'pgs'},
     {'solver': 'gpad', 'gpad_alpha': 0.2}, {'delta': 1.0, 'n1': 2},
     {'model_b': (0.0, 0.0, 0.0, 0.003, 0.0002)},
+    {'solver': 'psf_sat'}, {'solver': 'psf_incremental'}, {'solver': 'psf_output_mod'},
+    {'solver': 'psf_output_mod', 'lambda': 5.0, 't_filter': (1.0, -0.8)},
 ])
 def test_valid_changes_in_steady_state_are_bumpless(changes):
     base = run_with_switch(None, 0)
@@ -84,7 +86,8 @@ def test_invalid_reconfiguration_leaves_the_controller_untouched():
     design = ctrl.parts.design
     for bad in ({'nu': 25}, {'lambda': -1.0}, {'t_filter': (1.0, -1.5)},
                 {'u_min_pct': 50.0, 'u_max_pct': 10.0}, {'solver': 'osqp'},
-                {'model_a': (1.0, float('nan'))}, {'gpad_alpha': 0.0}):
+                {'model_a': (1.0, float('nan'))}, {'gpad_alpha': 0.0},
+                {'solver': 'psf_none'}):        # winds up: not offered on the valve
         with pytest.raises(ValueError):
             ctrl.reconfigure(bad)
         assert ctrl.config == before and ctrl.parts.design is design
@@ -100,3 +103,40 @@ def test_core_seed_scenario_has_the_seed_shape():
     assert abs(tr.flow_lpm[-1] - 15.0) < 0.01          # integral action: no offset
     assert abs(tr.flow_lpm[(tr.t_s > 38) & (tr.t_s < 42)] - 20.0).max() < 0.02
     assert {s.name for s in FLOW_CONTROLLER_PARAMS} >= {'lambda', 'delta', 'solver', 'e0'}
+
+
+LAWS = ('exact', 'pgs', 'gpad', 'psf_sat', 'psf_incremental', 'psf_output_mod')
+
+
+def seed_run(controller=None, changes=None):
+    plant, meter = flow_rig_from_config()
+    return simulate_flow_loop(FlowController(controller or {}), plant, meter,
+                              SEED_FLOW_SETPOINT_LPM, 60.0, changes)
+
+
+def test_explicit_laws_track_the_seed_scenario_like_the_constrained_gpc():
+    exact = seed_run()
+    for law in ('psf_sat', 'psf_incremental', 'psf_output_mod'):
+        tr = seed_run({'solver': law})
+        f = scenario_figures(tr)
+        assert set(tr.status) == {'explicit', 'hold_no_measurement'}
+        assert set(tr.iterations) == {0}
+        assert f['max_violation_pct'] == 0.0 and np.max(tr.duty_pct) == pytest.approx(100.0)
+        assert abs(f['iae_lpm_s'] / scenario_figures(exact)['iae_lpm_s'] - 1.0) < 0.05
+        assert np.max(np.abs(tr.flow_lpm - exact.flow_lpm)) < 1.0
+        assert abs(tr.flow_lpm[-1] - 15.0) < 0.01
+
+
+def test_switching_the_law_at_every_step_stays_bumpless():
+    """The law changes before every control step, cycling through every QP solver and
+    explicit law, saturated or not: the duty never moves more in a step than the laws do
+    on their own, and the loop tracks as well as they do."""
+    alone = {law: seed_run({'solver': law}) for law in LAWS}
+    changes = {0.3 * k - 0.01: {'solver': LAWS[k % len(LAWS)]} for k in range(1, 201)}
+    tr = seed_run(changes=changes)
+    assert set(tr.status) >= {'explicit', 'optimal'}
+    largest_step = max(np.max(np.abs(np.diff(a.duty_pct))) for a in alone.values())
+    assert np.max(np.abs(np.diff(tr.duty_pct))) <= largest_step + 1e-9
+    iae = [scenario_figures(a)['iae_lpm_s'] for a in alone.values()]
+    assert min(iae) <= scenario_figures(tr)['iae_lpm_s'] <= max(iae)
+    assert np.all(np.abs(tr.duty_pct) <= 100.0) and abs(tr.flow_lpm[-1] - 15.0) < 0.01
