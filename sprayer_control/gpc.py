@@ -231,42 +231,69 @@ class StepResult:
 
 
 class _History:
-    """Most-recent-first history of a scalar signal and of its 1/T-filtered version."""
+    """Most-recent-first history of a scalar signal and of its 1/T-filtered version.
+
+    ``raw`` and ``filt`` are contiguous views, index 0 the newest sample. Each lives in a ring
+    buffer written twice (at i and i + length), so a push is four scalar writes instead of
+    shifting the whole history: the bookkeeping is most of an explicit law's step.
+    """
 
     def __init__(self, length):
-        self.raw = np.zeros(length)
-        self.filt = np.zeros(length)
+        self._n = int(length)
+        self._raw = np.zeros(2 * self._n)
+        self._filt = np.zeros(2 * self._n)
+        self._head = 0
+
+    @property
+    def raw(self):
+        return self._raw[self._head:self._head + self._n]
+
+    @property
+    def filt(self):
+        return self._filt[self._head:self._head + self._n]
+
+    def _write(self, buf, values):
+        """Set the whole history of ``buf`` to ``values`` (most recent first)."""
+        self._head = 0
+        buf[:self._n] = values
+        buf[self._n:] = values
 
     def fill(self, value, t):
-        self.raw[:] = value
-        self.filt[:] = value / float(np.sum(t))
+        self._head = 0
+        self._raw[:] = value
+        self._filt[:] = value / float(np.sum(t))
 
     def push(self, value, t):
         """Append a sample; the filtered sample is ``value - Σ t_i filt(k-i)``."""
-        self.raw[1:] = self.raw[:-1]
-        self.raw[0] = value
-        past = self.filt[:t.size - 1]
-        filtered = value - float(t[1:] @ past) if t.size > 1 else value
-        self.filt[1:] = self.filt[:-1]
-        self.filt[0] = filtered
+        n = self._n
+        h = self._head - 1 if self._head else n - 1
+        self._head = h
+        self._raw[h] = self._raw[h + n] = value
+        if t.size > 1:
+            value = value - float(t[1:] @ self._filt[h + 1:h + t.size])
+        self._filt[h] = self._filt[h + n] = value
 
     def shift_newest(self, delta):
         """Add ``delta`` to the newest sample. Its filtered value is the raw one minus terms
         of the past, so it moves by the same ``delta``."""
-        self.raw[0] += delta
-        self.filt[0] += delta
+        h = self._head
+        for buf in (self._raw, self._filt):
+            buf[h] += delta
+            buf[h + self._n] += delta
 
     def refilter(self, t):
         """Recompute the filtered history for a new T from the raw one (oldest first),
         starting from the steady state of the oldest sample."""
-        x = self.raw[::-1]
+        raw = self.raw.copy()
+        self._write(self._raw, raw)
         if t.size == 1:
-            self.filt[:] = self.raw
+            self._write(self._filt, raw)
             return
+        x = raw[::-1]
         y0 = x[0] / float(np.sum(t))
         zi = lfiltic([1.0], t, y=np.full(t.size - 1, y0), x=np.full(1, x[0]))
         y, _ = lfilter([1.0], t, x, zi=zi)
-        self.filt[:] = y[::-1]
+        self._write(self._filt, y[::-1])
 
 
 class GpcController:

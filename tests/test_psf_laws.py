@@ -241,3 +241,25 @@ def test_unknown_law_and_mismatched_solver_are_refused():
         make_solver('psf_backcalc', design.S, bounds)
     with pytest.raises(ValueError, match='different bounds'):
         GpcController(design, bounds, make_solver('psf_sat', design.S, InputBounds(-2, 2)))
+
+
+def test_the_controller_history_is_the_signal_and_its_1_over_t_filtering():
+    """The ring buffer behind every memory, over several wrap-arounds and a T change."""
+    from scipy.signal import lfilter
+    from sprayer_control.gpc import _History
+    rng = np.random.default_rng(9)
+    x = rng.normal(size=700)
+    t = np.array([1.0, -0.8, 0.15])
+    h = _History(64)
+    h.fill(0.0, t)
+    for v in x:
+        h.push(v, t)
+    np.testing.assert_array_equal(h.raw, x[::-1][:64])
+    np.testing.assert_allclose(h.filt, lfilter([1.0], t, x)[::-1][:64], atol=1e-12)
+    h.shift_newest(0.5)
+    assert h.raw[0] == x[-1] + 0.5 and h.filt[1] == pytest.approx(lfilter([1.0], t, x)[-2])
+    t2 = np.array([1.0, -0.5])
+    h.refilter(t2)
+    np.testing.assert_array_equal(h.raw[1:], x[::-1][1:64])
+    h.push(1.0, t2)
+    assert h.filt[0] == pytest.approx(1.0 + 0.5 * h.filt[1])
