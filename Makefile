@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test lint docs clean
+.PHONY: venv demo psf-cases test lint docs clean
 
 venv: $(STAMP)
 
@@ -18,6 +18,10 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py pa
 ## Seed 000's flow scenario through the node graph on simulated time: table + out/flow_demo.png
 demo: $(STAMP)
 	$(PY) -m sprayer_sim.flow_demo --out out/flow_demo.png
+
+## Seed 002's case studies (PSF with anti-windup vs the GPC): tables + out/psf_cases.png
+psf-cases: $(STAMP)
+	$(PY) -m sprayer_sim.psf_cases --plot out/psf_cases.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

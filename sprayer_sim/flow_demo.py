@@ -109,17 +109,18 @@ def time_steps(repeats=TIMING_REPEATS, progress=None):
 
 def timing_table(times):
     """Step-time percentiles per law and their ratio to the exact QP's, as text."""
-    ref = times['exact QP'][0]
-    ref_p50, ref_max = np.percentile(ref, 50), np.max(ref)
-    lines = [f'{"solver":<11} {"steps":>6} {"p50":>7} {"p99":>7} {"max":>7} '
-             f'{"exact/this p50":>15} {"max":>6}   QP solved: steps, p50',
-             f'{"":<11} {"":>6} {"us":>7} {"us":>7} {"us":>7} {"x":>15} {"x":>6}']
+    qs = (50, 99, 100)
+    ref = np.percentile(times['exact QP'][0], qs)
+    lines = [f'{"solver":<11} {"steps":>6} {"p50":>7} {"p99":>7} {"max":>7}   '
+             f'{"exact QP / this":>19}   QP solved: steps, p50',
+             f'{"":<11} {"":>6} {"us":>7} {"us":>7} {"us":>7}   {"p50":>5} {"p99":>6} {"max":>6}']
     for label, (t, solved) in times.items():
+        got = np.percentile(t, qs)
+        ratio = ref / got
         qp = (f'{100.0 * np.mean(solved):5.1f} %, {np.percentile(t[solved], 50):5.0f} us'
               if solved.any() else '      -')
-        lines.append(f'{label:<11} {t.size:6d} {np.percentile(t, 50):7.1f} '
-                     f'{np.percentile(t, 99):7.1f} {np.max(t):7.0f} '
-                     f'{ref_p50 / np.percentile(t, 50):15.2f} {ref_max / np.max(t):6.2f}   {qp}')
+        lines.append(f'{label:<11} {t.size:6d} {got[0]:7.1f} {got[1]:7.1f} {got[2]:7.0f}   '
+                     f'{ratio[0]:5.2f} {ratio[1]:6.2f} {ratio[2]:6.2f}   {qp}')
     return '\n'.join(lines)
 
 

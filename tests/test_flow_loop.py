@@ -140,3 +140,16 @@ def test_switching_the_law_at_every_step_stays_bumpless():
     iae = [scenario_figures(a)['iae_lpm_s'] for a in alone.values()]
     assert min(iae) <= scenario_figures(tr)['iae_lpm_s'] <= max(iae)
     assert np.all(np.abs(tr.duty_pct) <= 100.0) and abs(tr.flow_lpm[-1] - 15.0) < 0.01
+
+
+def test_the_demo_timing_table_covers_every_run():
+    """Structure only (no timing is asserted): every run of the demo is timed on every
+    control step, and the table prints each with its ratio to the exact QP."""
+    from sprayer_sim.flow_demo import SEED_RUNS, time_steps, timing_table
+    times = time_steps(repeats=1)
+    assert list(times) == [label for label, _ in SEED_RUNS]
+    for label, (t, solved) in times.items():
+        assert t.shape == solved.shape == (199,) and np.all(t > 0.0)
+        assert not (label.startswith('PSF') and solved.any())
+    text = timing_table(times)
+    assert all(label in text for label in times) and 'exact QP / this' in text
