@@ -238,7 +238,8 @@ def plot_bode(psf, plant, path, title=''):
     fr, un = psf.fr_response(w), psf.noise_to_control(w, plant)
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for h, label in ((fr, 'F_r'), (un, 'U/N')):
-        ax_m.semilogx(w, 20 * np.log10(np.abs(h)), label=label)
+        # A floor keeps an exact zero of U/N (e.g. at ω = 0 for an integrating plant) finite.
+        ax_m.semilogx(w, 20 * np.log10(np.maximum(np.abs(h), 1e-12)), label=label)
         ax_p.semilogx(w, np.degrees(np.unwrap(np.angle(h))), label=label)
     ax_m.set(ylabel='magnitude [dB] (U/N: u per y unit)',
              title=title or 'equivalent PSF: F_r and U/N')
@@ -275,8 +276,6 @@ def main(argv=None):
         design = design_from_config(config_from_args(args))
         psf = PsfStructure.from_design(design) if analysis else None
         plant = plant_from_args(args, design) if analysis else None
-        if plant is not None and plant.sample_time_s != design.model.sample_time_s:
-            raise ValueError('the plant must be sampled at the design Ts')
         freq = frequency_analysis(psf, design, plant) if args.freq else None
         if args.bode:
             m, t = design.model, design.tuning

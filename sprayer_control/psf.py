@@ -58,8 +58,9 @@ class PsfStructure:
     ceq_den: np.ndarray
     sample_time_s: float
 
-    #: Relative tolerance of the F = F_r(1) check.
-    STATIC_GAIN_RTOL = 1e-8
+    #: Tolerance of the F = F_r(1) check, relative to |F| + Σ|fr_i| (the sum cancels; a law
+    #: without integral action misses by a sizeable fraction of F, round-off by ~1e-12).
+    STATIC_GAIN_RTOL = 1e-6
 
     @classmethod
     def from_design(cls, design):
@@ -74,7 +75,8 @@ class PsfStructure:
         psf = cls(F=float(g), fr=-np.asarray(f, dtype=float), c=c, t=t,
                   ceq_den=np.convolve([1.0, -1.0], _t_minus_c(t, c)),
                   sample_time_s=design.model.sample_time_s)
-        if abs(psf.F - psf.fr_static_gain) > cls.STATIC_GAIN_RTOL * max(1.0, abs(psf.F)):
+        scale = abs(psf.F) + float(np.sum(np.abs(psf.fr)) / abs(np.sum(t)))
+        if abs(psf.F - psf.fr_static_gain) > cls.STATIC_GAIN_RTOL * scale:
             raise ValueError(f'the equivalent PSF has F = {psf.F} but F_r(1) = '
                              f'{psf.fr_static_gain}: the law has no integral action')
         return psf

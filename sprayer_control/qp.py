@@ -69,11 +69,6 @@ class InputBounds:
                 f'[{self.du_min}, {self.du_max}]')
 
     @property
-    def amplitude_limited(self):
-        """True when u_min or u_max is finite."""
-        return math.isfinite(self.u_min) or math.isfinite(self.u_max)
-
-    @property
     def rate_limited(self):
         """True when a finite Δu bound is set."""
         return math.isfinite(self.du_min) or math.isfinite(self.du_max)
