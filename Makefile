@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test lint docs clean
+.PHONY: venv demo psf-cases test lint docs clean
 
 venv: $(STAMP)
 
@@ -19,6 +19,10 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py pa
 demo: $(STAMP)
 	$(PY) -m sprayer_sim.flow_demo --out out/flow_demo.png
 	$(PY) -m sprayer_sim.boom_demo --out out/boom_demo.png
+
+## Seed 002's case studies (PSF with anti-windup vs the GPC): tables + out/psf_cases.png
+psf-cases: $(STAMP)
+	$(PY) -m sprayer_sim.psf_cases --plot out/psf_cases.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

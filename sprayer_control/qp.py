@@ -21,6 +21,10 @@ Every result carries the violation and, for the dual methods, the duality gap of
 returned, so its optimality can be judged whatever the stopping test.
 
 Solvers return what they found; the controller clips the applied input to its bounds.
+
+:class:`ExplicitLaw` is no QP: it selects one of :data:`EXPLICIT_LAWS`, the unconstrained
+GPC run as its equivalent filtered Smith predictor with an anti-windup scheme (seed 002
+§3.3), which :class:`~sprayer_control.gpc.GpcController` steps with one dot product.
 """
 
 from dataclasses import dataclass
@@ -30,6 +34,9 @@ import daqp
 import numpy as np
 
 SOLVERS = ('exact', 'pgs', 'gpad')
+#: The explicit laws (seed 002 §3.3): PSF without anti-windup, with saturation of the
+#: controller's memory (Alg 3), incremental (Alg 4), output modification (Alg 5).
+EXPLICIT_LAWS = ('psf_none', 'psf_sat', 'psf_incremental', 'psf_output_mod')
 
 _DAQP_STATUS = {1: 'optimal', 2: 'optimal', -1: 'infeasible', -2: 'cycling',
                 -3: 'unbounded', -4: 'max_iter', -5: 'nonconvex', -6: 'overdetermined'}
@@ -39,8 +46,10 @@ _DAQP_STATUS = {1: 'optimal', 2: 'optimal', -1: 'infeasible', -2: 'cycling',
 class InputBounds:
     """Bounds on the input u and on its increment Δu per sample, in the model's u units.
 
-    ``du_min``/``du_max`` may be infinite (no rate bound). ``u_min < u_max`` and
-    ``du_min <= 0 <= du_max`` (holding the input must be allowed).
+    Any bound may be infinite: ``u_min = -inf`` is no lower bound (an integrating plant
+    that is only limited above), ``du_min``/``du_max`` infinite is no rate bound. Only the
+    finite ones become constraints of the QP. ``u_min < u_max`` and
+    ``du_min <= 0 <= du_max`` (holding the input must be allowed); NaN is rejected.
     """
 
     u_min: float
@@ -52,8 +61,6 @@ class InputBounds:
         for name in ('u_min', 'u_max', 'du_min', 'du_max'):
             if math.isnan(getattr(self, name)):
                 raise ValueError(f'{name} is NaN')
-        if not (math.isfinite(self.u_min) and math.isfinite(self.u_max)):
-            raise ValueError('u_min and u_max must be finite')
         if self.u_min >= self.u_max:
             raise ValueError(f'u_min ({self.u_min}) must be below u_max ({self.u_max})')
         if self.du_min > 0.0 or self.du_max < 0.0 or self.du_min >= self.du_max:
@@ -70,6 +77,21 @@ class InputBounds:
         """Nearest input to ``u`` within the bounds; the amplitude bound takes priority."""
         u = min(max(u, u_prev + self.du_min), u_prev + self.du_max)
         return min(max(u, self.u_min), self.u_max)
+
+    def violation(self, u_prev, u):
+        """How far ``u`` (after ``u_prev``) is outside the amplitude or rate bounds, >= 0."""
+        du = u - u_prev
+        return max(0.0, u - self.u_max, self.u_min - u, du - self.du_max, self.du_min - du)
+
+    def on_bound(self, u):
+        """True when ``u`` sits on a finite amplitude bound (within 1e-9 of the range, or
+        of the bound's magnitude when the range is unbounded)."""
+        span = self.u_max - self.u_min
+        if not math.isfinite(span):
+            span = max([1.0] + [abs(b) for b in (self.u_min, self.u_max) if math.isfinite(b)])
+        tol = 1e-9 * span
+        return (math.isfinite(self.u_max) and u >= self.u_max - tol) or \
+            (math.isfinite(self.u_min) and u <= self.u_min + tol)
 
 
 @dataclass
@@ -96,6 +118,7 @@ class ControlQp:
     """The GPC step's QP for a fixed S and bounds; ``solve(a, u_prev)`` per sample."""
 
     name = 'abstract'
+    explicit = False
 
     def __init__(self, S, bounds):
         S = np.asarray(S, dtype=float)
@@ -105,20 +128,33 @@ class ControlQp:
         self.nu = nu
         self.S_inv = np.linalg.inv(S)
         m_e = np.tril(np.ones((nu, nu)))
-        rows = [m_e, -m_e]
-        self._du_rows = []
+        # Only finite bounds become rows: an infinite right-hand side would poison the dual
+        # methods (inf multipliers' gradients, inf - inf) and mean nothing anyway.
+        rows, r_const, r_sign = [], [], []
+        if math.isfinite(bounds.u_max):
+            rows.append(m_e)
+            r_const.append(np.full(nu, bounds.u_max))
+            r_sign.append(-np.ones(nu))
+        if math.isfinite(bounds.u_min):
+            rows.append(-m_e)
+            r_const.append(np.full(nu, -bounds.u_min))
+            r_sign.append(np.ones(nu))
         if math.isfinite(bounds.du_max):
             rows.append(np.eye(nu))
-            self._du_rows.append(('max', bounds.du_max))
+            r_const.append(np.full(nu, bounds.du_max))
+            r_sign.append(np.zeros(nu))
         if math.isfinite(bounds.du_min):
             rows.append(-np.eye(nu))
-            self._du_rows.append(('min', -bounds.du_min))
-        self.C = np.vstack(rows)
-        self._r_const = np.concatenate(
-            [np.full(nu, bounds.u_max), np.full(nu, -bounds.u_min)]
-            + [np.full(nu, v) for _, v in self._du_rows])
-        self._r_sign = np.concatenate(
-            [-np.ones(nu), np.ones(nu), np.zeros(nu * len(self._du_rows))])
+            r_const.append(np.full(nu, -bounds.du_min))
+            r_sign.append(np.zeros(nu))
+        self.C = np.vstack(rows) if rows else np.zeros((0, nu))
+        self._r_const = np.concatenate(r_const) if rows else np.zeros(0)
+        self._r_sign = np.concatenate(r_sign) if rows else np.zeros(0)
+
+    @property
+    def constrained(self):
+        """False when every bound is infinite: the QP is the unconstrained law."""
+        return self.C.shape[0] > 0
 
     def rhs(self, u_prev):
         """``r_t`` of ``C Δu <= r_t`` for the previous applied input."""
@@ -126,6 +162,8 @@ class ControlQp:
 
     def violation(self, du, u_prev):
         """Largest violation of ``C du <= r_t`` (0 when feasible)."""
+        if not self.constrained:
+            return 0.0
         return max(0.0, float(np.max(self.C @ du - self.rhs(u_prev))))
 
     def solve(self, a, u_prev):
@@ -157,6 +195,8 @@ class ExactQp(ControlQp):
         if self.violation(du_free, u_prev) == 0.0:
             return QpResult(du_free, 0, 'optimal', 0.0)
         fv = np.ascontiguousarray(self._d.T @ a)
+        # An infinite amplitude bound stays an infinite box bound on v: DAQP treats
+        # |bound| >= 1e30 (inf included) as absent, so no row is ever made of it.
         hi = np.concatenate([np.full(self.nu, self.bounds.u_max - u_prev), self._gen_hi])
         lo = np.concatenate([np.full(self.nu, self.bounds.u_min - u_prev), self._gen_lo])
         v, _, flag, info = daqp.solve(self._hv, fv, self._a, hi, lo, self._sense.copy())
@@ -201,6 +241,8 @@ class Pgs(_DualSolver):
 
     def solve(self, a, u_prev):
         du_free = -self.S_inv @ a
+        if not self.constrained:
+            return QpResult(du_free, 0, 'optimal', 0.0)
         rt = self.rhs(u_prev)
         M, diag = self.M, self._diag
         phi = np.zeros(M.shape[0])
@@ -244,6 +286,8 @@ class Gpad(_DualSolver):
 
     def solve(self, a, u_prev):
         du_free = -self.S_inv @ a
+        if not self.constrained:
+            return QpResult(du_free, 0, 'optimal', 0.0)
         rt = self.rhs(u_prev)
         inv_l = 1.0 / self.L
         phi = np.zeros(self.C.shape[0])
@@ -273,6 +317,27 @@ class Gpad(_DualSolver):
                         self._gap(du, np.maximum(w, 0.0), du_free, a, rt))
 
 
+class ExplicitLaw:
+    """Selects the explicit law ``name`` (one of :data:`EXPLICIT_LAWS`) for a
+    :class:`~sprayer_control.gpc.GpcController`; nothing is solved.
+
+    It carries the S and bounds it was made for, like a QP solver, so the controller's
+    consistency checks and a bumpless switch between QP solvers and explicit laws work the
+    same way. The law itself needs the design's unconstrained gain and the controller's
+    memories: the controller runs it.
+    """
+
+    explicit = True
+
+    def __init__(self, name, S, bounds):
+        if name not in EXPLICIT_LAWS:
+            raise ValueError(f'unknown explicit law {name!r}; choose one of '
+                             f'{", ".join(EXPLICIT_LAWS)}')
+        self.name = name
+        self.S = np.asarray(S, dtype=float)
+        self.bounds = bounds
+
+
 def validate_options(alpha, e0, max_iter, gpad_stop):
     """Raise ValueError for an invalid solver option, whichever solver is selected."""
     if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
@@ -286,15 +351,19 @@ def validate_options(alpha, e0, max_iter, gpad_stop):
 
 
 def make_solver(name, S, bounds, *, alpha=1.0, e0=0.1, max_iter=300, gpad_stop='seed'):
-    """Build the solver called ``name`` ('exact', 'pgs' or 'gpad') for S and the bounds.
+    """Build the solver called ``name`` ('exact', 'pgs' or 'gpad', or one of
+    :data:`EXPLICIT_LAWS`) for S and the bounds.
 
     Every option is validated, including those the chosen solver does not use.
     """
     validate_options(alpha, e0, max_iter, gpad_stop)
+    if name in EXPLICIT_LAWS:
+        return ExplicitLaw(name, S, bounds)
     if name == 'exact':
         return ExactQp(S, bounds)
     if name == 'pgs':
         return Pgs(S, bounds, e0=e0, max_iter=max_iter)
     if name == 'gpad':
         return Gpad(S, bounds, alpha=alpha, e0=e0, max_iter=max_iter, stop=gpad_stop)
-    raise ValueError(f'unknown solver {name!r}; choose one of {", ".join(SOLVERS)}')
+    raise ValueError(f'unknown solver {name!r}; choose one of '
+                     f'{", ".join(SOLVERS + EXPLICIT_LAWS)}')
