@@ -27,3 +27,19 @@ boom_controller:
     min_setpoint_m: 0.3
     # Setpoints above this are clamped to it [m].
     max_setpoint_m: 2.5
+    # No valid height for this long: hold, never lowering (three missed readings) [s].
+    height_hold_s: 0.06
+    # No valid height for this long: fault, raise the boom; /diagnostics ERROR [s].
+    height_timeout_s: 0.5
+    # A cylinder position older than this is stale: the valve stops (0 V) [s].
+    cylinder_timeout_s: 0.05
+    # Cylinder travel of the fault raise [m] (x 10 at the sensor).
+    safe_raise_m: 0.05
+    # Cylinder speed of the fault raise [m/s].
+    safe_raise_speed_m_s: 0.01
+    # While holding, valve voltage per unit of descending cylinder speed [V s/m].
+    brake_gain: 20.0
+    # Not-tracking alarm: height off the setpoint by more than this [m]...
+    tracking_tolerance_m: 0.25
+    # ...for longer than this [s].
+    tracking_delay_s: 2.0

@@ -40,6 +40,10 @@ boom_plant:
     sensor_lever_m: 7.0
     # Fraction of the vehicle roll reaching the boom (0: pendulum suspension, 1: rigid mount).
     roll_transmission: 0.0
+    # Valve watchdog: with no command for this long the load-holding valve locks the cylinder [s].
+    command_timeout_s: 0.1
+    # Injected faults, kind@start-end[:value]: stale, stuck_valve, dead_zone (V), valve_limit (V).
+    # faults: []
 ultrasonic_sensor:
   ros__parameters:
     use_sim_time: true
@@ -69,6 +73,8 @@ ultrasonic_sensor:
     echo_mode: 'soil'
     # Seed of the noise, missed echoes and canopy.
     seed: 0
+    # Injected faults, kind@start-end[:value]: stale, dropout, noise_burst (m), garbage.
+    # faults: []
 sim_clock:
   ros__parameters:
     use_sim_time: false
@@ -82,6 +88,8 @@ sim_clock:
     lockstep_topics: ['boom/cylinder', 'boom/true_height', 'boom/height', 'boom/valve_command']
     # Publication period of each lock-step topic [s].
     lockstep_periods_s: [0.01, 0.01, 0.02, 0.01]
+    # topic@start-end: windows [s] in which a lock-step topic is not awaited (its producer is silenced by a fault).
+    # lockstep_pauses: []
     # Wall time a tick waits for its lock-step messages before moving on [s].
     lockstep_timeout_s: 2.0
     # Wall time after which a tick still waiting is published again [s].

@@ -41,3 +41,13 @@ flow_controller:
     max_iter: 300
     # Setpoints above this are clamped to it [l/min].
     max_setpoint_lpm: 100.0
+    # A measurement older than this is stale: the valve holds (duty 0) and /diagnostics says ERROR [s]; 0 means two control periods.
+    measurement_timeout_s: 0.0
+    # Readings above this (or below 0) are implausible and discarded [l/min].
+    max_flow_lpm: 200.0
+    # Readings stamped further than this in the future are discarded [s].
+    max_stamp_skew_s: 0.5
+    # Off-rate alarm: flow off the setpoint by more than this [% of the setpoint]...
+    off_rate_pct: 10.0
+    # ...for longer than this [s].
+    off_rate_delay_s: 5.0

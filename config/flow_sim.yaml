@@ -28,6 +28,10 @@ flow_plant:
     flowmeter_noise_std_lpm: 0.0
     # Seed of the flowmeter noise.
     flowmeter_seed: 0
+    # Valve-driver watchdog: with no command for this long the H-bridge stops (duty 0: the plunger holds) [s].
+    command_timeout_s: 1.0
+    # Injected faults, kind@start-end[:value]: stale, stuck_valve, dead_zone (%), valve_limit (%), noise_burst (l/min), garbage.
+    # faults: []
 sim_clock:
   ros__parameters:
     use_sim_time: false
@@ -41,6 +45,8 @@ sim_clock:
     lockstep_topics: ['flow/measured', 'flow/valve_command']
     # Publication period of each lock-step topic [s].
     lockstep_periods_s: [0.3, 0.3]
+    # topic@start-end: windows [s] in which a lock-step topic is not awaited (its producer is silenced by a fault).
+    # lockstep_pauses: []
     # Wall time a tick waits for its lock-step messages before moving on [s].
     lockstep_timeout_s: 2.0
     # Wall time after which a tick still waiting is published again [s].

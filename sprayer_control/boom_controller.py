@@ -11,8 +11,14 @@ cylinder position, ``v = Kph (x_ref - x)`` [V], limited to the servo-valve range
   constant ``tracking_time_s``), 'conditional' (it stops while the valve is saturated and
   the error pushes further into saturation) or 'none'.
 * Gain changes are bumpless: the integrator absorbs the change of the proportional term.
-* A missing or invalid height reading holds the cylinder reference; a missing cylinder
-  reading stops the valve (0 V).
+* Losing the height (no valid reading for ``height_hold_s``) holds: the cylinder
+  reference never goes below the cylinder (the boom is not lowered) and a descending
+  cylinder is braked (``brake_gain``). After ``height_timeout_s`` it is a fault: the boom
+  is raised by ``safe_raise_m`` of cylinder at ``safe_raise_speed_m_s``, still never
+  lowered. A valid reading re-engages the PID bumplessly. Without a cylinder position the
+  valve is stopped (0 V).
+* A not-tracking flag: the height has been off the setpoint by more than
+  ``tracking_tolerance_m`` for ``tracking_delay_s``.
 """
 
 from dataclasses import dataclass, field
@@ -53,6 +59,21 @@ BOOM_CONTROLLER_PARAMS = (
               hi=10.0),
     ParamSpec('max_setpoint_m', 2.5, 'Setpoints above this are clamped to it [m].', lo=0.0,
               hi=10.0),
+    ParamSpec('height_hold_s', 0.06, 'No valid height for this long: hold, never lowering '
+              '(three missed readings) [s].', lo=0.0, hi=60.0),
+    ParamSpec('height_timeout_s', 0.5, 'No valid height for this long: fault, raise the boom; '
+              '/diagnostics ERROR [s].', lo=0.0, hi=3600.0),
+    ParamSpec('cylinder_timeout_s', 0.05, 'A cylinder position older than this is stale: the '
+              'valve stops (0 V) [s].', lo=0.0, hi=60.0),
+    ParamSpec('safe_raise_m', 0.05, 'Cylinder travel of the fault raise [m] (x 10 at the '
+              'sensor).', lo=0.0, hi=1.0),
+    ParamSpec('safe_raise_speed_m_s', 0.01, 'Cylinder speed of the fault raise [m/s].',
+              lo=1e-6, hi=1.0),
+    ParamSpec('brake_gain', 20.0, 'While holding, valve voltage per unit of descending '
+              'cylinder speed [V s/m].', lo=0.0, hi=1e4),
+    ParamSpec('tracking_tolerance_m', 0.25, 'Not-tracking alarm: height off the setpoint by '
+              'more than this [m]...', lo=0.0, hi=10.0),
+    ParamSpec('tracking_delay_s', 2.0, '...for longer than this [s].', lo=0.0, hi=3600.0),
 )
 
 
@@ -73,6 +94,14 @@ class BoomTuning:
     setpoint: float
     setpoint_min: float
     setpoint_max: float
+    height_hold: float = 0.06
+    height_timeout: float = 0.5
+    cylinder_timeout: float = 0.05
+    safe_raise: float = 0.05
+    safe_raise_speed: float = 0.01
+    brake_gain: float = 20.0
+    tracking_tolerance: float = 0.25
+    tracking_delay: float = 2.0
     config: dict = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
@@ -89,6 +118,9 @@ class BoomTuning:
         if not self.setpoint_min <= self.setpoint_max:
             raise ValueError(f'min_setpoint_m ({self.setpoint_min}) must not exceed '
                              f'max_setpoint_m ({self.setpoint_max})')
+        if not self.height_hold <= self.height_timeout:
+            raise ValueError(f'height_hold_s ({self.height_hold}) must not exceed '
+                             f'height_timeout_s ({self.height_timeout})')
         if self.anti_windup not in ANTI_WINDUP:
             raise ValueError(f'anti_windup must be one of {ANTI_WINDUP}')
 
@@ -98,7 +130,9 @@ class BoomTuning:
         return cls(c['sample_time_s'], c['kp'], c['ki'], c['kd'], c['tf_s'], c['kph'],
                    c['valve_min_v'], c['valve_max_v'], c['anti_windup'],
                    c['tracking_time_s'], c['height_setpoint_m'], c['min_setpoint_m'],
-                   c['max_setpoint_m'], c)
+                   c['max_setpoint_m'], c['height_hold_s'], c['height_timeout_s'],
+                   c['cylinder_timeout_s'], c['safe_raise_m'], c['safe_raise_speed_m_s'],
+                   c['brake_gain'], c['tracking_tolerance_m'], c['tracking_delay_s'], c)
 
     def derivative_filter(self):
         """(b0, b1, a1) of the Tustin ``Kd s/(Tf s + 1)``:
@@ -113,7 +147,7 @@ class BoomTuning:
 class BoomStep:
     """One control instant: valve command [V], cylinder reference [m], whether the valve
     command was limited, the setpoint and height used [m], and the mode ('control',
-    'hold_no_height', 'stop_no_cylinder')."""
+    'hold_no_height', 'fault_raise', 'stop_no_cylinder')."""
 
     voltage_v: float
     cylinder_ref_m: float
@@ -134,6 +168,11 @@ class BoomController:
         self._d = 0.0           # derivative term [m]
         self._y_prev = None
         self._e = 0.0
+        self._x_prev = None
+        self._raise_to = None
+        self._off_steps = 0
+        self.mode = 'control'
+        self.not_tracking = False
         self.cylinder_ref_m = 0.0
         self.voltage_v = 0.0
 
@@ -174,30 +213,51 @@ class BoomController:
         self.setpoint_m = min(max(float(height_m), t.setpoint_min), t.setpoint_max)
         return self.setpoint_m
 
-    def step(self, height_m, cylinder_m):
-        """One control instant with the latest valid height [m] and cylinder position [m]
-        (None when absent); returns a :class:`BoomStep`."""
+    def step(self, height_m, cylinder_m, height_age_s=0.0):
+        """One control instant with the newest valid height [m] and its age [s] and the
+        cylinder position [m] (None when absent or stale); returns a :class:`BoomStep`."""
         t = self.tuning
         r = self.setpoint_m
         if cylinder_m is None:
             self.voltage_v = 0.0
-            return BoomStep(0.0, self.cylinder_ref_m, False, r, height_m, 'stop_no_cylinder')
-        mode = 'control'
-        if height_m is None:
-            mode = 'hold_no_height'
-            x_ref = self.cylinder_ref_m
-        else:
+            self._x_prev = None
+            self.mode = 'stop_no_cylinder'
+            return BoomStep(0.0, self.cylinder_ref_m, False, r, height_m, self.mode)
+        speed = 0.0 if self._x_prev is None else (cylinder_m - self._x_prev) / t.ts
+        self._x_prev = cylinder_m
+        brake = 0.0
+        if height_m is not None and height_age_s <= t.height_hold:
             e = r - height_m
-            if self._y_prev is None:
-                # Engage without a jump: start from the cylinder's present position.
+            if self.mode != 'control' or self._y_prev is None:
+                # Engage without a jump: continue from the reference held (or, at start,
+                # from the cylinder's position), derivative at rest.
+                start = cylinder_m if self._y_prev is None else self.cylinder_ref_m
                 self._y_prev = height_m
-                self._i = cylinder_m - t.kp * e
+                self._d = 0.0
+                self._i = start - t.kp * e
+                self._raise_to = None
+            mode = 'control'
             b0, b1, a1 = self._coeffs
             self._d = -b0 * height_m - b1 * self._y_prev - a1 * self._d
             self._y_prev = height_m
             self._e = e
             x_ref = t.kp * e + self._i + self._d
-        v = t.kph * (x_ref - cylinder_m)
+            self._off_steps = self._off_steps + 1 if abs(e) > t.tracking_tolerance else 0
+        else:
+            # Not lowered while the height is unknown: never below the cylinder, descent
+            # braked; past the timeout, raised at a safe speed.
+            x_ref = max(self.cylinder_ref_m, cylinder_m)
+            brake = -t.brake_gain * min(speed, 0.0)
+            if height_age_s > t.height_timeout:
+                mode = 'fault_raise'
+                if self._raise_to is None:
+                    self._raise_to = x_ref + t.safe_raise
+                x_ref = min(self._raise_to, self.cylinder_ref_m + t.safe_raise_speed * t.ts)
+                x_ref = max(x_ref, cylinder_m)
+            else:
+                mode = 'hold_no_height'
+        self.not_tracking = self._off_steps * t.ts >= t.tracking_delay
+        v = t.kph * (x_ref - cylinder_m) + brake
         v_sat = min(max(v, t.v_min), t.v_max)
         saturated = v_sat != v
         if mode == 'control':
@@ -210,6 +270,7 @@ class BoomController:
                     self._i += t.ts * t.ki * self._e
             else:
                 self._i += t.ts * t.ki * self._e
+        self.mode = mode
         self.cylinder_ref_m = x_ref
         self.voltage_v = v_sat
         return BoomStep(v_sat, x_ref, saturated, r, height_m, mode)

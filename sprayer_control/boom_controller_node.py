@@ -5,7 +5,9 @@ Subscribes ``boom/height`` (sensor_msgs/Range), ``boom/cylinder`` and
 health on ``/diagnostics``. Each control instant uses the newest valid height reading and
 cylinder sample stamped strictly before it (the ``msg_defs`` timing rule). A Range is a
 height only when ``min_range <= range <= max_range`` (REP 117): -Inf, +Inf, NaN and
-out-of-range values are counted and never used.
+out-of-range values are counted and never used; neither are readings stamped in the
+future. The controller holds, then raises the boom, when the height is stale (see
+:mod:`sprayer_control.boom_controller`), and stops the valve when the cylinder is.
 """
 
 import math
@@ -23,14 +25,22 @@ from sprayer_control.ros_params import declare_specs, ParamBinding
 class BoomControllerNode(Node):
     """The boom-height controller node; ``kwargs`` go to :class:`rclpy.node.Node`."""
 
+    #: Readings stamped further than this in the future are discarded [ns].
+    SKEW_NS = 500_000_000
+    #: Cylinder positions beyond ±this are implausible [m].
+    MAX_CYLINDER_M = 10.0
+
     def __init__(self, **kwargs):
         super().__init__('boom_controller', **kwargs)
+        self._warn = diagnostics.ThrottledWarning(self.get_logger())
         values = declare_specs(self, BOOM_CONTROLLER_PARAMS)
         self.controller = BoomController(values)
         self._binding = ParamBinding(self, BOOM_CONTROLLER_PARAMS, values,
                                      BoomController.prepare, self.controller.apply)
         self._heights = msg_defs.StampedBuffer()      # valid heights [m]
         self._cylinder = msg_defs.StampedBuffer()     # cylinder position [m]
+        self._start_ns = self.get_clock().now().nanoseconds
+        self._had_cylinder = False
         self.invalid_readings = 0
         self.rejected_messages = 0
         #: Callables called with (t_ns, BoomStep, compute_s) after every control instant.
@@ -45,9 +55,13 @@ class BoomControllerNode(Node):
         self.create_timer(values['sample_time_s'], self._on_timer)
         self.create_timer(1.0, self._publish_diagnostics)
 
+    def _from_the_future(self, msg):
+        return msg_defs.stamp_ns(msg) > self.get_clock().now().nanoseconds + self.SKEW_NS
+
     def _on_height(self, msg):
         r = msg.range
-        if not (math.isfinite(r) and msg.min_range <= r <= msg.max_range):
+        if not (math.isfinite(r) and msg.min_range <= r <= msg.max_range) or \
+                self._from_the_future(msg):
             self.invalid_readings += 1
             return
         self._heights.add(msg_defs.stamp_ns(msg), float(r))
@@ -57,11 +71,11 @@ class BoomControllerNode(Node):
             x = msg_defs.joint_value(msg_defs.BOOM_CYLINDER, msg, 'position')
         except ValueError as exc:
             self.rejected_messages += 1
-            self.get_logger().warning(f'ignored cylinder message: {exc}',
-                                      throttle_duration_sec=5.0)
+            self._warn.warn(f'ignored cylinder message: {exc}')
             return
-        if math.isfinite(x):
+        if math.isfinite(x) and abs(x) < self.MAX_CYLINDER_M and not self._from_the_future(msg):
             self._cylinder.add(msg_defs.stamp_ns(msg), x)
+            self._had_cylinder = True
         else:
             self.rejected_messages += 1
 
@@ -70,20 +84,22 @@ class BoomControllerNode(Node):
             used = self.controller.set_setpoint(float(msg.data))
         except ValueError as exc:
             self.rejected_messages += 1
-            self.get_logger().warning(f'ignored height setpoint: {exc}',
-                                      throttle_duration_sec=5.0)
+            self._warn.warn(f'ignored height setpoint: {exc}')
             return
         if used != msg.data:
-            self.get_logger().warning(f'height setpoint {msg.data} m clamped to {used} m',
-                                      throttle_duration_sec=5.0)
+            self._warn.warn(f'height setpoint {msg.data} m clamped to {used} m')
 
     def _on_timer(self):
         now = self.get_clock().now()
         t_ns = now.nanoseconds
         h = self._heights.latest_before(t_ns)
         c = self._cylinder.latest_before(t_ns)
+        tuning = self.controller.tuning
+        if c is not None and t_ns - c[0] > tuning.cylinder_timeout * 1e9:
+            c = None
+        age = (t_ns - (h[0] if h else self._start_ns)) / 1e9     # as simulate_boom_loop
         t0 = time.perf_counter()
-        step = self.controller.step(h[1] if h else None, c[1] if c else None)
+        step = self.controller.step(h[1] if h else None, c[1] if c else None, age)
         compute_s = time.perf_counter() - t0
         self._command_pub.publish(msg_defs.joint_state(
             msg_defs.BOOM_VALVE_COMMAND, now.to_msg(), effort=step.voltage_v))
@@ -102,10 +118,16 @@ class BoomControllerNode(Node):
         level, message = diagnostics.OK, 'controlling'
         if w.steps == 0:
             level, message = diagnostics.WARN, 'no control step in the last period'
+        elif w.modes.get('fault_raise'):
+            level, message = diagnostics.ERROR, 'height lost: raising the boom'
+        elif w.modes.get('stop_no_cylinder') and self._had_cylinder:
+            level, message = diagnostics.ERROR, 'valve stopped: no cylinder position'
         elif w.modes.get('stop_no_cylinder'):
             level, message = diagnostics.WARN, 'valve stopped: no cylinder position yet'
         elif w.modes.get('hold_no_height'):
-            level, message = diagnostics.WARN, 'holding: no valid height reading yet'
+            level, message = diagnostics.WARN, 'holding: no valid height reading'
+        elif self.controller.not_tracking:
+            level, message = diagnostics.WARN, 'not tracking the height setpoint'
         elif w.saturated:
             level, message = diagnostics.WARN, 'servo-valve command saturated'
         summary.update({
@@ -113,6 +135,7 @@ class BoomControllerNode(Node):
             'height_m': step.height_m if step and step.height_m is not None else float('nan'),
             'cylinder_ref_m': self.controller.cylinder_ref_m,
             'valve_v': self.controller.voltage_v,
+            'not_tracking': self.controller.not_tracking,
             'invalid_readings': self.invalid_readings,
             'rejected_messages': self.rejected_messages,
         })

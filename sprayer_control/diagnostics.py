@@ -1,5 +1,7 @@
 """Building ``diagnostic_msgs`` for ``/diagnostics`` and the per-window step statistics."""
 
+import time
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 
@@ -28,6 +30,28 @@ def _text(v):
     if isinstance(v, float):
         return f'{v:.6g}'
     return str(v)
+
+
+class ThrottledWarning:
+    """``warn(text)`` logs at most once per ``period_s`` of steady time; the others are only
+    counted. rclpy's own throttle still inspects the caller's frame on every call (about
+    2 ms), which a message flood turns into the node's whole budget."""
+
+    def __init__(self, logger, period_s=5.0):
+        self._logger = logger
+        self._period = period_s
+        self._last = -float('inf')
+        self.suppressed = 0
+
+    def warn(self, text):
+        now = time.monotonic()
+        if now - self._last < self._period:
+            self.suppressed += 1
+            return
+        self._last = now
+        tail = f' ({self.suppressed} more since the last one)' if self.suppressed else ''
+        self.suppressed = 0
+        self._logger.warning(text + tail)
 
 
 class StepWindow:

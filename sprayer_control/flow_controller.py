@@ -60,6 +60,16 @@ FLOW_CONTROLLER_PARAMS = (
     ParamSpec('max_iter', 300, 'PGS / GPAD iteration budget int_max.', lo=1, hi=1_000_000),
     ParamSpec('max_setpoint_lpm', 100.0, 'Setpoints above this are clamped to it [l/min].',
               lo=0.0, hi=1e6),
+    ParamSpec('measurement_timeout_s', 0.0,
+              'A measurement older than this is stale: the valve holds (duty 0) and '
+              '/diagnostics says ERROR [s]; 0 means two control periods.', lo=0.0, hi=3600.0),
+    ParamSpec('max_flow_lpm', 200.0, 'Readings above this (or below 0) are implausible and '
+              'discarded [l/min].', lo=0.0, hi=1e6),
+    ParamSpec('max_stamp_skew_s', 0.5, 'Readings stamped further than this in the future are '
+              'discarded [s].', lo=0.0, hi=3600.0),
+    ParamSpec('off_rate_pct', 10.0, 'Off-rate alarm: flow off the setpoint by more than this '
+              '[% of the setpoint]...', lo=0.0, hi=1e3),
+    ParamSpec('off_rate_delay_s', 5.0, '...for longer than this [s].', lo=0.0, hi=3600.0),
 )
 
 
@@ -77,9 +87,11 @@ class FlowControllerParts:
 class FlowStep:
     """One control instant.
 
-    duty_pct: applied valve duty Dv [%]; mode: 'control', 'hold_no_measurement' or
-    'hold_no_setpoint'; setpoint_lpm / flow_lpm: what the step used (None when absent);
-    result: the GPC's StepResult when mode is 'control'.
+    duty_pct: applied valve duty Dv [%]; mode: 'control', 'control_predicted' (on the
+    model's prediction of a lost sample), 'hold_no_measurement', 'hold_no_setpoint' or
+    'fault_stale_measurement' (the three holds put the duty at 0:
+    the valve plunger, an integrator, keeps its position); setpoint_lpm / flow_lpm: what the
+    step used (None when absent); result: the GPC's StepResult when mode is 'control'.
     """
 
     duty_pct: float
@@ -145,16 +157,56 @@ class FlowController:
         """The last applied duty [%]."""
         return self.gpc.u
 
-    def step(self, setpoint_lpm, flow_lpm):
-        """One control instant with the current setpoint and measurement [l/min].
+    def step(self, setpoint_lpm, flow_lpm, stale=False):
+        """One control instant with the setpoint and this sample's measurement [l/min].
 
-        Either may be None (not received yet): the duty is then held.
+        Either may be None. A missing measurement (a lost sample) is replaced by the design
+        model's prediction (mode 'control_predicted'), so an old value is never fed to the
+        GPC's memory; ``stale`` (the stream stopped) and a missing first measurement hold
+        the valve (duty 0) and restart the GPC from the next measurement. Without a
+        setpoint the valve holds and the GPC keeps track of the flow.
         """
+        if flow_lpm is None and (stale or not self.gpc.initialized):
+            self.gpc.stop(0.0)
+            mode = 'fault_stale_measurement' if stale else 'hold_no_measurement'
+            return FlowStep(0.0, mode, setpoint_lpm, None)
+        mode = 'control'
         if flow_lpm is None:
-            return FlowStep(self.gpc.u, 'hold_no_measurement', setpoint_lpm, None)
+            flow_lpm, mode = self.gpc.predicted_measurement(), 'control_predicted'
         if setpoint_lpm is None:
-            self.gpc.hold(flow_lpm)
-            return FlowStep(self.gpc.u, 'hold_no_setpoint', None, flow_lpm)
+            self.gpc.hold(flow_lpm, 0.0)
+            return FlowStep(0.0, 'hold_no_setpoint', None, flow_lpm)
         r = min(float(setpoint_lpm), self.config['max_setpoint_lpm'])
         result = self.gpc.step(r, flow_lpm)
-        return FlowStep(result.u, 'control', r, flow_lpm, result)
+        return FlowStep(result.u, mode, r, flow_lpm, result)
+
+
+class OffRateAlarm:
+    """The commercial rate controllers' off-rate alarm: the flow has been off the setpoint
+    by more than ``pct`` % for at least ``delay_s`` (a time filter, so transients pass)."""
+
+    def __init__(self, pct=10.0, delay_s=5.0):
+        self.pct = float(pct)
+        self.delay_s = float(delay_s)
+        self._since = None
+        self.active = False
+
+    def update(self, t_s, setpoint_lpm, flow_lpm):
+        """Feed one control instant [s, l/min]; returns whether the alarm is on. Without a
+        measurement the state is kept; without a positive setpoint there is no alarm."""
+        if flow_lpm is None:
+            return self.active
+        if setpoint_lpm is None or setpoint_lpm <= 0.0:
+            self._since, self.active = None, False
+            return False
+        if abs(flow_lpm - setpoint_lpm) > self.pct / 100.0 * setpoint_lpm:
+            if self._since is None:
+                self._since = t_s
+            self.active = t_s - self._since >= self.delay_s
+        else:
+            self._since, self.active = None, False
+        return self.active
+
+    def off_for_s(self, t_s):
+        """How long the flow has been off the setpoint [s] (0 when it is not)."""
+        return 0.0 if self._since is None else t_s - self._since

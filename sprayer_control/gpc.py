@@ -426,13 +426,36 @@ class GpcController:
                       self.bounds.violation(u_prev, u_asked))
         return qp, u, (du_law if own else u - u_prev)
 
-    def hold(self, y):
-        """Record a sample during which the input was held (Δu = 0), e.g. while the
-        controller waits for a setpoint, so that a later :meth:`step` starts bumplessly."""
+    def hold(self, y, u=None):
+        """Record a sample during which the controller did not control: the input was held
+        (``u`` None) or set to ``u``, e.g. while it waits for a setpoint, so that a later
+        :meth:`step` starts bumplessly."""
         if not self.initialized:
             self.reset(y)
+        du = 0.0 if u is None else float(u) - self.u
         for history in (self._y, self._y_mod):
             history.push(float(y), self._t)
         for history in (self._du, self._du_law):
-            history.push(0.0, self._t)
+            history.push(du, self._t)
+        self.u += du
         self._u_free = self.u
+
+    def predicted_measurement(self):
+        """The design model's one-step prediction of this sample's y from the memory:
+        ``Δy(k) = -Σ a_i Δy(k-i) + Σ n_j Δu(k-j)``, ``ŷ(k) = y(k-1) + Δy(k)``. What a step
+        uses when its measurement is missing (raw, unfiltered signals; call before
+        :meth:`step`)."""
+        if not self.initialized:
+            raise ValueError('no memory to predict from yet')
+        m = self.design.model
+        a = np.asarray(m.a[1:])
+        n = m.numerator[1:]
+        y = self._y.raw
+        dy = y[:a.size] - y[1:a.size + 1]                  # Δy(k-1), Δy(k-2), ...
+        return float(y[0] - a @ dy + n @ self._du.raw[:n.size])
+
+    def stop(self, u=0.0):
+        """Set the input to ``u`` with no measurement to record (a stale sensor): the
+        memory restarts, from steady state, at the next :meth:`step` or :meth:`hold`."""
+        self.u = self._u_free = float(u)
+        self.initialized = False

@@ -17,8 +17,14 @@ with ``C = [M_E; -M_E]``) and, optionally, ``du_min <= Δu <= du_max``.
   saturated in seed §6. ``stop='gap'`` instead requires ε-optimality: violation <= e0 and
   ``|wᵀ(C Δu - r_t)|`` (the duality gap) <= e0. Both give up after ``max_iter``.
 
-Every result carries the violation and, for the dual methods, the duality gap of the point
-returned, so its optimality can be judged whatever the stopping test.
+Every result carries the violation and, for the dual methods, a certificate: the duality
+gap ``f(x) - g(φ)`` of the feasible point x the controller will apply (the returned moves
+clipped to the bounds along the horizon) and the multipliers φ >= 0 the method ended with.
+Since g(φ) <= f* and f is S-strongly convex, ``|x_0 - x*_0| <= sqrt(2 gap / λ_min(S))``:
+a bound on the error of the applied first move against the exact QP, whatever the
+stopping test. A dual method reports 'converged' only when its own test fired and that
+bound is within ``move_tol``, 'inexact' when its test fired but the bound is larger, and
+'max_iter' when its budget ran out.
 
 Solvers return what they found; the controller clips the applied input to its bounds.
 
@@ -100,11 +106,13 @@ class QpResult:
 
     du: the increments over the control horizon, shape (Nu,), as the solver left them.
     iterations: iterations performed (0 when the unconstrained optimum was feasible).
-    status: 'optimal' | 'converged' | 'max_iter' | 'infeasible' | ... (DAQP's flags).
+    status: 'optimal' | 'converged' | 'inexact' | 'max_iter' | 'infeasible' | ... (DAQP's
+      flags) | 'explicit'.
     violation: largest constraint violation of ``du`` before clipping [u units], >= 0.
-    gap: duality gap ``f(du) - g(φ)`` between the cost of ``du`` and the dual function at
-      the method's last multipliers φ >= 0 (dual methods; 0 for the exact solver). With
-      violation 0 the cost of ``du`` exceeds the optimum by at most ``gap``.
+    gap: duality gap ``f(x) - g(φ)`` of the clipped, feasible moves x and the method's last
+      multipliers φ >= 0 (dual methods; 0 for the exact solver).
+    move_error_bound: certified bound on the applied first move's distance to the exact
+      QP's [u units]: ``sqrt(2 gap / λ_min(S))`` (dual methods; 0 for the exact solver).
     """
 
     du: np.ndarray
@@ -112,6 +120,7 @@ class QpResult:
     status: str
     violation: float
     gap: float = 0.0
+    move_error_bound: float = 0.0
 
 
 class ControlQp:
@@ -208,22 +217,50 @@ class ExactQp(ControlQp):
         return QpResult(du, int(info['iterations']), status, self.violation(du, u_prev))
 
 
-class _DualSolver(ControlQp):
-    """Shared set-up of the dual methods: ``M = C S^-1 Cᵀ`` and the stopping test."""
+def default_move_tol(bounds):
+    """1 % of the amplitude range (1 % of the largest finite bound, at least 0.01, when the
+    range is unbounded)."""
+    span = bounds.u_max - bounds.u_min
+    if not math.isfinite(span):
+        span = max([1.0] + [abs(b) for b in (bounds.u_min, bounds.u_max) if math.isfinite(b)])
+    return 0.01 * span
 
-    def __init__(self, S, bounds, e0=0.1, max_iter=300):
+
+class _DualSolver(ControlQp):
+    """Shared set-up of the dual methods: ``M = C S^-1 Cᵀ`` and the certificate.
+
+    move_tol: largest certified error of the applied first move [u units] for 'converged'
+    (default :func:`default_move_tol`).
+    """
+
+    def __init__(self, S, bounds, e0=0.1, max_iter=300, move_tol=None):
         super().__init__(S, bounds)
         validate_options(1.0, e0, max_iter, 'seed')
         self.e0 = float(e0)
         self.max_iter = int(max_iter)
+        self.move_tol = default_move_tol(bounds) if move_tol is None else float(move_tol)
+        if not self.move_tol > 0.0:
+            raise ValueError(f'move_tol must be > 0, got {self.move_tol}')
         self._sict = self.S_inv @ self.C.T
         self.M = self.C @ self._sict
+        self._lam_min = float(np.linalg.eigvalsh(self.S)[0])
 
-    def _gap(self, du, phi, du_free, a, rt):
-        """``f(du) - g(phi)``: a bound on the suboptimality of a feasible ``du`` (phi >= 0)."""
-        x = du_free - self._sict @ phi
-        dual = 0.5 * x @ self.S @ x + a @ x + phi @ (self.C @ x - rt)
-        return float(0.5 * du @ self.S @ du + a @ du - dual)
+    def _result(self, du, iterations, stopped, phi, du_free, a, rt, u_prev):
+        """The QpResult with the certificate of the moves the controller will apply."""
+        x = np.empty_like(du)
+        u = u_prev
+        for i, step in enumerate(du):
+            nxt = self.bounds.clip(u, u + step)
+            x[i], u = nxt - u, nxt
+        xd = du_free - self._sict @ phi          # minimiser of the Lagrangian at phi
+        dual = 0.5 * xd @ self.S @ xd + a @ xd + phi @ (self.C @ xd - rt)
+        gap = max(0.0, float(0.5 * x @ self.S @ x + a @ x - dual))
+        bound = math.sqrt(2.0 * gap / self._lam_min)
+        if not stopped:
+            status = 'max_iter'
+        else:
+            status = 'converged' if bound <= self.move_tol else 'inexact'
+        return QpResult(du, iterations, status, self.violation(du, u_prev), gap, bound)
 
 
 class Pgs(_DualSolver):
@@ -235,8 +272,8 @@ class Pgs(_DualSolver):
 
     name = 'pgs'
 
-    def __init__(self, S, bounds, e0=0.1, max_iter=300):
-        super().__init__(S, bounds, e0, max_iter)
+    def __init__(self, S, bounds, e0=0.1, max_iter=300, move_tol=None):
+        super().__init__(S, bounds, e0, max_iter, move_tol)
         self._diag = np.diag(self.M).copy()
 
     def solve(self, a, u_prev):
@@ -247,7 +284,7 @@ class Pgs(_DualSolver):
         M, diag = self.M, self._diag
         phi = np.zeros(M.shape[0])
         grad = rt - self.C @ du_free              # ∇ of the dual = -(C Δu(φ) - r_t)
-        status = 'max_iter'
+        stopped = False
         j = 0
         while j < self.max_iter:
             largest = 0.0
@@ -260,11 +297,10 @@ class Pgs(_DualSolver):
                     largest = max(largest, abs(step))
             j += 1
             if largest < self.e0:
-                status = 'converged'
+                stopped = True
                 break
         du = du_free - self._sict @ phi
-        return QpResult(du, j, status, self.violation(du, u_prev),
-                        self._gap(du, phi, du_free, a, rt))
+        return self._result(du, j, stopped, phi, du_free, a, rt, u_prev)
 
 
 class Gpad(_DualSolver):
@@ -277,8 +313,9 @@ class Gpad(_DualSolver):
     name = 'gpad'
     STOPS = ('seed', 'gap')
 
-    def __init__(self, S, bounds, alpha=1.0, e0=0.1, max_iter=300, stop='seed'):
-        super().__init__(S, bounds, e0, max_iter)
+    def __init__(self, S, bounds, alpha=1.0, e0=0.1, max_iter=300, stop='seed',
+                 move_tol=None):
+        super().__init__(S, bounds, e0, max_iter, move_tol)
         validate_options(alpha, e0, max_iter, stop)
         self.alpha = float(alpha)
         self.stop = stop
@@ -292,7 +329,7 @@ class Gpad(_DualSolver):
         inv_l = 1.0 / self.L
         phi = np.zeros(self.C.shape[0])
         phi_prev = phi
-        status = 'max_iter'
+        stopped = False
         du = du_free
         j = 0
         seed_test = self.stop == 'seed'
@@ -310,11 +347,10 @@ class Gpad(_DualSolver):
                 else:
                     done = abs(complementarity) <= self.e0 and residual.max() <= self.e0
                 if done:
-                    status = 'converged'
+                    stopped = True
                     break
             phi_prev, phi = phi, np.maximum(w + residual * inv_l, 0.0)
-        return QpResult(du, j, status, self.violation(du, u_prev),
-                        self._gap(du, np.maximum(w, 0.0), du_free, a, rt))
+        return self._result(du, j, stopped, np.maximum(w, 0.0), du_free, a, rt, u_prev)
 
 
 class ExplicitLaw:

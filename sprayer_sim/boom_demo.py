@@ -12,6 +12,8 @@ Prints the tables and writes the plot.
 
 import argparse
 
+import numpy as np
+
 from sprayer_control.boom_cli import analyze
 from sprayer_control.boom_model import SEED_PID
 from sprayer_control.boom_tuning import tune
@@ -51,6 +53,52 @@ def crossing_table(results):
     return '\n'.join(lines)
 
 
+#: The boom's lift at the sensor per metre of cylinder (Gb(0)) [m/m].
+LIFT_GAIN = 10.0058
+
+
+def fault_rows(plant_faults=(), sensor_faults=()):
+    """[(label, figures dict)] of the crossing (eq 4.2 PID) under sensor faults: dropout
+    bursts of 1-20 missed echoes as the ridge comes, 10 % random dropout, the sensor lost at
+    2.5 s, a control failure at 3 s, and optional extra faults."""
+    def run(label, **kw):
+        r = run_boom_graph(duration_s=CROSSING_S, **kw)
+        f = boom_figures(r.trace)
+        p = r.trace.plant
+        lift = np.gradient(p['cylinder_m'], p['t_s']) * LIFT_GAIN
+        f['missed'] = r.missed
+        f['modes'] = {m: r.trace.control['mode'].count(m) for m in set(r.trace.control['mode'])}
+        f['lift'] = (p['t_s'], lift)
+        return label, f
+    rows = [run('clean')]
+    for n in (1, 5, 10, 20):
+        rows.append(run(f'{n} missed echoes', sensor={
+            'faults': [f'dropout@2.5-{2.5 + 0.02 * n - 0.001:.3f}']}))
+    rows.append(run('10 % random dropout', sensor={'missed_echo_prob': 0.1, 'seed': 2}))
+    rows.append(run('sensor lost 2.5-6 s', sensor={'faults': ['stale@2.5-6']}))
+    rows.append(run('control failure 3 s', controller_fails_at_s=3.0))
+    if plant_faults or sensor_faults:
+        rows.append(run('custom faults', plant={'faults': list(plant_faults)},
+                        sensor={'faults': list(sensor_faults)}))
+    return rows
+
+
+def fault_table(rows):
+    head = (f'{"case":<22} {"RMS":>6} {"+-10cm":>7} {"min h":>7} {"hold":>5} {"raise":>6} '
+            f'{"lowering after 0.4 s":>21}')
+    lines = [head, f'{"":<22} {"m":>6} {"%":>7} {"m":>7} {"steps":>5} {"steps":>6} '
+                   f'{"max mm/s":>21}']
+    for label, f in rows:
+        t, lift = f['lift']
+        start = {'sensor lost 2.5-6 s': 2.5, 'control failure 3 s': 3.0}.get(label)
+        after = '-' if start is None else \
+            f'{max(0.0, -lift[(t > start + 0.4) & (t < start + 3.5)].min()) * 1e3:.1f}'
+        lines.append(f'{label:<22} {f["rms_error_m"]:6.3f} {100 * f["within_10cm"]:7.1f} '
+                     f'{f["min_height_m"]:7.3f} {f["modes"].get("hold_no_height", 0):5d} '
+                     f'{f["modes"].get("fault_raise", 0):6d} {after:>21}')
+    return '\n'.join(lines)
+
+
 def plot(results, path):
     import matplotlib
     matplotlib.use('Agg')
@@ -80,6 +128,10 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog='sprayer-boom-demo', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--out', default='out/boom_demo.png', help='PNG to write')
+    p.add_argument('--plant-faults', nargs='*', default=[],
+                   help='boom_plant faults kind@start-end[:value] for an extra fault run')
+    p.add_argument('--sensor-faults', nargs='*', default=[],
+                   help='ultrasonic_sensor faults kind@start-end[:value] for it')
     args = p.parse_args(argv)
     result = tune('itse', seed=PSO_SEED)
     kp, ki, kd = result.gains
@@ -100,6 +152,13 @@ def main(argv=None):
           'rigid: seed Fig. 29):')
     print(crossing_table(results))
     print(f'lock-step messages missed: {sum(r.missed for _, r in results)}')
+    rows = fault_rows(args.plant_faults, args.sensor_faults)
+    print('\nFaults during the crossing (eq 4.2 PID, pendulum mount): RMS and +-10 cm as above; '
+          'hold / raise: control steps holding (never lowering) and raising the boom; '
+          'lowering: the cylinder\'s lift at the sensor from 0.4 s after the failure (ISO '
+          '4254-6: <= 10 mm/s):')
+    print(fault_table(rows))
+    print(f'lock-step messages missed: {sum(f["missed"] for _, f in rows)}')
     plot(results, args.out)
     print(f'\nplot: {args.out}')
     return 0

@@ -17,6 +17,7 @@ from sprayer_control.params import merged
 from sprayer_sim.boom_loop import BoomTrace
 from sprayer_sim.boom_plant import BOOM_PLANT_PARAMS
 from sprayer_sim.boom_plant_node import BoomPlantNode
+from sprayer_sim.faults import lockstep_pauses
 from sprayer_sim.graph import SimGraph
 from sprayer_sim.sim_clock_node import SimClockNode
 from sprayer_sim.ultrasonic import ULTRASONIC_PARAMS
@@ -46,8 +47,12 @@ def boom_clock_params(controller_cfg, plant_cfg, sensor_cfg, duration_s, setpoin
                                sensor_cfg['period_s'], controller_cfg['sample_time_s']],
         'start_delay_s': 0.3,
     }
+    pauses = lockstep_pauses(plant_cfg['faults'], 'boom_plant', msg_defs.BOOM_CYLINDER.name) + \
+        lockstep_pauses(sensor_cfg['faults'], 'ultrasonic_sensor', msg_defs.BOOM_HEIGHT.name)
+    if pauses:       # (an empty list parameter would be untyped)
+        params['lockstep_pauses'] = pauses
     events = sorted((setpoints or {}).items())
-    if events:       # (an empty list parameter would be untyped)
+    if events:
         params.update({'events_time_s': [float(t) for t, _ in events],
                        'events_topic': [msg_defs.BOOM_HEIGHT_SETPOINT.name] * len(events),
                        'events_value': [float(v) for _, v in events]})
@@ -55,10 +60,14 @@ def boom_clock_params(controller_cfg, plant_cfg, sensor_cfg, duration_s, setpoin
 
 
 def run_boom_graph(controller=None, plant=None, sensor=None, duration_s=10.0, setpoints=None,
-                   wall_timeout_s=300.0, on_built=None):
-    """Run the boom graph; controller / plant / sensor: parameter overrides (dicts).
+                   wall_timeout_s=300.0, on_built=None, clock_extra=None,
+                   controller_fails_at_s=None):
+    """Run the boom graph; controller / plant / sensor: parameter overrides (dicts); faults
+    go in ``plant['faults']`` and ``sensor['faults']`` (see :mod:`sprayer_sim.faults`).
 
     setpoints: {t_s: height_m} scenario events. on_built: optional ``f(graph, nodes)``.
+    clock_extra: sim_clock parameters to add or override. controller_fails_at_s: a control
+    failure: the controller stops commanding after that control instant.
     """
     c_cfg = merged(BOOM_CONTROLLER_PARAMS, dict(controller or {}))
     p_cfg = merged(BOOM_PLANT_PARAMS, dict(plant or {}))
@@ -69,10 +78,22 @@ def run_boom_graph(controller=None, plant=None, sensor=None, duration_s=10.0, se
         ctrl = graph.add(BoomControllerNode, params=dict(controller or {}))
         steps = []
         ctrl.step_observers.append(lambda t, step, dt: steps.append((t, step, dt)))
+        clock_extra = dict(clock_extra or {})
+        if controller_fails_at_s is not None:
+            fail_ns = int(round(controller_fails_at_s * 1e9))
+
+            def fail(t_ns, step, dt):
+                if t_ns >= fail_ns:
+                    next(iter(ctrl.timers)).cancel()       # the control timer
+            ctrl.step_observers.append(fail)
+            clock_extra['lockstep_pauses'] = clock_extra.get('lockstep_pauses', []) + [
+                f'{msg_defs.BOOM_VALVE_COMMAND.name}@{controller_fails_at_s + 1e-3:g}-1e9']
         plant_node = graph.add(BoomPlantNode, params=dict(plant or {}))
         sensor_node = graph.add(UltrasonicSensorNode, params=dict(sensor or {}))
-        clock = graph.add(SimClockNode, sim_time=False, params=boom_clock_params(
-            c_cfg, p_cfg, s_cfg, duration_s, setpoints))
+        params = boom_clock_params(c_cfg, p_cfg, s_cfg, duration_s, setpoints)
+        if 'lockstep_pauses' in clock_extra and 'lockstep_pauses' in params:
+            clock_extra['lockstep_pauses'] += params['lockstep_pauses']
+        clock = graph.add(SimClockNode, sim_time=False, params=dict(params, **clock_extra))
         if on_built:
             on_built(graph, {'controller': ctrl, 'plant': plant_node, 'sensor': sensor_node,
                              'clock': clock, 'recorder': rec})

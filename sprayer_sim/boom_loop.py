@@ -118,14 +118,15 @@ def simulate_boom_loop(controller, plant, motion, sensor, duration_s, plant_peri
         if t % c_ns == 0:
             while pending and pending[0][0] <= t:
                 controller.set_setpoint(pending.pop(0)[1])
-            h = None
+            h, age = None, t / 1e9
             for stamp, value in reversed(readings):
                 if stamp < t:
                     h = valid_height(value, sensor.min_range_m, sensor.max_range_m)
                     if h is not None:
+                        age = (t - stamp) / 1e9
                         break
             c = latest(plant_samples, t)
-            step = controller.step(h, c[1][0] if c else None)
+            step = controller.step(h, c[1][0] if c else None, age)
             commands.append((t, step.voltage_v))
             c_rows.append((t / 1e9, step.voltage_v, step.setpoint_m, step.saturated, step.mode,
                            math.nan if step.height_m is None else step.height_m))

@@ -32,6 +32,9 @@ class BoomPlant:
     hydraulics: 'full' (third order, from the physical parameters) or 'reduced' (second
     order); valve_limit_v: the servo-valve's input saturation ±[V]; height0_m: sensor
     height above level ground with the cylinder at 0; sensor_lever_m: pivot to sensor [m].
+
+    ``locked`` models the lift cylinder's load-holding valve: while it is True the cylinder
+    stands still (the hydraulics rest at its position) and only the flexible boom moves.
     """
 
     HYDRAULICS = ('full', 'reduced')
@@ -55,6 +58,14 @@ class BoomPlant:
         c = np.block([[ch, np.zeros((1, nb))], [np.zeros((1, nh)), cb]])
         ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((2, 2))), dt_s, 'zoh')
         self._ad, self._bd, self._cd = ad, bd, cd
+        # Locked: the boom alone, driven by the still cylinder; the hydraulics' rest state
+        # at a position is along the null space of A_h (its integrator).
+        adb, bdb, _, _, _ = signal.cont2discrete((ab, bb, cb, np.zeros((1, 1))), dt_s, 'zoh')
+        self._adb, self._bdb = adb, bdb[:, 0]
+        rest = linalg.null_space(ah)[:, 0]
+        self._rest = rest / float((ch @ rest)[0])
+        self._nh = nh
+        self.locked = False
         self.dt_s = float(dt_s)
         self.valve_limit_v = float(valve_limit_v)
         self.height0_m = float(height0_m)
@@ -77,8 +88,15 @@ class BoomPlant:
             raise ValueError(f'valve voltage must be finite, got {voltage_v}')
         v = min(max(float(voltage_v), -self.valve_limit_v), self.valve_limit_v)
         self.voltage_v = v
-        self._x = self._ad @ self._x + self._bd @ np.array([v, self._lever_gain * roll_rad])
-        self.cylinder_m, self.boom_m = (float(y) for y in self._cd @ self._x)
+        if self.locked:
+            nh = self._nh
+            self._x[:nh] = self._rest * self.cylinder_m
+            boom_input = self.cylinder_m + self._lever_gain * roll_rad
+            self._x[nh:] = self._adb @ self._x[nh:] + self._bdb * boom_input
+            self.boom_m = float(self._cd[1] @ self._x)
+        else:
+            self._x = self._ad @ self._x + self._bd @ np.array([v, self._lever_gain * roll_rad])
+            self.cylinder_m, self.boom_m = (float(y) for y in self._cd @ self._x)
         self.height_m = self.height0_m + self.boom_m + heave_m - ground_m
         return self.cylinder_m, self.height_m
 
@@ -116,6 +134,11 @@ BOOM_PLANT_PARAMS = (
               hi=30.0, read_only=True),
     ParamSpec('roll_transmission', 0.0, 'Fraction of the vehicle roll reaching the boom (0: '
               'pendulum suspension, 1: rigid mount).', lo=0.0, hi=1.0, read_only=True),
+    ParamSpec('command_timeout_s', 0.1,
+              'Valve watchdog: with no command for this long the load-holding valve locks the '
+              'cylinder [s].', lo=1e-3, hi=3600.0, read_only=True),
+    ParamSpec('faults', (), 'Injected faults, kind@start-end[:value]: stale, stuck_valve, '
+              'dead_zone (V), valve_limit (V).', read_only=True, array_of=str),
 )
 
 

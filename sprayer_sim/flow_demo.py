@@ -99,7 +99,7 @@ def time_steps(repeats=TIMING_REPEATS, progress=None):
         for label, params in SEED_RUNS:
             tr = simulate_flow_loop(FlowController(params), *flow_rig_from_config(),
                                     SEED_FLOW_SETPOINT_LPM, SEED_FLOW_DURATION_S)
-            ctl = np.array([m == 'control' for m in tr.mode])
+            ctl = np.array([m.startswith('control') for m in tr.mode])
             out[label][0].append(tr.compute_s[ctl] * 1e6)
             out[label][1].append(tr.iterations[ctl] > 0)
         if progress:
@@ -170,11 +170,40 @@ def save_figure(fig, path):
     plt.close(fig)
 
 
+#: Faults played on the seed scenario by default (``--faults`` replaces them).
+DEFAULT_FAULTS = ('garbage@10-11', 'stale@25-30', 'stuck_valve@44-52')
+
+
+def fault_table(run, clean):
+    """What the flow loop did under the faults of ``run`` (a FlowGraphRun) vs the clean run."""
+    tr, modes = run.trace, np.array(run.trace.mode)
+    f, f0 = scenario_figures(tr), scenario_figures(clean.trace)
+    rows = [f'IAE {f["iae_lpm_s"]:.1f} l/min.s (clean {f0["iae_lpm_s"]:.1f}); duty within '
+            f'bounds: {f["max_violation_pct"] == 0.0}; lock-step messages missed: {run.missed}']
+    for mode in ('control_predicted', 'fault_stale_measurement'):
+        t = tr.t_s[modes == mode]
+        if t.size:
+            rows.append(f'{mode:<24} {t.size:3d} steps, {t[0]:5.1f} s .. {t[-1]:5.1f} s')
+    on = np.array([rec.alarm for rec in run.records])
+    t = np.array([rec.t_ns / 1e9 for rec in run.records])
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
+    spans = ', '.join(f'{t[a]:.1f} .. {t[b - 1]:.1f} s' for a, b in zip(edges[::2], edges[1::2]))
+    if spans:
+        rows.append(f'off-rate alarm (flow > 10 % off for 5 s) on {spans}')
+    jumps = np.abs(np.diff(tr.duty_pct))
+    rows.append(f'largest duty change between two steps: {jumps.max():.1f} % (clean '
+                f'{np.abs(np.diff(clean.trace.duty_pct)).max():.1f} %)')
+    return '\n'.join(rows)
+
+
 def main(argv=None):
     """Entry point; returns 0."""
     p = argparse.ArgumentParser(prog='sprayer-flow-demo', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--out', default='out/flow_demo.png', help='PNG to write')
+    p.add_argument('--faults', nargs='*', default=list(DEFAULT_FAULTS),
+                   help='flow_plant faults kind@start-end[:value] for the fault run '
+                        '(see sprayer_sim.faults)')
     args = p.parse_args(argv)
     with tqdm(total=len(SEED_RUNS) + len(NOISE_RUNS) + TIMING_REPEATS, desc='runs',
               unit='run') as bar:
@@ -196,6 +225,10 @@ def main(argv=None):
           f'without ROS, {TIMING_REPEATS} runs each, interleaved; "QP solved": steps on which '
           f'the solver iterated:')
     print(timing_table(times))
+    if args.faults:
+        faulty = run_flow_graph(controller={'solver': 'exact'}, plant={'faults': args.faults})
+        print(f'\nSeed scenario with faults {" ".join(args.faults)} (exact QP):')
+        print(fault_table(faulty, seed_runs['exact QP']))
     plot(seed_runs, noise_runs, args.out)
     print(f'\nplot: {args.out}')
     return 0

@@ -11,6 +11,7 @@ import msg_defs
 from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow_controller_node import FlowControllerNode
 from sprayer_control.params import merged
+from sprayer_sim.faults import lockstep_pauses
 from sprayer_sim.flow_loop import trace_from_rows
 from sprayer_sim.flow_plant import FLOW_PLANT_PARAMS
 from sprayer_sim.flow_plant_node import FlowPlantNode
@@ -43,7 +44,7 @@ def clock_params(controller_cfg, plant_cfg, setpoint_lpm, duration_s):
     ts_c = controller_cfg['sample_time_s']
     ts_p = plant_cfg['sample_time_s']
     events = [(t, v / msg_defs.LPM_PER_M3S) for t, v in setpoint_lpm.events]
-    return {
+    params = {
         'step_s': min(ts_c, ts_p), 'duration_s': float(duration_s),
         'lockstep_topics': [msg_defs.FLOW_MEASURED.name, msg_defs.FLOW_VALVE_COMMAND.name],
         'lockstep_periods_s': [ts_p, ts_c], 'start_delay_s': 0.3,
@@ -51,14 +52,21 @@ def clock_params(controller_cfg, plant_cfg, setpoint_lpm, duration_s):
         'events_topic': [msg_defs.FLOW_SETPOINT.name] * len(events),
         'events_value': [v for _, v in events],
     }
+    pauses = lockstep_pauses(plant_cfg['faults'], 'flow_plant', msg_defs.FLOW_MEASURED.name)
+    if pauses:      # (an empty list parameter would be untyped)
+        params['lockstep_pauses'] = pauses
+    return params
 
 
 def run_flow_graph(controller=None, plant=None, setpoint_lpm=SEED_FLOW_SETPOINT_LPM,
-                   duration_s=SEED_FLOW_DURATION_S, wall_timeout_s=120.0, on_built=None):
-    """Run the flow graph; ``controller`` / ``plant``: parameter overrides (dicts).
+                   duration_s=SEED_FLOW_DURATION_S, wall_timeout_s=120.0, on_built=None,
+                   clock_extra=None):
+    """Run the flow graph; ``controller`` / ``plant``: parameter overrides (dicts); faults
+    go in ``plant['faults']`` (see :mod:`sprayer_sim.faults`).
 
     on_built: optional ``f(graph, nodes)`` called once the graph exists, before it runs
-    (nodes: dict with 'controller', 'plant', 'clock', 'recorder').
+    (nodes: dict with 'controller', 'plant', 'clock', 'recorder'). clock_extra: sim_clock
+    parameters to add or override.
     """
     c_cfg = merged(FLOW_CONTROLLER_PARAMS, dict(controller or {}))
     p_cfg = merged(FLOW_PLANT_PARAMS, dict(plant or {}))
@@ -69,8 +77,8 @@ def run_flow_graph(controller=None, plant=None, setpoint_lpm=SEED_FLOW_SETPOINT_
         records = []
         ctrl.step_observers.append(records.append)
         plant_node = graph.add(FlowPlantNode, params=dict(plant or {}))
-        clock = graph.add(SimClockNode, sim_time=False,
-                          params=clock_params(c_cfg, p_cfg, setpoint_lpm, duration_s))
+        clock = graph.add(SimClockNode, sim_time=False, params=dict(
+            clock_params(c_cfg, p_cfg, setpoint_lpm, duration_s), **(clock_extra or {})))
         nodes = {'controller': ctrl, 'plant': plant_node, 'clock': clock, 'recorder': recorder}
         if on_built:
             on_built(graph, nodes)

@@ -98,7 +98,7 @@ def scenario_figures(trace, u_min_pct=-100.0, u_max_pct=100.0, first_step_end_s=
     step_p50_us, step_p99_us, step_max_us: wall time of a control step [µs].
     """
     from sprayer_sim import metrics
-    ctl = np.array([m == 'control' for m in trace.mode])
+    ctl = np.array([m.startswith('control') for m in trace.mode])
     t, r, y = trace.t_s, trace.setpoint_lpm, trace.flow_lpm
     err = np.where(np.isnan(r), 0.0, r - y)
     first = t < first_step_end_s

@@ -31,7 +31,28 @@ FLOW_PLANT_PARAMS = (
               '[l/min].', lo=0.0, hi=1e3, read_only=True),
     ParamSpec('flowmeter_seed', 0, 'Seed of the flowmeter noise.', lo=0, hi=2**31 - 1,
               read_only=True),
+    ParamSpec('command_timeout_s', 1.0,
+              'Valve-driver watchdog: with no command for this long the H-bridge stops '
+              '(duty 0: the plunger holds) [s].', lo=1e-3, hi=3600.0, read_only=True),
+    ParamSpec('faults', (), 'Injected faults, kind@start-end[:value]: stale, stuck_valve, '
+              'dead_zone (%), valve_limit (%), noise_burst (l/min), garbage.',
+              read_only=True, array_of=str),
 )
+
+
+#: What a 'garbage' flowmeter sends, in turn [l/min].
+GARBAGE_LPM = (math.nan, math.inf, -math.inf, 1e308, -12.0, 5e4)
+
+
+def faulty_reading(reading_lpm, active, rng):
+    """The flowmeter value under the active faults: None when stale (nothing published)."""
+    if 'stale' in active:
+        return None
+    if 'garbage' in active:
+        return GARBAGE_LPM[int(rng.integers(len(GARBAGE_LPM)))]
+    if 'noise_burst' in active:
+        return max(0.0, reading_lpm + active['noise_burst'].value * float(rng.standard_normal()))
+    return reading_lpm
 
 
 class FlowPlant:

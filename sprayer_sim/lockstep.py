@@ -2,9 +2,10 @@
 
 ROS-free. Time is integer nanoseconds. A lock-step topic with period p is *due* at every
 tick t > 0 that is a multiple of p; the clock does not publish the next tick until every
-topic due at t has delivered a message since the tick was published (or a wall-clock
-timeout expires). Messages are counted, not matched by stamp: a sensor publishes at t a
-reading stamped with its earlier acquisition time.
+topic due at t has delivered a message stamped t or later (or a wall-clock timeout
+expires). Matching the stamp, not just counting, keeps a burst of messages from an earlier
+tick from completing a later one; so every lock-step producer stamps what it publishes
+with the tick it publishes at.
 """
 
 from dataclasses import dataclass
@@ -15,10 +16,12 @@ from sprayer_sim.scenario import to_ns
 class LockstepSchedule:
     """Ticks of ``step_s`` and the lock-step topics ``periods_s`` ({name: period [s]}).
 
-    Every period must be a whole multiple of the step.
+    Every period must be a whole multiple of the step. ``pauses`` lists (name, start_s,
+    end_s): windows in which a topic is not awaited because the scenario silences its
+    producer (an injected 'stale' fault).
     """
 
-    def __init__(self, step_s, periods_s):
+    def __init__(self, step_s, periods_s, pauses=()):
         self.step_ns = to_ns(step_s)
         if self.step_ns <= 0:
             raise ValueError(f'step_s must be > 0, got {step_s}')
@@ -29,12 +32,24 @@ class LockstepSchedule:
                 raise ValueError(f'lock-step period of {name} ({period} s) must be a positive '
                                  f'multiple of the clock step ({step_s} s)')
             self.periods_ns[name] = p
+        self.pauses_ns = [(n, to_ns(a), to_ns(b)) for n, a, b in pauses]
 
     def due(self, t_ns):
         """Names of the topics that publish at tick ``t_ns``."""
         if t_ns <= 0:
             return set()
-        return {n for n, p in self.periods_ns.items() if t_ns % p == 0}
+        return {n for n, p in self.periods_ns.items() if t_ns % p == 0 and
+                not any(n == name and a <= t_ns < b for name, a, b in self.pauses_ns)}
+
+
+def parse_pause(text):
+    """``topic@start-end`` -> (topic, start_s, end_s)."""
+    try:
+        name, window = text.rsplit('@', 1)
+        start, end = (float(v) for v in window.split('-'))
+    except ValueError:
+        raise ValueError(f'lock-step pause {text!r}: expected topic@start-end')
+    return name, start, end
 
 
 class Barrier:
@@ -48,9 +63,10 @@ class Barrier:
         self.t_ns = t_ns
         self.pending = set(names)
 
-    def offer(self, name):
-        """Count a message on ``name``; return True when it completes the barrier."""
-        if name in self.pending:
+    def offer(self, name, stamp_ns):
+        """Count a message on ``name`` stamped ``stamp_ns``; return True when it completes the
+        barrier."""
+        if name in self.pending and stamp_ns >= self.t_ns:
             self.pending.discard(name)
             return not self.pending
         return False

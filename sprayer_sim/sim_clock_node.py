@@ -2,8 +2,8 @@
 
 Publishes ``/clock`` in steps of ``step_s``. Each lock-step topic (``lockstep_topics`` with
 its period in ``lockstep_periods_s``) is awaited at every tick that is a multiple of its
-period: the next tick is published only when a message has arrived on every topic due
-since the tick was published, so no control step is lost or doubled and the simulation runs
+period: the next tick is published only when a message stamped with it has arrived on every
+topic due, so no control step is lost or doubled and the simulation runs
 as fast as the graph computes (``real_time_factor`` 0) or paced to a multiple of wall
 time. A topic that does not deliver within ``lockstep_timeout_s`` of wall time is counted
 as missed and the clock moves on; the tick is re-published meanwhile every
@@ -29,7 +29,7 @@ from sprayer_control import diagnostics
 from sprayer_control.node_runner import run
 from sprayer_control.params import ParamSpec
 from sprayer_control.ros_params import declare_specs
-from sprayer_sim.lockstep import Barrier, Event, EventPlayer, LockstepSchedule
+from sprayer_sim.lockstep import Barrier, Event, EventPlayer, LockstepSchedule, parse_pause
 from sprayer_sim.scenario import NS_PER_S, to_ns
 
 SIM_CLOCK_PARAMS = (
@@ -44,6 +44,9 @@ SIM_CLOCK_PARAMS = (
               read_only=True, array_of=str),
     ParamSpec('lockstep_periods_s', (), 'Publication period of each lock-step topic [s].',
               read_only=True),
+    ParamSpec('lockstep_pauses', (), 'topic@start-end: windows [s] in which a lock-step topic '
+              'is not awaited (its producer is silenced by a fault).', read_only=True,
+              array_of=str),
     ParamSpec('lockstep_timeout_s', 2.0,
               'Wall time a tick waits for its lock-step messages before moving on [s].',
               lo=1e-3, hi=3600.0, read_only=True),
@@ -73,6 +76,7 @@ class SimClockNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('sim_clock', **kwargs)
+        self._warn = diagnostics.ThrottledWarning(self.get_logger())
         if self.get_parameter('use_sim_time').value:
             raise ValueError('sim_clock is the time source: start it with use_sim_time false')
         v = declare_specs(self, SIM_CLOCK_PARAMS)
@@ -80,7 +84,8 @@ class SimClockNode(Node):
         if len(topics) != len(periods):
             raise ValueError(f'lockstep_topics ({len(topics)}) and lockstep_periods_s '
                              f'({len(periods)}) must have the same length')
-        self._schedule = LockstepSchedule(v['step_s'], dict(zip(topics, periods)))
+        self._schedule = LockstepSchedule(v['step_s'], dict(zip(topics, periods)),
+                                          [parse_pause(p) for p in v['lockstep_pauses']])
         n_ev = {len(v['events_time_s']), len(v['events_topic']), len(v['events_value'])}
         if len(n_ev) != 1:
             raise ValueError('events_time_s, events_topic and events_value must have the same '
@@ -137,7 +142,8 @@ class SimClockNode(Node):
             pub.wait_for_all_acked(Duration(seconds=1.0))
 
     def _on_lockstep(self, name, msg):
-        if self._barrier.offer(name) and self._state == 'running' and self._rtf == 0.0:
+        if self._barrier.offer(name, msg_defs.stamp_ns(msg)) and self._state == 'running' \
+                and self._rtf == 0.0:
             self._advance()
 
     def _graph_ready(self):
@@ -167,9 +173,9 @@ class SimClockNode(Node):
                     self._publish_clock(self.now_ns)
                 return
             self.missed += len(self._barrier.pending)
-            self.get_logger().warning(
+            self._warn.warn(
                 f't = {self.now_ns / 1e9:.3f} s: no message from {sorted(self._barrier.pending)} '
-                f'within {self._timeout_s} s; moving on', throttle_duration_sec=5.0)
+                f'within {self._timeout_s} s; moving on')
             self._barrier.arm(self.now_ns, ())
         if self._rtf > 0.0:
             next_wall = self._start_wall + (self.now_ns + self._schedule.step_ns) / 1e9 / self._rtf

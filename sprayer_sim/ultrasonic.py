@@ -140,10 +140,28 @@ ULTRASONIC_PARAMS = (
               choices=UltrasonicSensor.ECHO_MODES, read_only=True),
     ParamSpec('seed', 0, 'Seed of the noise, missed echoes and canopy.', lo=0, hi=2**31 - 1,
               read_only=True),
+    ParamSpec('faults', (), 'Injected faults, kind@start-end[:value]: stale, dropout, '
+              'noise_burst (m), garbage.', read_only=True, array_of=str),
 )
+
+#: What a 'garbage' sensor sends, in turn [m].
+GARBAGE_M = (math.nan, math.inf, -math.inf, 1e30, -5.0, 0.0)
+
+
+def faulty_range(range_m, active, rng):
+    """The reading under the active faults ({kind: Fault}); None when stale (nothing sent)."""
+    if 'stale' in active:
+        return None
+    if 'dropout' in active:
+        return math.inf
+    if 'garbage' in active:
+        return GARBAGE_M[int(rng.integers(len(GARBAGE_M)))]
+    if 'noise_burst' in active and math.isfinite(range_m):
+        return range_m + active['noise_burst'].value * float(rng.standard_normal())
+    return range_m
 
 
 def ultrasonic_from_config(config=None):
     """The :class:`UltrasonicSensor` of a dict keyed by :data:`ULTRASONIC_PARAMS` names."""
     c = merged(ULTRASONIC_PARAMS, dict(config or {}))
-    return UltrasonicSensor(**{k: c[k] for k in c})
+    return UltrasonicSensor(**{k: c[k] for k in c if k != 'faults'})

@@ -5,8 +5,11 @@ Subscribes ``boom/true_height``; every ``period_s`` it publishes on ``boom/heigh
 (echo round trip + processing): the reading of the newest true height stamped at or
 before the ping. The stamp is the time the reading is produced (now), so that the
 ``msg_defs`` timing rule keeps the graph deterministic; the reading describes the ground
-one latency before its stamp.
+one latency before its stamp. ``faults`` injects the faults of
+:data:`sprayer_sim.faults.KINDS` ['ultrasonic_sensor'].
 """
+
+import numpy as np
 
 from rclpy.node import Node
 from sensor_msgs.msg import Range
@@ -15,8 +18,9 @@ import msg_defs
 from sprayer_control import diagnostics
 from sprayer_control.node_runner import run
 from sprayer_control.ros_params import declare_specs
+from sprayer_sim.faults import FaultSchedule
 from sprayer_sim.scenario import NS_PER_S, to_ns
-from sprayer_sim.ultrasonic import ULTRASONIC_PARAMS, ultrasonic_from_config
+from sprayer_sim.ultrasonic import faulty_range, ULTRASONIC_PARAMS, ultrasonic_from_config
 
 
 class UltrasonicSensorNode(Node):
@@ -26,6 +30,9 @@ class UltrasonicSensorNode(Node):
         super().__init__('ultrasonic_sensor', **kwargs)
         values = declare_specs(self, ULTRASONIC_PARAMS)
         self.sensor = ultrasonic_from_config(values)
+        self.faults = FaultSchedule(values['faults'], 'ultrasonic_sensor')
+        self._fault_rng = np.random.default_rng(values['seed'] + 1)
+        self._t0_ns = self.get_clock().now().nanoseconds
         self._truth = msg_defs.StampedBuffer(maxlen=256)   # true sensor-soil distance [m]
         self.counts = {}
         msg_defs.subscription(self, msg_defs.BOOM_TRUE_HEIGHT, self._on_truth)
@@ -49,10 +56,15 @@ class UltrasonicSensorNode(Node):
         ping_ns = t_ns - to_ns(self.sensor.latency_s(last[1]))
         sample = self._truth.latest_before(ping_ns + 1)        # stamped at or before the ping
         ping = self.sensor.ping(sample[1] if sample else float('nan'))
-        self.counts[ping.status] = self.counts.get(ping.status, 0) + 1
+        active = self.faults.active((t_ns - self._t0_ns) * 1e-9)
+        value = faulty_range(ping.range_m, active, self._fault_rng)
+        status = 'fault ' + ' '.join(sorted(active)) if active else ping.status
+        self.counts[status] = self.counts.get(status, 0) + 1
+        if value is None:
+            return
         s = self.sensor
         msg = Range(radiation_type=Range.ULTRASOUND, field_of_view=s.field_of_view_rad,
-                    min_range=s.min_range_m, max_range=s.max_range_m, range=ping.range_m,
+                    min_range=s.min_range_m, max_range=s.max_range_m, range=float(value),
                     variance=s.variance)
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, NS_PER_S)
         msg.header.frame_id = 'boom_height_sensor'

@@ -114,7 +114,7 @@ def test_invalid_readings_are_never_heights():
     assert np.mean(~np.isfinite(readings)) > 0.3          # many +Inf readings came in...
     control = np.array([m == 'control' for m in trace.control['mode']])
     used = trace.control['height_m'][control]
-    assert control.mean() > 0.95
+    assert 0.2 < control.mean() < 0.95           # it held through the gaps
     assert np.all(np.isfinite(used))                      # ...none was used as a height
     assert np.all((used >= 0.2) & (used <= 1.3))
     assert boom_figures(trace)['min_height_m'] > 0.0
@@ -124,7 +124,10 @@ def test_hold_and_stop_modes():
     c = BoomController()
     assert c.step(None, None).mode == 'stop_no_cylinder'
     s = c.step(None, 0.01)
-    assert s.mode == 'hold_no_height' and s.voltage_v == pytest.approx(SEED_KPH * -0.01)
+    # Holding never lowers: the reference 0 below the cylinder at 0.01 m is not followed.
+    assert s.mode == 'hold_no_height' and s.voltage_v == 0.0
+    s = c.step(None, 0.01, height_age_s=0.6)
+    assert s.mode == 'fault_raise' and s.cylinder_ref_m > 0.01 and s.voltage_v > 0.0
 
 
 @pytest.mark.parametrize('changes, reason', [
@@ -152,5 +155,10 @@ def test_seed_crossing_without_ground_contact():
     itse = boom_figures(loop({'kp': 0.2638, 'ki': 0.6235, 'kd': 0.3, 'tf_s': 1 / 5.7368})[1])
     assert eq42['min_height_m'] > 0.2 and itse['min_height_m'] > 0.2
     assert itse['rms_error_m'] < eq42['rms_error_m']
-    rigid = boom_figures(loop(plant={'roll_transmission': 1.0})[1])
-    assert rigid['min_height_m'] < 0.0          # seed Fig. 29's rigid mount: contact
+    # Seed Fig. 29's rigid mount: the roll drives the boom within the sensor's 0.2 m
+    # minimum range, where the readings are -Inf; the controller then holds (never
+    # lowering) and brakes: that, not the PID, keeps it off the ground.
+    c, trace = loop(plant={'roll_transmission': 1.0})
+    rigid = boom_figures(trace)
+    assert 0.0 < rigid['min_height_m'] < eq42['min_height_m']
+    assert 'hold_no_height' in trace.control['mode']

@@ -66,8 +66,9 @@ def test_seed_scenario_claims(seed_runs):
         assert fig[label]['iterations_max'] <= 300
         assert run.missed == 0
         explicit = label.startswith('PSF')
-        assert set(run.trace.status) <= ({'explicit'} if explicit else {'optimal', 'converged'}
-                                         ) | {'hold_no_measurement'}
+        qp = {'optimal', 'converged', 'inexact'}       # never 'max_iter'
+        assert set(run.trace.status) <= ({'explicit'} if explicit else qp) | \
+            {'hold_no_measurement'}
         if explicit:
             # The explicit laws (seed 002) track like the constrained GPC on this scenario.
             assert fig[label]['iterations_max'] == 0

@@ -15,13 +15,14 @@ def test_topics_are_due_at_multiples_of_their_period():
         LockstepSchedule(0.02, {'a': 0.03})
 
 
-def test_barrier_counts_each_due_topic_once():
+def test_barrier_waits_for_a_message_of_this_tick_on_each_due_topic():
     b = Barrier()
     b.arm(5, {'a', 'b'})
-    assert not b.offer('c')           # not due: ignored
-    assert not b.offer('a')
-    assert not b.offer('a')           # a second message on a topic does not complete it
-    assert b.offer('b') and b.complete
+    assert not b.offer('c', 5)        # not due: ignored
+    assert not b.offer('b', 4)        # from an earlier tick: ignored
+    assert not b.offer('a', 5)
+    assert not b.offer('a', 5)        # a second message on a topic does not complete it
+    assert b.offer('b', 5) and b.complete
 
 
 def test_events_are_released_in_time_order_once():

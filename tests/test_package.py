@@ -114,6 +114,8 @@ def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
     try:
         node = node_cls(context=context)
         for name, default in defaults(specs).items():
+            if default == ():
+                continue        # an empty list cannot be typed in a parameter file: unset
             value = node.get_parameter(name).value
             value = tuple(value) if isinstance(value, (list, tuple)) or hasattr(
                 value, 'tolist') else value

@@ -85,24 +85,34 @@ def test_dual_methods_converge_to_the_exact_solution(solver):
         np.testing.assert_allclose(res.du, exact, atol=1e-3)
 
 
-def test_gap_bounds_the_suboptimality_of_what_a_dual_method_returns():
-    """The reported gap is a certificate: cost(du) - cost(exact) <= gap (+ violation slack)."""
+def clipped_moves(du, u_prev, bounds):
+    """The moves a controller applies: ``du`` clipped to the bounds along the horizon."""
+    x, u = np.empty_like(du), u_prev
+    for i, step in enumerate(du):
+        nxt = bounds.clip(u, u + step)
+        x[i], u = nxt - u, nxt
+    return x
+
+
+def test_the_certificate_bounds_the_applied_move():
+    """The gap certifies the clipped moves' cost, and the move bound their first element."""
     rng = np.random.default_rng(12)
     b = InputBounds(-100.0, 100.0)
-    stopped_early = 0
+    inexact = 0
     for _ in range(300):
         S, a, u_prev = random_problem(rng, 3)
         u_prev = float(np.clip(u_prev, -100, 100))
         exact = ExactQp(S, b).solve(a, u_prev).du
         for solver in (Pgs(S, b), Gpad(S, b), Gpad(S, b, alpha=0.2)):
             res = solver.solve(a, u_prev)
-            if res.violation > 0.0:
-                continue
-            cost = 0.5 * res.du @ S @ res.du + a @ res.du
+            x = clipped_moves(res.du, u_prev, b)
+            cost = 0.5 * x @ S @ x + a @ x
             best = 0.5 * exact @ S @ exact + a @ exact
             assert best - 1e-6 <= cost <= best + res.gap + 1e-6
-            stopped_early += res.gap > 1.0
-    assert stopped_early > 0      # the seed's one-sided test does stop at suboptimal points
+            assert abs(x[0] - exact[0]) <= res.move_error_bound + 1e-6
+            assert (res.status == 'converged') == (res.move_error_bound <= solver.move_tol)
+            inexact += res.status == 'inexact'
+    assert inexact > 0      # the seed's one-sided test does stop at suboptimal points
 
 
 def test_solvers_report_iterations_and_exit_reason():
@@ -110,9 +120,15 @@ def test_solvers_report_iterations_and_exit_reason():
     d = GpcDesign(model, GpcTuning(n2=20, nu=3, lam=1.0, delta=15.0))
     b = InputBounds(-100.0, 100.0)
     a = d.a_vector(np.zeros(d.n_du), np.zeros(d.n_y), 15.0)      # the seed's first step
-    for s in (Pgs(d.S, b), Gpad(d.S, b), Gpad(d.S, b, alpha=0.2)):
+    statuses = {}
+    for name, s in (('pgs', Pgs(d.S, b)), ('gpad', Gpad(d.S, b)),
+                    ('gpad0.2', Gpad(d.S, b, alpha=0.2))):
         res = s.solve(a, 0.0)
-        assert res.status == 'converged' and 1 <= res.iterations <= 300
+        assert 1 <= res.iterations <= 300
+        statuses[name] = res.status
+    # PGS reaches the optimum; Algorithm 1's test stops GPAD alpha = 0.2 two iterations in,
+    # at a point its certificate cannot call converged.
+    assert statuses['pgs'] == 'converged' and statuses['gpad0.2'] == 'inexact'
     res = Gpad(d.S, b, e0=1e-12, max_iter=3).solve(a, 0.0)
     assert (res.status, res.iterations) == ('max_iter', 3)
 

@@ -1,0 +1,368 @@
+"""Faults, bad input and safe states (issue 5): every item drives the real node graph."""
+
+import math
+import tracemalloc
+
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Range
+from std_msgs.msg import Float64
+
+import msg_defs
+from sprayer_control.boom_controller_node import BoomControllerNode
+from sprayer_control.flow_controller_node import FlowControllerNode
+from sprayer_sim.boom_graph import run_boom_graph
+from sprayer_sim.boom_loop import boom_figures
+from sprayer_sim.faults import Fault, FaultSchedule, parse_fault
+from sprayer_sim.flow_graph import run_flow_graph
+from sprayer_sim.flow_plant_node import FlowPlantNode
+from sprayer_sim.graph import SimGraph
+
+G0 = 10.0058            # boom height at the sensor per metre of cylinder (Gb(0))
+
+
+def statuses(recorder, name):
+    return [s for _, m in recorder.messages['/diagnostics'] for s in m.status if s.name == name]
+
+
+def with_diagnostics(hook_store):
+    def hook(graph, nodes):
+        hook_store['diag'] = graph.record([msg_defs.DIAGNOSTICS], name='diag_recorder')
+        hook_store.update(nodes)
+    return hook
+
+
+# --- the fault specification ---------------------------------------------------------
+
+def test_fault_specs_parse_and_reject_with_a_reason():
+    f = parse_fault('dead_zone@0-60:5', 'flow_plant')
+    assert f == Fault('dead_zone', 0.0, 60.0, 5.0) and str(f) == 'dead_zone@0-60:5'
+    assert FaultSchedule(['stale@1-2', 'garbage@1.5-3'], 'flow_plant').active(1.6).keys() == \
+        {'stale', 'garbage'}
+    for text, reason in (('stale', 'expected'), ('dropout@1-2', 'no fault'),
+                         ('stale@3-2', 'start < end'), ('dead_zone@0-1', 'needs a value')):
+        with pytest.raises(ValueError, match=reason):
+            parse_fault(text, 'flow_plant')
+
+
+# --- bad measurements -----------------------------------------------------------------
+
+def test_flow_garbage_is_never_fed_to_the_controller():
+    store = {}
+    run = run_flow_graph(plant={'faults': ['garbage@25-27']}, on_built=with_diagnostics(store))
+    tr = run.trace
+    assert np.all(np.isfinite(tr.duty_pct)) and np.all(np.abs(tr.duty_pct) <= 100.0)
+    assert store['controller'].rejected_messages >= 6
+    used = [r.step.flow_lpm for r in run.records if r.step.flow_lpm is not None]
+    assert all(0.0 <= f <= 40.0 for f in used)          # only plausible flows reached it
+    assert abs(tr.flow_lpm[-1] - 15.0) < 0.05            # and its memory is sound after
+    gpc = [s for s in statuses(store['diag'], 'flow_controller: flow GPC')]
+    assert any(s.level == DiagnosticStatus.ERROR for s in gpc)
+
+
+class _Injector(Node):
+    """Publishes hand-made messages on the contract's topics."""
+
+    def __init__(self, **kwargs):
+        super().__init__('injector', **kwargs)
+        self.pubs = {t.name: msg_defs.publisher(self, t) for t in msg_defs.TOPICS
+                     if t.name != '/clock'}
+
+
+def test_bad_stamps_are_not_used():
+    with SimGraph() as graph:
+        ctrl = graph.add(FlowControllerNode, sim_time=False, params={'sample_time_s': 0.05})
+        inj = graph.add(_Injector, sim_time=False)
+        graph.spin_until(lambda: ctrl.count_publishers('flow/measured') > 0, 10.0)
+        now = inj.get_clock().now().nanoseconds
+        for offset_s, flow in ((100.0, 30.0), (-100.0, 25.0)):      # future, far past
+            msg = JointState(name=['flowmeter'], velocity=[flow / msg_defs.LPM_PER_M3S])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now + int(offset_s * 1e9),
+                                                                    10 ** 9)
+            inj.pubs['flow/measured'].publish(msg)
+        records = []
+        ctrl.step_observers.append(records.append)
+        graph.spin_until(lambda: len(records) >= 10, 20.0)
+        assert ctrl.rejected_messages == 1                          # the future one
+        assert all(r.step.flow_lpm is None for r in records)        # the old one is stale
+        assert all(r.step.mode == 'fault_stale_measurement' for r in records[-3:])
+
+
+def test_boom_garbage_readings_are_never_heights_and_it_recovers():
+    run = run_boom_graph(sensor={'faults': ['garbage@6-7']}, plant={'terrain': 'flat'},
+                         duration_s=12.0)
+    c = run.trace.control
+    control = [i for i, m in enumerate(c['mode']) if m == 'control']
+    assert np.all((c['height_m'][control] >= 0.2) & (c['height_m'][control] <= 3.0))
+    assert 'fault_raise' in c['mode']
+    assert c['mode'][-1] == 'control'
+    assert abs(run.trace.plant['height_m'][-1] - 1.0) < 0.05
+
+
+# --- stale data and safe states -------------------------------------------------------
+
+def test_flow_stale_stream_holds_the_valve_and_recovers_bumplessly():
+    store = {}
+    run = run_flow_graph(plant={'faults': ['stale@25-30']}, on_built=with_diagnostics(store))
+    tr = run.trace
+    modes = np.array(tr.mode)
+    fault = modes == 'fault_stale_measurement'
+    assert fault.any() and np.all(tr.duty_pct[fault] == 0.0)        # the plunger holds
+    # Two control periods (0.6 s) after the last sample, not before.
+    assert tr.t_s[np.argmax(fault)] == pytest.approx(25.8)
+    after = np.argmax(tr.t_s > 30.0)
+    normal = np.max(np.abs(np.diff(tr.duty_pct[100:150])))          # steps around 30-45 s
+    assert np.max(np.abs(np.diff(tr.duty_pct[after:after + 10]))) <= max(normal, 5.0)
+    levels = [s.level for s in statuses(store['diag'], 'flow_controller: flow GPC')]
+    assert DiagnosticStatus.ERROR in levels and levels[-1] == DiagnosticStatus.OK
+
+
+@pytest.mark.parametrize('fault', ['stale@2.5-6', 'dropout@2.5-6', 'garbage@2.5-6'])
+def test_boom_height_loss_holds_then_raises_and_never_lowers(fault):
+    """ISO 4254-6 §4.4.2: after a sensor failure the boom lowers no faster than 10 mm/s.
+    Lowering is the cylinder's lift at the sensor, G0 x; the boom was lowering at up to
+    1.4 m/s when the height was lost, the hold brakes that within 0.3 s."""
+    store = {}
+    run = run_boom_graph(sensor={'faults': [fault]}, duration_s=10.0,
+                         on_built=with_diagnostics(store))
+    p, c = run.trace.plant, run.trace.control
+    lift = np.gradient(p['cylinder_m'], p['t_s']) * G0
+    braked = (p['t_s'] > 2.5 + 0.06 + 0.3) & (p['t_s'] < 6.0)
+    assert lift[braked].min() > -0.010
+    assert 'hold_no_height' in c['mode'] and 'fault_raise' in c['mode']
+    assert c['mode'][-1] == 'control'
+    levels = [s.level for s in statuses(store['diag'], 'boom_controller: boom height')]
+    assert DiagnosticStatus.ERROR in levels
+
+
+def test_control_failure_locks_the_cylinder():
+    """The controller dies at 3 s: the plant's valve watchdog engages the load-holding valve."""
+    store = {}
+    run = run_boom_graph(duration_s=6.0, controller_fails_at_s=3.0,
+                         on_built=lambda graph, nodes: store.update(nodes))
+    p = run.trace.plant
+    lift = np.gradient(p['cylinder_m'], p['t_s']) * G0
+    assert store['plant'].plant.locked and store['plant'].lock_events == 1
+    after = p['t_s'] > 3.0 + 0.1 + 0.02
+    assert np.all(np.abs(lift[after]) < 1e-9)
+
+
+# --- dropout bursts ---------------------------------------------------------------------
+
+def test_dropout_bursts_and_random_dropout_in_the_contour_crossing():
+    clean = boom_figures(run_boom_graph(duration_s=10.0).trace)
+    results = {}
+    for n in (1, 5, 10, 20):
+        # n consecutive missed echoes (50 Hz) while the boom climbs the ridge.
+        fault = f'dropout@2.5-{2.5 + 0.02 * n - 0.001:.3f}'
+        results[n] = boom_figures(run_boom_graph(sensor={'faults': [fault]},
+                                                 duration_s=10.0).trace)
+    results['10 %'] = boom_figures(run_boom_graph(
+        sensor={'missed_echo_prob': 0.1, 'seed': 2}, duration_s=10.0).trace)
+    for f in results.values():
+        assert f['min_height_m'] > 0.0                       # no ground contact
+        assert f['rms_error_m'] < clean['rms_error_m'] + 0.1
+        assert f['within_10cm'] > clean['within_10cm'] - 0.15
+    assert results[1]['rms_error_m'] == pytest.approx(clean['rms_error_m'], abs=0.01)
+
+
+# --- setpoints and parameters -----------------------------------------------------------
+
+def test_bad_setpoints_and_a_burst_of_updates_leave_the_loops_running():
+    store = {}
+
+    def hook(graph, nodes):
+        store.update(nodes)
+        ctrl = nodes['controller']
+        inj = graph.add(_Injector)
+        rng = np.random.default_rng(0)
+        names = ['lambda', 'nu', 'n2', 't_filter', 'u_min_pct', 'solver', 'e0', 'delta']
+
+        store['results'] = []
+
+        def observer(rec):
+            if rec.t_ns != 30_000_000_000:
+                return
+            for i in range(1000):
+                name = names[i % len(names)]
+                value = {'lambda': float(rng.uniform(-1, 5)), 'nu': int(rng.integers(0, 30)),
+                         'n2': int(rng.integers(0, 40)),
+                         't_filter': [1.0, float(rng.uniform(-1.5, 0.5))],
+                         'u_min_pct': float(rng.uniform(-150, 50)),
+                         'solver': ['exact', 'pgs', 'gpad', 'osqp'][i % 4],
+                         'e0': float(rng.uniform(-0.1, 1)),
+                         'delta': float(rng.uniform(-1, 20))}[name]
+                store['results'] += ctrl.set_parameters([Parameter(name, value=value)])
+                inj.pubs['flow/setpoint'].publish(Float64(data=float(rng.choice(
+                    [math.nan, -1.0, 1e300, rng.uniform(0, 5e-4)]))))
+            ctrl.set_parameters_atomically([Parameter(n, value=v) for n, v in (
+                ('lambda', 1.0), ('nu', 3), ('n2', 20), ('t_filter', [1.0]),
+                ('u_min_pct', -100.0), ('solver', 'exact'), ('e0', 0.1), ('delta', 15.0))])
+        ctrl.step_observers.append(observer)
+
+    run = run_flow_graph(on_built=hook)
+    assert [s for s, _ in run.commands] == [k * 300_000_000 for k in range(1, 201)]
+    duties = np.array([d for _, d in run.commands])
+    assert np.all(np.isfinite(duties)) and np.all(np.abs(duties) <= 100.0)
+    sp = [r.step.setpoint_lpm for r in run.records if r.step.setpoint_lpm is not None]
+    assert all(0.0 <= s <= 100.0 for s in sp)      # NaN, negative rejected; 1e300 clamped
+    refused = [r for r in store['results'] if not r.successful]
+    assert len(store['results']) == 1000 and len(refused) > 100
+    assert all(r.reason for r in refused)
+
+
+# --- the clock --------------------------------------------------------------------------
+
+class _Clock(Node):
+    def __init__(self, **kwargs):
+        super().__init__('fake_clock', **kwargs)
+        self.pub = msg_defs.publisher(self, msg_defs.CLOCK)
+
+    def send(self, t_s):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(int(round(t_s * 1e9)), 10 ** 9)
+        self.pub.publish(msg)
+
+
+def test_clock_pauses_and_jumps_are_survived():
+    with SimGraph() as graph:
+        rec = graph.record([msg_defs.FLOW_VALVE_COMMAND, msg_defs.BOOM_VALVE_COMMAND])
+        graph.add(FlowControllerNode)
+        graph.add(FlowPlantNode)
+        graph.add(BoomControllerNode)
+        clock = graph.add(_Clock, sim_time=False)
+        graph.spin_until(lambda: clock.count_subscribers('/clock') >= 4, 10.0)
+        # Steady, a pause, a jump forward of 1000 s, a jump back of 500 s, steady again.
+        times = [0.1 * k for k in range(1, 60)] + [5.9] * 20 + \
+            [1005.9 + 0.1 * k for k in range(30)] + [505.0 + 0.1 * k for k in range(30)]
+        for t in times:
+            clock.send(t)
+            graph.spin_until(lambda: True, 1.0)
+            for _ in range(3):
+                graph.executor.spin_once(timeout_sec=0.005)
+        flow = [m for _, m in rec.messages['flow/valve_command']]
+        boom = [m for _, m in rec.messages['boom/valve_command']]
+        # No burst of catch-up commands: at most one per clock message the nodes saw.
+        assert 0 < len(flow) <= len(times) and 0 < len(boom) <= len(times)
+        for m in flow + boom:
+            assert math.isfinite(m.effort[0])
+        assert max(abs(m.effort[0]) for m in flow) <= 1.0
+
+
+# --- actuator faults --------------------------------------------------------------------
+
+@pytest.mark.parametrize('fault', ['stuck_valve@25-60', 'valve_limit@20-60:1',
+                                   'dead_zone@20-60:50'])
+def test_flow_actuator_faults_raise_the_off_rate_alarm(fault):
+    store = {}
+    run = run_flow_graph(plant={'faults': [fault]}, controller={'off_rate_delay_s': 3.0},
+                         on_built=with_diagnostics(store))
+    assert np.all(np.abs(run.trace.duty_pct) <= 100.0)
+    gpc = statuses(store['diag'], 'flow_controller: flow GPC')
+    alarms = [s for s in gpc if 'off-rate' in s.message]
+    assert alarms and all(s.level == DiagnosticStatus.WARN for s in alarms)
+
+
+def test_boom_stuck_valve_is_reported_not_tracking():
+    store = {}
+    run = run_boom_graph(plant={'faults': ['stuck_valve@1-10'], 'terrain': 'flat'},
+                         setpoints={1.5: 1.5}, duration_s=8.0, on_built=with_diagnostics(store))
+    assert np.all(np.abs(run.trace.control['voltage_v']) <= 10.0)
+    msgs = [s.message for s in statuses(store['diag'], 'boom_controller: boom height')]
+    assert any('not tracking' in m for m in msgs)
+
+
+# --- message floods -----------------------------------------------------------------------
+
+class _Flood(Node):
+    """Publishes ``per_tick`` random-field messages on a measurement topic every ``period``
+    (drawn from a pool of 200, restamped: building 60 000 messages would dominate)."""
+
+    def __init__(self, topic, per_tick=10, period=0.01, **kwargs):
+        super().__init__('flood', **kwargs)
+        self.topic, self.per_tick = topic, per_tick
+        self.rng = np.random.default_rng(1)
+        self.pool = [self._message(None) for _ in range(200)]
+        self.pub = msg_defs.publisher(self, topic)
+        self.sent = 0
+        self.create_timer(period, self._on_timer)
+
+    def _value(self):
+        return float(self.rng.choice([math.nan, math.inf, -math.inf, 1e308, -1.0, 0.3,
+                                      self.rng.normal(), 2.5e-4]))
+
+    def _message(self, stamp):
+        if self.topic.msg_type is Range:
+            msg = Range(range=self._value(), min_range=abs(self._value()) % 5,
+                        max_range=abs(self._value()) % 5)
+        else:
+            names = ['flowmeter', 'boom_cylinder', 'x']
+            msg = JointState(
+                name=[names[int(i)] for i in self.rng.integers(0, 3, self.rng.integers(0, 3))],
+                position=[self._value() for _ in range(int(self.rng.integers(0, 3)))],
+                velocity=[self._value() for _ in range(int(self.rng.integers(0, 3)))])
+        return msg
+
+    def _on_timer(self):
+        stamp = self.get_clock().now().to_msg()
+        for _ in range(self.per_tick):
+            msg = self.pool[self.sent % len(self.pool)]
+            msg.header.stamp = stamp
+            self.pub.publish(msg)
+            self.sent += 1
+
+
+def _flooded_graph(controller_cls, plant_cls, lockstep, flood_topic, duration_s, extra=(),
+                   step_s=0.01, per_tick=10):
+    from sprayer_sim.sim_clock_node import SimClockNode
+    marks, steps = [], []
+    with SimGraph() as graph:
+        ctrl = graph.add(controller_cls)
+        graph.add(plant_cls)
+        for cls in extra:
+            graph.add(cls)
+        flood = graph.add(_Flood, topic=flood_topic, per_tick=per_tick, period=step_s)
+        clock = graph.add(SimClockNode, sim_time=False, params={
+            'step_s': step_s, 'duration_s': duration_s, 'start_delay_s': 0.3,
+            'lockstep_topics': [t for t, _ in lockstep],
+            'lockstep_periods_s': [p for _, p in lockstep]})
+        tracemalloc.start()
+
+        def observer(*args):
+            t_ns = args[0] if isinstance(args[0], int) else args[0].t_ns
+            steps.append(t_ns)
+            if t_ns in (int(duration_s / 4 * 1e9), int(duration_s * 1e9)):
+                marks.append(tracemalloc.get_traced_memory()[0])
+        ctrl.step_observers.append(observer)
+        graph.run_clock(clock, 300.0)
+        tracemalloc.stop()
+        return flood.sent, steps, marks, ctrl
+
+
+def test_a_flooded_measurement_topic_keeps_the_period_and_flat_memory():
+    # 100 messages every 0.1 s of simulated time: 1 kHz.
+    sent, steps, marks, ctrl = _flooded_graph(
+        FlowControllerNode, FlowPlantNode,
+        [('flow/measured', 0.1), ('flow/valve_command', 0.3)], msg_defs.FLOW_MEASURED, 60.0,
+        step_s=0.1, per_tick=100)
+    assert sent >= 60_000                                    # 1 kHz for 60 s of sim time
+    assert steps == [k * 300_000_000 for k in range(1, 201)]
+    # The sensor QoS keeps the last 5 of each burst: the node sees thousands, not 60 000.
+    assert ctrl.rejected_messages > 2_000
+    assert marks[1] - marks[0] < 1_000_000                   # flat: no per-message growth
+
+
+def test_random_fields_on_the_boom_topics():
+    from sprayer_sim.ultrasonic_node import UltrasonicSensorNode
+    from sprayer_sim.boom_plant_node import BoomPlantNode
+    for topic in (msg_defs.BOOM_HEIGHT, msg_defs.BOOM_CYLINDER):
+        sent, steps, _, ctrl = _flooded_graph(
+            BoomControllerNode, BoomPlantNode,
+            [('boom/cylinder', 0.01), ('boom/valve_command', 0.01)], topic, 2.0,
+            extra=(UltrasonicSensorNode,))
+        assert sent >= 2000 and steps == [k * 10_000_000 for k in range(1, 201)]
+        assert math.isfinite(ctrl.controller.voltage_v)
