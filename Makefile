@@ -15,10 +15,17 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py pa
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-## Seeds 000 and 001 through the node graphs on simulated time: tables + out/*.png
+## Seeds 000 and 001 through the node graphs on simulated time: tables + out/*.png.
+## Faults (kind@start-end[:value], see sprayer_sim/faults.py), e.g.
+## make demo FLOW_FAULTS='stale@20-25' BOOM_SENSOR_FAULTS='dropout@3-3.5'
+FLOW_FAULTS ?=
+BOOM_PLANT_FAULTS ?=
+BOOM_SENSOR_FAULTS ?=
 demo: $(STAMP)
-	$(PY) -m sprayer_sim.flow_demo --out out/flow_demo.png
-	$(PY) -m sprayer_sim.boom_demo --out out/boom_demo.png
+	$(PY) -m sprayer_sim.flow_demo --out out/flow_demo.png $(if $(FLOW_FAULTS),--faults $(FLOW_FAULTS))
+	$(PY) -m sprayer_sim.boom_demo --out out/boom_demo.png \
+		$(if $(BOOM_PLANT_FAULTS),--plant-faults $(BOOM_PLANT_FAULTS)) \
+		$(if $(BOOM_SENSOR_FAULTS),--sensor-faults $(BOOM_SENSOR_FAULTS))
 
 ## Seed 002's case studies (PSF with anti-windup vs the GPC): tables + out/psf_cases.png
 psf-cases: $(STAMP)

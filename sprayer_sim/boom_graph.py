@@ -116,7 +116,8 @@ def run_boom_graph(controller=None, plant=None, sensor=None, duration_s=10.0, se
                      'saturated': np.array([s.saturated for _, s, _ in steps], bool),
                      'mode': [s.mode for _, s, _ in steps],
                      'height_m': np.array([np.nan if s.height_m is None else s.height_m
-                                           for _, s, _ in steps])},
+                                           for _, s, _ in steps]),
+                     'cylinder_ref_m': np.array([s.cylinder_ref_m for _, s, _ in steps])},
             readings=[(s / 1e9, x.range) for s, x in m[msg_defs.BOOM_HEIGHT.name]])
         return BoomGraphRun(trace, wall, clock.now_ns / 1e9, clock.ticks, clock.missed,
                             np.array([dt for _, _, dt in steps]))

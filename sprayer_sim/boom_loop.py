@@ -70,7 +70,7 @@ class BoomTrace:
 
     plant: arrays at every plant tick: t_s, height_m (true), cylinder_m, ground_m;
     control: arrays at every control instant: t_s, voltage_v, setpoint_m, saturated, mode,
-    height_m (the reading used, NaN when none);
+    height_m (the reading used, NaN when none), cylinder_ref_m;
     readings: (stamp_s, range_m) of every sensor reading.
     """
 
@@ -129,7 +129,8 @@ def simulate_boom_loop(controller, plant, motion, sensor, duration_s, plant_peri
             step = controller.step(h, c[1][0] if c else None, age)
             commands.append((t, step.voltage_v))
             c_rows.append((t / 1e9, step.voltage_v, step.setpoint_m, step.saturated, step.mode,
-                           math.nan if step.height_m is None else step.height_m))
+                           math.nan if step.height_m is None else step.height_m,
+                           step.cylinder_ref_m))
         plant_samples.append((t, (cyl, height)))
         p_rows.append((t / 1e9, height, cyl, ground))
     return _trace(p_rows, c_rows, readings)
@@ -143,7 +144,8 @@ def _trace(p_rows, c_rows, readings):
                'cylinder_m': np.array(p[2]), 'ground_m': np.array(p[3])},
         control={'t_s': np.array(c[0]), 'voltage_v': np.array(c[1]),
                  'setpoint_m': np.array(c[2]), 'saturated': np.array(c[3], bool),
-                 'mode': list(c[4]), 'height_m': np.array(c[5])},
+                 'mode': list(c[4]), 'height_m': np.array(c[5]),
+                 'cylinder_ref_m': np.array(c[6])},
         readings=[(s / 1e9, v) for s, v in readings])
 
 

@@ -135,6 +135,11 @@ def test_boom_height_loss_holds_then_raises_and_never_lowers(fault):
     assert lift[braked].min() > -0.010
     assert 'hold_no_height' in c['mode'] and 'fault_raise' in c['mode']
     assert c['mode'][-1] == 'control'
+    # The PID re-engages from the reference it held: no jump at recovery.
+    back = next(k for k in range(len(c['mode']) - 1, 0, -1)
+                if c['mode'][k] == 'control' and c['mode'][k - 1] != 'control')
+    ref = c['cylinder_ref_m']
+    assert abs(ref[back] - ref[back - 1]) <= 2 * np.max(np.abs(np.diff(ref[50:200])))
     levels = [s.level for s in statuses(store['diag'], 'boom_controller: boom height')]
     assert DiagnosticStatus.ERROR in levels
 
