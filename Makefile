@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.bench-installed
 
-.PHONY: venv demo psf-cases test lint docs clean
+.PHONY: venv demo psf-cases test lint docs bench bench-fresh clean
 
 venv: $(STAMP)
 
@@ -28,7 +29,21 @@ test: $(STAMP)
 	$(PY) -m pytest -q tests
 
 lint: $(STAMP)
-	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tests setup.py
+	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tests bench setup.py
+
+## Benchmark-only peers (QP solvers, psutil): never runtime dependencies.
+$(BENCH_STAMP): requirements-bench.txt $(STAMP)
+	$(PY) -m pip install --quiet -r requirements-bench.txt
+	touch $(BENCH_STAMP)
+
+## Issue 6's figures against their peers, measured in the same run; exits 1 on a missed goal.
+## BENCH_ARGS, e.g. "--only qp,explicit"; results also in out/bench.json.
+bench: $(BENCH_STAMP)
+	$(PY) -m bench $(BENCH_ARGS)
+
+## The test suite's wall time, and `make test` in a fresh clone of HEAD (about 3 min).
+bench-fresh: $(BENCH_STAMP)
+	$(PY) -m bench --only suite --fresh-clone --json out/bench-fresh.json
 
 ## Regenerate the README's executables / topics / parameters tables.
 docs: $(STAMP)

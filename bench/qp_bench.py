@@ -202,6 +202,37 @@ def _time_calls(call, args):
     return out * 1e-9, results
 
 
+def exact_breakdown(design, bounds, a, u_prev, number=20000, repeat=5):
+    """[(part, µs per call)] of one ``ExactQp.solve`` on an active problem, each part
+    timed alone in a tight loop (``timeit``, best of ``repeat`` x ``number``): what the
+    package's exact solver does besides DAQP's own call."""
+    import timeit
+    import daqp
+    from sprayer_control.qp import QpResult
+    exact = make_solver('exact', design.S, bounds)
+    du_free = -exact.S_inv @ a
+    fv = np.ascontiguousarray(exact._d.T @ a)
+    nu = exact.nu
+    hi = np.concatenate([np.full(nu, bounds.u_max - u_prev), exact._gen_hi])
+    lo = np.concatenate([np.full(nu, bounds.u_min - u_prev), exact._gen_lo])
+    v = np.asarray(daqp.solve(exact._hv, fv, exact._a, hi, lo, exact._sense.copy())[0])
+    env = {'q': exact, 'a': a, 'u': u_prev, 'np': np, 'daqp': daqp, 'du': du_free, 'fv': fv,
+           'hi': hi, 'lo': lo, 'v': v, 'QpResult': QpResult, 'b': bounds}
+    parts = (
+        ('whole call: ExactQp.solve(a, u_prev)', 'q.solve(a, u)'),
+        ('unconstrained optimum -S^-1 a', '-q.S_inv @ a'),
+        ('violation() of a candidate (called twice)', 'q.violation(du, u)'),
+        ('forming f and the bounds on v',
+         'np.ascontiguousarray(q._d.T @ a); '
+         'np.concatenate([np.full(q.nu, b.u_max - u), q._gen_hi]); '
+         'np.concatenate([np.full(q.nu, b.u_min - u), q._gen_lo])'),
+        ('daqp.solve itself', 'daqp.solve(q._hv, fv, q._a, hi, lo, q._sense.copy())'),
+        ('back to du = D v, QpResult', 'QpResult(q._d @ np.asarray(v), 2, "optimal", 0.0)'),
+    )
+    return [(label, min(timeit.repeat(stmt, globals=env, number=number, repeat=repeat)) /
+             number) for label, stmt in parts]
+
+
 def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
     """Measure figure 1; return ``(text, goals, data)``."""
     design, bounds, a, u, source = record_problems(n, seed)
@@ -251,6 +282,16 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
                                  'max_du0_diff': err_first, 'package': is_pkg}
         rows.append((name, s['p50'], s['p99'], s['max'], s_act['p50'], s_act['p99'],
                      err, err_first, ratio(s['p50'], ref_p50)))
+    by_source = []
+    sources = list(dict.fromkeys(source))
+    for name in calls:
+        per_problem = np.median(np.array(times[name]), axis=0)
+        by_source.append((name,) + tuple(float(np.median(per_problem[source == k])) * 1e6
+                                         for k in sources))
+    data['p50_by_source'] = {r[0]: dict(zip(sources, r[1:])) for r in by_source}
+    i_active = int(np.argmax(active))
+    parts = exact_breakdown(design, bounds, a[i_active], u[i_active])
+    data['exact_breakdown_us'] = {label: t * 1e6 for label, t in parts}
     counts = ', '.join(f'{k} {int(np.sum(source == k))} ({int(np.sum(active[source == k]))} '
                        'active)' for k in dict.fromkeys(source))
     head = [['solver', 'p50', 'p99', 'max', 'active p50', 'active p99', 'max|du-exact|',
@@ -265,6 +306,11 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
         'is feasible, reports the violation); peers: the call on prebuilt arrays (+ update of '
         'a set-up solver object).',
         table(head, rows, digits=[0, 1, 1, 0, 1, 1, 1, 1, 2]),
+        'p50 by source of the problems [us]:',
+        table(['solver'] + sources, by_source, digits=[0] + [1] * len(sources)),
+        'Where an ExactQp.solve on an active problem goes (each part alone, timeit best of '
+        '5 x 20000 calls):',
+        table(['part', 'us'], [(label, t * 1e6) for label, t in parts], digits=[0, 2]),
     ])
     fastest_name, fastest = None, None
     for name, d in data['solvers'].items():

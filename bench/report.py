@@ -96,24 +96,16 @@ class Goal:
         return v <= self.limit if self.kind == 'at_most' else v >= self.limit
 
     def text(self):
+        """The target as text, e.g. ``<= 100 us``."""
         op = '<=' if self.kind == 'at_most' else '>='
-        return f'{op} {fmt(self.limit, _digits(self.limit))} {self.unit}'.rstrip()
-
-
-def _digits(x):
-    x = abs(float(x))
-    if x == 0.0 or not math.isfinite(x) or x >= 100.0:
-        return 0
-    if x >= 1.0:
-        return 1 if x != int(x) else 0
-    return min(6, int(math.ceil(-math.log10(x))) + 1)
+        return f'{op} {self.limit:g} {self.unit}'.rstrip()
 
 
 def goal_table(goals):
-    """The goals as a table: name, measured value, goal, met or MISSED."""
-    rows = [(g.name, fmt(g.value, max(1, _digits(g.value)) if g.value else 1) +
-             (f' {g.unit}' if g.unit else ''), g.text(), 'met' if g.met else 'MISSED', g.note)
-            for g in goals]
+    """The goals as a table: name, measured value (3 significant digits), target, met or
+    MISSED, and what the value is."""
+    rows = [(g.name, f'{float(g.value):.3g}' + (f' {g.unit}' if g.unit else ''), g.text(),
+             'met' if g.met else 'MISSED', g.note) for g in goals]
     return table(['goal', 'measured', 'target', '', 'what'], rows)
 
 
