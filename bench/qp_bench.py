@@ -148,7 +148,7 @@ def peers(box):
 
         def osqp_call(a, u_prev):
             solver.update(q=D.T @ a, l=np.full(nu, u_min - u_prev), u=np.full(nu, u_max - u_prev))
-            return solver.solve()
+            return solver.solve(raise_error=False)
 
         out['osqp'] = (osqp_call, lambda r: np.asarray(r.x))
     except ImportError:

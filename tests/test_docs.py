@@ -24,7 +24,7 @@ def test_no_topic_name_is_spelled_outside_msg_defs(repo):
     """msg_defs is the only place that names a topic."""
     names = [t.name for t in msg_defs.TOPICS]
     for path in list((repo / 'sprayer_control').glob('*.py')) + \
-            list((repo / 'sprayer_sim').glob('*.py')):
+            list((repo / 'sprayer_sim').glob('*.py')) + list((repo / 'bench').glob('*.py')):
         source = path.read_text()
         for name in names:
             assert f"'{name}'" not in source, f'{path.name} spells {name}'
@@ -32,6 +32,6 @@ def test_no_topic_name_is_spelled_outside_msg_defs(repo):
 
 def test_lint():
     proc = subprocess.run([sys.executable, '-m', 'flake8', 'sprayer_control', 'sprayer_sim',
-                           'msg_defs', 'tests', 'setup.py'], capture_output=True, text=True,
-                          cwd=docs.__file__.rsplit('/msg_defs/', 1)[0])
+                           'msg_defs', 'tests', 'bench', 'setup.py'], capture_output=True,
+                          text=True, cwd=docs.__file__.rsplit('/msg_defs/', 1)[0])
     assert proc.returncode == 0, proc.stdout + proc.stderr
