@@ -65,14 +65,14 @@ def breakdown(number=20000, repeat=5):
     gpc = ctrl.gpc
     for _ in range(200):
         gpc.step(15.0, 14.0)
-    n_du, n_y, t, b = gpc.design.n_du, gpc.design.n_y, gpc._t, gpc.bounds
+    t, b = gpc._t_seq, gpc.bounds
     env = {'gpc': gpc, 'k_du': gpc._k_du, 'k_y': gpc._k_y, 'k_r': gpc._k_r, 'du_h': gpc._du,
-           'y_h': gpc._y, 'n_du': n_du, 'n_y': n_y, 't': t, 'b': b, 'np': np,
-           'QpResult': QpResult, 'StepResult': StepResult}
+           'y_h': gpc._y, 't': t, 'b': b, 'np': np, 'QpResult': QpResult,
+           'StepResult': StepResult}
     parts = (
         ('whole step: GpcController.step', 'gpc.step(15.0, 14.0)'),
         ('the law: 2 dot products on the memories',
-         'float(k_du @ du_h.filt[:n_du] + k_y @ y_h.filt[:n_y]) + k_r * 15.0'),
+         '(du_h.dot_filt(k_du) + y_h.dot_filt(k_y)) + k_r * 15.0'),
         ('4 memory pushes', 'y_h.push(1.0, t); y_h.push(1.0, t); du_h.push(0.0, t); '
          'du_h.push(0.0, t)'),
         ('clip, violation, on_bound', 'b.clip(1.0, 2.0); b.violation(1.0, 2.0); b.on_bound(2.0)'),

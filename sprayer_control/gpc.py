@@ -16,6 +16,7 @@ The cost ``J = δ Σ_{N1..N2} e² + λ Σ_{1..Nu} Δu²`` gives the compact law
 """
 
 from dataclasses import dataclass, field
+from operator import mul
 
 import numpy as np
 from scipy.linalg import toeplitz
@@ -233,44 +234,59 @@ class StepResult:
 class _History:
     """Most-recent-first history of a scalar signal and of its 1/T-filtered version.
 
-    ``raw`` and ``filt`` are contiguous views, index 0 the newest sample. Each lives in a ring
-    buffer written twice (at i and i + length), so a push is four scalar writes instead of
-    shifting the whole history: the bookkeeping is most of an explicit law's step.
+    Each lives in a ring buffer written twice (at i and i + length), so a push is four
+    scalar writes instead of shifting the whole history and the newest samples are one
+    contiguous slice. The buffers are lists of Python floats, not numpy arrays: the
+    bookkeeping of a step is most of what an explicit law costs, and a scalar read or write
+    of a list costs a fraction of numpy's. ``raw`` and ``filt`` give the whole histories as
+    arrays (copies), index 0 the newest sample.
     """
 
     def __init__(self, length):
         self._n = int(length)
-        self._raw = np.zeros(2 * self._n)
-        self._filt = np.zeros(2 * self._n)
+        self._raw = [0.0] * (2 * self._n)
+        self._filt = [0.0] * (2 * self._n)
         self._head = 0
 
     @property
     def raw(self):
-        return self._raw[self._head:self._head + self._n]
+        return np.array(self._raw[self._head:self._head + self._n])
 
     @property
     def filt(self):
-        return self._filt[self._head:self._head + self._n]
+        return np.array(self._filt[self._head:self._head + self._n])
+
+    def newest_filt(self, n):
+        """The ``n`` newest filtered samples as an array, newest first."""
+        return np.array(self._filt[self._head:self._head + n])
+
+    def dot_filt(self, k):
+        """``Σ_i k[i] filt(k-i)`` over the ``len(k)`` newest filtered samples (k: floats)."""
+        h = self._head
+        return sum(map(mul, k, self._filt[h:h + len(k)]))
 
     def _write(self, buf, values):
         """Set the whole history of ``buf`` to ``values`` (most recent first)."""
         self._head = 0
+        values = np.asarray(values, dtype=float).tolist()
         buf[:self._n] = values
         buf[self._n:] = values
 
     def fill(self, value, t):
         self._head = 0
-        self._raw[:] = value
-        self._filt[:] = value / float(np.sum(t))
+        self._raw[:] = [value] * (2 * self._n)
+        self._filt[:] = [value / float(np.sum(t))] * (2 * self._n)
 
     def push(self, value, t):
-        """Append a sample; the filtered sample is ``value - Σ t_i filt(k-i)``."""
+        """Append a sample; the filtered sample is ``value - Σ t_i filt(k-i)``.
+
+        t: T's coefficients from z^0 (a tuple of floats is quickest)."""
         n = self._n
         h = self._head - 1 if self._head else n - 1
         self._head = h
         self._raw[h] = self._raw[h + n] = value
-        if t.size > 1:
-            value = value - float(t[1:] @ self._filt[h + 1:h + t.size])
+        if len(t) > 1:
+            value = value - sum(map(mul, t[1:], self._filt[h + 1:h + len(t)]))
         self._filt[h] = self._filt[h + n] = value
 
     def shift_newest(self, delta):
@@ -284,7 +300,8 @@ class _History:
     def refilter(self, t):
         """Recompute the filtered history for a new T from the raw one (oldest first),
         starting from the steady state of the oldest sample."""
-        raw = self.raw.copy()
+        t = np.asarray(t, dtype=float)
+        raw = self.raw
         self._write(self._raw, raw)
         if t.size == 1:
             self._write(self._filt, raw)
@@ -361,11 +378,18 @@ class GpcController:
         new_t = np.asarray(design.tuning.t)
         old_t = None if self.design is None else np.asarray(self.design.tuning.t)
         self.design, self.bounds, self.solver = design, bounds, solver
-        self._law = solver.name if solver.explicit else None
+        self._law = law = solver.name if solver.explicit else None
         if k is not None:
             n_du, n_y = design.n_du, design.n_y
-            self._k_du, self._k_y, self._k_r = k[:n_du], k[n_du:n_du + n_y], float(k[-1])
+            self._k_du, self._k_y = k[:n_du].tolist(), k[n_du:n_du + n_y].tolist()
+            self._k_r = float(k[-1])
+            # The memories the law reads: its own Δu (psf_none, psf_incremental) or the
+            # applied one; the output-modified y (psf_output_mod) or the measured one.
+            own = law in ('psf_none', 'psf_incremental')
+            self._law_du = self._du_law if own else self._du
+            self._law_y = self._y_mod if law == 'psf_output_mod' else self._y
         self._t = new_t
+        self._t_seq = tuple(new_t.tolist())
         if self.initialized and (old_t is None or old_t.shape != new_t.shape or
                                  not np.array_equal(old_t, new_t)):
             for history in (self._y, self._du, self._du_law, self._y_mod):
@@ -386,13 +410,13 @@ class GpcController:
         """Compute and apply the input for this sample from reference r and measurement y."""
         if not self.initialized:
             self.reset(y)
-        d, t = self.design, self._t
+        d, t = self.design, self._t_seq
         r, y = float(r), float(y)
         self._y.push(y, t)
         self._y_mod.push(y, t)
         u_prev = self.u
         if self._law is None:
-            a = d.a_vector(self._du.filt[:d.n_du], self._y.filt[:d.n_y], r)
+            a = d.a_vector(self._du.newest_filt(d.n_du), self._y.newest_filt(d.n_y), r)
             qp = self.solver.solve(a, u_prev)
             u = self.bounds.clip(u_prev, u_prev + float(qp.du[0]))
             du_law = u - u_prev
@@ -408,11 +432,9 @@ class GpcController:
 
     def _explicit(self, r, u_prev):
         """One step of the explicit law: (QpResult, applied u, Δu for the law memory)."""
-        law, n_du, n_y = self._law, self.design.n_du, self.design.n_y
-        own = law in ('psf_none', 'psf_incremental')       # laws that remember their own Δu
-        du_past = (self._du_law if own else self._du).filt[:n_du]
-        y_past = (self._y_mod if law == 'psf_output_mod' else self._y).filt[:n_y]
-        du_law = float(self._k_du @ du_past + self._k_y @ y_past) + self._k_r * r
+        law = self._law
+        du_law = (self._law_du.dot_filt(self._k_du) + self._law_y.dot_filt(self._k_y)) + \
+            self._k_r * r
         if law == 'psf_none':
             self._u_free += du_law
             u_asked = self._u_free
@@ -424,7 +446,7 @@ class GpcController:
             self._y_mod.shift_newest((u - u_asked) / self._k_y[0])
         qp = QpResult(np.array([u_asked - u_prev]), 0, 'explicit',
                       self.bounds.violation(u_prev, u_asked))
-        return qp, u, (du_law if own else u - u_prev)
+        return qp, u, (du_law if self._law_du is self._du_law else u - u_prev)
 
     def hold(self, y):
         """Record a sample during which the input was held (Δu = 0), e.g. while the
@@ -432,7 +454,7 @@ class GpcController:
         if not self.initialized:
             self.reset(y)
         for history in (self._y, self._y_mod):
-            history.push(float(y), self._t)
+            history.push(float(y), self._t_seq)
         for history in (self._du, self._du_law):
-            history.push(0.0, self._t)
+            history.push(0.0, self._t_seq)
         self._u_free = self.u
