@@ -37,13 +37,15 @@ $(BENCH_STAMP): requirements-bench.txt $(STAMP)
 	touch $(BENCH_STAMP)
 
 ## Issue 6's figures against their peers, measured in the same run; exits 1 on a missed goal.
-## BENCH_ARGS, e.g. "--only qp,explicit"; results also in out/bench.json.
+## Each section first waits (up to 120 s) for the rest of the machine to be quiet and then
+## reports how busy it was. BENCH_ARGS, e.g. "--only qp,explicit"; figures in out/bench.json.
+BENCH_ARGS ?= --wait-quiet 120
 bench: $(BENCH_STAMP)
 	$(PY) -m bench $(BENCH_ARGS)
 
 ## The test suite's wall time, and `make test` in a fresh clone of HEAD (about 3 min).
 bench-fresh: $(BENCH_STAMP)
-	$(PY) -m bench --only suite --fresh-clone --json out/bench-fresh.json
+	$(PY) -m bench --only suite --fresh-clone --wait-quiet 120 --json out/bench-fresh.json
 
 ## Regenerate the README's executables / topics / parameters tables.
 docs: $(STAMP)

@@ -14,6 +14,53 @@ import time
 from bench import explicit_bench, graph_bench, pso_bench, qp_bench, suite_bench
 from bench.report import exit_code, goal_table
 
+
+def cpu_jiffies():
+    """(busy, total) CPU jiffies of the whole machine since boot (/proc/stat)."""
+    with open('/proc/stat') as fh:
+        fields = [int(v) for v in fh.readline().split()[1:]]
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    return sum(fields) - idle, sum(fields)
+
+
+def own_cpu_s():
+    """CPU time [s] of this process and of its children that have ended."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+class OtherLoad:
+    """CPU use of everything else on the machine while a section runs, in cores."""
+
+    def __init__(self):
+        self._hz = os.sysconf('SC_CLK_TCK')
+        self.start()
+
+    def start(self):
+        self._busy, self._total = cpu_jiffies()
+        self._own = own_cpu_s()
+        self._wall = time.monotonic()
+
+    def cores(self):
+        busy, _ = cpu_jiffies()
+        wall = time.monotonic() - self._wall
+        other = (busy - self._busy) / self._hz - (own_cpu_s() - self._own)
+        return max(0.0, other / wall) if wall > 0 else 0.0
+
+
+def wait_quiet(max_wait_s, threshold_cores=0.25, sample_s=2.0):
+    """Wait up to ``max_wait_s`` for the rest of the machine to use less than
+    ``threshold_cores`` over a ``sample_s`` sample; return (waited s, last sample)."""
+    t0 = time.monotonic()
+    load = OtherLoad()
+    while True:
+        load.start()
+        time.sleep(sample_s)
+        cores = load.cores()
+        if cores < threshold_cores or time.monotonic() - t0 >= max_wait_s:
+            return time.monotonic() - t0, cores
+
+
 SECTIONS = {'qp': qp_bench.run, 'explicit': explicit_bench.run, 'pso': pso_bench.run,
             'graph': graph_bench.run, 'suite': suite_bench.run}
 
@@ -26,6 +73,9 @@ def main(argv=None):
     p.add_argument('--fresh-clone', action='store_true',
                    help='also time `make test` in a fresh clone of HEAD (about 3 min)')
     p.add_argument('--json', default='out/bench.json', help='write every figure here')
+    p.add_argument('--wait-quiet', type=float, default=0.0, metavar='S',
+                   help='before each section, wait up to S s for the rest of the machine to '
+                        'use less than a quarter of a core (default 0: do not wait)')
     args = p.parse_args(argv)
     sections = [s.strip() for s in args.only.split(',') if s.strip()]
     unknown = sorted(set(sections) - set(SECTIONS))
@@ -39,10 +89,20 @@ def main(argv=None):
     t0 = time.perf_counter()
     for name in sections:
         kwargs = {'fresh_clone': True} if name == 'suite' and args.fresh_clone else {}
+        if args.wait_quiet > 0:
+            waited, before = wait_quiet(args.wait_quiet)
+        else:
+            waited, before = 0.0, float('nan')
+        load = OtherLoad()
         _, g, d = SECTIONS[name](**kwargs)
-        print(flush=True)
+        other = load.cores()
+        print(f'[{name}: the rest of the machine used {other:.2f} of {os.cpu_count()} cores '
+              f'during this section' + (f'; waited {waited:.0f} s for it to be quiet, '
+                                        f'{before:.2f} cores before' if waited else '') +
+              ']\n', flush=True)
         goals += g
         data[name] = d
+        data.setdefault('other_load_cores', {})[name] = other
     data['wall_s'] = time.perf_counter() - t0
     data['load_end'] = os.getloadavg()
     data['goals'] = [dict(name=g.name, value=g.value, limit=g.limit, unit=g.unit, kind=g.kind,
