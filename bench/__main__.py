@@ -61,6 +61,14 @@ def wait_quiet(max_wait_s, threshold_cores=0.25, sample_s=2.0):
             return time.monotonic() - t0, cores
 
 
+def calibration_ms(repeat=5):
+    """Best wall time [ms] of a fixed pure-Python workload: how fast this machine runs
+    Python right now (a shared or virtual machine's speed drifts between runs)."""
+    import timeit
+    stmt = 'sum(i * i for i in range(100000))'
+    return min(timeit.repeat(stmt, number=1, repeat=repeat)) * 1e3
+
+
 SECTIONS = {'qp': qp_bench.run, 'explicit': explicit_bench.run, 'pso': pso_bench.run,
             'graph': graph_bench.run, 'suite': suite_bench.run}
 
@@ -82,10 +90,12 @@ def main(argv=None):
     if unknown:
         p.error(f'unknown sections {unknown}; choose from {sorted(SECTIONS)}')
     load = os.getloadavg()
+    calib = calibration_ms()
     print(f'{platform.node()}: {os.cpu_count()} cores, Python {platform.python_version()}, '
-          f'load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start\n', flush=True)
+          f'load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start; calibration '
+          f'loop (sum of 1e5 squares, pure Python) {calib:.2f} ms\n', flush=True)
     goals, data = [], {'started': time.strftime('%Y-%m-%d %H:%M:%S'), 'cores': os.cpu_count(),
-                       'load_start': load}
+                       'load_start': load, 'calibration_ms': calib}
     t0 = time.perf_counter()
     for name in sections:
         kwargs = {'fresh_clone': True} if name == 'suite' and args.fresh_clone else {}
@@ -108,8 +118,10 @@ def main(argv=None):
     data['goals'] = [dict(name=g.name, value=g.value, limit=g.limit, unit=g.unit, kind=g.kind,
                           met=g.met, note=g.note) for g in goals]
     print(goal_table(goals))
+    data['calibration_end_ms'] = calibration_ms()
     print(f'\n{sum(g.met for g in goals)} of {len(goals)} goals met; bench wall time '
-          f'{data["wall_s"]:.0f} s; load average {data["load_end"][0]:.2f} at the end')
+          f'{data["wall_s"]:.0f} s; load average {data["load_end"][0]:.2f} at the end; '
+          f'calibration loop {data["calibration_end_ms"]:.2f} ms at the end')
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, 'w') as fh:

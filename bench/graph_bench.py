@@ -43,7 +43,7 @@ DURATION_S = 60.0
 #: tick costs milliseconds there (see the README), and a lost message costs 2 s.
 PROCESS_SIM_DURATION_S = 10.0
 WALL_WARMUP_S = 2.0
-WALL_WINDOW_S = 30.0
+WALL_WINDOW_S = 60.0
 #: Start order of the wall-time graph (each node starts once the previous one published).
 START_ORDER = ('flow_plant', 'flow_controller', 'boom_plant', 'ultrasonic_sensor',
                'boom_controller')
