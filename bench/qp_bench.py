@@ -244,6 +244,7 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
         'GPAD a=1 (e0 0.1, 300 it)': make_solver('gpad', design.S, bounds),
     }
     ref = np.array([exact.solve(a[i], u[i]).du for i in range(n)])
+    ref_u = np.array([bounds.clip(u[i], u[i] + ref[i, 0]) for i in range(n)])
     active = np.array([exact.solve(a[i], u[i]).iterations > 0 for i in range(n)])
     peer_defs = peers(box)
     args = [(a[i], u[i]) for i in range(n)]
@@ -276,12 +277,15 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
         du = np.array([to_du(r) for r in results[name]])
         err = float(np.max(np.abs(du - ref)))
         err_first = float(np.max(np.abs(du[:, 0] - ref[:, 0])))
+        applied = np.array([bounds.clip(u[i], u[i] + du[i, 0]) for i in range(n)])
+        err_u = float(np.max(np.abs(applied - ref_u)))
         if ref_p50 is None:
             ref_p50 = s['p50']
         data['solvers'][name] = {'all': s, 'active': s_act, 'max_du_diff': err,
-                                 'max_du0_diff': err_first, 'package': is_pkg}
+                                 'max_du0_diff': err_first, 'max_u_diff': err_u,
+                                 'package': is_pkg}
         rows.append((name, s['p50'], s['p99'], s['max'], s_act['p50'], s_act['p99'],
-                     err, err_first, ratio(s['p50'], ref_p50)))
+                     err, err_first, err_u, ratio(s['p50'], ref_p50)))
     by_source = []
     sources = list(dict.fromkeys(source))
     for name in calls:
@@ -295,8 +299,8 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
     counts = ', '.join(f'{k} {int(np.sum(source == k))} ({int(np.sum(active[source == k]))} '
                        'active)' for k in dict.fromkeys(source))
     head = [['solver', 'p50', 'p99', 'max', 'active p50', 'active p99', 'max|du-exact|',
-             'max|du0-exact|', 'p50 / exact'],
-            ['', 'us', 'us', 'us', 'us', 'us', '% duty', '% duty', 'x']]
+             'max|du0-exact|', 'max|u-exact|', 'p50 / exact'],
+            ['', 'us', 'us', 'us', 'us', 'us', '% duty', '% duty', '% duty', 'x']]
     text = '\n'.join([
         f'1. Constrained GPC step: {n} QPs of seed 000\'s design (N2 20, Nu 3, |Dv| <= 100 %): '
         f'{counts}; "active": the {int(active.sum())} on which the unconstrained optimum '
@@ -305,7 +309,9 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
         'solver.solve(a, u_prev) (forms the box QP, skips DAQP when the unconstrained optimum '
         'is feasible, reports the violation); peers: the call on prebuilt arrays (+ update of '
         'a set-up solver object).',
-        table(head, rows, digits=[0, 1, 1, 0, 1, 1, 1, 1, 2]),
+        'max|du-exact|: over the horizon, as the solver returned it; max|du0-exact|: the first '
+        'move; max|u-exact|: the applied duty, after the controller\'s clipping.',
+        table(head, rows, digits=[0, 1, 1, 0, 1, 1, 1, 1, 1, 2]),
         'p50 by source of the problems [us]:',
         table(['solver'] + sources, by_source, digits=[0] + [1] * len(sources)),
         'Where an ExactQp.solve on an active problem goes (each part alone, timeit best of '
