@@ -187,15 +187,19 @@ class CascadeEvaluator:
         z_hi[:, 0] = g
         z_hi[:, 1:] = step[:, None, :]
         np.cumprod(z_hi, axis=1, out=z_hi)                    # g (z^M)^j, (P, B, n)
-        # Real part of the complex product, as two real products into the work buffers.
-        y, tmp = self._buffers(p)
-        shape = (p, self._k_hi.size, self._block)
-        np.matmul(np.ascontiguousarray(z_hi.real), np.ascontiguousarray(z_lo.real),
-                  out=y.reshape(shape))
-        np.matmul(np.ascontiguousarray(z_hi.imag), np.ascontiguousarray(z_lo.imag),
-                  out=tmp.reshape(shape))
-        y -= tmp
-        y -= offset[:, None]
+        # y = Re(z_hi z_lo) - offset as one real product written into the work buffer:
+        # [Re z_hi, -Im z_hi, -offset] @ [Re z_lo; Im z_lo; 1] (no pass over y afterwards).
+        n_hi = self._k_hi.size
+        left = np.empty((p, n_hi, 2 * n + 1))
+        left[..., :n] = z_hi.real
+        np.negative(z_hi.imag, out=left[..., n:2 * n])
+        left[..., -1] = -offset[:, None]
+        right = np.empty((p, 2 * n + 1, self._block))
+        right[:, :n] = z_lo.real
+        right[:, n:2 * n] = z_lo.imag
+        right[:, -1] = 1.0
+        y, _ = self._buffers(p)
+        np.matmul(left, right, out=y.reshape(p, n_hi, self._block))
         return y[:, :self.t.size]
 
     def _zoh_step(self, a, b, c):
