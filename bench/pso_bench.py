@@ -38,6 +38,12 @@ def per_particle(kp, ki, kd, tf, t):
     return figures_from_step(t, np.atleast_2d(np.asarray(y, float)).copy(), np.array([stable]))
 
 
+def _timed_tune(criterion, settings, seed):
+    t0 = time.perf_counter()
+    tune(criterion, settings, seed=seed)
+    return time.perf_counter() - t0
+
+
 def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
     """Measure figure 3; return ``(text, goals, data)``."""
     settings = PsoSettings()
@@ -47,6 +53,11 @@ def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
         t0 = time.perf_counter()
         result = tune(c, settings, seed=seed)
         walls[c] = (time.perf_counter() - t0, result)
+    # The first tuning of a process also pays for first use (BLAS threads, page faults of
+    # the work buffers): time the first criterion again, warm, and report the cold run apart.
+    first = criteria[0]
+    cold = (first, walls[first][0])
+    walls[first] = (_timed_tune(first, settings, seed), walls[first][1])
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(settings.lower), np.asarray(settings.upper)
     x = lo + (hi - lo) * rng.random((sample, 3))
@@ -64,7 +75,9 @@ def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
             if np.isfinite(a) and np.isfinite(b):
                 diff = max(diff, abs(a - b) / max(abs(b), 1e-12))
     peer_total = peer_each * evals
-    rows, data = [], {'per_particle_s': peer_each, 'cost_rel_diff': diff, 'criteria': {}}
+    rows = []
+    data = {'per_particle_s': peer_each, 'cost_rel_diff': diff, 'criteria': {},
+            'cold_first_run': {'criterion': cold[0], 'wall_s': cold[1]}}
     for c, (wall, result) in walls.items():
         data['criteria'][c] = {'wall_s': wall, 'cost': result.cost, 'gains': result.gains}
         rows.append((c.upper(), wall, result.cost, peer_total, ratio(peer_total, wall)))
@@ -74,7 +87,9 @@ def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
         f'{t.size} points), wall time of tune() per criterion; peer: python-control '
         f'feedback + step_response one particle at a time, {peer_each * 1e3:.1f} ms per '
         f'particle over {sample} particles, extrapolated to {evals}. Costs of the two '
-        f'paths on the sample agree to {diff:.1e} (relative).',
+        f'paths on the sample agree to {diff:.1e} (relative). The first tuning in the '
+        f'process ({cold[0].upper()}, cold) took {cold[1]:.2f} s; the table has it run again, '
+        'warm.',
         table([['criterion', 'PSO wall', 'best cost', 'per-particle path', 'speed-up'],
                ['', 's', '', 's (extrapolated)', 'x']], rows, digits=[0, 2, 5, 0, 0]),
     ])
