@@ -44,6 +44,29 @@ def _timed_tune(criterion, settings, seed):
     return time.perf_counter() - t0
 
 
+def single_thread_walls(criteria, seed=0):
+    """{criterion: wall [s]} of warm tunings in a child process with one BLAS thread
+    (``OPENBLAS_NUM_THREADS=1``): numpy uses both cores by default."""
+    import json
+    import os
+    import subprocess
+    import sys
+    code = ('import json, sys, time\n'
+            'from sprayer_control.boom_tuning import tune\n'
+            f'criteria = {list(criteria)!r}\n'
+            f'tune(criteria[0], seed={seed})\n'
+            'out = {}\n'
+            'for c in criteria:\n'
+            '    t0 = time.perf_counter()\n'
+            f'    tune(c, seed={seed})\n'
+            '    out[c] = time.perf_counter() - t0\n'
+            'print(json.dumps(out))\n')
+    env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1')
+    proc = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                          text=True, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
     """Measure figure 3; return ``(text, goals, data)``."""
     settings = PsoSettings()
@@ -58,6 +81,7 @@ def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
     first = criteria[0]
     cold = (first, walls[first][0])
     walls[first] = (_timed_tune(first, settings, seed), walls[first][1])
+    single = single_thread_walls(criteria, seed)
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(settings.lower), np.asarray(settings.upper)
     x = lo + (hi - lo) * rng.random((sample, 3))
@@ -79,8 +103,10 @@ def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
     data = {'per_particle_s': peer_each, 'cost_rel_diff': diff, 'criteria': {},
             'cold_first_run': {'criterion': cold[0], 'wall_s': cold[1]}}
     for c, (wall, result) in walls.items():
-        data['criteria'][c] = {'wall_s': wall, 'cost': result.cost, 'gains': result.gains}
-        rows.append((c.upper(), wall, result.cost, peer_total, ratio(peer_total, wall)))
+        data['criteria'][c] = {'wall_s': wall, 'cost': result.cost, 'gains': result.gains,
+                               'wall_one_blas_thread_s': single[c]}
+        rows.append((c.upper(), wall, single[c], result.cost, peer_total,
+                     ratio(peer_total, wall)))
     text = '\n'.join([
         f'3. Boom PSO tuning, seed 001 protocol ({settings.particles} particles x '
         f'{settings.iterations} iterations = {evals} closed loops, t in [0, 10] s at '
@@ -89,9 +115,10 @@ def run(sample=SAMPLE, criteria=CRITERIA, log=print, seed=0):
         f'particle over {sample} particles, extrapolated to {evals}. Costs of the two '
         f'paths on the sample agree to {diff:.1e} (relative). The first tuning in the '
         f'process ({cold[0].upper()}, cold) took {cold[1]:.2f} s; the table has it run again, '
-        'warm.',
-        table([['criterion', 'PSO wall', 'best cost', 'per-particle path', 'speed-up'],
-               ['', 's', '', 's (extrapolated)', 'x']], rows, digits=[0, 2, 5, 0, 0]),
+        'warm; "1 BLAS thread": the same in a child process with OPENBLAS_NUM_THREADS=1.',
+        table([['criterion', 'PSO wall', '1 BLAS thread', 'best cost', 'per-particle path',
+                'speed-up'],
+               ['', 's', 's', '', 's (extrapolated)', 'x']], rows, digits=[0, 2, 2, 5, 0, 0]),
     ])
     worst = max(w for w, _ in walls.values())
     goals = [Goal('3 PSO wall time per criterion (slowest)', worst, GOAL_S, 's'),

@@ -307,8 +307,8 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
         'is infeasible. Time of one call, median of '
         f'{rounds} interleaved rounds per problem, GC off. Package rows: '
         'solver.solve(a, u_prev) (forms the box QP, skips DAQP when the unconstrained optimum '
-        'is feasible, reports the violation); peers: the call on prebuilt arrays (+ update of '
-        'a set-up solver object).',
+        'is feasible, reports the violation); peers: forming their arrays from (a, u_prev) '
+        'and the call (with the update of a solver object set up once: OSQP, ProxQP).',
         'max|du-exact|: over the horizon, as the solver returned it; max|du0-exact|: the first '
         'move; max|u-exact|: the applied duty, after the controller\'s clipping.',
         table(head, rows, digits=[0, 1, 1, 0, 1, 1, 1, 1, 1, 2]),
