@@ -121,10 +121,13 @@ def run_in_process(duration_s=DURATION_S):
 
 
 def _env():
+    """The node processes' environment: this tree importable, discovery on this host only,
+    a DDS domain in 215-232 (the other range Linux leaves free; the tests' graphs use
+    1-101), so that the bench's graph and a test suite running meanwhile never meet."""
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + [p for p in [env.get('PYTHONPATH')] if p])
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(os.getpid() % 80 + 110 - 100)
+    env['ROS_DOMAIN_ID'] = str(215 + os.getpid() % 18)
     return env
 
 
@@ -204,13 +207,13 @@ def run_processes_sim(duration_s=PROCESS_SIM_DURATION_S, timeout_s=300.0, events
     c = rec['sim_clock']
     sim = c['sim_ns'] / 1e9
     wall = c['done_monotonic'] - c['start_wall']
+    from sprayer_sim.scenario import to_ns
     lost = 0
     for name in CONTROLLERS:
-        # on simulated time each control step's measurement stamp is older than the
-        # step; the step instants themselves are the sim times of the steps, which the
-        # probe does not see: count the steps instead.
-        steps = [s for s in rec[name]['steps']]
-        lost += abs(len(steps) - int(round(sim / PERIODS_S[name])))
+        # The probe sees wall times, not the simulated instants of the steps: count the
+        # steps against the control instants in (0, sim].
+        expected = c['sim_ns'] // to_ns(PERIODS_S[name])
+        lost += abs(len(rec[name]['steps']) - expected)
     return {'rtf': sim / wall, 'lost': lost, 'missed': c['missed'], 'sim_s': sim,
             'wall_s': wall}
 
