@@ -5,7 +5,8 @@
   lock-step list holds every stamped topic of both loops, over the flow loop's standard
   scenario (seed 000: 60 s, setpoints 15 / 20 / 15 l/min; the boom crosses seed 001's
   contour ridge in its first 10 s). Run twice: in one process (``SimGraph``, what the tests
-  and the demo use) and one node per process (``ros2 run`` style). Real-time factor:
+  and the demo use) and one node per process (``ros2 run`` style, the first
+  :data:`PROCESS_SIM_DURATION_S` only). Real-time factor:
   simulated time over the wall time from the first tick to the last. "No control step
   lost": both controllers stepped at every one of their control instants exactly once and
   the clock missed no lock-step message.
@@ -94,7 +95,8 @@ def lost_steps(step_times_ns, period_s, duration_s):
 
 
 def run_in_process(duration_s=DURATION_S):
-    """The combined graph in one SimGraph: (rtf, lost control steps, missed, sim_s, wall_s)."""
+    """The combined graph in one SimGraph: {'rtf', 'lost' (control steps), 'missed'
+    (lock-step messages), 'sim_s', 'wall_s'}."""
     from sprayer_control.boom_controller_node import BoomControllerNode
     from sprayer_control.flow_controller_node import FlowControllerNode
     from sprayer_sim.boom_plant_node import BoomPlantNode
@@ -185,7 +187,8 @@ class Processes:
 
 
 def run_processes_sim(duration_s=PROCESS_SIM_DURATION_S, timeout_s=300.0, events=False):
-    """The combined graph one node per process on simulated time: rtf, lost, missed.
+    """The combined graph one node per process on simulated time: the same dict as
+    :func:`run_in_process`.
 
     events: spin each node with rclpy's EventsExecutor instead of the SingleThreadedExecutor
     of ``rclpy.spin`` (what the nodes' ``main()`` uses)."""
