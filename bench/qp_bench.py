@@ -25,6 +25,7 @@ from contextlib import contextmanager
 import gc
 import os
 import time
+import timeit
 
 import numpy as np
 
@@ -203,31 +204,25 @@ def _time_calls(call, args):
 
 
 def exact_breakdown(design, bounds, a, u_prev, number=20000, repeat=5):
-    """[(part, µs per call)] of one ``ExactQp.solve`` on an active problem, each part
-    timed alone in a tight loop (``timeit``, best of ``repeat`` x ``number``): what the
-    package's exact solver does besides DAQP's own call."""
-    import timeit
-    import daqp
+    """Where an ``ExactQp.solve`` on an active problem goes: each part timed alone [s]."""
     from sprayer_control.qp import QpResult
     exact = make_solver('exact', design.S, bounds)
-    du_free = -exact.S_inv @ a
-    fv = np.ascontiguousarray(exact._d.T @ a)
-    nu = exact.nu
-    hi = np.concatenate([np.full(nu, bounds.u_max - u_prev), exact._gen_hi])
-    lo = np.concatenate([np.full(nu, bounds.u_min - u_prev), exact._gen_lo])
-    v = np.asarray(daqp.solve(exact._hv, fv, exact._a, hi, lo, exact._sense.copy())[0])
-    env = {'q': exact, 'a': a, 'u': u_prev, 'np': np, 'daqp': daqp, 'du': du_free, 'fv': fv,
-           'hi': hi, 'lo': lo, 'v': v, 'QpResult': QpResult, 'b': bounds}
+    du_free = exact._neg_s_inv @ a
+    exact.solve(a, u_prev)                   # leaves the workspace set for this problem
+    v = np.asarray(exact._model.solve()[0])
+    env = {'q': exact, 'a': a, 'u': u_prev, 'np': np, 'du': du_free.tolist(), 'v': v,
+           'QpResult': QpResult, 'nu': exact.nu, 'lim': exact._limits}
     parts = (
-        ('whole call: ExactQp.solve(a, u_prev)', 'q.solve(a, u)'),
-        ('unconstrained optimum -S^-1 a', '-q.S_inv @ a'),
-        ('violation() of a candidate (called twice)', 'q.violation(du, u)'),
-        ('forming f and the bounds on v',
-         'np.ascontiguousarray(q._d.T @ a); '
-         'np.concatenate([np.full(q.nu, b.u_max - u), q._gen_hi]); '
-         'np.concatenate([np.full(q.nu, b.u_min - u), q._gen_lo])'),
-        ('daqp.solve itself', 'daqp.solve(q._hv, fv, q._a, hi, lo, q._sense.copy())'),
-        ('back to du = D v, QpResult', 'QpResult(q._d @ np.asarray(v), 2, "optimal", 0.0)'),
+        ('whole call, after an unconstrained step', 'q._was_active = False; q.solve(a, u)'),
+        ('whole call, after a constrained step', 'q._was_active = True; q.solve(a, u)'),
+        ('  unconstrained optimum -S^-1 a', 'q._neg_s_inv @ a'),
+        ('  its bound violation', 'q._violation(du, u)'),
+        ('  forming f and the bounds on v',
+         'q._hi[:nu] = lim[1] - u; q._lo[:nu] = lim[0] - u; np.dot(q._dt, a, out=q._f)'),
+        ('  DAQP workspace update', 'q._model.update(f=q._f, bupper=q._hi, blower=q._lo)'),
+        ('  DAQP solve', 'q._model.solve()'),
+        ('  du = D v, its violation, QpResult',
+         'QpResult(*q._moves(v, u), 2, "optimal")'),
     )
     return [(label, min(timeit.repeat(stmt, globals=env, number=number, repeat=repeat)) /
              number) for label, stmt in parts]
@@ -245,7 +240,8 @@ def run(n=N_PROBLEMS, rounds=ROUNDS, seed=0, log=print):
     }
     ref = np.array([exact.solve(a[i], u[i]).du for i in range(n)])
     ref_u = np.array([bounds.clip(u[i], u[i] + ref[i, 0]) for i in range(n)])
-    active = np.array([exact.solve(a[i], u[i]).iterations > 0 for i in range(n)])
+    # Active: the unconstrained optimum is infeasible, so a bound holds at the optimum.
+    active = np.array([exact.violation(-exact.S_inv @ a[i], u[i]) > 0.0 for i in range(n)])
     peer_defs = peers(box)
     args = [(a[i], u[i]) for i in range(n)]
     calls = {}

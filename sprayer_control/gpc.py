@@ -15,6 +15,7 @@ The cost ``J = δ Σ_{N1..N2} e² + λ Σ_{1..Nu} Δu²`` gives the compact law
 ``X = [δH1ᵀP, δH1ᵀQ, -δH1ᵀL]`` (seed eq 6), H1 the rows N1..N2 and first Nu columns of H.
 """
 
+import math
 from dataclasses import dataclass, field
 from operator import mul
 
@@ -407,11 +408,17 @@ class GpcController:
         self.initialized = True
 
     def step(self, r, y):
-        """Compute and apply the input for this sample from reference r and measurement y."""
+        """Compute and apply the input for this sample from reference r and measurement y.
+
+        Raises ValueError for a non-finite r or y, leaving the controller as it was.
+        """
+        r, y = float(r), float(y)
+        if not (math.isfinite(r) and math.isfinite(y)):
+            # Refused before any memory is touched: one NaN would poison every later step.
+            raise ValueError(f'reference and measurement must be finite, got r={r}, y={y}')
         if not self.initialized:
             self.reset(y)
         d, t = self.design, self._t_seq
-        r, y = float(r), float(y)
         self._y.push(y, t)
         self._y_mod.push(y, t)
         u_prev = self.u
@@ -451,12 +458,15 @@ class GpcController:
     def hold(self, y, u=None):
         """Record a sample during which the controller did not control: the input was held
         (``u`` None) or set to ``u``, e.g. while it waits for a setpoint, so that a later
-        :meth:`step` starts bumplessly."""
+        :meth:`step` starts bumplessly. Raises ValueError for a non-finite y or u."""
+        y = float(y)
+        if not (math.isfinite(y) and (u is None or math.isfinite(float(u)))):
+            raise ValueError(f'measurement and input must be finite, got y={y}, u={u}')
         if not self.initialized:
             self.reset(y)
         du = 0.0 if u is None else float(u) - self.u
         for history in (self._y, self._y_mod):
-            history.push(float(y), self._t_seq)
+            history.push(y, self._t_seq)
         for history in (self._du, self._du_law):
             history.push(du, self._t_seq)
         self.u += du

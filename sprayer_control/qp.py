@@ -100,7 +100,7 @@ class InputBounds:
             (math.isfinite(self.u_min) and u <= self.u_min + tol)
 
 
-@dataclass
+@dataclass(slots=True)
 class QpResult:
     """What a solver returned for one step.
 
@@ -181,7 +181,14 @@ class ControlQp:
 
 
 class ExactQp(ControlQp):
-    """Exact solution with DAQP in the coordinates ``v = M_E Δu`` (box bounds on v)."""
+    """Exact solution with DAQP in the coordinates ``v = M_E Δu`` (box bounds on v).
+
+    One DAQP workspace (``daqp.Model``) is set up with the design and updated with each
+    step's cost vector and bounds: no allocation per solve, and the active set of the last
+    step warm-starts the next. After a step with no active bound the unconstrained optimum
+    is tried first and returned without calling DAQP when it is feasible (``iterations``
+    0); after a step with one, DAQP is called directly.
+    """
 
     name = 'exact'
 
@@ -189,32 +196,93 @@ class ExactQp(ControlQp):
         super().__init__(S, bounds)
         nu = self.nu
         self._d = np.eye(nu) - np.eye(nu, k=-1)          # Δu = D v, D = M_E^-1
+        self._dt = np.ascontiguousarray(self._d.T)
         self._hv = np.ascontiguousarray(self._d.T @ self.S @ self._d)
-        if bounds.rate_limited:
-            self._a = np.ascontiguousarray(self._d)
-            self._gen_hi = np.full(nu, bounds.du_max)
-            self._gen_lo = np.full(nu, bounds.du_min)
+        self._neg_s_inv = np.ascontiguousarray(-self.S_inv)
+        rows = nu if bounds.rate_limited else 0
+        self._a = np.ascontiguousarray(self._d) if rows else np.zeros((0, nu))
+        # An infinite bound stays infinite: DAQP treats |bound| >= 1e30 (inf included) as
+        # absent, so no constraint is ever made of it.
+        self._hi = np.full(nu + rows, float(bounds.du_max))
+        self._lo = np.full(nu + rows, float(bounds.du_min))
+        self._f = np.zeros(nu)
+        self._rate = bounds.rate_limited
+        self._limits = (float(bounds.u_min), float(bounds.u_max), float(bounds.du_min),
+                        float(bounds.du_max))
+        self._was_active = False
+        self._setup_workspace()
+
+    def _setup_workspace(self):
+        self._model = daqp.Model()
+        self._model.setup(self._hv, self._f, self._a, self._hi, self._lo,
+                          np.zeros(self._hi.size, dtype=np.intc))
+
+    # The DAQP workspace is a C object that neither pickles nor copies: a copy gets its own,
+    # set up afresh (the optimum is unique, so only the warm start is lost).
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state['_model']
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._setup_workspace()
+
+    # The two helpers below run per step on Nu floats: plain Python beats numpy on a few
+    # elements (measured in bench/qp_bench.py's breakdown).
+    def _violation(self, du, u_prev):
+        """Largest violation of the bounds by the moves ``du`` (floats) after ``u_prev``."""
+        u_min, u_max, du_min, du_max = self._limits
+        worst, u = 0.0, u_prev
+        if self._rate:
+            for step in du:
+                u += step
+                worst = max(worst, u - u_max, u_min - u, step - du_max, du_min - step)
         else:
-            self._a = np.zeros((0, nu))
-            self._gen_hi = self._gen_lo = np.zeros(0)
-        self._sense = np.zeros(nu + self._a.shape[0], dtype=np.intc)
+            for step in du:
+                u += step
+                worst = max(worst, u - u_max, u_min - u)
+        # max() drops a NaN, the running sum keeps it: a NaN move is never feasible.
+        return worst if u == u else math.nan
+
+    def _moves(self, v, u_prev):
+        """``(Δu, violation)`` from DAQP's ``v = M_E Δu`` (shape (Nu,)) after ``u_prev``."""
+        u_min, u_max, du_min, du_max = self._limits
+        lo, hi = u_min - u_prev, u_max - u_prev
+        worst, prev, total, du = 0.0, 0.0, 0.0, []
+        for vi in v.tolist():
+            step = vi - prev
+            prev = vi
+            total += vi
+            du.append(step)
+            worst = max(worst, vi - hi, lo - vi)
+        if self._rate:
+            worst = max(worst, max(du) - du_max, du_min - min(du))
+        return np.array(du), (worst if total == total else math.nan)
 
     def solve(self, a, u_prev):
-        du_free = -self.S_inv @ a
-        if self.violation(du_free, u_prev) == 0.0:
-            return QpResult(du_free, 0, 'optimal', 0.0)
-        fv = np.ascontiguousarray(self._d.T @ a)
-        # An infinite amplitude bound stays an infinite box bound on v: DAQP treats
-        # |bound| >= 1e30 (inf included) as absent, so no row is ever made of it.
-        hi = np.concatenate([np.full(self.nu, self.bounds.u_max - u_prev), self._gen_hi])
-        lo = np.concatenate([np.full(self.nu, self.bounds.u_min - u_prev), self._gen_lo])
-        v, _, flag, info = daqp.solve(self._hv, fv, self._a, hi, lo, self._sense.copy())
-        status = _DAQP_STATUS.get(int(flag), f'daqp_{int(flag)}')
+        if not self._was_active:
+            du_free = self._neg_s_inv @ a
+            if self._violation(du_free.tolist(), u_prev) <= 0.0:
+                return QpResult(du_free, 0, 'optimal', 0.0)
+        nu = self.nu
+        self._hi[:nu] = self._limits[1] - u_prev
+        self._lo[:nu] = self._limits[0] - u_prev
+        np.dot(self._dt, a, out=self._f)
+        self._model.update(f=self._f, bupper=self._hi, blower=self._lo)
+        v, _, flag, info = self._model.solve()
+        iterations = info['iterations']
+        status = _DAQP_STATUS.get(flag) or f'daqp_{flag}'
         if status != 'optimal':
-            return QpResult(du_free, int(info['iterations']), status,
-                            self.violation(du_free, u_prev))
-        du = self._d @ np.asarray(v)
-        return QpResult(du, int(info['iterations']), status, self.violation(du, u_prev))
+            self._was_active = False
+            du_free = self._neg_s_inv @ a
+            return QpResult(du_free, iterations, status,
+                            self._violation(du_free.tolist(), u_prev))
+        # A bound held this step: the next is likely constrained too (the loop moves
+        # slowly), so it goes to DAQP, warm-started, without first trying the free optimum.
+        self._was_active = any(info['lam'].tolist())
+        du, violation = self._moves(v, u_prev)
+        return QpResult(du, iterations, status, violation)
 
 
 def default_move_tol(bounds):

@@ -80,6 +80,27 @@ def test_setpoint_is_clamped_to_the_configured_maximum():
     assert step.setpoint_lpm == 40.0
 
 
+@pytest.mark.parametrize('solver', ['exact', 'psf_sat'])
+def test_a_non_finite_sample_is_refused_and_changes_nothing(solver):
+    ctrl = FlowController({'solver': solver})
+    for k in range(20):
+        ctrl.step(20.0, 0.5 * k)
+    gpc = ctrl.gpc
+    u_before = gpc.u
+    expected = FlowController({'solver': solver})
+    for k in range(20):
+        expected.step(20.0, 0.5 * k)
+    for setpoint, flow in ((float('nan'), 10.0), (20.0, float('nan')), (20.0, float('inf'))):
+        with pytest.raises(ValueError, match='finite'):
+            ctrl.step(setpoint, flow)
+    with pytest.raises(ValueError, match='finite'):
+        gpc.hold(float('nan'))
+    assert gpc.u == u_before
+    # The refused samples left no trace: the next steps are those of an untouched controller.
+    for k in range(10):
+        assert ctrl.step(20.0, 10.0 + k).duty_pct == expected.step(20.0, 10.0 + k).duty_pct
+
+
 def test_invalid_reconfiguration_leaves_the_controller_untouched():
     ctrl = FlowController()
     before = dict(ctrl.config)

@@ -1,7 +1,9 @@
 """The constrained step's QP: exact solver against enumeration, dual methods, bounds."""
 
+import copy
 import itertools
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -56,6 +58,26 @@ def test_exact_qp_matches_enumeration(nu):
         assert res.status == 'optimal'
         np.testing.assert_allclose(res.du, enumerate_qp(S, a, u_prev, b), atol=1e-7)
         assert res.violation <= 1e-9
+
+
+def test_one_exact_workspace_solves_a_sequence_and_survives_a_copy():
+    """The DAQP workspace is updated, not rebuilt, per solve and warm-starts from the last
+    active set: a long sequence of unrelated problems on one S must still be exact, and a
+    pickled or deep-copied solver (its workspace set up afresh) must agree."""
+    rng = np.random.default_rng(11)
+    S, _, _ = random_problem(rng, 4)
+    b = InputBounds(-100.0, 100.0)
+    solver = ExactQp(S, b)
+    constrained = 0
+    for _ in range(300):
+        a, u_prev = rng.normal(scale=400.0, size=4), rng.uniform(-100.0, 100.0)
+        res = solver.solve(a, u_prev)
+        constrained += res.iterations > 0
+        np.testing.assert_allclose(res.du, enumerate_qp(S, a, u_prev, b), atol=1e-7)
+    assert constrained > 100                  # most of them went through DAQP
+    for clone in (pickle.loads(pickle.dumps(solver)), copy.deepcopy(solver)):
+        a = rng.normal(scale=400.0, size=4)
+        np.testing.assert_allclose(clone.solve(a, 3.0).du, solver.solve(a, 3.0).du, atol=1e-12)
 
 
 def test_exact_qp_honours_rate_bounds():

@@ -107,7 +107,9 @@ def test_the_unconstrained_gpc_and_the_explicit_law_agree(problem, seed):
     for _ in range(30):
         r, y = rng.uniform(-5, 5), rng.normal(scale=3.0)
         a, b = qp.step(r, y).u, law.step(r, y).u
-        assert a == pytest.approx(b, rel=1e-9, abs=1e-9)
+        # Two roundings of one law: -S^-1 a sums terms of up to ~1e6 that cancel to ~10,
+        # and each controller feeds its own Δu back, so 1e-9 is rounding, 1e-6 is not.
+        assert a == pytest.approx(b, rel=1e-6, abs=1e-9)
 
 
 @pytest.mark.parametrize('changes, reason', [
