@@ -215,7 +215,7 @@ class GpcDesign:
         }
 
 
-@dataclass
+@dataclass(slots=True)
 class StepResult:
     """One controller step.
 

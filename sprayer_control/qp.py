@@ -34,6 +34,7 @@ GPC run as its equivalent filtered Smith predictor with an anti-windup scheme (s
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 import math
 
 import daqp
@@ -92,12 +93,18 @@ class InputBounds:
     def on_bound(self, u):
         """True when ``u`` sits on a finite amplitude bound (within 1e-9 of the range, or
         of the bound's magnitude when the range is unbounded)."""
+        lo, hi = self._on_bound_limits
+        return u >= hi or u <= lo
+
+    @cached_property
+    def _on_bound_limits(self):
+        # Computed once, not per step; an infinite bound's limit is NaN, never compared true.
         span = self.u_max - self.u_min
         if not math.isfinite(span):
             span = max([1.0] + [abs(b) for b in (self.u_min, self.u_max) if math.isfinite(b)])
         tol = 1e-9 * span
-        return (math.isfinite(self.u_max) and u >= self.u_max - tol) or \
-            (math.isfinite(self.u_min) and u <= self.u_min + tol)
+        return (self.u_min + tol if math.isfinite(self.u_min) else math.nan,
+                self.u_max - tol if math.isfinite(self.u_max) else math.nan)
 
 
 @dataclass(slots=True)

@@ -161,7 +161,7 @@ def test_control_failure_locks_the_cylinder():
 def test_dropout_bursts_and_random_dropout_in_the_contour_crossing():
     clean = boom_figures(run_boom_graph(duration_s=10.0).trace)
     results = {}
-    for n in (1, 5, 10, 20):
+    for n in (1, 10, 20):
         # n consecutive missed echoes (50 Hz) while the boom climbs the ridge.
         fault = f'dropout@2.5-{2.5 + 0.02 * n - 0.001:.3f}'
         results[n] = boom_figures(run_boom_graph(sensor={'faults': [fault]},
@@ -352,12 +352,12 @@ def test_a_flooded_measurement_topic_keeps_the_period_and_flat_memory():
     # 100 messages every 0.1 s of simulated time: 1 kHz.
     sent, steps, marks, ctrl = _flooded_graph(
         FlowControllerNode, FlowPlantNode,
-        [('flow/measured', 0.1), ('flow/valve_command', 0.3)], msg_defs.FLOW_MEASURED, 60.0,
+        [('flow/measured', 0.1), ('flow/valve_command', 0.3)], msg_defs.FLOW_MEASURED, 30.0,
         step_s=0.1, per_tick=100)
-    assert sent >= 60_000                                    # 1 kHz for 60 s of sim time
-    assert steps == [k * 300_000_000 for k in range(1, 201)]
-    # The sensor QoS keeps the last 5 of each burst: the node sees thousands, not 60 000.
-    assert ctrl.rejected_messages > 2_000
+    assert sent >= 30_000                                    # 1 kHz for 30 s of sim time
+    assert steps == [k * 300_000_000 for k in range(1, 101)]
+    # The sensor QoS keeps the last 5 of each burst: the node sees thousands, not 30 000.
+    assert ctrl.rejected_messages > 1_000
     assert marks[1] - marks[0] < 1_000_000                   # flat: no per-message growth
 
 

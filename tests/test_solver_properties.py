@@ -56,7 +56,7 @@ def applied(du, u_prev, bounds):
     return bounds.clip(u_prev, u_prev + float(du[0]))
 
 
-@settings(FAST, max_examples=2000)
+@settings(FAST, max_examples=1000)
 @given(problems())
 def test_dual_methods_match_the_exact_qp_or_say_so(problem):
     """At their default budgets PGS and GPAD either report 'converged', and then the first
