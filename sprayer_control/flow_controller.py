@@ -7,6 +7,7 @@ configuration is a plain dict keyed by the node's parameter names
 all speak the same names. Units: duty Dv [%] in, flow [l/min] out.
 """
 
+import copy
 from dataclasses import dataclass
 import math
 
@@ -110,6 +111,17 @@ def design_from_config(config):
     return GpcDesign(model, tuning)
 
 
+def warm_up(parts, steps=6):
+    """Run a throwaway controller on a copy of ``parts``' solver through a setpoint step to
+    the maximum and back, so that the first calls of the step's code (numpy's, the solver's,
+    CPython's specialisation of the bytecode) are paid here and not by the first control
+    step. The solver itself is left untouched (its warm start state included)."""
+    gpc = GpcController(parts.design, parts.bounds, copy.deepcopy(parts.solver))
+    top = parts.config['max_setpoint_lpm']
+    for k in range(steps):
+        gpc.step(top if k < steps // 2 else 0.0, 0.0)
+
+
 class FlowController:
     """GPC on the valve duty (a QP solver or an explicit PSF law, parameter ``solver``),
     held while it has no measurement or no setpoint.
@@ -139,7 +151,9 @@ class FlowController:
                              e0=config['e0'], max_iter=config['max_iter'],
                              gpad_stop=config['gpad_stop'])
         GpcController.check(design, bounds, solver)     # what configure() would refuse
-        return FlowControllerParts(config, design, bounds, solver)
+        parts = FlowControllerParts(config, design, bounds, solver)
+        warm_up(parts)
+        return parts
 
     def apply(self, parts):
         """Switch to prepared parts from the next step on, bumplessly."""

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS, FlowController
+from sprayer_control.gpc import GpcController
+from sprayer_control.qp import make_solver
 from sprayer_sim.flow_loop import scenario_figures, simulate_flow_loop
 from sprayer_sim.flow_plant import flow_rig_from_config
 from sprayer_sim.scenario import SEED_FLOW_SETPOINT_LPM
@@ -99,6 +101,21 @@ def test_a_non_finite_sample_is_refused_and_changes_nothing(solver):
     # The refused samples left no trace: the next steps are those of an untouched controller.
     for k in range(10):
         assert ctrl.step(20.0, 10.0 + k).duty_pct == expected.step(20.0, 10.0 + k).duty_pct
+
+
+@pytest.mark.parametrize('solver', ['exact', 'pgs', 'gpad', 'psf_sat'])
+def test_the_warm_up_leaves_the_solver_as_built(solver):
+    """prepare() runs a throwaway controller through both saturations: the controller's
+    own steps are still exactly those of a GPC on a solver that never saw the warm-up."""
+    ctrl = FlowController({'solver': solver})
+    parts = ctrl.parts
+    cold = GpcController(parts.design, parts.bounds,
+                         make_solver(solver, parts.design.S, parts.bounds))
+    rng = np.random.default_rng(3)
+    for k in range(60):
+        y = float(rng.uniform(0.0, 40.0))
+        r = 60.0 if k < 30 else 5.0                      # both saturations
+        assert ctrl.step(r, y).duty_pct == cold.step(r, y).u
 
 
 def test_invalid_reconfiguration_leaves_the_controller_untouched():
