@@ -257,6 +257,14 @@ class _History:
     def filt(self):
         return np.array(self._filt[self._head:self._head + self._n])
 
+    def __deepcopy__(self, memo):
+        # Lists of floats (immutable): a slice copies them; deepcopy's per-element walk
+        # costs ~1 ms per controller.
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new._raw, new._filt = self._raw[:], self._filt[:]
+        return new
+
     def newest_filt(self, n):
         """The ``n`` newest filtered samples as an array, newest first."""
         return np.array(self._filt[self._head:self._head + n])

@@ -1,7 +1,7 @@
 """Faults, bad input and safe states (issue 5): every item drives the real node graph."""
 
 import math
-import tracemalloc
+import os
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
@@ -161,7 +161,7 @@ def test_control_failure_locks_the_cylinder():
 def test_dropout_bursts_and_random_dropout_in_the_contour_crossing():
     clean = boom_figures(run_boom_graph(duration_s=10.0).trace)
     results = {}
-    for n in (1, 10, 20):
+    for n in (1, 5, 10, 20):
         # n consecutive missed echoes (50 Hz) while the boom climbs the ridge.
         fault = f'dropout@2.5-{2.5 + 0.02 * n - 0.001:.3f}'
         results[n] = boom_figures(run_boom_graph(sensor={'faults': [fault]},
@@ -321,6 +321,13 @@ class _Flood(Node):
             self.sent += 1
 
 
+def _resident_bytes():
+    """The process's resident set size, bytes (Linux). Not tracemalloc: tracing every
+    allocation triples the flood's run time."""
+    with open('/proc/self/statm') as f:
+        return int(f.read().split()[1]) * os.sysconf('SC_PAGE_SIZE')
+
+
 def _flooded_graph(controller_cls, plant_cls, lockstep, flood_topic, duration_s, extra=(),
                    step_s=0.01, per_tick=10):
     from sprayer_sim.sim_clock_node import SimClockNode
@@ -335,16 +342,14 @@ def _flooded_graph(controller_cls, plant_cls, lockstep, flood_topic, duration_s,
             'step_s': step_s, 'duration_s': duration_s, 'start_delay_s': 0.3,
             'lockstep_topics': [t for t, _ in lockstep],
             'lockstep_periods_s': [p for _, p in lockstep]})
-        tracemalloc.start()
 
         def observer(*args):
             t_ns = args[0] if isinstance(args[0], int) else args[0].t_ns
             steps.append(t_ns)
             if t_ns in (int(duration_s / 4 * 1e9), int(duration_s * 1e9)):
-                marks.append(tracemalloc.get_traced_memory()[0])
+                marks.append(_resident_bytes())
         ctrl.step_observers.append(observer)
         graph.run_clock(clock, 300.0)
-        tracemalloc.stop()
         return flood.sent, steps, marks, ctrl
 
 
@@ -352,13 +357,15 @@ def test_a_flooded_measurement_topic_keeps_the_period_and_flat_memory():
     # 100 messages every 0.1 s of simulated time: 1 kHz.
     sent, steps, marks, ctrl = _flooded_graph(
         FlowControllerNode, FlowPlantNode,
-        [('flow/measured', 0.1), ('flow/valve_command', 0.3)], msg_defs.FLOW_MEASURED, 30.0,
+        [('flow/measured', 0.1), ('flow/valve_command', 0.3)], msg_defs.FLOW_MEASURED, 60.0,
         step_s=0.1, per_tick=100)
-    assert sent >= 30_000                                    # 1 kHz for 30 s of sim time
-    assert steps == [k * 300_000_000 for k in range(1, 101)]
-    # The sensor QoS keeps the last 5 of each burst: the node sees thousands, not 30 000.
-    assert ctrl.rejected_messages > 1_000
-    assert marks[1] - marks[0] < 1_000_000                   # flat: no per-message growth
+    assert sent >= 60_000                                    # 1 kHz for 60 s of sim time
+    assert steps == [k * 300_000_000 for k in range(1, 201)]
+    # The sensor QoS keeps the last 5 of each burst: the node sees thousands, not 60 000.
+    assert ctrl.rejected_messages > 2_000
+    # Flat: between the marks (15 s, 60 s) the node takes ~2 250 messages; keeping each one
+    # would add 1.5 MB of RSS; the measured growth without a leak is 12-41 kB.
+    assert marks[1] - marks[0] < 512 * 1024
 
 
 def test_random_fields_on_the_boom_topics():

@@ -1,5 +1,6 @@
 """Solver properties over thousands of random plants, bounds, states and references."""
 
+import copy
 import math
 
 from hypothesis import assume, given, HealthCheck, settings, strategies as st
@@ -56,7 +57,7 @@ def applied(du, u_prev, bounds):
     return bounds.clip(u_prev, u_prev + float(du[0]))
 
 
-@settings(FAST, max_examples=1000)
+@settings(FAST, max_examples=2000)
 @given(problems())
 def test_dual_methods_match_the_exact_qp_or_say_so(problem):
     """At their default budgets PGS and GPAD either report 'converged', and then the first
@@ -101,15 +102,21 @@ def test_the_applied_input_is_always_within_its_bounds(problem, solver, seed):
 def test_the_unconstrained_gpc_and_the_explicit_law_agree(problem, seed):
     design, _, _, _ = problem
     free = InputBounds(-math.inf, math.inf)
-    qp = GpcController(design, free, make_solver('exact', design.S, free))
-    law = GpcController(design, free, make_solver('psf_sat', design.S, free))
+    base = GpcController(design, free, make_solver('exact', design.S, free))
+    law_solver = make_solver('psf_sat', design.S, free)
+    shared = {id(design): design, id(base.solver): base.solver}
     rng = np.random.default_rng(seed)
-    for _ in range(30):
+    for _ in range(20):
+        # The memory is a random past of bounded signals, and both controllers step from
+        # that one state: fed their own Δu back, the two would drift apart by rounding
+        # wherever the controller itself is unstable (u grows without bound).
+        base.hold(rng.normal(scale=3.0), rng.uniform(-5, 5))
+        qp = copy.deepcopy(base, dict(shared))
+        law = copy.deepcopy(base, dict(shared))
+        law.configure(design, free, law_solver)
         r, y = rng.uniform(-5, 5), rng.normal(scale=3.0)
         a, b = qp.step(r, y).u, law.step(r, y).u
-        # Two roundings of one law: -S^-1 a sums terms of up to ~1e6 that cancel to ~10,
-        # and each controller feeds its own Δu back, so 1e-9 is rounding, 1e-6 is not.
-        assert a == pytest.approx(b, rel=1e-6, abs=1e-9)
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-9)
 
 
 @pytest.mark.parametrize('changes, reason', [
