@@ -61,8 +61,9 @@ def simulate_flow_loop(controller, plant, meter, setpoint_lpm, duration_s, chang
             controller.reconfigure(pending.pop(0)[1])
         flow = plant.step(duty)
         meas = meter.measure(flow).flow_lpm
+        r = setpoint_lpm.value_at(t_ns)
         t0 = time.perf_counter()
-        step = controller.step(setpoint_lpm.value_at(t_ns), last_meas)
+        step = controller.step(r, last_meas)
         dt = time.perf_counter() - t0
         duty = step.duty_pct
         res = step.result
