@@ -95,7 +95,7 @@ sim_clock:
     # Wall time after which a tick still waiting is published again [s].
     republish_s: 0.1
     # Wall time to wait after every lock-step publisher is seen, before t > 0 [s].
-    start_delay_s: 0.3
+    start_delay_s: 0.1
     # Scenario event times [s].
     # events_time_s: []
     # Scenario event topics (std_msgs/Float64 setpoints).

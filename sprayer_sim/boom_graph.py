@@ -45,7 +45,7 @@ def boom_clock_params(controller_cfg, plant_cfg, sensor_cfg, duration_s, setpoin
                             msg_defs.BOOM_HEIGHT.name, msg_defs.BOOM_VALVE_COMMAND.name],
         'lockstep_periods_s': [plant_cfg['sample_time_s'], plant_cfg['sample_time_s'],
                                sensor_cfg['period_s'], controller_cfg['sample_time_s']],
-        'start_delay_s': 0.3,
+        'start_delay_s': 0.1,
     }
     pauses = lockstep_pauses(plant_cfg['faults'], 'boom_plant', msg_defs.BOOM_CYLINDER.name) + \
         lockstep_pauses(sensor_cfg['faults'], 'ultrasonic_sensor', msg_defs.BOOM_HEIGHT.name)

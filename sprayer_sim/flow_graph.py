@@ -47,7 +47,7 @@ def clock_params(controller_cfg, plant_cfg, setpoint_lpm, duration_s):
     params = {
         'step_s': min(ts_c, ts_p), 'duration_s': float(duration_s),
         'lockstep_topics': [msg_defs.FLOW_MEASURED.name, msg_defs.FLOW_VALVE_COMMAND.name],
-        'lockstep_periods_s': [ts_p, ts_c], 'start_delay_s': 0.3,
+        'lockstep_periods_s': [ts_p, ts_c], 'start_delay_s': 0.1,
         'events_time_s': [t for t, _ in events],
         'events_topic': [msg_defs.FLOW_SETPOINT.name] * len(events),
         'events_value': [v for _, v in events],

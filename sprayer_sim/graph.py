@@ -102,7 +102,7 @@ class SimGraph:
                 raise TimeoutError(f'graph condition not reached within {timeout_s} s')
             self.executor.spin_once(timeout_sec=0.05)
 
-    def run_clock(self, clock, timeout_s, settle_s=0.2):
+    def run_clock(self, clock, timeout_s, settle_s=0.1):
         """Spin until the sim_clock node ``clock`` starts, then until it is done, then
         ``settle_s`` more wall seconds so the last tick's messages arrive; return the wall
         time from the first tick to the last [s]."""

@@ -339,7 +339,7 @@ def _flooded_graph(controller_cls, plant_cls, lockstep, flood_topic, duration_s,
             graph.add(cls)
         flood = graph.add(_Flood, topic=flood_topic, per_tick=per_tick, period=step_s)
         clock = graph.add(SimClockNode, sim_time=False, params={
-            'step_s': step_s, 'duration_s': duration_s, 'start_delay_s': 0.3,
+            'step_s': step_s, 'duration_s': duration_s, 'start_delay_s': 0.1,
             'lockstep_topics': [t for t, _ in lockstep],
             'lockstep_periods_s': [p for _, p in lockstep]})
 
