@@ -459,8 +459,9 @@ class GpcController:
         if law == 'psf_output_mod' and u != u_asked:
             # y*(k) such that K x* = the applied Δu: only the y(k) term of x changes.
             self._y_mod.shift_newest((u - u_asked) / self._k_y[0])
-        qp = QpResult(np.array([u_asked - u_prev]), 0, 'explicit',
-                      self.bounds.violation(u_prev, u_asked))
+        # clip() returns u_asked unchanged only when it is within every bound.
+        violation = 0.0 if u == u_asked else self.bounds.violation(u_prev, u_asked)
+        qp = QpResult(np.array([u_asked - u_prev]), 0, 'explicit', violation)
         return qp, u, (du_law if self._law_du is self._du_law else u - u_prev)
 
     def hold(self, y, u=None):
