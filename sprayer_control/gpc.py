@@ -368,6 +368,10 @@ class GpcController:
     def check(design, bounds, solver):
         """Raise ValueError unless ``solver`` fits ``design`` and ``bounds``; returns the
         unconstrained gain K (shape n_du + n_y + 1) for an explicit law, else None."""
+        longest = max(design.n_du, design.n_y, len(design.tuning.t))
+        if longest > GpcController.HISTORY:
+            raise ValueError(f'the law reads {longest} past samples; the controller keeps '
+                             f'{GpcController.HISTORY} (shorten A, B, the delay or T)')
         if solver.S.shape != design.S.shape or not np.allclose(solver.S, design.S):
             raise ValueError('the solver was built for a different design (S differs)')
         if solver.bounds != bounds:

@@ -131,6 +131,12 @@ def test_invalid_reconfiguration_leaves_the_controller_untouched():
         assert ctrl.config == before and ctrl.parts.design is design
 
 
+@pytest.mark.parametrize('solver', ['exact', 'psf_sat'])
+def test_a_law_longer_than_the_memory_is_refused_at_design_time(solver):
+    with pytest.raises(ValueError, match='past samples'):
+        FlowController({'solver': solver, 'model_b': [0.0] + [1e-3] * 300})
+
+
 def test_core_seed_scenario_has_the_seed_shape():
     plant, meter = flow_rig_from_config()
     tr = simulate_flow_loop(FlowController(), plant, meter, SEED_FLOW_SETPOINT_LPM, 60.0)
