@@ -40,8 +40,8 @@ boom_plant:
     sensor_lever_m: 7.0
     # Fraction of the vehicle roll reaching the boom (0: pendulum suspension, 1: rigid mount).
     roll_transmission: 0.0
-    # Valve watchdog: with no command for this long the load-holding valve locks the cylinder [s].
-    command_timeout_s: 0.1
+    # Valve watchdog: with no command for this long (five 100 Hz periods) the load-holding valve locks the cylinder [s].
+    command_timeout_s: 0.05
     # Injected faults, kind@start-end[:value]: stale, stuck_valve, dead_zone (V), valve_limit (V).
     # faults: []
 ultrasonic_sensor:

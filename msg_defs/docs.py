@@ -36,13 +36,17 @@ NODES = {
 
 
 def executables():
-    """[(name, module, first docstring line)] of the package's console scripts."""
+    """[(name, module, first docstring line)] of the package's console scripts: the
+    module's docstring, or the entry function's where a module serves several scripts."""
+    eps = [ep for ep in metadata.distribution(PACKAGE).entry_points
+           if ep.group == 'console_scripts']
+    modules = [ep.value.split(':')[0] for ep in eps]
     out = []
-    for ep in metadata.distribution(PACKAGE).entry_points:
-        if ep.group != 'console_scripts':
-            continue
-        module = ep.value.split(':')[0]
-        doc = (importlib.import_module(module).__doc__ or '').strip().splitlines()[0]
+    for ep, module in zip(eps, modules):
+        obj = importlib.import_module(module)
+        if modules.count(module) > 1:
+            obj = getattr(obj, ep.value.split(':')[1])
+        doc = (obj.__doc__ or '').strip().splitlines()[0]
         out.append((ep.name, module, doc))
     return sorted(out, key=lambda e: (e[0] not in NODES, e[0]))
 

@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import math
 import sys
 
 from tqdm import tqdm
@@ -29,7 +30,9 @@ def _meets(fig, req=Requirements()):
 
 
 def analyze_main(argv=None):
-    """Entry point of ``sprayer-boom-analyze``; returns the exit code."""
+    """Step figures, margins and stability of one boom PID in seed 001's closed loop.
+
+    Entry point of ``sprayer-boom-analyze``; returns the exit code."""
     kp, ki, kd, tf = SEED_PID
     p = argparse.ArgumentParser(
         prog='sprayer-boom-analyze',
@@ -47,7 +50,10 @@ def analyze_main(argv=None):
         return 2
     fig = analyze(args.kp, args.ki, args.kd, args.tf)
     if args.json:
-        print(json.dumps(fig, indent=1))
+        # An unstable loop has no costs or times: null, not the non-standard NaN.
+        clean = {k: None if isinstance(v, float) and not math.isfinite(v) else v
+                 for k, v in fig.items()}
+        print(json.dumps(clean, indent=1, allow_nan=False))
         return 0
     req = Requirements()
     print(f'Cb = {args.kp:g} + {args.ki:g}/s + {args.kd:g} s/({args.tf:g} s + 1)')
@@ -72,7 +78,9 @@ def _triple(text):
 
 
 def tune_main(argv=None):
-    """Entry point of ``sprayer-tune-boom``; returns the exit code."""
+    """PSO tuning of the boom PID (seed 001's settings), written as the node's parameter YAML.
+
+    Entry point of ``sprayer-tune-boom``; returns the exit code."""
     d = PsoSettings()
     p = argparse.ArgumentParser(
         prog='sprayer-tune-boom',
@@ -92,11 +100,22 @@ def tune_main(argv=None):
     p.add_argument('--upper', type=_triple, default=d.upper, help='Kp,Ki,Kd upper bounds')
     p.add_argument('--tf', type=float, default=d.tf,
                    help=f'derivative filter time constant [s] (default {d.tf:.6g})')
+    r = Requirements()
+    p.add_argument('--max-rise', type=float, default=r.rise_time_s, metavar='S',
+                   help=f'requirement: 10-90 %% rise time [s] (default {r.rise_time_s})')
+    p.add_argument('--max-settling', type=float, default=r.settling_time_s, metavar='S',
+                   help=f'requirement: 2 %% settling time [s] (default {r.settling_time_s})')
+    p.add_argument('--max-overshoot', type=float, default=r.overshoot_pct, metavar='PCT',
+                   help=f'requirement: overshoot [%%] (default {r.overshoot_pct})')
+    p.add_argument('--max-peak', type=float, default=r.peak_time_s, metavar='S',
+                   help=f'requirement: peak time [s] (default {r.peak_time_s})')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     args = p.parse_args(argv)
     try:
+        req = Requirements(rise_time_s=args.max_rise, overshoot_pct=args.max_overshoot,
+                           peak_time_s=args.max_peak, settling_time_s=args.max_settling)
         settings = PsoSettings(args.particles, args.iterations, args.c1, args.c2, args.w_max,
-                               args.w_min, args.v_max, args.lower, args.upper, args.tf)
+                               args.w_min, args.v_max, args.lower, args.upper, args.tf, req)
     except ValueError as exc:
         print(f'sprayer-tune-boom: error: {exc}', file=sys.stderr)
         return 2
@@ -113,6 +132,11 @@ def tune_main(argv=None):
         bar.close()
     kp, ki, kd = result.gains
     f = result.figures
+    if not _meets(f, req):
+        print(f'sprayer-tune-boom: error: no particle met the requirements (every cost was '
+              f'1) in {result.evaluations} closed loops: widen the bounds or the requirements, '
+              f'or run more particles or iterations; nothing written', file=sys.stderr)
+        return 1
     print(f'{args.criterion.upper()} = {result.cost:.5f} with Kp {kp:.5f}  Ki {ki:.5f}  '
           f'Kd {kd:.5f}  Tf {result.tf:.6g}')
     print(f'  rise {f["rise_time_s"]:.3f} s  settling {f["settling_time_s"]:.3f} s  overshoot '

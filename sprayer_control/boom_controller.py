@@ -33,8 +33,8 @@ ANTI_WINDUP = ('back_calculation', 'conditional', 'none')
 
 BOOM_CONTROLLER_PARAMS = (
     ParamSpec('sample_time_s', 0.01,
-              'Control period [s]: 10 samples per period of the 7.8 Hz boom mode, twice the '
-              'sensor rate.', lo=1e-4, hi=1.0, read_only=True),
+              'Control period [s]: 12.8 samples per period of the 7.8 Hz boom mode, twice '
+              'the sensor rate.', lo=1e-4, hi=1.0, read_only=True),
     ParamSpec('kp', SEED_PID[0], 'Outer PID proportional gain [m of cylinder / m of height].',
               lo=0.0, hi=100.0),
     ParamSpec('ki', SEED_PID[1], 'Outer PID integral gain [1/s].', lo=0.0, hi=100.0),
@@ -69,8 +69,9 @@ BOOM_CONTROLLER_PARAMS = (
               'sensor).', lo=0.0, hi=1.0),
     ParamSpec('safe_raise_speed_m_s', 0.01, 'Cylinder speed of the fault raise [m/s].',
               lo=1e-6, hi=1.0),
-    ParamSpec('brake_gain', 20.0, 'While holding, valve voltage per unit of descending '
-              'cylinder speed [V s/m].', lo=0.0, hi=1e4),
+    ParamSpec('brake_gain', 60.0, 'While holding, valve voltage per unit of descending '
+              'cylinder speed [V s/m]: 60 stops a 0.25 m/s descent in about 20 ms.', lo=0.0,
+              hi=1e4),
     ParamSpec('tracking_tolerance_m', 0.25, 'Not-tracking alarm: height off the setpoint by '
               'more than this [m]...', lo=0.0, hi=10.0),
     ParamSpec('tracking_delay_s', 2.0, '...for longer than this [s].', lo=0.0, hi=3600.0),
@@ -99,7 +100,7 @@ class BoomTuning:
     cylinder_timeout: float = 0.05
     safe_raise: float = 0.05
     safe_raise_speed: float = 0.01
-    brake_gain: float = 20.0
+    brake_gain: float = 60.0
     tracking_tolerance: float = 0.25
     tracking_delay: float = 2.0
     config: dict = field(default=None, compare=False, repr=False)

@@ -44,6 +44,9 @@ class PsoSettings:
                              f'{self.lower}, {self.upper}')
         if not (self.tf > 0 and self.v_max > 0 and 0 <= self.w_min <= self.w_max):
             raise ValueError('tf and v_max must be > 0 and 0 <= w_min <= w_max')
+        r = self.requirements
+        if not min(r.rise_time_s, r.overshoot_pct, r.peak_time_s, r.settling_time_s) > 0:
+            raise ValueError(f'requirements must be > 0, got {r}')
 
 
 @dataclass
@@ -101,6 +104,6 @@ def tune(criterion, settings=PsoSettings(), seed=0, evaluator=None, progress=Non
         np.clip(v, -s.v_max, s.v_max, out=v)
         x = np.clip(x + v, lo, hi)
     wall = time.perf_counter() - t0
-    best = CascadeEvaluator(ev.t[-1], ev.t.size).figures(*gbest, s.tf).row()
+    best = ev.figures(*gbest, s.tf).row()
     return PsoResult(criterion, tuple(float(g) for g in gbest), s.tf, gbest_cost, history,
                      s.particles * s.iterations, wall, best)

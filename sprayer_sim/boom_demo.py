@@ -57,26 +57,41 @@ def crossing_table(results):
 LIFT_GAIN = 10.0058
 
 
+#: A failure is seen after ``height_hold_s`` (height lost) or the plant's
+#: ``command_timeout_s`` (control failure); the lowering column starts this long after it.
+BRAKED_AFTER_S = 0.1
+
+
+def fault_row(label, failure_at=None, **kw):
+    """``(label, figures)`` of the crossing run with ``run_boom_graph(**kw)``: the figures of
+    :func:`~sprayer_sim.boom_loop.boom_figures` and the control modes, the lift at the
+    sensor, the failure instant ``failure_at`` [s] (None: no failure) and the lock-step
+    messages missed, as :func:`fault_table` reads them."""
+    r = run_boom_graph(duration_s=CROSSING_S, **kw)
+    f = boom_figures(r.trace)
+    p = r.trace.plant
+    f['missed'] = r.missed
+    f['modes'] = {m: r.trace.control['mode'].count(m) for m in set(r.trace.control['mode'])}
+    f['lift'] = (p['t_s'], np.gradient(p['cylinder_m'], p['t_s']) * LIFT_GAIN)
+    f['failure_at'] = failure_at
+    return label, f
+
+
 def fault_rows(plant_faults=(), sensor_faults=()):
     """[(label, figures dict)] of the crossing (eq 4.2 PID) under sensor faults: dropout
-    bursts of 1-20 missed echoes as the ridge comes, 10 % random dropout, the sensor lost at
-    2.5 s, a control failure at 3 s, and optional extra faults."""
-    def run(label, **kw):
-        r = run_boom_graph(duration_s=CROSSING_S, **kw)
-        f = boom_figures(r.trace)
-        p = r.trace.plant
-        lift = np.gradient(p['cylinder_m'], p['t_s']) * LIFT_GAIN
-        f['missed'] = r.missed
-        f['modes'] = {m: r.trace.control['mode'].count(m) for m in set(r.trace.control['mode'])}
-        f['lift'] = (p['t_s'], lift)
-        return label, f
+    bursts of 1-20 missed echoes as the ridge comes, 10 % random dropout, the sensor lost
+    and a control failure while the boom rises (2.5 s, 3 s) and while it comes down fast
+    (4 s), and optional extra faults."""
+    run = fault_row
     rows = [run('clean')]
     for n in (1, 5, 10, 20):
         rows.append(run(f'{n} missed echoes', sensor={
             'faults': [f'dropout@2.5-{2.5 + 0.02 * n - 0.001:.3f}']}))
     rows.append(run('10 % random dropout', sensor={'missed_echo_prob': 0.1, 'seed': 2}))
-    rows.append(run('sensor lost 2.5-6 s', sensor={'faults': ['stale@2.5-6']}))
-    rows.append(run('control failure 3 s', controller_fails_at_s=3.0))
+    rows.append(run('sensor lost 2.5-6 s', 2.5, sensor={'faults': ['stale@2.5-6']}))
+    rows.append(run('sensor lost 4-6 s', 4.0, sensor={'faults': ['stale@4-6']}))
+    rows.append(run('control failure 3 s', 3.0, controller_fails_at_s=3.0))
+    rows.append(run('control failure 4 s', 4.0, controller_fails_at_s=4.0))
     if plant_faults or sensor_faults:
         rows.append(run('custom faults', plant={'faults': list(plant_faults)},
                         sensor={'faults': list(sensor_faults)}))
@@ -85,17 +100,20 @@ def fault_rows(plant_faults=(), sensor_faults=()):
 
 def fault_table(rows):
     head = (f'{"case":<22} {"RMS":>6} {"+-10cm":>7} {"min h":>7} {"hold":>5} {"raise":>6} '
-            f'{"lowering after 0.4 s":>21}')
+            f'{"lift at failure":>15} {"lowering from 0.1 s":>19}')
     lines = [head, f'{"":<22} {"m":>6} {"%":>7} {"m":>7} {"steps":>5} {"steps":>6} '
-                   f'{"max mm/s":>21}']
+                   f'{"mm/s":>15} {"max mm/s":>19}']
     for label, f in rows:
         t, lift = f['lift']
-        start = {'sensor lost 2.5-6 s': 2.5, 'control failure 3 s': 3.0}.get(label)
-        after = '-' if start is None else \
-            f'{max(0.0, -lift[(t > start + 0.4) & (t < start + 3.5)].min()) * 1e3:.1f}'
+        start = f['failure_at']
+        at = after = '-'
+        if start is not None:
+            at = f'{lift[np.searchsorted(t, start)] * 1e3:+.0f}'
+            window = (t > start + BRAKED_AFTER_S) & (t < start + 2.0)
+            after = f'{max(0.0, -lift[window].min()) * 1e3:.1f}'
         lines.append(f'{label:<22} {f["rms_error_m"]:6.3f} {100 * f["within_10cm"]:7.1f} '
                      f'{f["min_height_m"]:7.3f} {f["modes"].get("hold_no_height", 0):5d} '
-                     f'{f["modes"].get("fault_raise", 0):6d} {after:>21}')
+                     f'{f["modes"].get("fault_raise", 0):6d} {at:>15} {after:>19}')
     return '\n'.join(lines)
 
 
@@ -155,8 +173,9 @@ def main(argv=None):
     rows = fault_rows(args.plant_faults, args.sensor_faults)
     print('\nFaults during the crossing (eq 4.2 PID, pendulum mount): RMS and +-10 cm as above; '
           'hold / raise: control steps holding (never lowering) and raising the boom; '
-          'lowering: the cylinder\'s lift at the sensor from 0.4 s after the failure (ISO '
-          '4254-6: <= 10 mm/s):')
+          'lift at failure: the cylinder\'s lift at the sensor (negative: lowering) when it '
+          f'comes; lowering: the fastest from {BRAKED_AFTER_S:g} s after it on (ISO 4254-6: '
+          '<= 10 mm/s):')
     print(fault_table(rows))
     print(f'lock-step messages missed: {sum(f["missed"] for _, f in rows)}')
     plot(results, args.out)

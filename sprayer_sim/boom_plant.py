@@ -134,9 +134,9 @@ BOOM_PLANT_PARAMS = (
               hi=30.0, read_only=True),
     ParamSpec('roll_transmission', 0.0, 'Fraction of the vehicle roll reaching the boom (0: '
               'pendulum suspension, 1: rigid mount).', lo=0.0, hi=1.0, read_only=True),
-    ParamSpec('command_timeout_s', 0.1,
-              'Valve watchdog: with no command for this long the load-holding valve locks the '
-              'cylinder [s].', lo=1e-3, hi=3600.0, read_only=True),
+    ParamSpec('command_timeout_s', 0.05,
+              'Valve watchdog: with no command for this long (five 100 Hz periods) the '
+              'load-holding valve locks the cylinder [s].', lo=1e-3, hi=3600.0, read_only=True),
     ParamSpec('faults', (), 'Injected faults, kind@start-end[:value]: stale, stuck_valve, '
               'dead_zone (V), valve_limit (V).', read_only=True, array_of=str),
 )

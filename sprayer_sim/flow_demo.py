@@ -71,10 +71,10 @@ def seed_table(runs):
     """The seed scenario's table as text, with each solver's difference from the exact QP."""
     ref = runs['exact QP'].trace
     head = (f'{"solver":<11} {"IAE":>8} {"dIAE":>7} {"max|dy|":>8} {"overshoot":>9} '
-            f'{"settle":>7} {"sat":>6} {"viol":>5} {"iter":>10} {"step p50/max":>14} '
+            f'{"settle":>7} {"sat":>6} {"viol":>5} {"iter":>10} {"step p50/p99/max":>17} '
             f'{"RTF":>5}')
     units = (f'{"":<11} {"l/min.s":>8} {"%":>7} {"l/min":>8} {"%":>9} {"s":>7} {"%":>6} '
-             f'{"%":>5} {"mean/max":>10} {"us":>14} {"x":>5}')
+             f'{"%":>5} {"mean/max":>10} {"us":>17} {"x":>5}')
     lines = [head, units]
     ref_iae = scenario_figures(ref)['iae_lpm_s']
     for label, run in runs.items():
@@ -85,7 +85,8 @@ def seed_table(runs):
             f'{label:<11} {f["iae_lpm_s"]:8.3f} {d_iae:+7.2f} {dy:8.4f} '
             f'{f["overshoot_pct"]:9.2f} {f["settling_s"]:7.1f} {f["saturated_pct"]:6.1f} '
             f'{f["max_violation_pct"]:5.1g} {f["iterations_mean"]:5.2f}/{f["iterations_max"]:<4d} '
-            f'{f["step_p50_us"]:6.0f}/{f["step_max_us"]:<7.0f} {run.sim_s / run.wall_s:5.0f}')
+            f'{f["step_p50_us"]:5.0f}/{f["step_p99_us"]:<4.0f}/{f["step_max_us"]:<6.0f} '
+            f'{run.sim_s / run.wall_s:5.0f}')
     return '\n'.join(lines)
 
 
@@ -159,11 +160,13 @@ def plot(seed_runs, noise_runs, path):
 
 
 def save_figure(fig, path):
-    """Grid and legend on every axis, then write ``fig`` to ``path`` (PNG) and close it."""
+    """Grid on every axis and a legend on those with labelled lines, then write ``fig`` to
+    ``path`` (PNG) and close it."""
     import matplotlib.pyplot as plt
     for ax in fig.axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:      # an empty panel gets no legend
+            ax.legend(fontsize=7)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path, dpi=110)

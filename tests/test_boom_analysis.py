@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import yaml
 
-from sprayer_control.boom_analysis import CascadeEvaluator, figures_from_step
+from sprayer_control.boom_analysis import CascadeEvaluator, figures_from_step, Requirements
 from sprayer_control.boom_cli import analyze_main, tune_main
-from sprayer_control.boom_model import (FLEX_BOOM, SEED_KPH, SEED_PSO_TF,
+from sprayer_control.boom_model import (FLEX_BOOM, SEED_KPH, SEED_PID, SEED_PSO_TF,
                                         SEED_REDUCED_HYDRAULICS)
 from sprayer_control.boom_tuning import PsoSettings, tune
 
@@ -112,3 +112,51 @@ def test_tune_cli_writes_a_parameter_file(tmp_path, capsys):
     params = yaml.safe_load(out.read_text())['boom_controller']['ros__parameters']
     assert set(params) == {'kp', 'ki', 'kd', 'tf_s'}
     assert tune_main(['--criterion', 'itae', '--lower', '0,0,0', '--upper', '1,0,1']) == 2
+
+
+def test_every_requirement_makes_the_cost_one():
+    """Seed eq 4.2 settles in 3.71 s: over the seed's 3.6 s it costs 1; each requirement
+    alone, tightened below the loop's own figure, does the same."""
+    ev = CascadeEvaluator()
+    f = ev.figures(*(np.array([g]) for g in SEED_PID[:3]), SEED_PID[3])
+    row = f.row()
+    loose = dict(rise_time_s=10.0, overshoot_pct=100.0, peak_time_s=10.0, settling_time_s=10.0)
+    assert f.cost('iae', Requirements(**loose))[0] == pytest.approx(row['IAE'])
+    assert f.cost('iae')[0] == 1.0                              # settling 3.71 > 3.6 s
+    for name, key in (('rise_time_s', 'rise_time_s'), ('overshoot_pct', 'overshoot_pct'),
+                      ('peak_time_s', 'peak_time_s'), ('settling_time_s', 'settling_time_s')):
+        tight = dict(loose, **{name: 0.99 * row[key]})
+        assert f.cost('iae', Requirements(**tight))[0] == 1.0, name
+
+
+def test_tune_reports_the_figures_of_the_evaluator_it_searched():
+    ev = CascadeEvaluator(kph=4.0)
+    loose = Requirements(rise_time_s=10.0, overshoot_pct=100.0, peak_time_s=10.0,
+                         settling_time_s=10.0)
+    result = tune('iae', PsoSettings(particles=30, iterations=4, requirements=loose), seed=3,
+                  evaluator=ev)
+    assert result.cost < 1.0
+    assert result.figures['IAE'] == pytest.approx(result.cost, rel=1e-12)
+
+
+def test_tune_cli_requirements_and_a_tuning_that_meets_none(tmp_path, capsys):
+    out = tmp_path / 'boom.yaml'
+    small = ['--criterion', 'iae', '--seed', '1', '--particles', '60', '--iterations', '10',
+             '--quiet', '--out', str(out)]
+    assert tune_main(small + ['--max-settling', '3.0']) == 0
+    text = capsys.readouterr().out
+    assert float(text.split('settling ')[1].split()[0]) <= 3.0
+    out.unlink()
+    assert tune_main(small + ['--max-overshoot', '8']) == 1      # no particle meets it
+    assert 'no particle met the requirements' in capsys.readouterr().err
+    assert not out.exists()
+    assert tune_main(small + ['--max-rise', '0']) == 2
+
+
+def test_analyze_json_of_an_unstable_loop_is_strict_json(capsys):
+    assert analyze_main(['--kp', '0', '--ki', '3', '--kd', '0', '--json']) == 0
+
+    def no_constants(name):
+        raise ValueError(f'non-standard JSON constant {name}')
+    fig = json.loads(capsys.readouterr().out, parse_constant=no_constants)
+    assert fig['stable'] is False and fig['IAE'] is None

@@ -10,6 +10,7 @@ from sensor_msgs.msg import Range
 
 import msg_defs
 from sprayer_control.boom_controller import BoomController
+from sprayer_sim.boom_demo import crossing_table, fault_row, fault_table, plot
 from sprayer_sim.boom_graph import run_boom_graph
 from sprayer_sim.boom_loop import boom_figures, simulate_boom_loop
 from sprayer_sim.boom_plant import boom_rig_from_config
@@ -44,16 +45,38 @@ def test_graph_runs_in_lock_step_with_the_core_simulation(controller, plant, sen
     assert run.trace.control['mode'] == ref.control['mode']
 
 
-def test_contour_crossing_scenario():
-    eq42 = run_boom_graph(duration_s=10.0)
-    itse = run_boom_graph(controller=ITSE, duration_s=10.0)
-    f42, fit = boom_figures(eq42.trace), boom_figures(itse.trace)
+@pytest.fixture(scope='module')
+def crossings():
+    return {'eq 4.2, pendulum': run_boom_graph(duration_s=10.0),
+            'PSO-ITSE, pendulum': run_boom_graph(controller=ITSE, duration_s=10.0)}
+
+
+def test_contour_crossing_scenario(crossings):
+    f42, fit = (boom_figures(run.trace) for run in crossings.values())
     for f in (f42, fit):
         assert f['min_height_m'] > 0.2                     # no ground contact
         assert 0.0 < f['within_10cm'] <= f['within_25cm'] <= 1.0
         assert f['max_deviation_m'] >= f['rms_error_m'] > 0.0
     assert fit['rms_error_m'] < f42['rms_error_m']
     assert fit['within_25cm'] > f42['within_25cm']
+
+
+def test_the_demo_prints_the_figures_of_the_runs_and_plots_them(crossings, tmp_path):
+    """The crossing table and the fault table of ``make demo`` are the runs' figures; the
+    PNG is written."""
+    lines = crossing_table(list(crossings.items())).splitlines()[2:]
+    for line, (label, run) in zip(lines, crossings.items()):
+        f = boom_figures(run.trace)
+        assert line.startswith(label)
+        rms, max_dev, _, _, min_h = (float(x) for x in line[len(label):].split()[:5])
+        assert (rms, max_dev, min_h) == pytest.approx(
+            (f['rms_error_m'], f['max_deviation_m'], f['min_height_m']), abs=5e-4)
+    row = fault_row('control failure 4 s', 4.0, controller_fails_at_s=4.0)
+    cells = fault_table([row]).splitlines()[2].split()
+    assert float(cells[-2]) < -500.0           # lift at the failure [mm/s]: coming down
+    assert float(cells[-1]) <= 10.0            # the fastest lowering from 0.1 s after it
+    plot(list(crossings.items()), tmp_path / 'boom.png')
+    assert (tmp_path / 'boom.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
 def test_range_messages_follow_rep117():

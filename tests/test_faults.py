@@ -2,6 +2,7 @@
 
 import math
 import os
+import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
@@ -51,10 +52,14 @@ def test_fault_specs_parse_and_reject_with_a_reason():
 
 # --- bad measurements -----------------------------------------------------------------
 
-def test_flow_garbage_is_never_fed_to_the_controller():
+@pytest.mark.parametrize('solver', ['exact', 'psf_sat'])
+def test_flow_garbage_is_never_fed_to_the_controller(solver):
     store = {}
-    run = run_flow_graph(plant={'faults': ['garbage@25-27']}, on_built=with_diagnostics(store))
+    run = run_flow_graph(controller={'solver': solver}, plant={'faults': ['garbage@25-27']},
+                         on_built=with_diagnostics(store))
     tr = run.trace
+    # A sample that came as garbage is bridged by the model's one-step prediction.
+    assert 'control_predicted' in tr.mode
     assert np.all(np.isfinite(tr.duty_pct)) and np.all(np.abs(tr.duty_pct) <= 100.0)
     assert store['controller'].rejected_messages >= 6
     used = [r.step.flow_lpm for r in run.records if r.step.flow_lpm is not None]
@@ -92,10 +97,49 @@ def test_bad_stamps_are_not_used():
         assert all(r.step.mode == 'fault_stale_measurement' for r in records[-3:])
 
 
-def test_boom_garbage_readings_are_never_heights_and_it_recovers():
-    run = run_boom_graph(sensor={'faults': ['garbage@6-7']}, plant={'terrain': 'flat'},
-                         duration_s=12.0)
+def test_boom_messages_stamped_in_the_future_are_not_used():
+    with SimGraph() as graph:
+        ctrl = graph.add(BoomControllerNode, sim_time=False)
+        inj = graph.add(_Injector, sim_time=False)
+        graph.spin_until(lambda: ctrl.count_publishers('boom/height') > 0 and
+                         ctrl.count_publishers('boom/cylinder') > 0, 10.0)
+        stamp = inj.get_clock().now().nanoseconds + 100 * 10 ** 9
+        height = Range(range=1.0, min_range=0.2, max_range=3.0)
+        cylinder = JointState(name=['boom_cylinder'], position=[0.1])
+        for msg in (height, cylinder):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10 ** 9)
+        inj.pubs['boom/height'].publish(height)
+        inj.pubs['boom/cylinder'].publish(cylinder)
+        steps = []
+        ctrl.step_observers.append(lambda t, step, dt: steps.append(step))
+        graph.spin_until(lambda: len(steps) >= 20, 20.0)
+        assert ctrl.invalid_readings == 1 and ctrl.rejected_messages == 1
+        assert all(s.mode == 'stop_no_cylinder' and s.voltage_v == 0.0 for s in steps)
+
+
+def test_a_stale_cylinder_position_stops_the_valve_with_an_error():
+    store = {}
+    run = run_boom_graph(plant={'faults': ['stale@3-4'], 'terrain': 'flat'}, duration_s=6.0,
+                         on_built=with_diagnostics(store))
     c = run.trace.control
+    stopped = [v for v, m, t in zip(c['voltage_v'], c['mode'], c['t_s'])
+               if m == 'stop_no_cylinder' and t > 1.0]
+    assert stopped and all(v == 0.0 for v in stopped)
+    assert c['mode'][-1] == 'control'
+    levels = {s.message: s.level for s in statuses(store['diag'], 'boom_controller: boom height')}
+    assert levels.get('valve stopped: no cylinder position') == DiagnosticStatus.ERROR
+
+
+def test_boom_garbage_readings_are_never_heights_and_it_recovers():
+    store = {}
+    run = run_boom_graph(sensor={'faults': ['garbage@6-7']}, plant={'terrain': 'flat'},
+                         duration_s=12.0, on_built=lambda graph, nodes: store.update(nodes))
+    c = run.trace.control
+    ctrl = store['controller']
+    assert ctrl.invalid_readings >= 10                  # 50 Hz of garbage for 1 s, counted
+    t = ctrl.controller.tuning
+    assert np.all(np.isfinite(c['voltage_v']))
+    assert np.all((c['voltage_v'] >= t.v_min) & (c['voltage_v'] <= t.v_max))
     control = [i for i, m in enumerate(c['mode']) if m == 'control']
     assert np.all((c['height_m'][control] >= 0.2) & (c['height_m'][control] <= 3.0))
     assert 'fault_raise' in c['mode']
@@ -105,9 +149,11 @@ def test_boom_garbage_readings_are_never_heights_and_it_recovers():
 
 # --- stale data and safe states -------------------------------------------------------
 
-def test_flow_stale_stream_holds_the_valve_and_recovers_bumplessly():
+@pytest.mark.parametrize('solver', ['exact', 'psf_sat'])
+def test_flow_stale_stream_holds_the_valve_and_recovers_bumplessly(solver):
     store = {}
-    run = run_flow_graph(plant={'faults': ['stale@25-30']}, on_built=with_diagnostics(store))
+    run = run_flow_graph(controller={'solver': solver}, plant={'faults': ['stale@25-30']},
+                         on_built=with_diagnostics(store))
     tr = run.trace
     modes = np.array(tr.mode)
     fault = modes == 'fault_stale_measurement'
@@ -124,14 +170,14 @@ def test_flow_stale_stream_holds_the_valve_and_recovers_bumplessly():
 @pytest.mark.parametrize('fault', ['stale@2.5-6', 'dropout@2.5-6', 'garbage@2.5-6'])
 def test_boom_height_loss_holds_then_raises_and_never_lowers(fault):
     """ISO 4254-6 §4.4.2: after a sensor failure the boom lowers no faster than 10 mm/s.
-    Lowering is the cylinder's lift at the sensor, G0 x; the boom was lowering at up to
-    1.4 m/s when the height was lost, the hold brakes that within 0.3 s."""
+    Lowering is the cylinder's lift at the sensor, G0 x. Here the boom is rising when the
+    height is lost (see the test below for a loss during a descent)."""
     store = {}
     run = run_boom_graph(sensor={'faults': [fault]}, duration_s=10.0,
                          on_built=with_diagnostics(store))
     p, c = run.trace.plant, run.trace.control
     lift = np.gradient(p['cylinder_m'], p['t_s']) * G0
-    braked = (p['t_s'] > 2.5 + 0.06 + 0.3) & (p['t_s'] < 6.0)
+    braked = (p['t_s'] > 2.5) & (p['t_s'] < 6.0)
     assert lift[braked].min() > -0.010
     assert 'hold_no_height' in c['mode'] and 'fault_raise' in c['mode']
     assert c['mode'][-1] == 'control'
@@ -144,6 +190,24 @@ def test_boom_height_loss_holds_then_raises_and_never_lowers(fault):
     assert DiagnosticStatus.ERROR in levels
 
 
+@pytest.mark.parametrize('failure, at_s, within_s', [
+    ('stale', 3.75, 0.1), ('stale', 4.0, 0.1), ('control', 4.0, 0.06)])
+def test_a_descent_under_way_when_a_failure_comes_stops_at_once(failure, at_s, within_s):
+    """The boom is lowering at 0.7-2.3 m/s (at the sensor) when the height is lost or the
+    controller dies. It cannot stop before the failure is seen: the height is lost after
+    ``height_hold_s`` (60 ms) without a valid reading, the controller after the plant's
+    ``command_timeout_s`` (50 ms) without a command. Then the hold brakes the descent (or
+    the load-holding valve locks the cylinder) and from ``within_s`` after the failure on,
+    the boom never lowers faster than 10 mm/s."""
+    kw = ({'controller_fails_at_s': at_s} if failure == 'control' else
+          {'sensor': {'faults': [f'stale@{at_s}-{at_s + 2.0}']}})
+    p = run_boom_graph(duration_s=at_s + 1.5, **kw).trace.plant
+    t = p['t_s']
+    lift = np.gradient(p['cylinder_m'], t) * G0
+    assert lift[np.searchsorted(t, at_s)] < -0.5           # the boom is coming down fast
+    assert lift[t > at_s + within_s].min() > -0.010
+
+
 def test_control_failure_locks_the_cylinder():
     """The controller dies at 3 s: the plant's valve watchdog engages the load-holding valve."""
     store = {}
@@ -152,7 +216,7 @@ def test_control_failure_locks_the_cylinder():
     p = run.trace.plant
     lift = np.gradient(p['cylinder_m'], p['t_s']) * G0
     assert store['plant'].plant.locked and store['plant'].lock_events == 1
-    after = p['t_s'] > 3.0 + 0.1 + 0.02
+    after = p['t_s'] > 3.0 + 0.05 + 0.02
     assert np.all(np.abs(lift[after]) < 1e-9)
 
 
@@ -176,6 +240,19 @@ def test_dropout_bursts_and_random_dropout_in_the_contour_crossing():
 
 
 # --- setpoints and parameters -----------------------------------------------------------
+
+@pytest.mark.parametrize('node_cls, name, value', [
+    (FlowControllerNode, 'lambda', 'one'), (FlowControllerNode, 'nu', 2.5),
+    (FlowControllerNode, 'solver', 3), (FlowControllerNode, 't_filter', 'x'),
+    (BoomControllerNode, 'kp', 'fast'), (BoomControllerNode, 'anti_windup', 1.0)])
+def test_a_parameter_of_the_wrong_type_is_rejected_with_a_reason(node_cls, name, value):
+    with SimGraph() as graph:
+        node = graph.add(node_cls, sim_time=False)
+        before = node.get_parameter(name).value
+        result, = node.set_parameters([Parameter(name, value=value)])
+        assert not result.successful and result.reason
+        assert node.get_parameter(name).value == before
+
 
 def test_bad_setpoints_and_a_burst_of_updates_leave_the_loops_running():
     store = {}
@@ -260,6 +337,22 @@ def test_clock_pauses_and_jumps_are_survived():
 
 # --- actuator faults --------------------------------------------------------------------
 
+def test_the_flow_plant_stops_the_valve_driver_when_commands_stop():
+    """Control failure on the flow side: with no command for ``command_timeout_s`` the
+    plant's H-bridge stops (duty 0: the plunger holds), once."""
+    with SimGraph() as graph:
+        plant = graph.add(FlowPlantNode, sim_time=False,
+                          params={'sample_time_s': 0.02, 'command_timeout_s': 0.1})
+        inj = graph.add(_Injector, sim_time=False)
+        graph.spin_until(lambda: inj.count_subscribers('flow/valve_command') > 0, 10.0)
+        inj.pubs['flow/valve_command'].publish(msg_defs.joint_state(
+            msg_defs.FLOW_VALVE_COMMAND, inj.get_clock().now().to_msg(), effort=0.5))
+        graph.spin_until(lambda: plant._duty_pct == 50.0, 5.0)
+        end = time.monotonic() + 0.5
+        graph.spin_until(lambda: time.monotonic() > end, 5.0)
+        assert plant._duty_pct == 0.0 and plant.watchdog_trips == 1
+
+
 @pytest.mark.parametrize('fault', ['stuck_valve@25-60', 'valve_limit@20-60:1',
                                    'dead_zone@20-60:50'])
 def test_flow_actuator_faults_raise_the_off_rate_alarm(fault):
@@ -272,13 +365,30 @@ def test_flow_actuator_faults_raise_the_off_rate_alarm(fault):
     assert alarms and all(s.level == DiagnosticStatus.WARN for s in alarms)
 
 
-def test_boom_stuck_valve_is_reported_not_tracking():
+@pytest.mark.parametrize('fault', ['stuck_valve@1-10', 'dead_zone@1-10:2',
+                                   'valve_limit@1-10:0.02'])
+def test_boom_actuator_faults_are_reported_not_tracking(fault):
+    """A servo-valve that is stuck, has a 2 V dead zone or saturates at 0.02 V (the
+    plant's side: the controller cannot see it) shows as 'not tracking'."""
     store = {}
-    run = run_boom_graph(plant={'faults': ['stuck_valve@1-10'], 'terrain': 'flat'},
+    run = run_boom_graph(plant={'faults': [fault], 'terrain': 'flat'},
                          setpoints={1.5: 1.5}, duration_s=8.0, on_built=with_diagnostics(store))
     assert np.all(np.abs(run.trace.control['voltage_v']) <= 10.0)
     msgs = [s.message for s in statuses(store['diag'], 'boom_controller: boom height')]
     assert any('not tracking' in m for m in msgs)
+
+
+def test_boom_command_saturation_is_reported():
+    """The controller's own valve limits narrowed to ±0.2 V: the 0.5 m setpoint step
+    saturates the command, within the limits, and the diagnostics say so."""
+    store = {}
+    run = run_boom_graph(controller={'valve_min_v': -0.2, 'valve_max_v': 0.2},
+                         plant={'terrain': 'flat'}, setpoints={1.5: 1.5}, duration_s=4.0,
+                         on_built=with_diagnostics(store))
+    v = run.trace.control['voltage_v']
+    assert np.all(np.abs(v) <= 0.2) and np.isclose(np.max(v), 0.2)
+    msgs = [s.message for s in statuses(store['diag'], 'boom_controller: boom height')]
+    assert 'servo-valve command saturated' in msgs
 
 
 # --- message floods -----------------------------------------------------------------------

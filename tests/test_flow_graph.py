@@ -12,7 +12,8 @@ from rclpy.parameter_client import AsyncParameterClient
 import msg_defs
 from sprayer_control.flow_controller import FlowController
 from sprayer_control.flow_controller_node import FlowControllerNode
-from sprayer_sim.flow_demo import run_noise_experiment, run_seed_scenario
+from sprayer_sim.flow_demo import noise_table, plot, run_noise_experiment, run_seed_scenario, \
+    seed_table
 from sprayer_sim.flow_graph import run_flow_graph
 from sprayer_sim.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
 from sprayer_sim.flow_plant import flow_rig_from_config
@@ -30,6 +31,11 @@ def core_reference(controller=None, plant=None, changes=None, duration_s=60.0):
 @pytest.fixture(scope='module')
 def seed_runs():
     return run_seed_scenario()
+
+
+@pytest.fixture(scope='module')
+def noise_runs():
+    return run_noise_experiment()
 
 
 @pytest.mark.parametrize('controller, plant', [
@@ -83,12 +89,29 @@ def test_every_published_command_is_within_bounds(seed_runs):
         assert np.all(np.abs(duties) <= 100.0)
 
 
-def test_t_filter_reduces_the_command_variance_under_flowmeter_noise():
-    runs = run_noise_experiment()
-    plain = noise_figures(runs['T = 1'].trace, 15.0)
-    filt = noise_figures(runs['T = 1 - 0.8 z^-1'].trace, 15.0)
+def test_t_filter_reduces_the_command_variance_under_flowmeter_noise(noise_runs):
+    plain = noise_figures(noise_runs['T = 1'].trace, 15.0)
+    filt = noise_figures(noise_runs['T = 1 - 0.8 z^-1'].trace, 15.0)
     assert filt['duty_var_pct2'] < plain['duty_var_pct2'] / 3.0
     assert filt['flow_error_var_lpm2'] < plain['flow_error_var_lpm2']
+
+
+def test_the_demo_prints_the_figures_of_the_runs_and_plots_them(seed_runs, noise_runs, tmp_path):
+    """What ``make demo`` prints is what the runs measured: one row per solver with its
+    IAE and its difference from the exact QP, the noise variances; and the PNG is written."""
+    lines = seed_table(seed_runs).splitlines()[2:]
+    assert len(lines) == len(seed_runs)
+    for line, (label, run) in zip(lines, seed_runs.items()):
+        assert line.startswith(f'{label:<11} ')
+        iae, d_iae = line[11:].split()[:2]
+        assert float(iae) == pytest.approx(scenario_figures(run.trace)['iae_lpm_s'], abs=5e-4)
+        if label == 'exact QP':
+            assert d_iae == '+0.00'
+    noise = noise_table(noise_runs).splitlines()
+    plain = noise_figures(noise_runs['T = 1'].trace, 15.0)
+    assert float(noise[1].split()[-2]) == pytest.approx(plain['duty_var_pct2'], abs=5e-4)
+    plot(seed_runs, noise_runs, tmp_path / 'flow.png')
+    assert (tmp_path / 'flow.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
 def test_parameter_updates_in_a_running_graph():

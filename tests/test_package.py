@@ -1,6 +1,7 @@
 """The package installs the ROS way: colcon build, ament index, executables, YAML files."""
 
 import os
+from pathlib import Path
 import shutil
 import signal
 import subprocess
@@ -25,6 +26,7 @@ from sprayer_sim.ultrasonic import ULTRASONIC_PARAMS
 from sprayer_sim.ultrasonic_node import UltrasonicSensorNode
 
 PKG = 'sprayer_control'
+REPO = Path(__file__).resolve().parent.parent
 EXECUTABLES = ('flow_controller', 'flow_plant', 'sim_clock', 'sprayer-gpc-design',
                'sprayer-flow-demo', 'boom_controller', 'boom_plant', 'ultrasonic_sensor',
                'sprayer-boom-analyze', 'sprayer-tune-boom', 'sprayer-boom-demo')
@@ -54,9 +56,9 @@ def test_every_executable_resolves_like_ros2_run(colcon_install, monkeypatch):
         assert os.access(path, os.X_OK), path
     share = colcon_install / PKG / 'share' / PKG
     assert (share / 'package.xml').exists()
-    assert (share / 'config' / 'flow.yaml').exists()
-    assert (share / 'config' / 'flow_sim.yaml').exists()
-    assert (share / 'config' / 'boom_sim.yaml').exists()
+    installed = {p.name for p in (share / 'config').iterdir()}
+    assert installed == {p.name for p in (REPO / 'config').glob('*.yaml')}
+    assert {'flow.yaml', 'flow_sim.yaml', 'boom.yaml', 'boom_sim.yaml'} <= installed
 
 
 def test_installed_cli_runs(colcon_install):
@@ -128,8 +130,8 @@ def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
 def test_tuner_output_loads_into_the_boom_node(tmp_path):
     from sprayer_control.boom_cli import tune_main
     out = tmp_path / 'tuned.yaml'
-    assert tune_main(['--criterion', 'ise', '--particles', '20', '--iterations', '3',
-                      '--out', str(out), '--quiet']) == 0
+    assert tune_main(['--criterion', 'ise', '--seed', '1', '--particles', '60',
+                      '--iterations', '10', '--out', str(out), '--quiet']) == 0
     context = Context()
     rclpy.init(args=['--ros-args', '--params-file', str(out)], context=context,
                domain_id=os.getpid() % 90 + 5)
