@@ -81,12 +81,12 @@ def seed_table(runs):
         f = scenario_figures(run.trace)
         dy = float(np.max(np.abs(run.trace.flow_lpm - ref.flow_lpm)))
         d_iae = 100.0 * (f['iae_lpm_s'] - ref_iae) / ref_iae
+        step = f'{f["step_p50_us"]:.0f}/{f["step_p99_us"]:.0f}/{f["step_max_us"]:.0f}'
         lines.append(
             f'{label:<11} {f["iae_lpm_s"]:8.3f} {d_iae:+7.2f} {dy:8.4f} '
             f'{f["overshoot_pct"]:9.2f} {f["settling_s"]:7.1f} {f["saturated_pct"]:6.1f} '
             f'{f["max_violation_pct"]:5.1g} {f["iterations_mean"]:5.2f}/{f["iterations_max"]:<4d} '
-            f'{f["step_p50_us"]:5.0f}/{f["step_p99_us"]:<4.0f}/{f["step_max_us"]:<6.0f} '
-            f'{run.sim_s / run.wall_s:5.0f}')
+            f'{step:>17} {run.sim_s / run.wall_s:5.0f}')
     return '\n'.join(lines)
 
 
