@@ -297,6 +297,47 @@ def test_bad_setpoints_and_a_burst_of_updates_leave_the_loops_running():
     assert all(r.reason for r in refused)
 
 
+def test_a_burst_of_boom_updates_and_setpoints_leaves_the_loop_running():
+    """1000 parameter updates (some invalid) and 1000 setpoints (NaN, negative, huge among
+    them) in one control period at 3 s: every update answered, the invalid ones with a
+    reason, the loop steps on at its period with commands within the valve limits."""
+    store = {'results': []}
+
+    def hook(graph, nodes):
+        ctrl = nodes['controller']
+        inj = graph.add(_Injector)
+        rng = np.random.default_rng(3)
+
+        def observer(t_ns, step, dt):
+            if t_ns != 3_000_000_000:
+                return
+            for i in range(1000):
+                name, value = [('kp', float(rng.uniform(-0.2, 1.0))),
+                               ('ki', float(rng.uniform(-0.2, 1.0))),
+                               ('kd', float(rng.uniform(-0.05, 0.3))),
+                               ('tf_s', float(rng.uniform(-0.1, 0.5))),
+                               ('anti_windup', ['conditional', 'back_calculation',
+                                                'bogus'][i % 3])][i % 5]
+                store['results'] += ctrl.set_parameters([Parameter(name, value=value)])
+                inj.pubs['boom/height_setpoint'].publish(Float64(data=float(rng.choice(
+                    [math.nan, -1.0, 1e300, rng.uniform(0.5, 1.5)]))))
+            ctrl.set_parameters_atomically([Parameter(n, value=v) for n, v in (
+                ('kp', 0.37), ('ki', 0.25), ('kd', 0.101), ('tf_s', 0.174),
+                ('anti_windup', 'back_calculation'))])
+        ctrl.step_observers.append(observer)
+        store['ctrl'] = ctrl
+
+    run = run_boom_graph(plant={'terrain': 'flat'}, duration_s=6.0, on_built=hook)
+    assert [round(t * 100) for t in run.trace.control['t_s']] == list(range(1, 601))
+    v = np.asarray(run.trace.control['voltage_v'])
+    assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= 10.0)
+    refused = [r for r in store['results'] if not r.successful]
+    assert len(store['results']) == 1000 and 100 < len(refused) < 900
+    assert all(r.reason for r in refused)
+    sp = store['ctrl'].controller.setpoint_m
+    assert 0.3 <= sp <= 2.5 and math.isfinite(sp)
+
+
 # --- the clock --------------------------------------------------------------------------
 
 class _Clock(Node):
