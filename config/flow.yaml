@@ -49,5 +49,5 @@ flow_controller:
     max_stamp_skew_s: 0.5
     # Off-rate alarm: flow off the setpoint by more than this [% of the setpoint]...
     off_rate_pct: 10.0
-    # ...for longer than this [s].
+    # ...for longer than this [s] (a stale measurement sets it at once).
     off_rate_delay_s: 5.0

@@ -70,7 +70,8 @@ FLOW_CONTROLLER_PARAMS = (
               'discarded [s].', lo=0.0, hi=3600.0),
     ParamSpec('off_rate_pct', 10.0, 'Off-rate alarm: flow off the setpoint by more than this '
               '[% of the setpoint]...', lo=0.0, hi=1e3),
-    ParamSpec('off_rate_delay_s', 5.0, '...for longer than this [s].', lo=0.0, hi=3600.0),
+    ParamSpec('off_rate_delay_s', 5.0, '...for longer than this [s] (a stale measurement sets '
+              'it at once).', lo=0.0, hi=3600.0),
 )
 
 
@@ -197,7 +198,8 @@ class FlowController:
 
 class OffRateAlarm:
     """The commercial rate controllers' off-rate alarm: the flow has been off the setpoint
-    by more than ``pct`` % for at least ``delay_s`` (a time filter, so transients pass)."""
+    by more than ``pct`` % for at least ``delay_s`` (a time filter, so transients pass), or
+    the flow measurement is stale while a rate is asked for (it cannot be verified)."""
 
     def __init__(self, pct=10.0, delay_s=5.0):
         self.pct = float(pct)
@@ -205,14 +207,20 @@ class OffRateAlarm:
         self._since = None
         self.active = False
 
-    def update(self, t_s, setpoint_lpm, flow_lpm):
+    def update(self, t_s, setpoint_lpm, flow_lpm, stale=False):
         """Feed one control instant [s, l/min]; returns whether the alarm is on. Without a
-        measurement the state is kept; without a positive setpoint there is no alarm."""
-        if flow_lpm is None:
-            return self.active
+        positive setpoint there is no alarm; with a stale measurement it is on at once;
+        without a measurement otherwise (one lost sample) the state is kept."""
         if setpoint_lpm is None or setpoint_lpm <= 0.0:
             self._since, self.active = None, False
             return False
+        if stale:
+            if self._since is None:
+                self._since = t_s
+            self.active = True
+            return True
+        if flow_lpm is None:
+            return self.active
         if abs(flow_lpm - setpoint_lpm) > self.pct / 100.0 * setpoint_lpm:
             if self._since is None:
                 self._since = t_s

@@ -122,7 +122,7 @@ class FlowControllerNode(Node):
         compute_s = time.perf_counter() - t0
         cfg = self.controller.config
         self._alarm.pct, self._alarm.delay_s = cfg['off_rate_pct'], cfg['off_rate_delay_s']
-        self._alarm.update(t_ns * 1e-9, step.setpoint_lpm, step.flow_lpm)
+        self._alarm.update(t_ns * 1e-9, step.setpoint_lpm, step.flow_lpm, stale)
         if stamp is not None:
             self._last_stamp = stamp
         self._command_pub.publish(msg_defs.joint_state(

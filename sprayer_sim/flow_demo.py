@@ -192,7 +192,8 @@ def fault_table(run, clean):
     edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
     spans = ', '.join(f'{t[a]:.1f} .. {t[b - 1]:.1f} s' for a, b in zip(edges[::2], edges[1::2]))
     if spans:
-        rows.append(f'off-rate alarm (flow > 10 % off for 5 s) on {spans}')
+        rows.append(f'off-rate alarm (flow > 10 % off for 5 s, or its measurement stale) '
+                    f'on {spans}')
     jumps = np.abs(np.diff(tr.duty_pct))
     rows.append(f'largest duty change between two steps: {jumps.max():.1f} % (clean '
                 f'{np.abs(np.diff(clean.trace.duty_pct)).max():.1f} %)')

@@ -158,6 +158,9 @@ def test_flow_stale_stream_holds_the_valve_and_recovers_bumplessly(solver):
     modes = np.array(tr.mode)
     fault = modes == 'fault_stale_measurement'
     assert fault.any() and np.all(tr.duty_pct[fault] == 0.0)        # the plunger holds
+    # The rate cannot be verified: the off-rate alarm is on at once, and off once it is.
+    alarm = [r.alarm for r in run.records if r.step.mode == 'fault_stale_measurement']
+    assert alarm and all(alarm) and not run.records[-1].alarm
     # Two control periods (0.6 s) after the last sample, not before.
     assert tr.t_s[np.argmax(fault)] == pytest.approx(25.8)
     after = np.argmax(tr.t_s > 30.0)
