@@ -82,19 +82,18 @@ def fault_rows(plant_faults=(), sensor_faults=()):
     bursts of 1-20 missed echoes as the ridge comes, 10 % random dropout, the sensor lost
     and a control failure while the boom rises (2.5 s, 3 s) and while it comes down fast
     (4 s), and optional extra faults."""
-    run = fault_row
-    rows = [run('clean')]
+    rows = [fault_row('clean')]
     for n in (1, 5, 10, 20):
-        rows.append(run(f'{n} missed echoes', sensor={
+        rows.append(fault_row(f'{n} missed echoes', sensor={
             'faults': [f'dropout@2.5-{2.5 + 0.02 * n - 0.001:.3f}']}))
-    rows.append(run('10 % random dropout', sensor={'missed_echo_prob': 0.1, 'seed': 2}))
-    rows.append(run('sensor lost 2.5-6 s', 2.5, sensor={'faults': ['stale@2.5-6']}))
-    rows.append(run('sensor lost 4-6 s', 4.0, sensor={'faults': ['stale@4-6']}))
-    rows.append(run('control failure 3 s', 3.0, controller_fails_at_s=3.0))
-    rows.append(run('control failure 4 s', 4.0, controller_fails_at_s=4.0))
+    rows.append(fault_row('10 % random dropout', sensor={'missed_echo_prob': 0.1, 'seed': 2}))
+    rows.append(fault_row('sensor lost 2.5-6 s', 2.5, sensor={'faults': ['stale@2.5-6']}))
+    rows.append(fault_row('sensor lost 4-6 s', 4.0, sensor={'faults': ['stale@4-6']}))
+    rows.append(fault_row('control failure 3 s', 3.0, controller_fails_at_s=3.0))
+    rows.append(fault_row('control failure 4 s', 4.0, controller_fails_at_s=4.0))
     if plant_faults or sensor_faults:
-        rows.append(run('custom faults', plant={'faults': list(plant_faults)},
-                        sensor={'faults': list(sensor_faults)}))
+        rows.append(fault_row('custom faults', plant={'faults': list(plant_faults)},
+                              sensor={'faults': list(sensor_faults)}))
     return rows
 
 
