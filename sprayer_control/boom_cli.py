@@ -3,12 +3,14 @@
 import argparse
 import json
 import math
+import os
 import sys
 
 from tqdm import tqdm
 import yaml
 
 from sprayer_control.boom_analysis import CascadeEvaluator, CRITERIA, margins, Requirements
+from sprayer_control.boom_controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.boom_model import SEED_PID
 from sprayer_control.boom_tuning import PsoSettings, tune
 
@@ -45,8 +47,10 @@ def analyze_main(argv=None):
                    help=f'derivative filter time constant [s] (default {tf})')
     p.add_argument('--json', action='store_true', help='print a JSON object')
     args = p.parse_args(argv)
-    if not args.tf > 0 or min(args.kp, args.ki, args.kd) < 0:
-        print('sprayer-boom-analyze: error: gains must be >= 0 and tf > 0', file=sys.stderr)
+    gains = (args.kp, args.ki, args.kd, args.tf)
+    if not (all(math.isfinite(g) for g in gains) and args.tf > 0 and min(gains[:3]) >= 0):
+        print('sprayer-boom-analyze: error: gains must be finite and >= 0, and tf > 0',
+              file=sys.stderr)
         return 2
     fig = analyze(args.kp, args.ki, args.kd, args.tf)
     if args.json:
@@ -116,6 +120,11 @@ def tune_main(argv=None):
                            peak_time_s=args.max_peak, settling_time_s=args.max_settling)
         settings = PsoSettings(args.particles, args.iterations, args.c1, args.c2, args.w_max,
                                args.w_min, args.v_max, args.lower, args.upper, args.tf, req)
+        # What the tuner writes must load into the node: the node's own range for Tf.
+        next(spec for spec in BOOM_CONTROLLER_PARAMS if spec.name == 'tf_s').check(args.tf)
+        if args.out is not None and (not args.out or os.path.isdir(args.out) or not
+                                     os.path.isdir(os.path.dirname(os.path.abspath(args.out)))):
+            raise ValueError(f'--out {args.out!r}: not a file in an existing directory')
     except ValueError as exc:
         print(f'sprayer-tune-boom: error: {exc}', file=sys.stderr)
         return 2

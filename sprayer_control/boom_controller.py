@@ -119,6 +119,10 @@ class BoomTuning:
         if not self.setpoint_min <= self.setpoint_max:
             raise ValueError(f'min_setpoint_m ({self.setpoint_min}) must not exceed '
                              f'max_setpoint_m ({self.setpoint_max})')
+        if not self.setpoint_min <= self.setpoint <= self.setpoint_max:
+            raise ValueError(f'height_setpoint_m ({self.setpoint}) must be within '
+                             f'[min_setpoint_m, max_setpoint_m] = [{self.setpoint_min}, '
+                             f'{self.setpoint_max}]')
         if not self.height_hold <= self.height_timeout:
             raise ValueError(f'height_hold_s ({self.height_hold}) must not exceed '
                              f'height_timeout_s ({self.height_timeout})')
@@ -216,7 +220,14 @@ class BoomController:
 
     def step(self, height_m, cylinder_m, height_age_s=0.0):
         """One control instant with the newest valid height [m] and its age [s] and the
-        cylinder position [m] (None when absent or stale); returns a :class:`BoomStep`."""
+        cylinder position [m] (None when absent or stale); returns a :class:`BoomStep`.
+
+        Raises ValueError for a non-finite height, position or age, leaving the controller
+        as it was (one NaN in the integrator or the derivative filter would stay there)."""
+        for name, value in (('height', height_m), ('cylinder position', cylinder_m),
+                            ('height age', height_age_s)):
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f'{name} must be finite or None, got {value}')
         t = self.tuning
         r = self.setpoint_m
         if cylinder_m is None:

@@ -36,6 +36,10 @@ class PsoSettings:
     requirements: Requirements = field(default_factory=Requirements)
 
     def __post_init__(self):
+        numbers = (self.c1, self.c2, self.w_max, self.w_min, self.v_max, self.tf,
+                   *self.lower, *self.upper)
+        if not np.all(np.isfinite(np.asarray(numbers, dtype=float))):
+            raise ValueError(f'PSO settings must be finite, got {self}')
         if self.particles < 1 or self.iterations < 1:
             raise ValueError('particles and iterations must be >= 1')
         lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)

@@ -191,6 +191,9 @@ class FlowController:
         if setpoint_lpm is None:
             self.gpc.hold(flow_lpm, 0.0)
             return FlowStep(0.0, 'hold_no_setpoint', None, flow_lpm)
+        if not float(setpoint_lpm) >= 0.0:           # NaN included
+            raise ValueError(f'the flow setpoint must be finite and >= 0 l/min, got '
+                             f'{setpoint_lpm}')
         r = min(float(setpoint_lpm), self.config['max_setpoint_lpm'])
         result = self.gpc.step(r, flow_lpm)
         return FlowStep(result.u, mode, r, flow_lpm, result)

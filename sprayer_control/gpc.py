@@ -148,6 +148,12 @@ class GpcDesign:
             Q = c_t @ Q + hankel_tail(t[1:], npred, n_y)
         rows = slice(tu.n1 - 1, tu.n2)
         h1 = H[rows, :tu.nu]
+        if np.max(np.abs(h1[:, 0])) <= 1e-12 * np.max(np.abs(nb_coeffs)):
+            # Else K = 0: a controller that never acts, and looks stable doing it.
+            dead = int(np.flatnonzero(n)[0])
+            raise ValueError(
+                f'no predicted output N1..N2 = {tu.n1}..{tu.n2} responds to Δu(k): the '
+                f'model answers after {dead} samples, so N2 must be at least {dead}')
         d = tu.delta
         S = d * h1.T @ h1 + tu.lam * np.eye(tu.nu)
         if np.linalg.cond(S) > 1e12:

@@ -72,20 +72,52 @@ def parser():
     return p
 
 
+_SPECS = {spec.name: spec for spec in FLOW_CONTROLLER_PARAMS}
+
+
+def _as_spec_type(spec, value):
+    """A YAML value in the spec's type: lists become tuples, and a number PyYAML read as a
+    string (YAML 1.1 takes ``1e-3`` for text; ROS takes it for a double) becomes a float."""
+    def number(v):
+        if isinstance(v, str):
+            try:
+                return float(v)
+            except ValueError:
+                return v
+        return v
+    if isinstance(value, list):
+        value = tuple(number(v) for v in value) if spec.kind == 'double_array' else \
+            tuple(value)
+    elif spec.kind == 'double':
+        value = number(value)
+    return value
+
+
 def _from_yaml(path, node):
     with open(path) as f:
-        doc = yaml.safe_load(f) or {}
+        try:
+            doc = yaml.safe_load(f) or {}
+        except yaml.YAMLError as exc:
+            raise ValueError(f'{path}: not valid YAML: {exc}') from None
+    if not isinstance(doc, dict):
+        raise ValueError(f'{path}: expected a mapping of node names, got {type(doc).__name__}')
     for key in (node, '/' + node, '/**'):
         section = doc.get(key)
         if isinstance(section, dict) and 'ros__parameters' in section:
             params = section['ros__parameters'] or {}
-            return {k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items()
+            if not isinstance(params, dict):
+                raise ValueError(f'{path}: {key}.ros__parameters is not a mapping')
+            unknown = sorted(set(params) - set(_SPECS))
+            if unknown:
+                raise ValueError(f'{path}: unknown parameter(s) of {node}: {unknown}')
+            return {k: _as_spec_type(_SPECS[k], v) for k, v in params.items()
                     if k in _DESIGN_KEYS}
     raise ValueError(f'{path}: no "{node}: ros__parameters:" section')
 
 
 def config_from_args(args):
-    """The design parameters: defaults, then --params, then the options."""
+    """The design parameters: defaults, then --params, then the options, each checked
+    against the flow node's parameter spec (type and range), as the node would."""
     config = {k: v for k, v in defaults(FLOW_CONTROLLER_PARAMS).items() if k in _DESIGN_KEYS}
     if args.params:
         config.update(_from_yaml(args.params, args.node))
@@ -93,6 +125,8 @@ def config_from_args(args):
         value = getattr(args, opt)
         if value is not None:
             config[key] = value
+    for key, value in config.items():
+        _SPECS[key].check(value)
     return config
 
 
@@ -271,7 +305,17 @@ def as_json(design):
 def main(argv=None):
     """Entry point; returns the exit code (2 for invalid input)."""
     args = parser().parse_args(argv)
+    if args.bode is not None and os.path.splitext(args.bode)[1].lower() != '.png':
+        # matplotlib would add '.png' to a bare name and write elsewhere than reported
+        print(f'sprayer-gpc-design: error: --bode {args.bode!r}: give a .png file name',
+              file=sys.stderr)
+        return 2
     analysis = args.psf or args.freq or args.bode
+    if not analysis and any(v is not None for v in
+                            (args.plant_a, args.plant_b, args.plant_delay)):
+        print('sprayer-gpc-design: error: --plant-a/--plant-b/--plant-delay are used by '
+              '--psf, --freq or --bode only', file=sys.stderr)
+        return 2
     try:
         design = design_from_config(config_from_args(args))
         psf = PsfStructure.from_design(design) if analysis else None

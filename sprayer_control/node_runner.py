@@ -1,6 +1,7 @@
 """The ``main()`` of every node executable (Jazzy idiom)."""
 
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 
 
@@ -17,7 +18,8 @@ def run(node_factory, args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
+    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        # A bad --ros-args -p or --params-file value: one line, not a traceback.
         rclpy.logging.get_logger('sprayer_control').fatal(f'cannot start: {exc}')
         code = 1
     finally:

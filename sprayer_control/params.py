@@ -44,7 +44,20 @@ class ParamSpec:
         raise TypeError(f'{self.name}: unsupported default {d!r}')
 
     def check(self, value):
-        """Raise ValueError if ``value`` is outside the range or choices."""
+        """Raise ValueError if ``value`` is of the wrong type or outside the range or
+        choices (an int is a valid double, as ROS takes ``2`` for ``2.0`` in YAML)."""
+        kind = self.kind
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = {'double': number, 'integer': number and isinstance(value, int),
+              'bool': isinstance(value, bool), 'string': isinstance(value, str)}.get(kind)
+        if ok is None:                                       # arrays
+            elem = str if kind == 'string_array' else (int, float)
+            ok = isinstance(value, (list, tuple)) and all(
+                isinstance(v, elem) and not isinstance(v, bool) for v in value)
+        if not ok:
+            what = kind.replace('_', ' ')
+            raise ValueError(f'{self.name} must be {"an" if what[0] in "aeiou" else "a"} '
+                             f'{what}, got {value!r} ({type(value).__name__})')
         if self.choices:
             values = value if isinstance(value, (list, tuple)) else [value]
             for v in values:

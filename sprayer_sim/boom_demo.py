@@ -19,6 +19,7 @@ from sprayer_control.boom_model import SEED_PID
 from sprayer_control.boom_tuning import tune
 from sprayer_sim.boom_graph import run_boom_graph
 from sprayer_sim.boom_loop import boom_figures
+from sprayer_sim.faults import FaultSchedule
 from sprayer_sim.flow_demo import save_figure
 
 CROSSING_S = 10.0
@@ -150,6 +151,11 @@ def main(argv=None):
     p.add_argument('--sensor-faults', nargs='*', default=[],
                    help='ultrasonic_sensor faults kind@start-end[:value] for it')
     args = p.parse_args(argv)
+    try:                                # before minutes of runs, not after them
+        FaultSchedule(args.plant_faults, 'boom_plant')
+        FaultSchedule(args.sensor_faults, 'ultrasonic_sensor')
+    except ValueError as exc:
+        p.error(str(exc))
     result = tune('itse', seed=PSO_SEED)
     kp, ki, kd = result.gains
     print(f'PSO (seed {PSO_SEED}, 300 particles x 50 iterations): ITSE = {result.cost:.5f} '

@@ -58,20 +58,29 @@ class Fault:
 def parse_fault(text, node):
     """The :class:`Fault` of ``text`` for ``node`` (a key of :data:`KINDS`); ValueError with
     the reason when it is malformed or of a kind the node does not have."""
-    m = _PATTERN.match(text)
+    if node not in KINDS:
+        raise ValueError(f'no node {node!r} takes faults; these do: {sorted(KINDS)}')
+    m = _PATTERN.match(text) if isinstance(text, str) else None
     if not m:
         raise ValueError(f'fault {text!r}: expected kind@start-end[:value], e.g. stale@20-25')
     kind, start, end, value = m.groups()
+    try:
+        start, end = float(start), float(end)
+        value = None if value is None else float(value)
+    except ValueError:
+        raise ValueError(f'fault {text!r}: start, end and value must be numbers, as in '
+                         f'stale@20-25 or dead_zone@0-60:5') from None
     if kind not in KINDS[node]:
         raise ValueError(f'fault {text!r}: {node} has no fault {kind!r}; it has '
                          f'{sorted(KINDS[node])}')
-    start, end = float(start), float(end)
     if not (math.isfinite(start) and math.isfinite(end) and 0.0 <= start < end):
         raise ValueError(f'fault {text!r}: need 0 <= start < end')
     needs_value = kind in ('dead_zone', 'valve_limit', 'noise_burst')
     if needs_value and value is None:
         raise ValueError(f'fault {text!r}: {kind} needs a value (kind@start-end:value)')
-    v = math.nan if value is None else float(value)
+    if value is not None and not needs_value:
+        raise ValueError(f'fault {text!r}: {kind} takes no value')
+    v = math.nan if value is None else value
     if needs_value and not (math.isfinite(v) and v >= 0.0):
         raise ValueError(f'fault {text!r}: the value must be finite and >= 0')
     return Fault(kind, start, end, v)
@@ -81,6 +90,8 @@ class FaultSchedule:
     """The faults of one node; ``active(t_s)`` gives {kind: Fault} of those active at t."""
 
     def __init__(self, texts, node):
+        if isinstance(texts, str):
+            raise ValueError(f'faults must be a list of fault strings, got the string {texts!r}')
         self.faults = [parse_fault(t, node) for t in texts]
 
     def active(self, t_s):

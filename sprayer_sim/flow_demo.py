@@ -20,6 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sprayer_control.flow_controller import FlowController
+from sprayer_sim.faults import FaultSchedule
 from sprayer_sim.flow_graph import run_flow_graph
 from sprayer_sim.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
 from sprayer_sim.flow_plant import flow_rig_from_config
@@ -209,6 +210,10 @@ def main(argv=None):
                    help='flow_plant faults kind@start-end[:value] for the fault run '
                         '(see sprayer_sim.faults)')
     args = p.parse_args(argv)
+    try:                                # before minutes of runs, not after them
+        FaultSchedule(args.faults, 'flow_plant')
+    except ValueError as exc:
+        p.error(str(exc))
     with tqdm(total=len(SEED_RUNS) + len(NOISE_RUNS) + TIMING_REPEATS, desc='runs',
               unit='run') as bar:
         seed_runs = run_seed_scenario(bar)

@@ -160,3 +160,19 @@ def test_analyze_json_of_an_unstable_loop_is_strict_json(capsys):
         raise ValueError(f'non-standard JSON constant {name}')
     fig = json.loads(capsys.readouterr().out, parse_constant=no_constants)
     assert fig['stable'] is False and fig['IAE'] is None
+
+
+@pytest.mark.parametrize('args, reason', [
+    (['--lower', 'nan,0,0'], 'finite'), (['--c1', 'nan'], 'finite'),
+    (['--tf', '0.00001'], 'tf_s must be >= 0.0001'),       # the node would refuse it
+    (['--out', 'no/such/dir/x.yaml'], 'existing directory'), (['--out', '.'], 'existing'),
+])
+def test_tune_cli_refuses_bad_settings_before_it_runs(args, reason, capsys):
+    assert tune_main(['--criterion', 'iae', '--quiet'] + args) == 2
+    assert reason in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('gain', ['--kp', '--ki', '--kd', '--tf'])
+def test_analyze_cli_refuses_non_finite_gains(gain, capsys):
+    assert analyze_main([gain, 'nan']) == 2 and analyze_main([gain, 'inf']) == 2
+    assert 'finite' in capsys.readouterr().err

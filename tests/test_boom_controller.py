@@ -130,10 +130,24 @@ def test_hold_and_stop_modes():
     assert s.mode == 'fault_raise' and s.cylinder_ref_m > 0.01 and s.voltage_v > 0.0
 
 
+@pytest.mark.parametrize('height, cylinder, age', [
+    (float('nan'), 0.0, 0.0), (float('inf'), 0.0, 0.0), (1.0, float('nan'), 0.0),
+    (1.0, 0.0, float('nan'))])
+def test_a_non_finite_input_is_refused_and_changes_nothing(height, cylinder, age):
+    c, twin = BoomController(), BoomController()
+    for ctrl in (c, twin):
+        for k in range(20):
+            ctrl.step(1.0 - 0.01 * k, 0.01 * k)
+    with pytest.raises(ValueError, match='finite'):
+        c.step(height, cylinder, age)
+    assert c.step(0.9, 0.2) == twin.step(0.9, 0.2)
+
+
 @pytest.mark.parametrize('changes, reason', [
     ({'valve_min_v': 1.0}, 'valve'), ({'tf_s': 0.0}, '>='), ({'anti_windup': 'clamp'}, 'one of'),
     ({'min_setpoint_m': 2.0, 'max_setpoint_m': 1.0}, 'must not exceed'),
     ({'kp': float('nan')}, 'NaN'),
+    ({'kp': '1.0'}, 'must be a double'), ({'height_setpoint_m': 5.0}, 'within'),
 ])
 def test_invalid_settings_are_rejected(changes, reason):
     c = BoomController()

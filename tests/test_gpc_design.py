@@ -76,11 +76,39 @@ def test_cli_reads_the_flow_node_yaml(repo, capsys):
     (['--lam', '-1'], 'lambda must be >= 0'),
     (['--n1', '5', '--n2', '3', '--nu', '2'], 'N2 (3) must be >= N1 (5)'),
     (['--b', '0,0'], 'all zeros'),
+    (['--n2', '1', '--nu', '1'], 'N2 must be at least 4'),      # inside the dead time
+    (['--ts', '1000'], 'sample_time_s must be <= 60'),           # the node's ranges
+    (['--n2', '20000'], 'n2 must be <= 1000'),
 ])
 def test_cli_rejects_bad_designs_with_a_reason(args, reason, capsys):
     code, _, err = run_cli(args, capsys)
     assert code == 2
     assert reason in err
+
+
+@pytest.mark.parametrize('text, reason', [
+    ('flow_controller:\n  ros__parameters:\n    n2: [1\n', 'not valid YAML'),
+    ('- 1\n- 2\n', 'expected a mapping'),
+    ('flow_controller:\n  ros__parameters:\n    t_filter: 1.0\n', 'must be a double array'),
+    ('flow_controller:\n  ros__parameters:\n    lamda: 2.0\n', "unknown parameter(s) of "
+     "flow_controller: ['lamda']"),
+    ('flow_controller:\n  ros__parameters:\n    n2: abc\n', 'n2 must be an integer'),
+    ('flow_controller:\n  ros__parameters:\n    n2: true\n', 'n2 must be an integer'),
+])
+def test_cli_rejects_a_bad_parameter_file_with_a_reason(text, reason, tmp_path, capsys):
+    path = tmp_path / 'flow.yaml'
+    path.write_text(text)
+    code, _, err = run_cli(['--params', str(path)], capsys)
+    assert code == 2 and reason in err
+
+
+def test_cli_reads_a_double_written_the_yaml_1_1_way(tmp_path, capsys):
+    # PyYAML reads 1e-1 as text; ROS reads it as a double, and so does the CLI.
+    path = tmp_path / 'flow.yaml'
+    path.write_text('flow_controller:\n  ros__parameters:\n    lambda: 1e-1\n')
+    _, out, _ = run_cli(['--params', str(path), '--json'], capsys)
+    _, ref, _ = run_cli(['--lam', '0.1', '--json'], capsys)
+    assert json.loads(out)['S'] == json.loads(ref)['S']
 
 
 def test_cli_runs_as_a_module():

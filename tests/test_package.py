@@ -90,12 +90,18 @@ def test_installed_node_starts_and_stops_cleanly_on_sigint(colcon_install):
     assert 'Traceback' not in out + err
 
 
-def test_invalid_startup_parameters_fail_with_a_reason(colcon_install):
+@pytest.mark.parametrize('param, reason', [
+    ('nu:=40', 'Nu must be in'),                           # the node's own check
+    ('n2:=abc', "expecting type 'INTEGER'"),               # rclpy's type check
+    ('sample_time_s:=100.0', 'out of range'),              # rclpy's range check
+])
+def test_invalid_startup_parameters_fail_with_a_reason(colcon_install, param, reason):
     exe = colcon_install / PKG / 'lib' / PKG / 'flow_controller'
-    proc = subprocess.run([str(exe), '--ros-args', '-p', 'nu:=40'], capture_output=True,
+    proc = subprocess.run([str(exe), '--ros-args', '-p', param], capture_output=True,
                           text=True, timeout=30, env=_env(colcon_install))
     assert proc.returncode == 1
-    assert 'Nu must be in' in proc.stdout + proc.stderr
+    assert 'cannot start' in proc.stdout + proc.stderr
+    assert reason in proc.stdout + proc.stderr
     assert 'Traceback' not in proc.stdout + proc.stderr
 
 

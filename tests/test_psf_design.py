@@ -231,6 +231,15 @@ def test_noise_gain_printed_by_the_cli_matches_white_noise_through_the_loop(caps
     assert np.std(u[2000:]) == pytest.approx(freq['noise_gain'], rel=0.03)
 
 
+@pytest.mark.parametrize('args, reason', [
+    (['--psf', '--bode', 'bode'], 'give a .png file name'),
+    (['--psf', '--bode', ''], 'give a .png file name'),
+    (['--plant-b', '0,0,0,0.03,0.002'], 'used by --psf, --freq or --bode only'),
+])
+def test_cli_refuses_options_it_would_not_use_as_asked(args, reason, capsys):
+    assert design_main(args) == 2 and reason in capsys.readouterr().err
+
+
 def test_cli_frequency_table_plot_and_plant_option(tmp_path, capsys):
     png = tmp_path / 'bode.png'
     code = design_main(['--psf', '--freq', '--bode', str(png)])

@@ -125,7 +125,9 @@ def test_the_unconstrained_gpc_and_the_explicit_law_agree(problem, seed):
     ({'model_a': (1.0, math.nan)}, 'non-finite'),
     ({'model_b': (0.0, math.inf)}, 'non-finite'),
     ({'t_filter': (1.0, math.nan)}, 'finite'),
-    ({'lambda': 0.0, 'n2': 1, 'nu': 1, 'model_delay': 3}, 'singular'),
+    ({'lambda': 0.0, 'n2': 6, 'nu': 6}, 'singular'),
+    ({'n2': 1, 'nu': 1, 'model_delay': 3}, 'N2 must be at least 6'),
+    ({'lambda': '1'}, 'must be a double'),
 ])
 def test_degenerate_designs_fail_at_design_time_with_a_reason(changes, reason):
     with pytest.raises(ValueError, match=reason):
