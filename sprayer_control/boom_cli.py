@@ -13,6 +13,7 @@ from sprayer_control.boom_analysis import CascadeEvaluator, CRITERIA, margins, R
 from sprayer_control.boom_controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.boom_model import SEED_PID
 from sprayer_control.boom_tuning import PsoSettings, tune
+from sprayer_control.params import merged
 
 
 def analyze(kp, ki, kd, tf):
@@ -121,7 +122,7 @@ def tune_main(argv=None):
         settings = PsoSettings(args.particles, args.iterations, args.c1, args.c2, args.w_max,
                                args.w_min, args.v_max, args.lower, args.upper, args.tf, req)
         # What the tuner writes must load into the node: the node's own range for Tf.
-        next(spec for spec in BOOM_CONTROLLER_PARAMS if spec.name == 'tf_s').check(args.tf)
+        merged(BOOM_CONTROLLER_PARAMS, {'tf_s': args.tf})
         if args.out is not None and (not args.out or os.path.isdir(args.out) or not
                                      os.path.isdir(os.path.dirname(os.path.abspath(args.out)))):
             raise ValueError(f'--out {args.out!r}: not a file in an existing directory')

@@ -18,7 +18,7 @@ import yaml
 
 from sprayer_control.flow_controller import design_from_config, FLOW_CONTROLLER_PARAMS
 from sprayer_control.model import PolyModel
-from sprayer_control.params import defaults
+from sprayer_control.params import merged
 from sprayer_control.psf import frequency_grid, PsfStructure
 
 #: Command-line option -> flow_controller parameter.
@@ -118,16 +118,13 @@ def _from_yaml(path, node):
 def config_from_args(args):
     """The design parameters: defaults, then --params, then the options, each checked
     against the flow node's parameter spec (type and range), as the node would."""
-    config = {k: v for k, v in defaults(FLOW_CONTROLLER_PARAMS).items() if k in _DESIGN_KEYS}
-    if args.params:
-        config.update(_from_yaml(args.params, args.node))
+    config = _from_yaml(args.params, args.node) if args.params else {}
     for opt, key in _OPTIONS.items():
         value = getattr(args, opt)
         if value is not None:
             config[key] = value
-    for key, value in config.items():
-        _SPECS[key].check(value)
-    return config
+    return {k: v for k, v in merged(FLOW_CONTROLLER_PARAMS, config).items()
+            if k in _DESIGN_KEYS}
 
 
 def _labels(design):

@@ -16,6 +16,7 @@ from std_msgs.msg import Float64
 import msg_defs
 from sprayer_control.boom_controller_node import BoomControllerNode
 from sprayer_control.flow_controller_node import FlowControllerNode
+from sprayer_sim.boom_demo import LIFT_GAIN
 from sprayer_sim.boom_graph import run_boom_graph
 from sprayer_sim.boom_loop import boom_figures
 from sprayer_sim.faults import Fault, FaultSchedule, parse_fault
@@ -23,7 +24,7 @@ from sprayer_sim.flow_graph import run_flow_graph
 from sprayer_sim.flow_plant_node import FlowPlantNode
 from sprayer_sim.graph import SimGraph
 
-G0 = 10.0058            # boom height at the sensor per metre of cylinder (Gb(0))
+G0 = LIFT_GAIN          # boom height at the sensor per metre of cylinder (Gb(0))
 
 
 def statuses(recorder, name):
