@@ -23,20 +23,20 @@ FLOW_FAULTS ?=
 BOOM_PLANT_FAULTS ?=
 BOOM_SENSOR_FAULTS ?=
 demo: $(STAMP)
-	$(PY) -m sprayer_sim.flow_demo --out out/flow_demo.png $(if $(FLOW_FAULTS),--faults $(FLOW_FAULTS))
-	$(PY) -m sprayer_sim.boom_demo --out out/boom_demo.png \
+	$(PY) -m sprayer_sim.demos.flow_demo --out out/flow_demo.png $(if $(FLOW_FAULTS),--faults $(FLOW_FAULTS))
+	$(PY) -m sprayer_sim.demos.boom_demo --out out/boom_demo.png \
 		$(if $(BOOM_PLANT_FAULTS),--plant-faults $(BOOM_PLANT_FAULTS)) \
 		$(if $(BOOM_SENSOR_FAULTS),--sensor-faults $(BOOM_SENSOR_FAULTS))
 
 ## Seed 002's case studies (PSF with anti-windup vs the GPC): tables + out/psf_cases.png
 psf-cases: $(STAMP)
-	$(PY) -m sprayer_sim.psf_cases --plot out/psf_cases.png
+	$(PY) -m sprayer_sim.demos.psf_cases --plot out/psf_cases.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
 
 lint: $(STAMP)
-	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tests bench setup.py
+	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tools tests bench setup.py
 
 ## Benchmark-only peers (QP solvers, psutil): never runtime dependencies.
 $(BENCH_STAMP): requirements-bench.txt $(STAMP)
@@ -56,7 +56,7 @@ bench-fresh: $(BENCH_STAMP)
 
 ## Regenerate the README's executables / topics / parameters tables.
 docs: $(STAMP)
-	$(PY) -m msg_defs.docs README.md --write
+	$(PY) -m tools.reference_docs README.md --write
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info

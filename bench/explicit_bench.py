@@ -18,9 +18,9 @@ import time
 import numpy as np
 
 from bench.report import Goal, ratio, stats_us, table
-from sprayer_control.flow_controller import FlowController
-from sprayer_sim.flow_plant import flow_rig_from_config
-from sprayer_sim.scenario import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM, to_ns
+from sprayer_control.flow.controller import FlowController
+from sprayer_sim.plants.flow import flow_rig_from_config
+from sprayer_sim.scenarios.schedule import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM, to_ns
 
 #: (label, solver) of the laws timed; the first is the peer.
 LAWS = (('exact QP (peer)', 'exact'), ('PSF + Sat (Alg 3)', 'psf_sat'),
@@ -59,8 +59,8 @@ def breakdown(number=20000, repeat=5):
     run 200 steps), so that the parts can be compared with the whole step timed the same
     way."""
     import timeit
-    from sprayer_control.gpc import StepResult
-    from sprayer_control.qp import QpResult
+    from sprayer_control.flow.gpc import StepResult
+    from sprayer_control.flow.solvers import QpResult
     ctrl = FlowController({'solver': 'psf_sat'})
     gpc = ctrl.gpc
     for _ in range(200):

@@ -60,15 +60,15 @@ CONTROLLERS = {'flow_controller': '_on_measurement', 'boom_controller': '_on_hei
 def combined_clock_params(duration_s=DURATION_S):
     """sim_clock parameters of the flow + boom graph: the union of both loops' lock-step
     lists, step 10 ms, the flow scenario's setpoint events."""
-    from sprayer_control.boom_controller import BOOM_CONTROLLER_PARAMS
-    from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS
-    from sprayer_control.params import defaults
-    from sprayer_sim.boom_graph import boom_clock_params
-    from sprayer_sim.boom_plant import BOOM_PLANT_PARAMS
-    from sprayer_sim.flow_graph import clock_params
-    from sprayer_sim.flow_plant import FLOW_PLANT_PARAMS
-    from sprayer_sim.scenario import SEED_FLOW_SETPOINT_LPM
-    from sprayer_sim.ultrasonic import ULTRASONIC_PARAMS
+    from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
+    from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
+    from sprayer_control.common.params import defaults
+    from sprayer_sim.harness.boom_graph import boom_clock_params
+    from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
+    from sprayer_sim.harness.flow_graph import clock_params
+    from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
+    from sprayer_sim.scenarios.schedule import SEED_FLOW_SETPOINT_LPM
+    from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
     flow = clock_params(defaults(FLOW_CONTROLLER_PARAMS), defaults(FLOW_PLANT_PARAMS),
                         SEED_FLOW_SETPOINT_LPM, duration_s)
     boom = boom_clock_params(defaults(BOOM_CONTROLLER_PARAMS), defaults(BOOM_PLANT_PARAMS),
@@ -84,7 +84,7 @@ def combined_clock_params(duration_s=DURATION_S):
 def lost_steps(step_times_ns, period_s, duration_s):
     """Control instants of ``period_s`` in (0, duration_s] that were not stepped exactly
     once (missing or repeated), given the instants stepped [ns]."""
-    from sprayer_sim.scenario import to_ns
+    from sprayer_sim.scenarios.schedule import to_ns
     period, end = to_ns(period_s), to_ns(duration_s)
     expected = set(range(period, end + 1, period))
     seen = {}
@@ -97,13 +97,13 @@ def lost_steps(step_times_ns, period_s, duration_s):
 def run_in_process(duration_s=DURATION_S):
     """The combined graph in one SimGraph: {'rtf', 'lost' (control steps), 'missed'
     (lock-step messages), 'sim_s', 'wall_s'}."""
-    from sprayer_control.boom_controller_node import BoomControllerNode
-    from sprayer_control.flow_controller_node import FlowControllerNode
-    from sprayer_sim.boom_plant_node import BoomPlantNode
-    from sprayer_sim.flow_plant_node import FlowPlantNode
-    from sprayer_sim.graph import SimGraph
-    from sprayer_sim.sim_clock_node import SimClockNode
-    from sprayer_sim.ultrasonic_node import UltrasonicSensorNode
+    from sprayer_control.nodes.boom_controller import BoomControllerNode
+    from sprayer_control.nodes.flow_controller import FlowControllerNode
+    from sprayer_sim.nodes.boom_plant import BoomPlantNode
+    from sprayer_sim.nodes.flow_plant import FlowPlantNode
+    from sprayer_sim.harness.graph import SimGraph
+    from sprayer_sim.nodes.sim_clock import SimClockNode
+    from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
     params = combined_clock_params(duration_s)
     params['start_delay_s'] = 0.3
     flow_t, boom_t = [], []
@@ -210,7 +210,7 @@ def run_processes_sim(duration_s=PROCESS_SIM_DURATION_S, timeout_s=300.0, events
     c = rec['sim_clock']
     sim = c['sim_ns'] / 1e9
     wall = c['done_monotonic'] - c['start_wall']
-    from sprayer_sim.scenario import to_ns
+    from sprayer_sim.scenarios.schedule import to_ns
     lost = 0
     for name in CONTROLLERS:
         # The probe sees wall times, not the simulated instants of the steps: count the

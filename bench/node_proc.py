@@ -31,17 +31,17 @@ import sys  # noqa: E402
 #: node name -> (module, class, periodic callback, main publisher attribute,
 #: input callbacks recorded)
 NODES = {
-    'flow_controller': ('sprayer_control.flow_controller_node', 'FlowControllerNode',
+    'flow_controller': ('sprayer_control.nodes.flow_controller', 'FlowControllerNode',
                         '_on_timer', '_command_pub', ('_on_measurement',)),
-    'boom_controller': ('sprayer_control.boom_controller_node', 'BoomControllerNode',
+    'boom_controller': ('sprayer_control.nodes.boom_controller', 'BoomControllerNode',
                         '_on_timer', '_command_pub', ('_on_height', '_on_cylinder')),
-    'flow_plant': ('sprayer_sim.flow_plant_node', 'FlowPlantNode', '_on_timer',
+    'flow_plant': ('sprayer_sim.nodes.flow_plant', 'FlowPlantNode', '_on_timer',
                    '_measured_pub', ('_on_command',)),
-    'boom_plant': ('sprayer_sim.boom_plant_node', 'BoomPlantNode', '_on_timer',
+    'boom_plant': ('sprayer_sim.nodes.boom_plant', 'BoomPlantNode', '_on_timer',
                    '_cylinder_pub', ('_on_command',)),
-    'ultrasonic_sensor': ('sprayer_sim.ultrasonic_node', 'UltrasonicSensorNode', '_on_timer',
-                          '_range_pub', ('_on_truth',)),
-    'sim_clock': ('sprayer_sim.sim_clock_node', 'SimClockNode', '_on_pump', '_clock_pub', ()),
+    'ultrasonic_sensor': ('sprayer_sim.nodes.ultrasonic_sensor', 'UltrasonicSensorNode',
+                          '_on_timer', '_range_pub', ('_on_truth',)),
+    'sim_clock': ('sprayer_sim.nodes.sim_clock', 'SimClockNode', '_on_pump', '_clock_pub', ()),
 }
 
 

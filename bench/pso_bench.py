@@ -2,10 +2,10 @@
 
 ``tune(criterion)`` with the seed's settings (300 particles x 50 iterations, unit step on
 ``linspace(0, 10, 10000)``) evaluates the whole swarm per iteration as one batch
-(:class:`~sprayer_control.boom_analysis.CascadeEvaluator`). The peer evaluates particles
+(:class:`~sprayer_control.boom.analysis.CascadeEvaluator`). The peer evaluates particles
 one at a time the textbook way, through python-control: ``Hmf = feedback(Cb H, 1)`` with
 ``H = feedback(Kph Gh, 1) Gb``, ``step_response(Hmf, t)`` and the same figures
-(:func:`~sprayer_control.boom_analysis.figures_from_step`) on that response. It is timed on
+(:func:`~sprayer_control.boom.analysis.figures_from_step`) on that response. It is timed on
 a sample of particles drawn like the seed's initial swarm and extrapolated to the
 15 000 evaluations of one tuning; the costs of both paths are compared on the sample.
 """
@@ -15,9 +15,9 @@ import time
 import numpy as np
 
 from bench.report import Goal, ratio, table
-from sprayer_control.boom_analysis import CascadeEvaluator, CRITERIA, figures_from_step
-from sprayer_control.boom_model import FLEX_BOOM, SEED_KPH, SEED_REDUCED_HYDRAULICS
-from sprayer_control.boom_tuning import PsoSettings, tune
+from sprayer_control.boom.analysis import CascadeEvaluator, CRITERIA, figures_from_step
+from sprayer_control.boom.model import FLEX_BOOM, SEED_KPH, SEED_REDUCED_HYDRAULICS
+from sprayer_control.boom.tuning import PsoSettings, tune
 
 SAMPLE = 20
 GOAL_S = 3.0
@@ -52,7 +52,7 @@ def single_thread_walls(criteria, seed=0):
     import subprocess
     import sys
     code = ('import json, sys, time\n'
-            'from sprayer_control.boom_tuning import tune\n'
+            'from sprayer_control.boom.tuning import tune\n'
             f'criteria = {list(criteria)!r}\n'
             f'tune(criteria[0], seed={seed})\n'
             'out = {}\n'

@@ -30,11 +30,11 @@ import timeit
 import numpy as np
 
 from bench.report import fmt, Goal, ratio, stats_us, table
-from sprayer_control.flow_controller import FlowController
-from sprayer_control.qp import make_solver
-from sprayer_sim.flow_loop import simulate_flow_loop
-from sprayer_sim.flow_plant import flow_rig_from_config
-from sprayer_sim.scenario import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM, Schedule
+from sprayer_control.flow.controller import FlowController
+from sprayer_control.flow.solvers import make_solver
+from sprayer_sim.loops.flow_loop import simulate_flow_loop
+from sprayer_sim.plants.flow import flow_rig_from_config
+from sprayer_sim.scenarios.schedule import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM, Schedule
 
 #: Problems recorded: the seed scenario's, then a random run's, then random states.
 N_PROBLEMS = 2000
@@ -205,7 +205,7 @@ def _time_calls(call, args):
 
 def exact_breakdown(design, bounds, a, u_prev, number=20000, repeat=5):
     """Where an ``ExactQp.solve`` on an active problem goes: each part timed alone [s]."""
-    from sprayer_control.qp import QpResult
+    from sprayer_control.flow.solvers import QpResult
     exact = make_solver('exact', design.S, bounds)
     du_free = exact._neg_s_inv @ a
     exact.solve(a, u_prev)                   # leaves the workspace set for this problem

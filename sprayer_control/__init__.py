@@ -1,1 +1,1 @@
-"""Controllers for the sprayer loops: constrained GPC for the spray-liquid flow."""
+"""Controllers of the sprayer loops: ROS-free cores by loop, thin nodes, console scripts."""

@@ -1,1 +1,1 @@
-"""Plants, sensors and scenarios to design and test the sprayer loops without a machine."""
+"""Plants, sensors, field and scenarios to design and test the sprayer loops without a machine."""

@@ -11,9 +11,9 @@ from rclpy.context import Context
 
 from bench import graph_bench, node_proc, pso_bench, qp_bench, suite_bench
 from bench.report import exit_code, fmt, Goal, goal_table, ratio, stats_us, table
-from sprayer_control.boom_analysis import CascadeEvaluator
-from sprayer_control.qp import make_solver
-from sprayer_sim.lockstep import LockstepSchedule
+from sprayer_control.boom.analysis import CascadeEvaluator
+from sprayer_control.flow.solvers import make_solver
+from sprayer_sim.harness.lockstep import LockstepSchedule
 
 
 def test_stats_and_ratio():

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from sprayer_control.boom_controller import BoomController
-from sprayer_control.boom_model import FLEX_BOOM, hydraulic_tf, SEED_KPH, SEED_PID
-from sprayer_sim.boom_loop import boom_figures, simulate_boom_loop, valid_height
-from sprayer_sim.boom_plant import boom_rig_from_config
-from sprayer_sim.ultrasonic import ultrasonic_from_config
+from sprayer_control.boom.controller import BoomController
+from sprayer_control.boom.model import FLEX_BOOM, hydraulic_tf, SEED_KPH, SEED_PID
+from sprayer_sim.loops.boom_loop import boom_figures, simulate_boom_loop, valid_height
+from sprayer_sim.plants.boom import boom_rig_from_config
+from sprayer_sim.sensors.ultrasonic import ultrasonic_from_config
 
 
 def loop(controller=None, plant=None, sensor=None, duration=10.0, setpoints=None):

@@ -9,12 +9,12 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Range
 
 import msg_defs
-from sprayer_control.boom_controller import BoomController
-from sprayer_sim.boom_demo import crossing_table, fault_row, fault_table, plot
-from sprayer_sim.boom_graph import run_boom_graph
-from sprayer_sim.boom_loop import boom_figures, simulate_boom_loop
-from sprayer_sim.boom_plant import boom_rig_from_config
-from sprayer_sim.ultrasonic import ultrasonic_from_config
+from sprayer_control.boom.controller import BoomController
+from sprayer_sim.demos.boom_demo import crossing_table, fault_row, fault_table, plot
+from sprayer_sim.harness.boom_graph import run_boom_graph
+from sprayer_sim.loops.boom_loop import boom_figures, simulate_boom_loop
+from sprayer_sim.plants.boom import boom_rig_from_config
+from sprayer_sim.sensors.ultrasonic import ultrasonic_from_config
 
 ITSE = {'kp': 0.2638, 'ki': 0.6235, 'kd': 0.3, 'tf_s': 1 / 5.7368}
 

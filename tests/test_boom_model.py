@@ -8,12 +8,12 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy import signal
 
-from sprayer_control.boom_model import (dc_gain, FLEX_BOOM, hydraulic_tf, modes_hz,
+from sprayer_control.boom.model import (dc_gain, FLEX_BOOM, hydraulic_tf, modes_hz,
                                         reduce_hydraulic, SEED_REDUCED_HYDRAULICS)
-from sprayer_sim.boom_plant import BoomPlant, boom_rig_from_config
-from sprayer_sim.terrain import (BaseMotion, ContourLine, Ditch, RoughField, SprayerGeometry,
-                                 seed_contour_crossing)
-from sprayer_sim.ultrasonic import speed_of_sound, UltrasonicSensor
+from sprayer_sim.plants.boom import BoomPlant, boom_rig_from_config
+from sprayer_sim.field.terrain import (BaseMotion, ContourLine, Ditch, RoughField, SprayerGeometry,
+                                       seed_contour_crossing)
+from sprayer_sim.sensors.ultrasonic import speed_of_sound, UltrasonicSensor
 
 
 def test_hydraulics_from_physical_parameters_have_the_published_poles():

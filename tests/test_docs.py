@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 import msg_defs
-from msg_defs import docs
+from tools import reference_docs as docs
 
 
 def test_generated_docs_and_yaml_are_up_to_date(repo):
@@ -30,8 +30,8 @@ def test_no_topic_name_is_spelled_outside_msg_defs(repo):
             assert f"'{name}'" not in source, f'{path.name} spells {name}'
 
 
-def test_lint():
+def test_lint(repo):
     proc = subprocess.run([sys.executable, '-m', 'flake8', 'sprayer_control', 'sprayer_sim',
-                           'msg_defs', 'tests', 'bench', 'setup.py'], capture_output=True,
-                          text=True, cwd=docs.__file__.rsplit('/msg_defs/', 1)[0])
+                           'msg_defs', 'tools', 'tests', 'bench', 'setup.py'], capture_output=True,
+                          text=True, cwd=repo)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -14,15 +14,15 @@ from sensor_msgs.msg import JointState, Range
 from std_msgs.msg import Float64
 
 import msg_defs
-from sprayer_control.boom_controller_node import BoomControllerNode
-from sprayer_control.flow_controller_node import FlowControllerNode
-from sprayer_sim.boom_demo import LIFT_GAIN
-from sprayer_sim.boom_graph import run_boom_graph
-from sprayer_sim.boom_loop import boom_figures
+from sprayer_control.nodes.boom_controller import BoomControllerNode
+from sprayer_control.nodes.flow_controller import FlowControllerNode
+from sprayer_sim.demos.boom_demo import LIFT_GAIN
+from sprayer_sim.harness.boom_graph import run_boom_graph
+from sprayer_sim.loops.boom_loop import boom_figures
 from sprayer_sim.faults import Fault, FaultSchedule, parse_fault
-from sprayer_sim.flow_graph import run_flow_graph
-from sprayer_sim.flow_plant_node import FlowPlantNode
-from sprayer_sim.graph import SimGraph
+from sprayer_sim.harness.flow_graph import run_flow_graph
+from sprayer_sim.nodes.flow_plant import FlowPlantNode
+from sprayer_sim.harness.graph import SimGraph
 
 G0 = LIFT_GAIN          # boom height at the sensor per metre of cylinder (Gb(0))
 
@@ -62,7 +62,7 @@ def test_fault_specs_parse_and_reject_with_a_reason():
     ('flow', ['--faults', 'stale@1-2-3']), ('boom', ['--sensor-faults', 'stuck_valve@1-2']),
     ('boom', ['--plant-faults', 'dead_zone@1-2'])])
 def test_the_demos_refuse_a_bad_fault_before_running(main, args, capsys):
-    from sprayer_sim import boom_demo, flow_demo
+    from sprayer_sim.demos import boom_demo, flow_demo
     with pytest.raises(SystemExit) as exc:
         {'flow': flow_demo, 'boom': boom_demo}[main].main(args)
     assert exc.value.code == 2 and 'fault' in capsys.readouterr().err
@@ -502,7 +502,7 @@ def _resident_bytes():
 
 def _flooded_graph(controller_cls, plant_cls, lockstep, flood_topic, duration_s, extra=(),
                    step_s=0.01, per_tick=10):
-    from sprayer_sim.sim_clock_node import SimClockNode
+    from sprayer_sim.nodes.sim_clock import SimClockNode
     marks, steps = [], []
     with SimGraph() as graph:
         ctrl = graph.add(controller_cls)
@@ -541,8 +541,8 @@ def test_a_flooded_measurement_topic_keeps_the_period_and_flat_memory():
 
 
 def test_random_fields_on_the_boom_topics():
-    from sprayer_sim.ultrasonic_node import UltrasonicSensorNode
-    from sprayer_sim.boom_plant_node import BoomPlantNode
+    from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
+    from sprayer_sim.nodes.boom_plant import BoomPlantNode
     for topic in (msg_defs.BOOM_HEIGHT, msg_defs.BOOM_CYLINDER):
         sent, steps, _, ctrl = _flooded_graph(
             BoomControllerNode, BoomPlantNode,

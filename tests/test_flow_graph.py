@@ -10,16 +10,16 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
 import msg_defs
-from sprayer_control.flow_controller import FlowController
-from sprayer_control.flow_controller_node import FlowControllerNode
-from sprayer_sim.flow_demo import noise_table, plot, run_noise_experiment, run_seed_scenario, \
-    seed_table
-from sprayer_sim.flow_graph import run_flow_graph
-from sprayer_sim.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
-from sprayer_sim.flow_plant import flow_rig_from_config
-from sprayer_sim.flow_plant_node import FlowPlantNode
-from sprayer_sim.graph import SimGraph
-from sprayer_sim.scenario import SEED_FLOW_SETPOINT_LPM
+from sprayer_control.flow.controller import FlowController
+from sprayer_control.nodes.flow_controller import FlowControllerNode
+from sprayer_sim.demos.flow_demo import (noise_table, plot, run_noise_experiment,
+                                         run_seed_scenario, seed_table)
+from sprayer_sim.harness.flow_graph import run_flow_graph
+from sprayer_sim.loops.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
+from sprayer_sim.plants.flow import flow_rig_from_config
+from sprayer_sim.nodes.flow_plant import FlowPlantNode
+from sprayer_sim.harness.graph import SimGraph
+from sprayer_sim.scenarios.schedule import SEED_FLOW_SETPOINT_LPM
 
 
 def core_reference(controller=None, plant=None, changes=None, duration_s=60.0):

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS, FlowController
-from sprayer_control.gpc import GpcController
-from sprayer_control.qp import make_solver
-from sprayer_sim.flow_loop import scenario_figures, simulate_flow_loop
-from sprayer_sim.flow_plant import flow_rig_from_config
-from sprayer_sim.scenario import SEED_FLOW_SETPOINT_LPM
+from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS, FlowController
+from sprayer_control.flow.gpc import GpcController
+from sprayer_control.flow.solvers import make_solver
+from sprayer_sim.loops.flow_loop import scenario_figures, simulate_flow_loop
+from sprayer_sim.plants.flow import flow_rig_from_config
+from sprayer_sim.scenarios.schedule import SEED_FLOW_SETPOINT_LPM
 
 
 def run_with_switch(changes, switch_k, reset=False, steps=150, setpoint=15.0):
@@ -189,7 +189,7 @@ def test_switching_the_law_at_every_step_stays_bumpless():
 def test_the_demo_timing_table_covers_every_run():
     """Structure only (no timing is asserted): every run of the demo is timed on every
     control step, and the table prints each with its ratio to the exact QP."""
-    from sprayer_sim.flow_demo import SEED_RUNS, time_steps, timing_table
+    from sprayer_sim.demos.flow_demo import SEED_RUNS, time_steps, timing_table
     times = time_steps(repeats=1)
     assert list(times) == [label for label, _ in SEED_RUNS]
     for label, (t, solved) in times.items():

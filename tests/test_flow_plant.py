@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from sprayer_control.model import PolyModel, PolySimulator, SEED_FLOW_MODEL
-from sprayer_sim.flow_plant import FLOW_PLANT_PARAMS, FlowPlant, Flowmeter, flow_rig_from_config
+from sprayer_control.flow.model import PolyModel, PolySimulator, SEED_FLOW_MODEL
+from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, FlowPlant, Flowmeter, flow_rig_from_config
 
 
 def test_seed_model_poles():

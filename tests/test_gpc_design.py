@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from sprayer_control.gpc import GpcDesign, GpcTuning, validate_t_filter
-from sprayer_control.gpc_design_cli import main as design_main
-from sprayer_control.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
+from sprayer_control.flow.gpc import GpcDesign, GpcTuning, validate_t_filter
+from sprayer_control.cli.gpc_design import main as design_main
+from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
 
 SEED_ARGS = ['--a', '1,-1.467,0.2452,0.2222', '--b', '0,0,0,0.00277,0.0001954', '--delay', '1',
              '--n2', '20', '--nu', '3', '--lam', '1', '--delta', '15']
@@ -112,7 +112,7 @@ def test_cli_reads_a_double_written_the_yaml_1_1_way(tmp_path, capsys):
 
 
 def test_cli_runs_as_a_module():
-    out = subprocess.run([sys.executable, '-m', 'sprayer_control.gpc_design_cli', '--json'],
+    out = subprocess.run([sys.executable, '-m', 'sprayer_control.cli.gpc_design', '--json'],
                          capture_output=True, text=True, check=True).stdout
     assert np.array(json.loads(out)['S']) == pytest.approx(np.array(S_EQ15), abs=1e-4)
 

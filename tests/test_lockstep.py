@@ -2,7 +2,7 @@
 
 import pytest
 
-from sprayer_sim.lockstep import Barrier, Event, EventPlayer, LockstepSchedule
+from sprayer_sim.harness.lockstep import Barrier, Event, EventPlayer, LockstepSchedule
 
 
 def test_topics_are_due_at_multiples_of_their_period():

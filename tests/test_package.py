@@ -13,17 +13,17 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
-from sprayer_control.boom_controller import BOOM_CONTROLLER_PARAMS
-from sprayer_control.boom_controller_node import BoomControllerNode
-from sprayer_control.flow_controller import FLOW_CONTROLLER_PARAMS
-from sprayer_control.flow_controller_node import FlowControllerNode
-from sprayer_control.params import defaults
-from sprayer_sim.flow_plant import FLOW_PLANT_PARAMS
-from sprayer_sim.boom_plant import BOOM_PLANT_PARAMS
-from sprayer_sim.boom_plant_node import BoomPlantNode
-from sprayer_sim.flow_plant_node import FlowPlantNode
-from sprayer_sim.ultrasonic import ULTRASONIC_PARAMS
-from sprayer_sim.ultrasonic_node import UltrasonicSensorNode
+from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
+from sprayer_control.nodes.boom_controller import BoomControllerNode
+from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
+from sprayer_control.nodes.flow_controller import FlowControllerNode
+from sprayer_control.common.params import defaults
+from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
+from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
+from sprayer_sim.nodes.boom_plant import BoomPlantNode
+from sprayer_sim.nodes.flow_plant import FlowPlantNode
+from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
+from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
 
 PKG = 'sprayer_control'
 REPO = Path(__file__).resolve().parent.parent
@@ -134,7 +134,7 @@ def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
 
 
 def test_tuner_output_loads_into_the_boom_node(tmp_path):
-    from sprayer_control.boom_cli import tune_main
+    from sprayer_control.cli.boom_tools import tune_main
     out = tmp_path / 'tuned.yaml'
     assert tune_main(['--criterion', 'ise', '--seed', '1', '--particles', '60',
                       '--iterations', '10', '--out', str(out), '--quiet']) == 0

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from sprayer_sim import psf_cases
-from sprayer_sim.psf_cases import (CONTROLLERS, figures, INTEGRATING, run_all, settling_time,
-                                   SPECIAL, STABLE, UNSTABLE)
+from sprayer_sim.demos import psf_cases
+from sprayer_sim.demos.psf_cases import (CONTROLLERS, figures, INTEGRATING, run_all, settling_time,
+                                         SPECIAL, STABLE, UNSTABLE)
 
 
 @pytest.fixture(scope='module')

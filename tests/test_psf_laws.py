@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from sprayer_control.gpc import GpcController, GpcDesign, GpcTuning
-from sprayer_control.model import PolySimulator, zoh_model
-from sprayer_control.psf import PsfStructure
-from sprayer_control.qp import EXPLICIT_LAWS, InputBounds, make_solver
+from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
+from sprayer_control.flow.model import PolySimulator, zoh_model
+from sprayer_control.flow.psf import PsfStructure
+from sprayer_control.flow.solvers import EXPLICIT_LAWS, InputBounds, make_solver
 
 
 class PositionalPsf:
@@ -246,7 +246,7 @@ def test_unknown_law_and_mismatched_solver_are_refused():
 def test_the_controller_history_is_the_signal_and_its_1_over_t_filtering():
     """The ring buffer behind every memory, over several wrap-arounds and a T change."""
     from scipy.signal import lfilter
-    from sprayer_control.gpc import _History
+    from sprayer_control.flow.gpc import _History
     rng = np.random.default_rng(9)
     x = rng.normal(size=700)
     t = np.array([1.0, -0.8, 0.15])

@@ -8,9 +8,9 @@ import pickle
 import numpy as np
 import pytest
 
-from sprayer_control.gpc import GpcController, GpcDesign, GpcTuning
-from sprayer_control.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
-from sprayer_control.qp import ExactQp, Gpad, InputBounds, make_solver, Pgs
+from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
+from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
+from sprayer_control.flow.solvers import ExactQp, Gpad, InputBounds, make_solver, Pgs
 
 
 def enumerate_qp(S, a, u_prev, b):

@@ -1,0 +1,1 @@
+"""The boom-height loop, ROS-free: plant models, cascade controller, analysis, tuning."""

@@ -1,0 +1,279 @@
+"""Closed-loop analysis of the boom-height cascade (seed 001), one controller or a swarm.
+
+The loop is ``Hmf = feedback(Cb H, 1)`` with ``H = feedback(Kph Gh, 1) Gb`` and the filtered
+PID ``Cb = Kp + Ki/s + Kd s/(Tf s + 1)``. :class:`CascadeEvaluator` builds the closed loop
+in state space for many (Kp, Ki, Kd, Tf) at once and computes the exact unit-step response
+(exact for a step, as a zero-order-hold discretisation would be) on a uniform grid through
+the loop's modal form, so a whole PSO swarm is one batch of matrix products.
+
+Figures follow seed 001's recipe: ``t = linspace(0, 10, 10000)``, ``e = 1 - y``, trapezoid
+rule; IAE ∫|e|, ISE ∫e², ITAE ∫t|e|, ITSE ∫t e²; rise 10-90 %, 2 % settling (the first
+sample after the last one outside the band), overshoot, peak time.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg, signal
+
+from sprayer_control.boom.model import FLEX_BOOM, SEED_KPH, SEED_REDUCED_HYDRAULICS
+
+CRITERIA = ('iae', 'ise', 'itae', 'itse')
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """Seed 001's design requirements (Table 2): the limits a tuning must meet."""
+
+    rise_time_s: float = 0.86
+    overshoot_pct: float = 12.5
+    peak_time_s: float = 1.3
+    settling_time_s: float = 3.6
+
+
+def _balanced_ss(tf):
+    a, b, c, d = signal.tf2ss(*tf)
+    _, (scale, perm) = linalg.matrix_balance(a, permute=False, separate=True)
+    t = np.diag(scale)
+    ti = np.diag(1.0 / scale)
+    return ti @ a @ t, ti @ b, c @ t, d
+
+
+def plant_state_space(hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH, boom=FLEX_BOOM):
+    """``H = feedback(Kph Gh, 1) Gb`` from the cylinder reference [m] to the boom height [m]
+    as a state space (A, B, C), each block balanced for conditioning."""
+    ah, bh, ch, dh = _balanced_ss(hydraulics)
+    ab, bb, cb, db = _balanced_ss(boom)
+    if np.any(dh) or np.any(db):
+        raise ValueError('the hydraulics and the boom models must be strictly proper')
+    # Inner loop: u_valve = Kph (x_ref - x_cyl); boom input = x_cyl.
+    nh, nb = ah.shape[0], ab.shape[0]
+    a = np.zeros((nh + nb, nh + nb))
+    a[:nh, :nh] = ah - kph * bh @ ch
+    a[nh:, :nh] = bb @ ch
+    a[nh:, nh:] = ab
+    b = np.vstack([kph * bh, np.zeros((nb, 1))])
+    c = np.hstack([np.zeros((1, nh)), cb])
+    return a, b, c
+
+
+@dataclass
+class StepFigures:
+    """Step-response figures of a batch of P controllers, each an array of shape (P,).
+
+    IAE, ISE, ITAE, ITSE: costs; rise_time_s, settling_time_s, overshoot_pct, peak_time_s;
+    stable (bool). Unstable entries hold NaN figures.
+    """
+
+    IAE: np.ndarray
+    ISE: np.ndarray
+    ITAE: np.ndarray
+    ITSE: np.ndarray
+    rise_time_s: np.ndarray
+    settling_time_s: np.ndarray
+    overshoot_pct: np.ndarray
+    peak_time_s: np.ndarray
+    stable: np.ndarray
+
+    def meets(self, req=Requirements()):
+        """Boolean (P,): stable and every requirement met."""
+        with np.errstate(invalid='ignore'):
+            return self.stable & (self.rise_time_s <= req.rise_time_s) & \
+                (self.settling_time_s <= req.settling_time_s) & \
+                (self.overshoot_pct <= req.overshoot_pct) & \
+                (self.peak_time_s <= req.peak_time_s)
+
+    def cost(self, criterion, req=Requirements()):
+        """Seed 001's PSO cost: the criterion, or 1 where a requirement fails."""
+        value = getattr(self, criterion.upper())
+        return np.where(self.meets(req), value, 1.0)
+
+    def row(self, i=0):
+        """The figures of controller ``i`` as a dict of floats."""
+        return {k: (bool(v[i]) if k == 'stable' else float(v[i]))
+                for k, v in self.__dict__.items()}
+
+
+class CascadeEvaluator:
+    """Unit-step figures of the cascade for batches of PID gains.
+
+    t_end_s, n_points: the time grid ``linspace(0, t_end_s, n_points)``; the other
+    arguments select the plant (default: seed 001's reduced hydraulics, Kph and boom).
+    """
+
+    def __init__(self, t_end_s=10.0, n_points=10000, hydraulics=SEED_REDUCED_HYDRAULICS,
+                 kph=SEED_KPH, boom=FLEX_BOOM, block=100):
+        self.t = np.linspace(0.0, t_end_s, n_points)
+        self.dt = self.t[1] - self.t[0]
+        self._a, self._b, self._c = plant_state_space(hydraulics, kph, boom)
+        self._block = block
+        n_blocks = -(-n_points // block)
+        self._k_lo = np.arange(block)
+        self._k_hi = np.arange(n_blocks) * block
+
+    def closed_loop(self, kp, ki, kd, tf):
+        """Closed-loop (A, B, C) for gains of shape (P,): A (P, n, n), B (P, n), C (n,)."""
+        kp, ki, kd, tf = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, float))
+                                               for v in (kp, ki, kd, tf)))
+        p = kp.size
+        ah, bh, ch = self._a, self._b[:, 0], self._c[0]
+        n = ah.shape[0]
+        dc = kp + kd / tf
+        a = np.zeros((p, n + 2, n + 2))
+        a[:, :n, :n] = ah[None] - dc[:, None, None] * np.outer(bh, ch)[None]
+        a[:, :n, n] = ki[:, None] * bh[None]
+        a[:, :n, n + 1] = -(kd / tf)[:, None] * bh[None]
+        a[:, n, :n] = -ch[None]
+        a[:, n + 1, :n] = -ch[None] / tf[:, None]
+        a[:, n + 1, n + 1] = -1.0 / tf
+        b = np.zeros((p, n + 2))
+        b[:, :n] = dc[:, None] * bh[None]
+        b[:, n] = 1.0
+        b[:, n + 1] = 1.0 / tf
+        c = np.concatenate([ch, [0.0, 0.0]])
+        return a, b, c
+
+    def _buffers(self, p):
+        # Two (P, blocks*M) work arrays reused between calls: allocating 24 MB per call
+        # for a 300-particle swarm costs more than the arithmetic.
+        size = (p, self._k_hi.size * self._block)
+        if getattr(self, '_buf', None) is None or self._buf[0].shape != size:
+            self._buf = (np.empty(size), np.empty(size))
+        return self._buf
+
+    def step(self, kp, ki, kd, tf):
+        """Unit-step responses, shape (P, n_points), and the stability flags (P,).
+
+        The returned array is a work buffer of the evaluator, overwritten by the next call.
+        """
+        a, b, c = self.closed_loop(kp, ki, kd, tf)
+        lam, v = np.linalg.eig(a)
+        stable = np.max(lam.real, axis=1) < 0.0
+        # Near-defective eigenvector matrices go the slow (exact ZOH recursion) way.
+        good = stable & (np.linalg.cond(v) < 1e10)
+        lam = np.where(good[:, None], lam, -1.0)              # placeholders, overwritten
+        v = np.where(good[:, None, None], v, np.eye(v.shape[1])[None])
+        y = self._modal_step(lam, v, b, c)
+        y[~stable] = np.nan
+        for i in np.nonzero(stable & ~good)[0]:
+            y[i] = self._zoh_step(a[i], b[i], c)
+        return y, stable
+
+    def _modal_step(self, lam, v, b, c):
+        # y(t) = Σ g_i (e^{λ_i t} - 1) with g_i = (C V)_i (V^-1 B)_i / λ_i. With
+        # k = j M + m: e^{λ k dt} = (z^M)^j z^m, so y on the grid is a batch of
+        # (blocks x modes) @ (modes x M) products; the powers come from cumulative products.
+        cv = c @ v                                            # (P, n)
+        vib = np.linalg.solve(v, b[..., None])[..., 0]        # (P, n)
+        g = cv * vib / lam
+        offset = g.sum(axis=1).real
+        # A conjugate pair contributes twice the real part of one of its members: keep the
+        # modes with Im λ >= 0 (padded to the batch's largest count) with doubled weights.
+        upper = lam.imag > 1e-9 * np.abs(lam)
+        keep = upper | (np.abs(lam.imag) <= 1e-9 * np.abs(lam))
+        order = np.argsort(~keep, axis=1, kind='stable')
+        n_keep = int(keep.sum(axis=1).max())
+        idx = order[:, :n_keep]
+        lam = np.take_along_axis(lam, idx, axis=1)
+        g = np.take_along_axis(np.where(upper, 2.0 * g, np.where(keep, g, 0.0)), idx, axis=1)
+        p, n = lam.shape
+        z = np.exp(lam * self.dt)                             # (P, n)
+        z_lo = np.empty((p, n, self._block), complex)         # z^m, (P, n, M)
+        z_lo[..., 0] = 1.0
+        z_lo[..., 1:] = z[..., None]
+        np.cumprod(z_lo, axis=2, out=z_lo)
+        step = np.exp(lam * self.dt * self._block)           # z^M
+        z_hi = np.empty((p, self._k_hi.size, n), complex)
+        z_hi[:, 0] = g
+        z_hi[:, 1:] = step[:, None, :]
+        np.cumprod(z_hi, axis=1, out=z_hi)                    # g (z^M)^j, (P, B, n)
+        # y = Re(z_hi z_lo) - offset as one real product written into the work buffer:
+        # [Re z_hi, -Im z_hi, -offset] @ [Re z_lo; Im z_lo; 1] (no pass over y afterwards).
+        n_hi = self._k_hi.size
+        left = np.empty((p, n_hi, 2 * n + 1))
+        left[..., :n] = z_hi.real
+        np.negative(z_hi.imag, out=left[..., n:2 * n])
+        left[..., -1] = -offset[:, None]
+        right = np.empty((p, 2 * n + 1, self._block))
+        right[:, :n] = z_lo.real
+        right[:, n:2 * n] = z_lo.imag
+        right[:, -1] = 1.0
+        y, _ = self._buffers(p)
+        np.matmul(left, right, out=y.reshape(p, n_hi, self._block))
+        return y[:, :self.t.size]
+
+    def _zoh_step(self, a, b, c):
+        ad, bd, _, _, _ = signal.cont2discrete((a, b[:, None], c[None, :], np.zeros((1, 1))),
+                                               self.dt, method='zoh')
+        x = np.zeros(a.shape[0])
+        y = np.empty(self.t.size)
+        for k in range(self.t.size):
+            y[k] = c @ x
+            x = ad @ x + bd[:, 0]
+        return y
+
+    def figures(self, kp, ki, kd, tf, criteria=CRITERIA):
+        """:class:`StepFigures` of the gains (scalars or arrays of shape (P,)); only the
+        costs named in ``criteria`` are computed (the others are NaN)."""
+        y, stable = self.step(kp, ki, kd, tf)
+        return figures_from_step(self.t, y, stable, work=self._buf[1][:, :self.t.size],
+                                 criteria=criteria)
+
+
+def figures_from_step(t, y, stable, work=None, criteria=CRITERIA):
+    """StepFigures of unit-step responses ``y`` (P, n) on the uniform grid ``t`` (n,).
+
+    ``y`` is overwritten (with the error 1 - y); ``work``, an optional array like ``y``,
+    saves an allocation; costs not in ``criteria`` are left NaN.
+    """
+    dt = t[1] - t[0]
+    rows = np.arange(y.shape[0])
+    e = np.subtract(1.0, y, out=y)
+    e[~stable] = 0.0
+    peak = np.argmin(e, axis=1)
+    overshoot = -e[rows, peak] * 100.0
+    above90 = e <= 0.1
+    first90 = np.argmax(above90, axis=1)
+    rise = np.where(above90[rows, first90], t[first90] - t[np.argmax(e <= 0.9, axis=1)],
+                    np.nan)
+
+    def trapezoid(f, weights=None):
+        # Uniform grid: dt (Σ f - (f_0 + f_n)/2); Σ t f as a matrix-vector product.
+        if weights is None:
+            return dt * (f.sum(axis=1) - 0.5 * (f[:, 0] + f[:, -1]))
+        return dt * (f @ weights - 0.5 * (f[:, 0] * weights[0] + f[:, -1] * weights[-1]))
+
+    work = np.empty_like(e) if work is None else work
+    costs = {}
+    outside = None
+    if {'ise', 'itse'} & set(criteria):
+        np.multiply(e, e, out=work)
+        costs['ise'], costs['itse'] = trapezoid(work), trapezoid(work, t)
+        outside = work > 0.02 ** 2
+    if {'iae', 'itae'} & set(criteria) or outside is None:
+        np.abs(e, out=work)
+        costs['iae'], costs['itae'] = trapezoid(work), trapezoid(work, t)
+        outside = work > 0.02
+    blank = np.full(y.shape[0], np.nan)
+    iae, ise, itae, itse = (costs[c] if c in criteria and c in costs else blank
+                            for c in CRITERIA)
+    last_out = y.shape[1] - 1 - np.argmax(outside[:, ::-1], axis=1)
+    settling = np.where(outside[:, -1], np.nan, t[np.minimum(last_out + 1, t.size - 1)])
+    settling = np.where(outside.any(axis=1), settling, 0.0)
+    nan = np.where(stable, 1.0, np.nan)
+    return StepFigures(iae * nan, ise * nan, itae * nan, itse * nan, rise * nan,
+                       settling * nan, overshoot * nan, t[peak] * nan, stable.copy())
+
+
+def margins(kp, ki, kd, tf, hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH, boom=FLEX_BOOM):
+    """Gain margin [dB], phase margin [deg] and gain-crossover frequency [rad/s] of the outer
+    loop ``Cb H`` (python-control); inf when the phase or the gain never crosses."""
+    import control
+    s = control.tf('s')
+    gh = control.tf(*hydraulics)
+    h = control.feedback(kph * gh, 1) * control.tf(*boom)
+    cb = kp + ki / s + kd * s / (tf * s + 1)
+    gm, pm, _, _, wc, _ = control.stability_margins(cb * h)
+    gm_db = float(20.0 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float('inf')
+    return (gm_db, float(pm) if np.isfinite(pm) else float('inf'),
+            float(wc) if np.isfinite(wc) else float('inf'))

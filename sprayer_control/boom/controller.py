@@ -1,0 +1,288 @@
+"""Boom-height cascade controller (seed 001), discrete and ROS-free.
+
+Outer loop: PID with a filtered derivative, ``Cb = Kp + Ki/s + Kd s/(Tf s + 1)``, on the
+boom height [m]; its output is the cylinder position reference [m]. Inner loop: P on the
+cylinder position, ``v = Kph (x_ref - x)`` [V], limited to the servo-valve range.
+
+* The derivative acts on the measurement, so a setpoint change gives no derivative kick;
+  it is the Tustin discretisation of ``Kd s/(Tf s + 1)`` (scipy.signal.cont2discrete).
+* Anti-windup of the outer integrator against the valve limits: 'back_calculation' (the
+  integrator tracks the reference the saturated inner loop can follow, with time
+  constant ``tracking_time_s``), 'conditional' (it stops while the valve is saturated and
+  the error pushes further into saturation) or 'none'.
+* Gain changes are bumpless: the integrator absorbs the change of the proportional term.
+* Losing the height (no valid reading for ``height_hold_s``) holds: the cylinder
+  reference never goes below the cylinder (the boom is not lowered) and a descending
+  cylinder is braked (``brake_gain``). After ``height_timeout_s`` it is a fault: the boom
+  is raised by ``safe_raise_m`` of cylinder at ``safe_raise_speed_m_s``, still never
+  lowered. A valid reading re-engages the PID bumplessly. Without a cylinder position the
+  valve is stopped (0 V).
+* A not-tracking flag: the height has been off the setpoint by more than
+  ``tracking_tolerance_m`` for ``tracking_delay_s``.
+"""
+
+from dataclasses import dataclass, field
+import math
+
+from scipy import signal
+
+from sprayer_control.boom.model import SEED_KPH, SEED_PID
+from sprayer_control.common.params import merged, ParamSpec
+
+ANTI_WINDUP = ('back_calculation', 'conditional', 'none')
+
+BOOM_CONTROLLER_PARAMS = (
+    ParamSpec('sample_time_s', 0.01,
+              'Control period [s]: 12.8 samples per period of the 7.8 Hz boom mode, twice '
+              'the sensor rate.', lo=1e-4, hi=1.0, read_only=True),
+    ParamSpec('kp', SEED_PID[0], 'Outer PID proportional gain [m of cylinder / m of height].',
+              lo=0.0, hi=100.0),
+    ParamSpec('ki', SEED_PID[1], 'Outer PID integral gain [1/s].', lo=0.0, hi=100.0),
+    ParamSpec('kd', SEED_PID[2], 'Outer PID derivative gain [s].', lo=0.0, hi=100.0),
+    ParamSpec('tf_s', SEED_PID[3], 'Derivative filter time constant Tf [s] (> 0).', lo=1e-4,
+              hi=100.0),
+    ParamSpec('kph', SEED_KPH, 'Inner loop proportional gain on the cylinder [V/m].',
+              lo=1e-6, hi=1e4),
+    ParamSpec('valve_min_v', -10.0, 'Servo-valve command lower limit [V].', lo=-100.0,
+              hi=100.0),
+    ParamSpec('valve_max_v', 10.0, 'Servo-valve command upper limit [V].', lo=-100.0,
+              hi=100.0),
+    ParamSpec('anti_windup', 'back_calculation',
+              'Outer integrator anti-windup: back_calculation, conditional or none.',
+              choices=ANTI_WINDUP),
+    ParamSpec('tracking_time_s', 0.5, 'Back-calculation tracking time constant [s].',
+              lo=1e-4, hi=1e3),
+    ParamSpec('height_setpoint_m', 1.0,
+              'Target boom height above the ground or canopy [m] until a setpoint arrives.',
+              lo=0.0, hi=10.0),
+    ParamSpec('min_setpoint_m', 0.3, 'Setpoints below this are clamped to it [m].', lo=0.0,
+              hi=10.0),
+    ParamSpec('max_setpoint_m', 2.5, 'Setpoints above this are clamped to it [m].', lo=0.0,
+              hi=10.0),
+    ParamSpec('height_hold_s', 0.06, 'No valid height for this long: hold, never lowering '
+              '(three missed readings) [s].', lo=0.0, hi=60.0),
+    ParamSpec('height_timeout_s', 0.5, 'No valid height for this long: fault, raise the boom; '
+              '/diagnostics ERROR [s].', lo=0.0, hi=3600.0),
+    ParamSpec('cylinder_timeout_s', 0.05, 'A cylinder position older than this is stale: the '
+              'valve stops (0 V) [s].', lo=0.0, hi=60.0),
+    ParamSpec('safe_raise_m', 0.05, 'Cylinder travel of the fault raise [m] (x 10 at the '
+              'sensor).', lo=0.0, hi=1.0),
+    ParamSpec('safe_raise_speed_m_s', 0.01, 'Cylinder speed of the fault raise [m/s].',
+              lo=1e-6, hi=1.0),
+    ParamSpec('brake_gain', 60.0, 'While holding, valve voltage per unit of descending '
+              'cylinder speed [V s/m]: 60 stops a 0.25 m/s descent in about 20 ms.', lo=0.0,
+              hi=1e4),
+    ParamSpec('tracking_tolerance_m', 0.25, 'Not-tracking alarm: height off the setpoint by '
+              'more than this [m]...', lo=0.0, hi=10.0),
+    ParamSpec('tracking_delay_s', 2.0, '...for longer than this [s].', lo=0.0, hi=3600.0),
+)
+
+
+@dataclass(frozen=True)
+class BoomTuning:
+    """Validated controller settings (see :data:`BOOM_CONTROLLER_PARAMS` for units)."""
+
+    ts: float
+    kp: float
+    ki: float
+    kd: float
+    tf: float
+    kph: float
+    v_min: float
+    v_max: float
+    anti_windup: str
+    tracking_time: float
+    setpoint: float
+    setpoint_min: float
+    setpoint_max: float
+    height_hold: float = 0.06
+    height_timeout: float = 0.5
+    cylinder_timeout: float = 0.05
+    safe_raise: float = 0.05
+    safe_raise_speed: float = 0.01
+    brake_gain: float = 60.0
+    tracking_tolerance: float = 0.25
+    tracking_delay: float = 2.0
+    config: dict = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        for name, value in self.__dict__.items():
+            if isinstance(value, float) and math.isnan(value):
+                raise ValueError(f'{name} is NaN')
+        if not (self.ts > 0 and self.tf > 0 and self.kph > 0 and self.tracking_time > 0):
+            raise ValueError('sample_time_s, tf_s, kph and tracking_time_s must be > 0')
+        if min(self.kp, self.ki, self.kd) < 0:
+            raise ValueError('PID gains must be >= 0')
+        if not self.v_min < 0.0 < self.v_max:
+            raise ValueError(f'valve limits must satisfy valve_min_v < 0 < valve_max_v, got '
+                             f'[{self.v_min}, {self.v_max}]')
+        if not self.setpoint_min <= self.setpoint_max:
+            raise ValueError(f'min_setpoint_m ({self.setpoint_min}) must not exceed '
+                             f'max_setpoint_m ({self.setpoint_max})')
+        if not self.setpoint_min <= self.setpoint <= self.setpoint_max:
+            raise ValueError(f'height_setpoint_m ({self.setpoint}) must be within '
+                             f'[min_setpoint_m, max_setpoint_m] = [{self.setpoint_min}, '
+                             f'{self.setpoint_max}]')
+        if not self.height_hold <= self.height_timeout:
+            raise ValueError(f'height_hold_s ({self.height_hold}) must not exceed '
+                             f'height_timeout_s ({self.height_timeout})')
+        if self.anti_windup not in ANTI_WINDUP:
+            raise ValueError(f'anti_windup must be one of {ANTI_WINDUP}')
+
+    @classmethod
+    def from_config(cls, config):
+        c = merged(BOOM_CONTROLLER_PARAMS, dict(config))
+        return cls(c['sample_time_s'], c['kp'], c['ki'], c['kd'], c['tf_s'], c['kph'],
+                   c['valve_min_v'], c['valve_max_v'], c['anti_windup'],
+                   c['tracking_time_s'], c['height_setpoint_m'], c['min_setpoint_m'],
+                   c['max_setpoint_m'], c['height_hold_s'], c['height_timeout_s'],
+                   c['cylinder_timeout_s'], c['safe_raise_m'], c['safe_raise_speed_m_s'],
+                   c['brake_gain'], c['tracking_tolerance_m'], c['tracking_delay_s'], c)
+
+    def derivative_filter(self):
+        """(b0, b1, a1) of the Tustin ``Kd s/(Tf s + 1)``:
+        D(k) = b0 u(k) + b1 u(k-1) - a1 D(k-1)."""
+        num, den, _ = signal.cont2discrete(([self.kd, 0.0], [self.tf, 1.0]), self.ts,
+                                           method='bilinear')
+        num = num.ravel() / den[0]
+        return float(num[0]), float(num[1]), float(den[1] / den[0])
+
+
+@dataclass
+class BoomStep:
+    """One control instant: valve command [V], cylinder reference [m], whether the valve
+    command was limited, the setpoint and height used [m], and the mode ('control',
+    'hold_no_height', 'fault_raise', 'stop_no_cylinder')."""
+
+    voltage_v: float
+    cylinder_ref_m: float
+    saturated: bool
+    setpoint_m: float
+    height_m: float
+    mode: str
+
+
+class BoomController:
+    """The cascade; ``config`` is a dict of :data:`BOOM_CONTROLLER_PARAMS` values."""
+
+    def __init__(self, config=None):
+        self.tuning = self.prepare(config or {})
+        self._coeffs = self.tuning.derivative_filter()
+        self.setpoint_m = self.tuning.setpoint
+        self._i = 0.0           # integral term [m]
+        self._d = 0.0           # derivative term [m]
+        self._y_prev = None
+        self._e = 0.0
+        self._x_prev = None
+        self._raise_to = None
+        self._off_steps = 0
+        self.mode = 'control'
+        self.not_tracking = False
+        self.cylinder_ref_m = 0.0
+        self.voltage_v = 0.0
+
+    @staticmethod
+    def prepare(config):
+        """Validate ``config`` (raise ValueError) and return its :class:`BoomTuning`."""
+        return BoomTuning.from_config(config)
+
+    def apply(self, tuning):
+        """Switch to new settings between two steps, bumplessly."""
+        old = self.tuning
+        # The integrator takes over the change of the proportional term.
+        self._i += (old.kp - tuning.kp) * self._e
+        if tuning.setpoint != old.setpoint:
+            self.setpoint_m = tuning.setpoint
+        self.tuning = tuning
+        self._coeffs = tuning.derivative_filter()
+
+    @property
+    def config(self):
+        """The parameter values in use."""
+        return self.tuning.config
+
+    def reconfigure(self, changes):
+        """Validate and apply a dict of parameter changes."""
+        config = dict(self.config)
+        config.update(changes)
+        self.apply(self.prepare(config))
+
+    def set_setpoint(self, height_m):
+        """Set the target height [m], clamped to [min_setpoint_m, max_setpoint_m]; return it.
+
+        Raises ValueError for a non-finite value.
+        """
+        if not math.isfinite(height_m):
+            raise ValueError(f'height setpoint must be finite, got {height_m}')
+        t = self.tuning
+        self.setpoint_m = min(max(float(height_m), t.setpoint_min), t.setpoint_max)
+        return self.setpoint_m
+
+    def step(self, height_m, cylinder_m, height_age_s=0.0):
+        """One control instant with the newest valid height [m] and its age [s] and the
+        cylinder position [m] (None when absent or stale); returns a :class:`BoomStep`.
+
+        Raises ValueError for a non-finite height, position or age, leaving the controller
+        as it was (one NaN in the integrator or the derivative filter would stay there)."""
+        for name, value in (('height', height_m), ('cylinder position', cylinder_m),
+                            ('height age', height_age_s)):
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f'{name} must be finite or None, got {value}')
+        t = self.tuning
+        r = self.setpoint_m
+        if cylinder_m is None:
+            self.voltage_v = 0.0
+            self._x_prev = None
+            self.mode = 'stop_no_cylinder'
+            return BoomStep(0.0, self.cylinder_ref_m, False, r, height_m, self.mode)
+        speed = 0.0 if self._x_prev is None else (cylinder_m - self._x_prev) / t.ts
+        self._x_prev = cylinder_m
+        brake = 0.0
+        if height_m is not None and height_age_s <= t.height_hold:
+            e = r - height_m
+            if self.mode != 'control' or self._y_prev is None:
+                # Engage without a jump: continue from the reference held (or, at start,
+                # from the cylinder's position), derivative at rest.
+                start = cylinder_m if self._y_prev is None else self.cylinder_ref_m
+                self._y_prev = height_m
+                self._d = 0.0
+                self._i = start - t.kp * e
+                self._raise_to = None
+            mode = 'control'
+            b0, b1, a1 = self._coeffs
+            self._d = -b0 * height_m - b1 * self._y_prev - a1 * self._d
+            self._y_prev = height_m
+            self._e = e
+            x_ref = t.kp * e + self._i + self._d
+            self._off_steps = self._off_steps + 1 if abs(e) > t.tracking_tolerance else 0
+        else:
+            # Not lowered while the height is unknown: never below the cylinder, descent
+            # braked; past the timeout, raised at a safe speed.
+            x_ref = max(self.cylinder_ref_m, cylinder_m)
+            brake = -t.brake_gain * min(speed, 0.0)
+            if height_age_s > t.height_timeout:
+                mode = 'fault_raise'
+                if self._raise_to is None:
+                    self._raise_to = x_ref + t.safe_raise
+                x_ref = min(self._raise_to, self.cylinder_ref_m + t.safe_raise_speed * t.ts)
+                x_ref = max(x_ref, cylinder_m)
+            else:
+                mode = 'hold_no_height'
+        self.not_tracking = self._off_steps * t.ts >= t.tracking_delay
+        v = t.kph * (x_ref - cylinder_m) + brake
+        v_sat = min(max(v, t.v_min), t.v_max)
+        saturated = v_sat != v
+        if mode == 'control':
+            if t.anti_windup == 'back_calculation':
+                achievable = cylinder_m + v_sat / t.kph
+                self._i += t.ts * (t.ki * self._e + (achievable - x_ref) / t.tracking_time)
+            elif t.anti_windup == 'conditional':
+                pushing = (v > t.v_max and self._e > 0) or (v < t.v_min and self._e < 0)
+                if not pushing:
+                    self._i += t.ts * t.ki * self._e
+            else:
+                self._i += t.ts * t.ki * self._e
+        self.mode = mode
+        self.cylinder_ref_m = x_ref
+        self.voltage_v = v_sat
+        return BoomStep(v_sat, x_ref, saturated, r, height_m, mode)

@@ -1,0 +1,1 @@
+"""ROS-free pieces every loop shares: parameter specs, input conditioning, health assessment."""

@@ -1,0 +1,1 @@
+"""The flow loop, ROS-free: polynomial model, GPC, QP solvers, PSF laws, flow controller."""

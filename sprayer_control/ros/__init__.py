@@ -1,0 +1,1 @@
+"""The rclpy glue every node shares: main(), parameter declaration, diagnostics messages."""

@@ -1,0 +1,100 @@
+"""Declare :class:`~sprayer_control.common.params.ParamSpec` lists as ROS 2 parameters.
+
+The validation pattern of rclpy's parameter callbacks: ``on_set`` validates the whole
+candidate configuration (current values overlaid with the change) and builds what it
+would need, without side effects; ``post_set`` applies what ``on_set`` prepared.
+"""
+
+import math
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
+
+_TYPES = {
+    'double': Parameter.Type.DOUBLE, 'integer': Parameter.Type.INTEGER,
+    'bool': Parameter.Type.BOOL, 'string': Parameter.Type.STRING,
+    'double_array': Parameter.Type.DOUBLE_ARRAY, 'string_array': Parameter.Type.STRING_ARRAY,
+}
+
+
+def _descriptor(spec):
+    desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        desc.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+    lo, hi = spec.lo, spec.hi
+    if spec.kind == 'double' and lo is not None and hi is not None and \
+            math.isfinite(lo) and math.isfinite(hi):
+        desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                        to_value=float(hi), step=0.0)]
+    elif spec.kind == 'integer' and lo is not None and hi is not None:
+        desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+    return desc
+
+
+def _value(spec, value):
+    """A ROS-side value as the core expects it (arrays become tuples)."""
+    if spec.kind.endswith('_array'):
+        return tuple(value)
+    return value
+
+
+def declare_specs(node, specs):
+    """Declare every spec on ``node``; return ``{name: value}`` with overrides applied."""
+    values = {}
+    for spec in specs:
+        ptype = _TYPES[spec.kind]
+        desc = _descriptor(spec)
+        if spec.kind.endswith('_array') and not spec.default:
+            # rclpy cannot infer an array type from an empty default: declare it by type;
+            # it stays unset (the empty default) unless overridden.
+            param = node.declare_parameter(spec.name, ptype, desc)
+            value = spec.default if param.type_ == Parameter.Type.NOT_SET else param.value
+        else:
+            default = list(spec.default) if spec.kind.endswith('_array') else spec.default
+            value = node.declare_parameter(spec.name, default, desc).value
+        values[spec.name] = _value(spec, value)
+    return values
+
+
+class ParamBinding:
+    """Keeps a node's parameters and a core object consistent.
+
+    ``prepare(config) -> parts`` must raise ValueError (the reason shown to the user) for an
+    invalid configuration and build the parts otherwise; ``apply(parts)`` switches the
+    running object to them. Only names in ``specs`` are handled; others pass through.
+    """
+
+    def __init__(self, node, specs, values, prepare, apply):
+        self._node = node
+        self._specs = {s.name: s for s in specs}
+        self.values = dict(values)
+        self._prepare = prepare
+        self._apply = apply
+        self._pending = None
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._post_set)
+
+    def _on_set(self, params):
+        changes = {p.name: _value(self._specs[p.name], p.value)
+                   for p in params if p.name in self._specs}
+        if not changes:
+            return SetParametersResult(successful=True)
+        candidate = dict(self.values)
+        candidate.update(changes)
+        try:
+            for name, value in changes.items():
+                self._specs[name].check(value)
+            parts = self._prepare(candidate)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._pending = (candidate, parts)
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params):
+        if self._pending is None or not any(p.name in self._specs for p in params):
+            return
+        candidate, parts = self._pending
+        self._pending = None
+        self._apply(parts)
+        self.values = candidate

@@ -1,0 +1,1 @@
+"""Node graphs in one process on simulated time: the harness and the flow and boom graphs."""

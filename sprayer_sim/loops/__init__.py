@@ -1,0 +1,1 @@
+"""The closed loops without ROS, with the node graph timing, their traces and metrics."""

@@ -1,0 +1,1 @@
+"""The simulator nodes, one thin rclpy node per file: plants, sensors and the lock-step clock."""

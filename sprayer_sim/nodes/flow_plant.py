@@ -1,0 +1,131 @@
+"""``flow_plant``: the simulated valve, boom piping and flowmeter as a ROS 2 node.
+
+Subscribes ``flow/valve_command``; every ``sample_time_s`` it advances the plant with the
+newest command stamped strictly before now (the timing rule of ``msg_defs``: the duty held
+over the last period; 0 until a command arrives, and 0 again, the valve driver's watchdog,
+when none came for ``command_timeout_s``), then publishes the flowmeter reading on
+``flow/measured`` and the true flow on ``flow/true``, both stamped now. The ``faults``
+parameter injects the faults of :data:`sprayer_sim.faults.KINDS` ['flow_plant'].
+"""
+
+import math
+
+import numpy as np
+from rclpy.node import Node
+
+import msg_defs
+from sprayer_control.ros import diagnostics
+from sprayer_control.ros.runner import run
+from sprayer_control.ros.parameters import declare_specs
+from sprayer_sim.faults import actuator_command, FaultSchedule
+from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, faulty_reading, flow_rig_from_config
+
+
+class FlowPlantNode(Node):
+    """The flow plant simulator node; ``kwargs`` go to :class:`rclpy.node.Node`."""
+
+    MAX_CATCH_UP = 100
+
+    def __init__(self, **kwargs):
+        super().__init__('flow_plant', **kwargs)
+        self._warn = diagnostics.ThrottledWarning(self.get_logger())
+        values = declare_specs(self, FLOW_PLANT_PARAMS)
+        self.plant, self.meter = flow_rig_from_config(values)
+        self._ts = values['sample_time_s']
+        self._command_timeout_ns = int(values['command_timeout_s'] * 1e9)
+        self.faults = FaultSchedule(values['faults'], 'flow_plant')
+        self._fault_rng = np.random.default_rng(values['flowmeter_seed'] + 1)
+        self._t0_ns = self.get_clock().now().nanoseconds
+        self._active = {}
+        self.watchdog_trips = 0
+        self._commands = msg_defs.StampedBuffer()        # duty [%]
+        self._duty_pct = 0.0
+        self._last_ns = None
+        self._volume_m3 = 0.0
+        self._last_reading = None
+        self._out_of_range = 0
+        self.rejected_messages = 0
+
+        msg_defs.subscription(self, msg_defs.FLOW_VALVE_COMMAND, self._on_command)
+        self._measured_pub = msg_defs.publisher(self, msg_defs.FLOW_MEASURED)
+        self._true_pub = msg_defs.publisher(self, msg_defs.FLOW_TRUE)
+        self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
+        self.create_timer(self._ts, self._on_timer)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _on_command(self, msg):
+        try:
+            duty = msg_defs.joint_value(msg_defs.FLOW_VALVE_COMMAND, msg, 'effort') * 100.0
+        except ValueError as exc:
+            self.rejected_messages += 1
+            self._warn.warn(f'ignored command: {exc}')
+            return
+        if not math.isfinite(duty):
+            self.rejected_messages += 1
+            return
+        self._commands.add(msg_defs.stamp_ns(msg), duty)
+
+    def _on_timer(self):
+        now = self.get_clock().now()
+        t_ns = now.nanoseconds
+        newest = self._commands.latest_before(t_ns)
+        if newest is not None and t_ns - newest[0] <= self._command_timeout_ns:
+            self._duty_pct = newest[1]
+        elif self._duty_pct != 0.0:
+            self._duty_pct = 0.0           # watchdog: no command, the valve holds
+            self.watchdog_trips += 1
+        self._active = self.faults.active((t_ns - self._t0_ns) / 1e9)
+        duty = actuator_command(self._duty_pct, self._active)
+        # Physics does not skip: a late timer (lost tick, wall-time hiccup) advances the
+        # plant by every sample period that has passed, at most MAX_CATCH_UP.
+        periods = 1
+        if self._last_ns is not None and t_ns > self._last_ns:
+            periods = min(max(1, round((t_ns - self._last_ns) / (self._ts * 1e9))),
+                          self.MAX_CATCH_UP)
+        self._last_ns = t_ns
+        for _ in range(periods):
+            flow = self.plant.step(duty)
+        reading = self.meter.measure(flow)
+        self._last_reading = reading
+        self._out_of_range += reading.status != 'ok'
+        self._volume_m3 += reading.flow_lpm / msg_defs.LPM_PER_M3S * self._ts * periods
+        stamp = now.to_msg()
+        value = faulty_reading(reading.flow_lpm, self._active, self._fault_rng)
+        if value is not None:
+            self._measured_pub.publish(msg_defs.joint_state(
+                msg_defs.FLOW_MEASURED, stamp, position=self._volume_m3,
+                velocity=value / msg_defs.LPM_PER_M3S))
+        self._true_pub.publish(msg_defs.joint_state(
+            msg_defs.FLOW_TRUE, stamp, velocity=flow / msg_defs.LPM_PER_M3S))
+
+    def _publish_diagnostics(self):
+        reading = self._last_reading
+        level, message = diagnostics.OK, 'simulating'
+        if reading is not None and reading.status != 'ok':
+            level, message = diagnostics.WARN, f'flowmeter {reading.status}'
+        if self._active:
+            level = diagnostics.WARN
+            message = 'injected faults: ' + ', '.join(str(f) for f in self._active.values())
+        values = {
+            'active_faults': ' '.join(str(f) for f in self._active.values()),
+            'watchdog_trips': self.watchdog_trips,
+            'flow_true_lpm': self.plant.flow_lpm,
+            'flow_measured_lpm': reading.flow_lpm if reading else float('nan'),
+            'flowmeter_status': reading.status if reading else 'no sample yet',
+            'samples_out_of_range': self._out_of_range,
+            'duty_applied_pct': self._duty_pct,
+            'volume_m3': self._volume_m3,
+            'rejected_messages': self.rejected_messages,
+        }
+        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
+            diagnostics.status(f'{self.get_name()}: flow plant', 'flowmeter', level, message,
+                               values)]))
+
+
+def main(args=None):
+    """Entry point of ``ros2 run sprayer_control flow_plant``."""
+    return run(FlowPlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,225 @@
+"""``sim_clock``: the simulation's time source and scenario player.
+
+Publishes ``/clock`` in steps of ``step_s``. Each lock-step topic (``lockstep_topics`` with
+its period in ``lockstep_periods_s``) is awaited at every tick that is a multiple of its
+period: the next tick is published only when a message stamped with it has arrived on every
+topic due, so no control step is lost or doubled and the simulation runs
+as fast as the graph computes (``real_time_factor`` 0) or paced to a multiple of wall
+time. A topic that does not deliver within ``lockstep_timeout_s`` of wall time is counted
+as missed and the clock moves on; the tick is re-published meanwhile every
+``republish_s``, since rclpy's time source takes /clock best effort and a lost tick would
+otherwise stall a node. Scenario events (``events_*``) are published on their
+setpoint topics just before the first tick at or after their time.
+
+The clock holds t = 0 until every lock-step topic has a publisher, then waits
+``start_delay_s`` for discovery to settle. It runs on the steady clock itself.
+"""
+
+import math
+import time
+
+from builtin_interfaces.msg import Time
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+import msg_defs
+from sprayer_control.ros import diagnostics
+from sprayer_control.ros.runner import run
+from sprayer_control.common.params import ParamSpec
+from sprayer_control.ros.parameters import declare_specs
+from sprayer_sim.harness.lockstep import Barrier, Event, EventPlayer, LockstepSchedule, parse_pause
+from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
+
+SIM_CLOCK_PARAMS = (
+    ParamSpec('step_s', 0.01, 'Clock step [s]; every lock-step period is a multiple of it.',
+              lo=1e-6, hi=60.0, read_only=True),
+    ParamSpec('real_time_factor', 0.0,
+              'Simulated seconds per wall second; 0 runs as fast as the lock-step allows.',
+              lo=0.0, hi=1e6, read_only=True),
+    ParamSpec('duration_s', 0.0, 'Stop the clock at this simulated time [s]; 0 runs forever.',
+              lo=0.0, hi=1e9, read_only=True),
+    ParamSpec('lockstep_topics', (), 'Stamped topics each tick waits for (msg_defs names).',
+              read_only=True, array_of=str),
+    ParamSpec('lockstep_periods_s', (), 'Publication period of each lock-step topic [s].',
+              read_only=True),
+    ParamSpec('lockstep_pauses', (), 'topic@start-end: windows [s] in which a lock-step topic '
+              'is not awaited (its producer is silenced by a fault).', read_only=True,
+              array_of=str),
+    ParamSpec('lockstep_timeout_s', 2.0,
+              'Wall time a tick waits for its lock-step messages before moving on [s].',
+              lo=1e-3, hi=3600.0, read_only=True),
+    ParamSpec('republish_s', 0.1,
+              'Wall time after which a tick still waiting is published again [s].',
+              lo=1e-3, hi=3600.0, read_only=True),
+    ParamSpec('start_delay_s', 0.5,
+              'Wall time to wait after every lock-step publisher is seen, before t > 0 [s].',
+              lo=0.0, hi=3600.0, read_only=True),
+    ParamSpec('events_time_s', (), 'Scenario event times [s].', read_only=True),
+    ParamSpec('events_topic', (), 'Scenario event topics (std_msgs/Float64 setpoints).',
+              read_only=True, array_of=str),
+    ParamSpec('events_value', (), 'Scenario event values, in the topic\'s unit (SI).',
+              read_only=True),
+)
+
+
+def _time_msg(t_ns):
+    return Time(sec=t_ns // NS_PER_S, nanosec=t_ns % NS_PER_S)
+
+
+class SimClockNode(Node):
+    """The lock-step clock; ``kwargs`` go to :class:`rclpy.node.Node`.
+
+    Attributes for an in-process harness: ``now_ns``, ``done``, ``ticks``, ``missed``.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__('sim_clock', **kwargs)
+        self._warn = diagnostics.ThrottledWarning(self.get_logger())
+        if self.get_parameter('use_sim_time').value:
+            raise ValueError('sim_clock is the time source: start it with use_sim_time false')
+        v = declare_specs(self, SIM_CLOCK_PARAMS)
+        topics, periods = v['lockstep_topics'], v['lockstep_periods_s']
+        if len(topics) != len(periods):
+            raise ValueError(f'lockstep_topics ({len(topics)}) and lockstep_periods_s '
+                             f'({len(periods)}) must have the same length')
+        self._schedule = LockstepSchedule(v['step_s'], dict(zip(topics, periods)),
+                                          [parse_pause(p) for p in v['lockstep_pauses']])
+        n_ev = {len(v['events_time_s']), len(v['events_topic']), len(v['events_value'])}
+        if len(n_ev) != 1:
+            raise ValueError('events_time_s, events_topic and events_value must have the same '
+                             'length')
+        events = [Event(t, name, val) for t, name, val in
+                  zip(v['events_time_s'], v['events_topic'], v['events_value'])]
+        self._rtf = v['real_time_factor']
+        self._duration_ns = to_ns(v['duration_s'])
+        self._timeout_s = v['lockstep_timeout_s']
+        self._republish_s = v['republish_s']
+        self._start_delay_s = v['start_delay_s']
+
+        self._clock_pub = msg_defs.publisher(self, msg_defs.CLOCK)
+        self._event_pubs = {}
+        for ev in events:
+            topic = msg_defs.by_name(ev.topic)
+            if topic.msg_type is not Float64:
+                raise ValueError(f'event topic {ev.topic} is not a std_msgs/Float64 setpoint')
+            if not math.isfinite(ev.value):
+                raise ValueError(f'event value {ev.value} at {ev.t_s} s is not finite')
+            if topic.name not in self._event_pubs:
+                self._event_pubs[topic.name] = msg_defs.publisher(self, topic)
+        self._events = EventPlayer(events)
+        self._lockstep = []
+        for name in topics:
+            topic = msg_defs.by_name(name)
+            msg_defs.subscription(self, topic, lambda msg, n=name: self._on_lockstep(n, msg))
+            self._lockstep.append(topic.name)
+        self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
+
+        self.now_ns = 0
+        self.ticks = 0
+        self.missed = 0
+        self.done = False
+        self._state = 'waiting'
+        self._seen_all_wall = None
+        self._barrier = Barrier()
+        self._tick_wall = 0.0
+        self._start_wall = None
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.002, self._on_pump, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self._publish_clock(0)
+
+    def _publish_clock(self, t_ns):
+        self._last_publish_wall = time.monotonic()
+        self._clock_pub.publish(msg_defs.CLOCK.msg_type(clock=_time_msg(t_ns)))
+
+    def _publish_events(self, t_ns):
+        for ev in self._events.until(t_ns):
+            pub = self._event_pubs[msg_defs.by_name(ev.topic).name]
+            pub.publish(Float64(data=float(ev.value)))
+            # Delivered before the tick that makes it effective.
+            pub.wait_for_all_acked(Duration(seconds=1.0))
+
+    def _on_lockstep(self, name, msg):
+        if self._barrier.offer(name, msg_defs.stamp_ns(msg)) and self._state == 'running' \
+                and self._rtf == 0.0:
+            self._advance()
+
+    def _graph_ready(self):
+        return all(self.count_publishers(name) > 0 for name in self._lockstep)
+
+    def _on_pump(self):
+        wall = time.monotonic()
+        if self._state == 'waiting':
+            if not self._graph_ready():
+                self._seen_all_wall = None
+                return
+            if self._seen_all_wall is None:
+                self._seen_all_wall = wall
+            if wall - self._seen_all_wall < self._start_delay_s:
+                return
+            self._state = 'running'
+            self._start_wall = wall
+            self._publish_events(0)
+            self._publish_clock(0)
+            self._advance()
+            return
+        if self._state != 'running':
+            return
+        if not self._barrier.complete:
+            if wall - self._tick_wall < self._timeout_s:
+                if wall - self._last_publish_wall >= self._republish_s:
+                    self._publish_clock(self.now_ns)
+                return
+            self.missed += len(self._barrier.pending)
+            self._warn.warn(
+                f't = {self.now_ns / 1e9:.3f} s: no message from {sorted(self._barrier.pending)} '
+                f'within {self._timeout_s} s; moving on')
+            self._barrier.arm(self.now_ns, ())
+        if self._rtf > 0.0:
+            next_wall = self._start_wall + (self.now_ns + self._schedule.step_ns) / 1e9 / self._rtf
+            if wall < next_wall:
+                return
+        self._advance()
+
+    def _advance(self):
+        """Publish ticks until one has messages to wait for (at most 10000 per call)."""
+        for _ in range(10000):
+            if self._duration_ns and self.now_ns >= self._duration_ns:
+                self._state = 'done'
+                self.done = True
+                return
+            t_ns = self.now_ns + self._schedule.step_ns
+            self._publish_events(t_ns)
+            due = self._schedule.due(t_ns)
+            self._barrier.arm(t_ns, due)
+            self._tick_wall = time.monotonic()
+            self.now_ns = t_ns
+            self._publish_clock(t_ns)
+            self.ticks += 1
+            if due or self._rtf > 0.0:
+                return
+
+    def _publish_diagnostics(self):
+        level, message = diagnostics.OK, self._state
+        if self._state == 'waiting':
+            level = diagnostics.WARN
+            missing = [n for n in self._lockstep if self.count_publishers(n) == 0]
+            message = f'waiting for publishers on {missing}' if missing else 'starting'
+        elif self.missed:
+            level, message = diagnostics.WARN, f'{self.missed} lock-step messages missed'
+        wall = time.monotonic() - self._start_wall if self._start_wall else 0.0
+        values = {'sim_time_s': self.now_ns / 1e9, 'ticks': self.ticks, 'missed': self.missed,
+                  'real_time_factor_achieved': (self.now_ns / 1e9 / wall) if wall > 0 else 0.0}
+        self._diag_pub.publish(diagnostics.array(_time_msg(self.now_ns), [
+            diagnostics.status(f'{self.get_name()}: clock', 'sim', level, message, values)]))
+
+
+def main(args=None):
+    """Entry point of ``ros2 run sprayer_control sim_clock``."""
+    return run(SimClockNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

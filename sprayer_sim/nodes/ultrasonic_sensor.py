@@ -1,0 +1,94 @@
+"""``ultrasonic_sensor``: the boom's ultrasonic height sensor as a ROS 2 node.
+
+Subscribes ``boom/true_height``; every ``period_s`` it publishes on ``boom/height`` the
+``sensor_msgs/Range`` (ULTRASOUND, REP 117 values) of a ping emitted one latency earlier
+(echo round trip + processing): the reading of the newest true height stamped at or
+before the ping. The stamp is the time the reading is produced (now), so that the
+``msg_defs`` timing rule keeps the graph deterministic; the reading describes the ground
+one latency before its stamp. ``faults`` injects the faults of
+:data:`sprayer_sim.faults.KINDS` ['ultrasonic_sensor'].
+"""
+
+import numpy as np
+
+from rclpy.node import Node
+from sensor_msgs.msg import Range
+
+import msg_defs
+from sprayer_control.ros import diagnostics
+from sprayer_control.ros.runner import run
+from sprayer_control.ros.parameters import declare_specs
+from sprayer_sim.faults import FaultSchedule
+from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
+from sprayer_sim.sensors.ultrasonic import faulty_range, ULTRASONIC_PARAMS, ultrasonic_from_config
+
+
+class UltrasonicSensorNode(Node):
+    """The sensor node; ``kwargs`` go to :class:`rclpy.node.Node`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('ultrasonic_sensor', **kwargs)
+        values = declare_specs(self, ULTRASONIC_PARAMS)
+        self.sensor = ultrasonic_from_config(values)
+        self.faults = FaultSchedule(values['faults'], 'ultrasonic_sensor')
+        self._fault_rng = np.random.default_rng(values['seed'] + 1)
+        self._t0_ns = self.get_clock().now().nanoseconds
+        self._truth = msg_defs.StampedBuffer(maxlen=256)   # true sensor-soil distance [m]
+        self.counts = {}
+        msg_defs.subscription(self, msg_defs.BOOM_TRUE_HEIGHT, self._on_truth)
+        self._range_pub = msg_defs.publisher(self, msg_defs.BOOM_HEIGHT)
+        self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
+        self.create_timer(values['period_s'], self._on_timer)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _on_truth(self, msg):
+        try:
+            d = msg_defs.joint_value(msg_defs.BOOM_TRUE_HEIGHT, msg, 'position')
+        except ValueError:
+            return
+        self._truth.add(msg_defs.stamp_ns(msg), d)
+
+    def _on_timer(self):
+        t_ns = self.get_clock().now().nanoseconds
+        last = self._truth.latest_before(t_ns)
+        if last is None:
+            return
+        ping_ns = t_ns - to_ns(self.sensor.latency_s(last[1]))
+        sample = self._truth.latest_before(ping_ns + 1)        # stamped at or before the ping
+        ping = self.sensor.ping(sample[1] if sample else float('nan'))
+        active = self.faults.active((t_ns - self._t0_ns) * 1e-9)
+        value = faulty_range(ping.range_m, active, self._fault_rng)
+        status = 'fault ' + ' '.join(sorted(active)) if active else ping.status
+        self.counts[status] = self.counts.get(status, 0) + 1
+        if value is None:
+            return
+        s = self.sensor
+        msg = Range(radiation_type=Range.ULTRASOUND, field_of_view=s.field_of_view_rad,
+                    min_range=s.min_range_m, max_range=s.max_range_m, range=float(value),
+                    variance=s.variance)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, NS_PER_S)
+        msg.header.frame_id = 'boom_height_sensor'
+        self._range_pub.publish(msg)
+
+    def _publish_diagnostics(self):
+        total = sum(self.counts.values())
+        bad = total - self.counts.get('ok', 0)
+        level, message = diagnostics.OK, 'measuring'
+        if total == 0:
+            level, message = diagnostics.WARN, 'no true height received yet'
+        elif bad:
+            level, message = diagnostics.WARN, f'{bad} of {total} readings not valid'
+        values = dict(self.counts, readings=total)
+        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
+            diagnostics.status(f'{self.get_name()}: ultrasonic', 'boom_height_sensor', level,
+                               message, values)]))
+        self.counts = {}
+
+
+def main(args=None):
+    """Entry point of ``ros2 run sprayer_control ultrasonic_sensor``."""
+    return run(UltrasonicSensorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

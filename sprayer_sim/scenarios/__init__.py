@@ -1,0 +1,1 @@
+"""Scenarios on an integer-nanosecond time base: setpoint schedules of the seed runs."""

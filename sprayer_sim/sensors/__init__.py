@@ -1,0 +1,1 @@
+"""The simulated sensors, ROS-free: flowmeter and ultrasonic height sensor."""
