@@ -10,7 +10,8 @@ import pytest
 
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
-from sprayer_control.flow.solvers import ExactQp, Gpad, InputBounds, make_solver, Pgs
+from sprayer_control.flow.bounds import InputBounds
+from sprayer_control.flow.solvers import ExactQp, Gpad, make_solver, Pgs
 
 
 def enumerate_qp(S, a, u_prev, b):

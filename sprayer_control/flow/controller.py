@@ -11,14 +11,15 @@ import copy
 from dataclasses import dataclass
 import math
 
+from sprayer_control.common.params import merged, ParamSpec
+from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
-from sprayer_control.common.params import merged, ParamSpec
-from sprayer_control.flow.solvers import InputBounds, make_solver, SOLVERS
+from sprayer_control.flow.solvers import make_solver, SOLVER_MAP
 
 #: The node's solver choices: the QP solvers and the explicit laws with anti-windup. The PSF
 #: without anti-windup (psf_none) is left out on purpose: it winds up on the valve's limits.
-FLOW_SOLVERS = SOLVERS + ('psf_sat', 'psf_incremental', 'psf_output_mod')
+FLOW_SOLVERS = tuple(name for name in SOLVER_MAP if name != 'psf_none')
 
 FLOW_CONTROLLER_PARAMS = (
     ParamSpec('sample_time_s', SEED_FLOW_MODEL.sample_time_s,

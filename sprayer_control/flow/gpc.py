@@ -332,23 +332,12 @@ class _History:
 class GpcController:
     """GPC that steps once per sample: ``step(r, y) -> StepResult``.
 
-    design: :class:`GpcDesign`; bounds: :class:`~sprayer_control.flow.solvers.InputBounds`;
+    design: :class:`GpcDesign`; bounds: :class:`~sprayer_control.flow.bounds.InputBounds`;
     solver (see :func:`~sprayer_control.flow.solvers.make_solver`): either a
-    :class:`~sprayer_control.flow.solvers.ControlQp` built for ``design.S`` and ``bounds`` (the
-    constrained GPC), or an :class:`~sprayer_control.flow.solvers.ExplicitLaw`: the unconstrained
-    law
-    ``Δu = K x`` (the equivalent filtered Smith predictor, seed 002) with anti-windup:
-
-    * ``psf_none``: no anti-windup; the controller integrates its own, never clipped Δu
-      and the plant gets that u clipped.
-    * ``psf_sat`` (seed Alg 3): the memory holds the applied input, so it is the
-      unconstrained GPC clipped; equal to the constrained GPC whenever Nu = 1.
-    * ``psf_incremental`` (Alg 4): the memory holds the computed, unclipped Δu and
-      ``u = sat(u(k-1) + Δu)``.
-    * ``psf_output_mod`` (Alg 5): as ``psf_sat``, and when the input is clipped the
-      measurement kept in memory is replaced by the y* that would have asked for the
-      applied input (seed eq 3.26): ``y* = y + (Δu_applied - Δu_computed) / K_y0``, in the
-      filtered domain when T != 1.
+    :class:`~sprayer_control.flow.solvers.ControlQp` built for ``design.S`` and ``bounds``
+    (the constrained GPC), or an :class:`~sprayer_control.flow.explicit_laws.ExplicitLaw`:
+    the unconstrained law ``Δu = K x`` (the equivalent filtered Smith predictor, seed 002)
+    with one of the anti-windup schemes of :mod:`~sprayer_control.flow.explicit_laws`.
 
     Every memory is kept up to date at every step whatever runs: the measured y, the applied
     Δu, the Δu the explicit laws computed (the applied one when the running law computes
@@ -368,7 +357,8 @@ class GpcController:
         self._y_mod = _History(self.HISTORY)      # y, or y* where psf_output_mod clipped
         self.initialized = False
         self.u = float(u0)
-        self._u_free = self.u                     # psf_none's unclipped u
+        #: The free-running law's own, unclipped input (the applied one unless it runs).
+        self.u_free = self.u
         self.design = self.bounds = self.solver = None
         self.configure(design, bounds, solver)
 
@@ -387,10 +377,7 @@ class GpcController:
         if not solver.explicit:
             return None
         k = design.unconstrained_gain()
-        if solver.name == 'psf_output_mod' and \
-                abs(k[design.n_du]) <= 1e-12 * float(np.max(np.abs(k))):
-            raise ValueError('psf_output_mod needs a law that weighs y(k): its gain on y(k) '
-                             'is 0, so no modified output can match a clipped input')
+        solver.check(design, k)
         return k
 
     def configure(self, design, bounds, solver):
@@ -399,16 +386,14 @@ class GpcController:
         new_t = np.asarray(design.tuning.t)
         old_t = None if self.design is None else np.asarray(self.design.tuning.t)
         self.design, self.bounds, self.solver = design, bounds, solver
-        self._law = law = solver.name if solver.explicit else None
+        self._law = law = solver if solver.explicit else None
+        self._free_running = law is not None and law.free_running
         if k is not None:
             n_du, n_y = design.n_du, design.n_y
             self._k_du, self._k_y = k[:n_du].tolist(), k[n_du:n_du + n_y].tolist()
             self._k_r = float(k[-1])
-            # The memories the law reads: its own Δu (psf_none, psf_incremental) or the
-            # applied one; the output-modified y (psf_output_mod) or the measured one.
-            own = law in ('psf_none', 'psf_incremental')
-            self._law_du = self._du_law if own else self._du
-            self._law_y = self._y_mod if law == 'psf_output_mod' else self._y
+            self._law_du = self._du_law if law.reads_own_du else self._du
+            self._law_y = self._y_mod if law.reads_modified_y else self._y
         self._t = new_t
         self._t_seq = tuple(new_t.tolist())
         if self.initialized and (old_t is None or old_t.shape != new_t.shape or
@@ -420,7 +405,7 @@ class GpcController:
         """Start from steady state: past outputs all ``y0``, past increments zero."""
         if u0 is not None:
             self.u = float(u0)
-        self._u_free = self.u
+        self.u_free = self.u
         for history in (self._y, self._y_mod):
             history.fill(float(y0), self._t)
         for history in (self._du, self._du_law):
@@ -453,8 +438,8 @@ class GpcController:
         self._du.push(du, t)
         self._du_law.push(du_law, t)
         self.u = u
-        if self._law != 'psf_none':
-            self._u_free = u
+        if not self._free_running:
+            self.u_free = u
         return StepResult(u, du, r, y, qp, self.bounds.on_bound(u))
 
     def _explicit(self, r, u_prev):
@@ -462,19 +447,23 @@ class GpcController:
         law = self._law
         du_law = (self._law_du.dot_filt(self._k_du) + self._law_y.dot_filt(self._k_y)) + \
             self._k_r * r
-        if law == 'psf_none':
-            self._u_free += du_law
-            u_asked = self._u_free
-        else:
-            u_asked = u_prev + du_law
+        u_asked = law.asked(self, u_prev, du_law)
         u = self.bounds.clip(u_prev, u_asked)
-        if law == 'psf_output_mod' and u != u_asked:
-            # y*(k) such that K x* = the applied Δu: only the y(k) term of x changes.
-            self._y_mod.shift_newest((u - u_asked) / self._k_y[0])
+        law.clipped(self, u, u_asked)
         # clip() returns u_asked unchanged only when it is within every bound.
         violation = 0.0 if u == u_asked else self.bounds.violation(u_prev, u_asked)
         qp = QpResult(np.array([u_asked - u_prev]), 0, 'explicit', violation)
         return qp, u, (du_law if self._law_du is self._du_law else u - u_prev)
+
+    @property
+    def gain_on_y0(self):
+        """The explicit law's gain on y(k) (K_y0)."""
+        return self._k_y[0]
+
+    def modify_newest_output(self, delta):
+        """Shift the output-modified y(k) by ``delta``: the y*(k) of seed eq 3.26, such that
+        K x* is the applied Δu (only the y(k) term of x changes)."""
+        self._y_mod.shift_newest(delta)
 
     def hold(self, y, u=None):
         """Record a sample during which the controller did not control: the input was held
@@ -491,7 +480,7 @@ class GpcController:
         for history in (self._du, self._du_law):
             history.push(du, self._t_seq)
         self.u += du
-        self._u_free = self.u
+        self.u_free = self.u
 
     def predicted_measurement(self):
         """The design model's one-step prediction of this sample's y from the memory:
@@ -510,5 +499,5 @@ class GpcController:
     def stop(self, u=0.0):
         """Set the input to ``u`` with no measurement to record (a stale sensor): the
         memory restarts, from steady state, at the next :meth:`step` or :meth:`hold`."""
-        self.u = self._u_free = float(u)
+        self.u = self.u_free = float(u)
         self.initialized = False

@@ -10,11 +10,11 @@ with ``C = [M_E; -M_E]``) and, optionally, ``du_min <= Δu <= du_max``.
 * :class:`Pgs`, projected Gauss-Seidel on the dual, stops after the first sweep that moves
   no multiplier by e0 or more, or after ``max_iter`` sweeps.
 * :class:`Gpad`, the accelerated dual gradient projection of seed Algorithm 1 with the step
-  scaling α. With ``stop='seed'`` it stops at the first iteration j >= 1 where
+  scaling α. With ``gpad_stop='seed'`` it stops at the first iteration j >= 1 where
   ``wᵀ(C Δu - r_t) < e0`` (the seed's test ``wᵀs < e0/L``). That test is one-sided: it
   also accepts a feasible point that is not optimal, and with α < 1 (longer steps that
   overshoot into the feasible set) it does so early; that is what shrinks the time spent
-  saturated in seed §6. ``stop='gap'`` instead requires ε-optimality: violation <= e0 and
+  saturated in seed §6. ``gpad_stop='gap'`` instead requires ε-optimality: violation <= e0 and
   ``|wᵀ(C Δu - r_t)|`` (the duality gap) <= e0. Both give up after ``max_iter``.
 
 Every result carries the violation and, for the dual methods, a certificate: the duality
@@ -28,83 +28,22 @@ bound is within ``move_tol``, 'inexact' when its test fired but the bound is lar
 
 Solvers return what they found; the controller clips the applied input to its bounds.
 
-:class:`ExplicitLaw` is no QP: it selects one of :data:`EXPLICIT_LAWS`, the unconstrained
-GPC run as its equivalent filtered Smith predictor with an anti-windup scheme (seed 002
-§3.3), which :class:`~sprayer_control.flow.gpc.GpcController` steps with one dot product.
+:data:`SOLVER_MAP` names every law the controller can run: the QP solvers here and the
+explicit laws of :mod:`~sprayer_control.flow.explicit_laws`; each entry's class declares the
+options it takes (``OPTIONS``, with their defaults), and :func:`make_solver` builds one by
+name. A new solver is one class and one line in :data:`SOLVER_MAP`.
 """
 
 from dataclasses import dataclass
-from functools import cached_property
 import math
 
 import daqp
 import numpy as np
 
-SOLVERS = ('exact', 'pgs', 'gpad')
-#: The explicit laws (seed 002 §3.3): PSF without anti-windup, with saturation of the
-#: controller's memory (Alg 3), incremental (Alg 4), output modification (Alg 5).
-EXPLICIT_LAWS = ('psf_none', 'psf_sat', 'psf_incremental', 'psf_output_mod')
+from sprayer_control.flow import explicit_laws
 
 _DAQP_STATUS = {1: 'optimal', 2: 'optimal', -1: 'infeasible', -2: 'cycling',
                 -3: 'unbounded', -4: 'max_iter', -5: 'nonconvex', -6: 'overdetermined'}
-
-
-@dataclass(frozen=True)
-class InputBounds:
-    """Bounds on the input u and on its increment Δu per sample, in the model's u units.
-
-    Any bound may be infinite: ``u_min = -inf`` is no lower bound (an integrating plant
-    that is only limited above), ``du_min``/``du_max`` infinite is no rate bound. Only the
-    finite ones become constraints of the QP. ``u_min < u_max`` and
-    ``du_min <= 0 <= du_max`` (holding the input must be allowed); NaN is rejected.
-    """
-
-    u_min: float
-    u_max: float
-    du_min: float = -math.inf
-    du_max: float = math.inf
-
-    def __post_init__(self):
-        for name in ('u_min', 'u_max', 'du_min', 'du_max'):
-            if math.isnan(getattr(self, name)):
-                raise ValueError(f'{name} is NaN')
-        if self.u_min >= self.u_max:
-            raise ValueError(f'u_min ({self.u_min}) must be below u_max ({self.u_max})')
-        if self.du_min > 0.0 or self.du_max < 0.0 or self.du_min >= self.du_max:
-            raise ValueError(
-                f'Δu bounds must satisfy du_min <= 0 <= du_max with du_min < du_max, got '
-                f'[{self.du_min}, {self.du_max}]')
-
-    @property
-    def rate_limited(self):
-        """True when a finite Δu bound is set."""
-        return math.isfinite(self.du_min) or math.isfinite(self.du_max)
-
-    def clip(self, u_prev, u):
-        """Nearest input to ``u`` within the bounds; the amplitude bound takes priority."""
-        u = min(max(u, u_prev + self.du_min), u_prev + self.du_max)
-        return min(max(u, self.u_min), self.u_max)
-
-    def violation(self, u_prev, u):
-        """How far ``u`` (after ``u_prev``) is outside the amplitude or rate bounds, >= 0."""
-        du = u - u_prev
-        return max(0.0, u - self.u_max, self.u_min - u, du - self.du_max, self.du_min - du)
-
-    def on_bound(self, u):
-        """True when ``u`` sits on a finite amplitude bound (within 1e-9 of the range, or
-        of the bound's magnitude when the range is unbounded)."""
-        lo, hi = self._on_bound_limits
-        return u >= hi or u <= lo
-
-    @cached_property
-    def _on_bound_limits(self):
-        # Computed once, not per step; an infinite bound's limit is NaN, never compared true.
-        span = self.u_max - self.u_min
-        if not math.isfinite(span):
-            span = max([1.0] + [abs(b) for b in (self.u_min, self.u_max) if math.isfinite(b)])
-        tol = 1e-9 * span
-        return (self.u_min + tol if math.isfinite(self.u_min) else math.nan,
-                self.u_max - tol if math.isfinite(self.u_max) else math.nan)
 
 
 @dataclass(slots=True)
@@ -131,10 +70,14 @@ class QpResult:
 
 
 class ControlQp:
-    """The GPC step's QP for a fixed S and bounds; ``solve(a, u_prev)`` per sample."""
+    """The GPC step's QP for a fixed S and bounds; ``solve(a, u_prev)`` per sample.
+
+    OPTIONS: the options a solver takes by :func:`make_solver`'s keyword, with defaults.
+    """
 
     name = 'abstract'
     explicit = False
+    OPTIONS = {}
 
     def __init__(self, S, bounds):
         S = np.asarray(S, dtype=float)
@@ -293,12 +236,8 @@ class ExactQp(ControlQp):
 
 
 def default_move_tol(bounds):
-    """1 % of the amplitude range (1 % of the largest finite bound, at least 0.01, when the
-    range is unbounded)."""
-    span = bounds.u_max - bounds.u_min
-    if not math.isfinite(span):
-        span = max([1.0] + [abs(b) for b in (bounds.u_min, bounds.u_max) if math.isfinite(b)])
-    return 0.01 * span
+    """1 % of the bounds' :attr:`~sprayer_control.flow.bounds.InputBounds.span`."""
+    return 0.01 * bounds.span
 
 
 class _DualSolver(ControlQp):
@@ -308,9 +247,11 @@ class _DualSolver(ControlQp):
     (default :func:`default_move_tol`).
     """
 
+    OPTIONS = {'e0': 0.1, 'max_iter': 300}
+
     def __init__(self, S, bounds, e0=0.1, max_iter=300, move_tol=None):
         super().__init__(S, bounds)
-        validate_options(1.0, e0, max_iter, 'seed')
+        check_options(e0=e0, max_iter=max_iter)
         self.e0 = float(e0)
         self.max_iter = int(max_iter)
         self.move_tol = default_move_tol(bounds) if move_tol is None else float(move_tol)
@@ -382,18 +323,19 @@ class Gpad(_DualSolver):
     """Accelerated dual gradient projection, seed Algorithm 1 with step scaling α.
 
     ``L = α ||C S^-1 Cᵀ||_F``; α < 1 takes longer steps than the Lipschitz-safe 1/L.
-    stop: 'seed' (Algorithm 1's test) or 'gap' (ε-optimality), see the module docstring.
+    gpad_stop: 'seed' (Algorithm 1's test) or 'gap' (ε-optimality), see the module docstring.
     """
 
     name = 'gpad'
     STOPS = ('seed', 'gap')
+    OPTIONS = {'alpha': 1.0, 'e0': 0.1, 'max_iter': 300, 'gpad_stop': 'seed'}
 
-    def __init__(self, S, bounds, alpha=1.0, e0=0.1, max_iter=300, stop='seed',
+    def __init__(self, S, bounds, alpha=1.0, e0=0.1, max_iter=300, gpad_stop='seed',
                  move_tol=None):
+        check_options(alpha=alpha, gpad_stop=gpad_stop)
         super().__init__(S, bounds, e0, max_iter, move_tol)
-        validate_options(alpha, e0, max_iter, stop)
         self.alpha = float(alpha)
-        self.stop = stop
+        self.stop = gpad_stop
         self.L = self.alpha * float(np.linalg.norm(self.M, 'fro'))
 
     def solve(self, a, u_prev):
@@ -428,53 +370,58 @@ class Gpad(_DualSolver):
         return self._result(du, j, stopped, np.maximum(w, 0.0), du_free, a, rt, u_prev)
 
 
-class ExplicitLaw:
-    """Selects the explicit law ``name`` (one of :data:`EXPLICIT_LAWS`) for a
-    :class:`~sprayer_control.flow.gpc.GpcController`; nothing is solved.
+def _check_alpha(v):
+    if not (math.isfinite(v) and 0.0 < v <= 1.0):
+        raise ValueError(f'GPAD alpha must be in (0, 1], got {v}')
 
-    It carries the S and bounds it was made for, like a QP solver, so the controller's
-    consistency checks and a bumpless switch between QP solvers and explicit laws work the
-    same way. The law itself needs the design's unconstrained gain and the controller's
-    memories: the controller runs it.
+
+def _check_e0(v):
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f'e0 must be > 0, got {v}')
+
+
+def _check_max_iter(v):
+    if int(v) != v or v < 1:
+        raise ValueError(f'max_iter must be a whole number >= 1, got {v}')
+
+
+def _check_stop(v):
+    if v not in Gpad.STOPS:
+        raise ValueError(f'GPAD stop must be one of {Gpad.STOPS}, got {v!r}')
+
+
+#: Every solver option by :func:`make_solver`'s keyword, with its check.
+OPTION_CHECKS = {'alpha': _check_alpha, 'e0': _check_e0, 'max_iter': _check_max_iter,
+                 'gpad_stop': _check_stop}
+
+
+def check_options(**options):
+    """Raise ValueError for an unknown or invalid solver option."""
+    for name, value in options.items():
+        if name not in OPTION_CHECKS:
+            raise ValueError(f'unknown solver option {name!r}; known: {sorted(OPTION_CHECKS)}')
+        OPTION_CHECKS[name](value)
+
+
+#: Every law the flow controller can run, by name: the QP solvers of the constrained GPC and
+#: the explicit PSF laws (seed 002 §3.3), as cvxpy's ``SOLVER_MAP_QP`` maps names to solvers.
+SOLVER_MAP = {cls.name: cls for cls in (ExactQp, Pgs, Gpad) + explicit_laws.LAWS}
+#: The QP solvers' names.
+SOLVERS = tuple(name for name, cls in SOLVER_MAP.items() if not cls.explicit)
+#: The explicit laws' names.
+EXPLICIT_LAWS = tuple(name for name, cls in SOLVER_MAP.items() if cls.explicit)
+
+
+def make_solver(name, S, bounds, **options):
+    """Build the law called ``name`` (a key of :data:`SOLVER_MAP`) for S and the bounds.
+
+    options: any of :data:`OPTION_CHECKS` (``alpha``, ``e0``, ``max_iter``, ``gpad_stop``);
+    each is checked once, including those the chosen law does not take, so a configuration
+    is valid or not whatever law it selects.
     """
-
-    explicit = True
-
-    def __init__(self, name, S, bounds):
-        if name not in EXPLICIT_LAWS:
-            raise ValueError(f'unknown explicit law {name!r}; choose one of '
-                             f'{", ".join(EXPLICIT_LAWS)}')
-        self.name = name
-        self.S = np.asarray(S, dtype=float)
-        self.bounds = bounds
-
-
-def validate_options(alpha, e0, max_iter, gpad_stop):
-    """Raise ValueError for an invalid solver option, whichever solver is selected."""
-    if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
-        raise ValueError(f'GPAD alpha must be in (0, 1], got {alpha}')
-    if not (math.isfinite(e0) and e0 > 0.0):
-        raise ValueError(f'e0 must be > 0, got {e0}')
-    if int(max_iter) != max_iter or max_iter < 1:
-        raise ValueError(f'max_iter must be a whole number >= 1, got {max_iter}')
-    if gpad_stop not in Gpad.STOPS:
-        raise ValueError(f'GPAD stop must be one of {Gpad.STOPS}, got {gpad_stop!r}')
-
-
-def make_solver(name, S, bounds, *, alpha=1.0, e0=0.1, max_iter=300, gpad_stop='seed'):
-    """Build the solver called ``name`` ('exact', 'pgs' or 'gpad', or one of
-    :data:`EXPLICIT_LAWS`) for S and the bounds.
-
-    Every option is validated, including those the chosen solver does not use.
-    """
-    validate_options(alpha, e0, max_iter, gpad_stop)
-    if name in EXPLICIT_LAWS:
-        return ExplicitLaw(name, S, bounds)
-    if name == 'exact':
-        return ExactQp(S, bounds)
-    if name == 'pgs':
-        return Pgs(S, bounds, e0=e0, max_iter=max_iter)
-    if name == 'gpad':
-        return Gpad(S, bounds, alpha=alpha, e0=e0, max_iter=max_iter, stop=gpad_stop)
-    raise ValueError(f'unknown solver {name!r}; choose one of '
-                     f'{", ".join(SOLVERS + EXPLICIT_LAWS)}')
+    cls = SOLVER_MAP.get(name)
+    if cls is None:
+        raise ValueError(f'unknown solver {name!r}; choose one of {", ".join(SOLVER_MAP)}')
+    unused = {k: v for k, v in options.items() if k not in cls.OPTIONS}
+    check_options(**unused)
+    return cls(S, bounds, **{k: v for k, v in options.items() if k in cls.OPTIONS})

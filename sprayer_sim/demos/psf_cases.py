@@ -26,7 +26,8 @@ from scipy import signal
 
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import zoh_model
-from sprayer_control.flow.solvers import InputBounds, make_solver
+from sprayer_control.flow.bounds import InputBounds
+from sprayer_control.flow.solvers import make_solver
 
 #: The controllers compared, in the seed's order, and their labels.
 CONTROLLERS = ('psf_none', 'psf_sat', 'psf_incremental', 'psf_output_mod', 'exact')
