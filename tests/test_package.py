@@ -146,7 +146,7 @@ def test_tuner_output_loads_into_the_boom_node(tmp_path):
         wanted = yaml.safe_load(out.read_text())['boom_controller']['ros__parameters']
         node = BoomControllerNode(context=context)
         assert node.controller.tuning.kp == pytest.approx(wanted['kp'])
-        assert node.controller.tuning.tf == pytest.approx(wanted['tf_s'])
+        assert node.controller.tuning.tf_s == pytest.approx(wanted['tf_s'])
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)

@@ -21,7 +21,8 @@ cylinder position, ``v = Kph (x_ref - x)`` [V], limited to the servo-valve range
   ``tracking_tolerance_m`` for ``tracking_delay_s``.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from enum import Enum
 import math
 
 from scipy import signal
@@ -29,7 +30,16 @@ from scipy import signal
 from sprayer_control.boom.model import SEED_KPH, SEED_PID
 from sprayer_control.common.params import merged, ParamSpec
 
-ANTI_WINDUP = ('back_calculation', 'conditional', 'none')
+
+class AntiWindup(str, Enum):
+    """How the outer integrator is kept from winding up against the valve limits."""
+
+    BACK_CALCULATION = 'back_calculation'
+    CONDITIONAL = 'conditional'
+    NONE = 'none'
+
+
+ANTI_WINDUP = tuple(a.value for a in AntiWindup)
 
 BOOM_CONTROLLER_PARAMS = (
     ParamSpec('sample_time_s', 0.01,
@@ -78,72 +88,72 @@ BOOM_CONTROLLER_PARAMS = (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BoomTuning:
-    """Validated controller settings (see :data:`BOOM_CONTROLLER_PARAMS` for units)."""
+    """Validated controller settings, by keyword; the fields are the
+    :data:`BOOM_CONTROLLER_PARAMS` of the same names (units in the names), and ``config``
+    the whole parameter dict they came from."""
 
-    ts: float
+    sample_time_s: float
     kp: float
     ki: float
     kd: float
-    tf: float
+    tf_s: float
     kph: float
-    v_min: float
-    v_max: float
-    anti_windup: str
-    tracking_time: float
-    setpoint: float
-    setpoint_min: float
-    setpoint_max: float
-    height_hold: float = 0.06
-    height_timeout: float = 0.5
-    cylinder_timeout: float = 0.05
-    safe_raise: float = 0.05
-    safe_raise_speed: float = 0.01
-    brake_gain: float = 60.0
-    tracking_tolerance: float = 0.25
-    tracking_delay: float = 2.0
+    valve_min_v: float
+    valve_max_v: float
+    anti_windup: AntiWindup
+    tracking_time_s: float
+    height_setpoint_m: float
+    min_setpoint_m: float
+    max_setpoint_m: float
+    height_hold_s: float
+    height_timeout_s: float
+    cylinder_timeout_s: float
+    safe_raise_m: float
+    safe_raise_speed_m_s: float
+    brake_gain: float
+    tracking_tolerance_m: float
+    tracking_delay_s: float
     config: dict = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         for name, value in self.__dict__.items():
             if isinstance(value, float) and math.isnan(value):
                 raise ValueError(f'{name} is NaN')
-        if not (self.ts > 0 and self.tf > 0 and self.kph > 0 and self.tracking_time > 0):
+        if not (self.sample_time_s > 0 and self.tf_s > 0 and self.kph > 0 and
+                self.tracking_time_s > 0):
             raise ValueError('sample_time_s, tf_s, kph and tracking_time_s must be > 0')
         if min(self.kp, self.ki, self.kd) < 0:
             raise ValueError('PID gains must be >= 0')
-        if not self.v_min < 0.0 < self.v_max:
+        if not self.valve_min_v < 0.0 < self.valve_max_v:
             raise ValueError(f'valve limits must satisfy valve_min_v < 0 < valve_max_v, got '
-                             f'[{self.v_min}, {self.v_max}]')
-        if not self.setpoint_min <= self.setpoint_max:
-            raise ValueError(f'min_setpoint_m ({self.setpoint_min}) must not exceed '
-                             f'max_setpoint_m ({self.setpoint_max})')
-        if not self.setpoint_min <= self.setpoint <= self.setpoint_max:
-            raise ValueError(f'height_setpoint_m ({self.setpoint}) must be within '
-                             f'[min_setpoint_m, max_setpoint_m] = [{self.setpoint_min}, '
-                             f'{self.setpoint_max}]')
-        if not self.height_hold <= self.height_timeout:
-            raise ValueError(f'height_hold_s ({self.height_hold}) must not exceed '
-                             f'height_timeout_s ({self.height_timeout})')
+                             f'[{self.valve_min_v}, {self.valve_max_v}]')
+        if not self.min_setpoint_m <= self.max_setpoint_m:
+            raise ValueError(f'min_setpoint_m ({self.min_setpoint_m}) must not exceed '
+                             f'max_setpoint_m ({self.max_setpoint_m})')
+        if not self.min_setpoint_m <= self.height_setpoint_m <= self.max_setpoint_m:
+            raise ValueError(f'height_setpoint_m ({self.height_setpoint_m}) must be within '
+                             f'[min_setpoint_m, max_setpoint_m] = [{self.min_setpoint_m}, '
+                             f'{self.max_setpoint_m}]')
+        if not self.height_hold_s <= self.height_timeout_s:
+            raise ValueError(f'height_hold_s ({self.height_hold_s}) must not exceed '
+                             f'height_timeout_s ({self.height_timeout_s})')
         if self.anti_windup not in ANTI_WINDUP:
             raise ValueError(f'anti_windup must be one of {ANTI_WINDUP}')
+        object.__setattr__(self, 'anti_windup', AntiWindup(self.anti_windup))
 
     @classmethod
     def from_config(cls, config):
+        """The tuning of a parameter dict (missing names take their defaults)."""
         c = merged(BOOM_CONTROLLER_PARAMS, dict(config))
-        return cls(c['sample_time_s'], c['kp'], c['ki'], c['kd'], c['tf_s'], c['kph'],
-                   c['valve_min_v'], c['valve_max_v'], c['anti_windup'],
-                   c['tracking_time_s'], c['height_setpoint_m'], c['min_setpoint_m'],
-                   c['max_setpoint_m'], c['height_hold_s'], c['height_timeout_s'],
-                   c['cylinder_timeout_s'], c['safe_raise_m'], c['safe_raise_speed_m_s'],
-                   c['brake_gain'], c['tracking_tolerance_m'], c['tracking_delay_s'], c)
+        return cls(**{f.name: c[f.name] for f in fields(cls) if f.name != 'config'}, config=c)
 
     def derivative_filter(self):
         """(b0, b1, a1) of the Tustin ``Kd s/(Tf s + 1)``:
         D(k) = b0 u(k) + b1 u(k-1) - a1 D(k-1)."""
-        num, den, _ = signal.cont2discrete(([self.kd, 0.0], [self.tf, 1.0]), self.ts,
-                                           method='bilinear')
+        num, den, _ = signal.cont2discrete(([self.kd, 0.0], [self.tf_s, 1.0]),
+                                           self.sample_time_s, method='bilinear')
         num = num.ravel() / den[0]
         return float(num[0]), float(num[1]), float(den[1] / den[0])
 
@@ -168,7 +178,7 @@ class BoomController:
     def __init__(self, config=None):
         self.tuning = self.prepare(config or {})
         self._coeffs = self.tuning.derivative_filter()
-        self.setpoint_m = self.tuning.setpoint
+        self.setpoint_m = self.tuning.height_setpoint_m
         self._i = 0.0           # integral term [m]
         self._d = 0.0           # derivative term [m]
         self._y_prev = None
@@ -191,8 +201,8 @@ class BoomController:
         old = self.tuning
         # The integrator takes over the change of the proportional term.
         self._i += (old.kp - tuning.kp) * self._e
-        if tuning.setpoint != old.setpoint:
-            self.setpoint_m = tuning.setpoint
+        if tuning.height_setpoint_m != old.height_setpoint_m:
+            self.setpoint_m = tuning.height_setpoint_m
         self.tuning = tuning
         self._coeffs = tuning.derivative_filter()
 
@@ -215,7 +225,7 @@ class BoomController:
         if not math.isfinite(height_m):
             raise ValueError(f'height setpoint must be finite, got {height_m}')
         t = self.tuning
-        self.setpoint_m = min(max(float(height_m), t.setpoint_min), t.setpoint_max)
+        self.setpoint_m = min(max(float(height_m), t.min_setpoint_m), t.max_setpoint_m)
         return self.setpoint_m
 
     def step(self, height_m, cylinder_m, height_age_s=0.0):
@@ -235,10 +245,11 @@ class BoomController:
             self._x_prev = None
             self.mode = 'stop_no_cylinder'
             return BoomStep(0.0, self.cylinder_ref_m, False, r, height_m, self.mode)
-        speed = 0.0 if self._x_prev is None else (cylinder_m - self._x_prev) / t.ts
+        ts = t.sample_time_s
+        speed = 0.0 if self._x_prev is None else (cylinder_m - self._x_prev) / ts
         self._x_prev = cylinder_m
         brake = 0.0
-        if height_m is not None and height_age_s <= t.height_hold:
+        if height_m is not None and height_age_s <= t.height_hold_s:
             e = r - height_m
             if self.mode != 'control' or self._y_prev is None:
                 # Engage without a jump: continue from the reference held (or, at start,
@@ -254,34 +265,35 @@ class BoomController:
             self._y_prev = height_m
             self._e = e
             x_ref = t.kp * e + self._i + self._d
-            self._off_steps = self._off_steps + 1 if abs(e) > t.tracking_tolerance else 0
+            self._off_steps = self._off_steps + 1 if abs(e) > t.tracking_tolerance_m else 0
         else:
             # Not lowered while the height is unknown: never below the cylinder, descent
             # braked; past the timeout, raised at a safe speed.
             x_ref = max(self.cylinder_ref_m, cylinder_m)
             brake = -t.brake_gain * min(speed, 0.0)
-            if height_age_s > t.height_timeout:
+            if height_age_s > t.height_timeout_s:
                 mode = 'fault_raise'
                 if self._raise_to is None:
-                    self._raise_to = x_ref + t.safe_raise
-                x_ref = min(self._raise_to, self.cylinder_ref_m + t.safe_raise_speed * t.ts)
+                    self._raise_to = x_ref + t.safe_raise_m
+                x_ref = min(self._raise_to, self.cylinder_ref_m + t.safe_raise_speed_m_s * ts)
                 x_ref = max(x_ref, cylinder_m)
             else:
                 mode = 'hold_no_height'
-        self.not_tracking = self._off_steps * t.ts >= t.tracking_delay
+        self.not_tracking = self._off_steps * ts >= t.tracking_delay_s
         v = t.kph * (x_ref - cylinder_m) + brake
-        v_sat = min(max(v, t.v_min), t.v_max)
+        v_sat = min(max(v, t.valve_min_v), t.valve_max_v)
         saturated = v_sat != v
         if mode == 'control':
-            if t.anti_windup == 'back_calculation':
+            if t.anti_windup is AntiWindup.BACK_CALCULATION:
                 achievable = cylinder_m + v_sat / t.kph
-                self._i += t.ts * (t.ki * self._e + (achievable - x_ref) / t.tracking_time)
-            elif t.anti_windup == 'conditional':
-                pushing = (v > t.v_max and self._e > 0) or (v < t.v_min and self._e < 0)
+                self._i += ts * (t.ki * self._e + (achievable - x_ref) / t.tracking_time_s)
+            elif t.anti_windup is AntiWindup.CONDITIONAL:
+                pushing = (v > t.valve_max_v and self._e > 0) or \
+                    (v < t.valve_min_v and self._e < 0)
                 if not pushing:
-                    self._i += t.ts * t.ki * self._e
+                    self._i += ts * t.ki * self._e
             else:
-                self._i += t.ts * t.ki * self._e
+                self._i += ts * t.ki * self._e
         self.mode = mode
         self.cylinder_ref_m = x_ref
         self.voltage_v = v_sat

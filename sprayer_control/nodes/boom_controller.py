@@ -95,7 +95,7 @@ class BoomControllerNode(Node):
         h = self._heights.latest_before(t_ns)
         c = self._cylinder.latest_before(t_ns)
         tuning = self.controller.tuning
-        if c is not None and t_ns - c[0] > tuning.cylinder_timeout * 1e9:
+        if c is not None and t_ns - c[0] > tuning.cylinder_timeout_s * 1e9:
             c = None
         age = (t_ns - (h[0] if h else self._start_ns)) / 1e9     # as simulate_boom_loop
         t0 = time.perf_counter()

@@ -94,7 +94,7 @@ def simulate_boom_loop(controller, plant, motion, sensor, duration_s, plant_peri
     """
     stepper = BoomPlantStepper(plant, motion, plant_period_s)
     p_ns = stepper.period_ns
-    c_ns = to_ns(controller.tuning.ts)
+    c_ns = to_ns(controller.tuning.sample_time_s)
     s_ns = to_ns(sensor.period_s)
     for period, name in ((c_ns, 'control'), (s_ns, 'sensor')):
         if period % p_ns:
