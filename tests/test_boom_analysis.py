@@ -8,10 +8,10 @@ import pytest
 import yaml
 
 from sprayer_control.boom.analysis import CascadeEvaluator, figures_from_step, Requirements
-from sprayer_control.cli.boom_tools import analyze_main, tune_main
 from sprayer_control.boom.model import (FLEX_BOOM, SEED_KPH, SEED_PID, SEED_PSO_TF,
                                         SEED_REDUCED_HYDRAULICS)
 from sprayer_control.boom.tuning import PsoSettings, tune
+from sprayer_control.cli.boom_tools import analyze_main, tune_main
 
 TF = SEED_PSO_TF
 # Seed 001 Table 4 (PSO gains and their cost) and Table 5 (eq 4.2's costs).

@@ -10,9 +10,9 @@ from scipy import signal
 
 from sprayer_control.boom.model import (dc_gain, FLEX_BOOM, hydraulic_tf, modes_hz,
                                         reduce_hydraulic, SEED_REDUCED_HYDRAULICS)
-from sprayer_sim.plants.boom import BoomPlant, boom_rig_from_config
 from sprayer_sim.field.terrain import (BaseMotion, ContourLine, Ditch, RoughField, SprayerGeometry,
                                        seed_contour_crossing)
+from sprayer_sim.plants.boom import BoomPlant, boom_rig_from_config
 from sprayer_sim.sensors.ultrasonic import speed_of_sound, UltrasonicSensor
 
 

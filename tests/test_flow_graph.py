@@ -15,10 +15,10 @@ from sprayer_control.nodes.flow_controller import FlowControllerNode
 from sprayer_sim.demos.flow_demo import (noise_table, plot, run_noise_experiment,
                                          run_seed_scenario, seed_table)
 from sprayer_sim.harness.flow_graph import run_flow_graph
-from sprayer_sim.loops.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
-from sprayer_sim.plants.flow import flow_rig_from_config
-from sprayer_sim.nodes.flow_plant import FlowPlantNode
 from sprayer_sim.harness.graph import SimGraph
+from sprayer_sim.loops.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
+from sprayer_sim.nodes.flow_plant import FlowPlantNode
+from sprayer_sim.plants.flow import flow_rig_from_config
 from sprayer_sim.scenarios.schedule import SEED_FLOW_SETPOINT_LPM
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from sprayer_control.flow.gpc import GpcDesign, GpcTuning, validate_t_filter
 from sprayer_control.cli.gpc_design import main as design_main
+from sprayer_control.flow.gpc import GpcDesign, GpcTuning, validate_t_filter
 from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
 
 SEED_ARGS = ['--a', '1,-1.467,0.2452,0.2222', '--b', '0,0,0,0.00277,0.0001954', '--delay', '1',

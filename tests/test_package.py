@@ -14,16 +14,16 @@ import rclpy
 from rclpy.context import Context
 
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
-from sprayer_control.nodes.boom_controller import BoomControllerNode
-from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
-from sprayer_control.nodes.flow_controller import FlowControllerNode
 from sprayer_control.common.params import defaults
-from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
-from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
+from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
+from sprayer_control.nodes.boom_controller import BoomControllerNode
+from sprayer_control.nodes.flow_controller import FlowControllerNode
 from sprayer_sim.nodes.boom_plant import BoomPlantNode
 from sprayer_sim.nodes.flow_plant import FlowPlantNode
-from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
 from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
+from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
+from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
+from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
 
 PKG = 'sprayer_control'
 REPO = Path(__file__).resolve().parent.parent

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.cli.gpc_design import main as design_main
+from sprayer_control.flow.bounds import InputBounds
+from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel, PolySimulator, SEED_FLOW_MODEL, zoh_model
 from sprayer_control.flow.psf import PsfStructure
-from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.solvers import make_solver
 
 # Seed 002 prints 4 decimals, truncated: "one unit in the 4th decimal".

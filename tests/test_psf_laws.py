@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolySimulator, zoh_model
 from sprayer_control.flow.psf import PsfStructure
-from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.solvers import EXPLICIT_LAWS, make_solver
 
 

@@ -8,9 +8,9 @@ import pickle
 import numpy as np
 import pytest
 
+from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
-from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.solvers import ExactQp, Gpad, make_solver, Pgs
 
 

@@ -7,10 +7,10 @@ from hypothesis import assume, given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 
+from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.controller import FlowController
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
-from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.solvers import ExactQp, Gpad, make_solver, Pgs
 
 # Derandomised, no example database: the same thousands of cases on every run.

@@ -15,12 +15,12 @@ import sys
 
 import msg_defs
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
-from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.common.params import defaults, format_value, markdown_table
+from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
+from sprayer_sim.nodes.sim_clock import SIM_CLOCK_PARAMS
 from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
 from sprayer_sim.scenarios.schedule import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM
-from sprayer_sim.nodes.sim_clock import SIM_CLOCK_PARAMS
 from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
 
 PACKAGE = 'sprayer_control'

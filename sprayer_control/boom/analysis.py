@@ -14,9 +14,10 @@ sample after the last one outside the band), overshoot, peak time.
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import signal
 
-from sprayer_control.boom.model import FLEX_BOOM, SEED_KPH, SEED_REDUCED_HYDRAULICS
+from sprayer_control.boom.model import (balanced_state_space, FLEX_BOOM, SEED_KPH,
+                                        SEED_REDUCED_HYDRAULICS)
 
 CRITERIA = ('iae', 'ise', 'itae', 'itse')
 
@@ -31,19 +32,11 @@ class Requirements:
     settling_time_s: float = 3.6
 
 
-def _balanced_ss(tf):
-    a, b, c, d = signal.tf2ss(*tf)
-    _, (scale, perm) = linalg.matrix_balance(a, permute=False, separate=True)
-    t = np.diag(scale)
-    ti = np.diag(1.0 / scale)
-    return ti @ a @ t, ti @ b, c @ t, d
-
-
 def plant_state_space(hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH, boom=FLEX_BOOM):
     """``H = feedback(Kph Gh, 1) Gb`` from the cylinder reference [m] to the boom height [m]
     as a state space (A, B, C), each block balanced for conditioning."""
-    ah, bh, ch, dh = _balanced_ss(hydraulics)
-    ab, bb, cb, db = _balanced_ss(boom)
+    ah, bh, ch, dh = balanced_state_space(hydraulics)
+    ab, bb, cb, db = balanced_state_space(boom)
     if np.any(dh) or np.any(db):
         raise ValueError('the hydraulics and the boom models must be strictly proper')
     # Inner loop: u_valve = Kph (x_ref - x_cyl); boom input = x_cyl.
@@ -277,3 +270,14 @@ def margins(kp, ki, kd, tf, hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH, bo
     gm_db = float(20.0 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float('inf')
     return (gm_db, float(pm) if np.isfinite(pm) else float('inf'),
             float(wc) if np.isfinite(wc) else float('inf'))
+
+
+def analyze(kp, ki, kd, tf):
+    """Seed 001's closed-loop figures of one PID (reduced hydraulics, Kph, flexible boom): the
+    step figures of :class:`StepFigures`, the margins, and ``meets_requirements``."""
+    figures = CascadeEvaluator().figures(kp, ki, kd, tf)
+    fig = figures.row()
+    gm, pm, wc = margins(kp, ki, kd, tf)
+    fig.update({'gain_margin_db': gm, 'phase_margin_deg': pm, 'crossover_rad_s': wc})
+    fig['meets_requirements'] = bool(figures.meets()[0])
+    return fig

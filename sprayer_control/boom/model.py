@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 
 @dataclass(frozen=True)
@@ -107,3 +107,15 @@ def dc_gain(tf):
     """Static gain of a stable ``(num, den)``."""
     num, den = tf
     return float(num[-1] / den[-1])
+
+
+#: Boom height at the sensor per metre of lift cylinder, static: Gb(0) of the flexible boom.
+LIFT_GAIN = dc_gain(FLEX_BOOM)
+
+
+def balanced_state_space(tf):
+    """``(A, B, C, D)`` of ``(num, den)`` (scipy's controllable form), its states scaled by
+    LAPACK's balancing (powers of 2, so exactly) for conditioning."""
+    a, b, c, d = signal.tf2ss(*tf)
+    _, (scale, _) = linalg.matrix_balance(a, permute=False, separate=True)
+    return a * scale[None, :] / scale[:, None], b / scale[:, None], c * scale, d

@@ -60,7 +60,7 @@ class PsoResult:
     gains: (Kp, Ki, Kd) of the best particle; tf [s]; cost: its criterion value (1 when no
     particle met the requirements); history: best cost after each iteration;
     evaluations: closed loops evaluated; wall_s: wall time [s]; figures: all step figures of
-    the best (dict).
+    the best (dict); meets_requirements: whether the best meets the settings' requirements.
     """
 
     criterion: str
@@ -71,6 +71,7 @@ class PsoResult:
     evaluations: int
     wall_s: float
     figures: dict
+    meets_requirements: bool
 
 
 def tune(criterion, settings=PsoSettings(), seed=0, evaluator=None, progress=None):
@@ -108,6 +109,7 @@ def tune(criterion, settings=PsoSettings(), seed=0, evaluator=None, progress=Non
         np.clip(v, -s.v_max, s.v_max, out=v)
         x = np.clip(x + v, lo, hi)
     wall = time.perf_counter() - t0
-    best = ev.figures(*gbest, s.tf).row()
+    best = ev.figures(*gbest, s.tf)
     return PsoResult(criterion, tuple(float(g) for g in gbest), s.tf, gbest_cost, history,
-                     s.particles * s.iterations, wall, best)
+                     s.particles * s.iterations, wall, best.row(),
+                     bool(best.meets(s.requirements)[0]))

@@ -9,27 +9,11 @@ import sys
 from tqdm import tqdm
 import yaml
 
-from sprayer_control.boom.analysis import CascadeEvaluator, CRITERIA, margins, Requirements
+from sprayer_control.boom.analysis import analyze, CRITERIA, Requirements
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.boom.model import SEED_PID
 from sprayer_control.boom.tuning import PsoSettings, tune
 from sprayer_control.common.params import merged
-
-
-def analyze(kp, ki, kd, tf):
-    """Seed 001's closed-loop figures of one PID (reduced hydraulics, Kph, flexible boom)."""
-    fig = CascadeEvaluator().figures(kp, ki, kd, tf).row()
-    gm, pm, wc = margins(kp, ki, kd, tf)
-    fig.update({'gain_margin_db': gm, 'phase_margin_deg': pm, 'crossover_rad_s': wc})
-    fig['meets_requirements'] = _meets(fig)
-    return fig
-
-
-def _meets(fig, req=Requirements()):
-    return bool(fig['stable'] and fig['rise_time_s'] <= req.rise_time_s and
-                fig['settling_time_s'] <= req.settling_time_s and
-                fig['overshoot_pct'] <= req.overshoot_pct and
-                fig['peak_time_s'] <= req.peak_time_s)
 
 
 def analyze_main(argv=None):
@@ -142,7 +126,7 @@ def tune_main(argv=None):
         bar.close()
     kp, ki, kd = result.gains
     f = result.figures
-    if not _meets(f, req):
+    if not result.meets_requirements:
         print(f'sprayer-tune-boom: error: no particle met the requirements (every cost was '
               f'1) in {result.evaluations} closed loops: widen the bounds or the requirements, '
               f'or run more particles or iterations; nothing written', file=sys.stderr)

@@ -16,9 +16,10 @@ import sys
 import numpy as np
 import yaml
 
+from sprayer_control.common.figures import save_figure, subplots
+from sprayer_control.common.params import merged
 from sprayer_control.flow.controller import design_from_config, FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow.model import PolyModel
-from sprayer_control.common.params import merged
 from sprayer_control.flow.psf import frequency_grid, PsfStructure
 
 #: Command-line option -> flow_controller parameter.
@@ -262,12 +263,9 @@ def frequency_report(freq):
 
 def plot_bode(psf, plant, path, title=''):
     """Write a Bode plot (magnitude and phase) of F_r and U/N to ``path`` (PNG)."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
     w = frequency_grid(psf.sample_time_s, points=400)
     fr, un = psf.fr_response(w), psf.noise_to_control(w, plant)
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    fig, (ax_m, ax_p) = subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for h, label in ((fr, 'F_r'), (un, 'U/N')):
         # A floor keeps an exact zero of U/N (e.g. at ω = 0 for an integrating plant) finite.
         ax_m.semilogx(w, 20 * np.log10(np.maximum(np.abs(h), 1e-12)), label=label)
@@ -277,12 +275,7 @@ def plot_bode(psf, plant, path, title=''):
     ax_p.set(xlabel='ω [rad/s]', ylabel='phase [deg]')
     for ax in (ax_m, ax_p):
         ax.axvline(np.pi / psf.sample_time_s, color='k', lw=0.6, ls=':')
-        ax.grid(alpha=0.3, which='both')
-        ax.legend()
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def as_json(design):

@@ -16,10 +16,10 @@ import time
 from rclpy.node import Node
 
 import msg_defs
-from sprayer_control.ros import diagnostics
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS, BoomController
-from sprayer_control.ros.runner import run
+from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, ParamBinding
+from sprayer_control.ros.runner import run
 
 
 class BoomControllerNode(Node):

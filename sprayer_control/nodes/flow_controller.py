@@ -17,11 +17,11 @@ import time
 from rclpy.node import Node
 
 import msg_defs
-from sprayer_control.ros import diagnostics
 from sprayer_control.flow.controller import (FLOW_CONTROLLER_PARAMS, FlowController,
                                              OffRateAlarm)
-from sprayer_control.ros.runner import run
+from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, ParamBinding
+from sprayer_control.ros.runner import run
 
 
 @dataclass

@@ -14,13 +14,13 @@ import argparse
 
 import numpy as np
 
-from sprayer_control.cli.boom_tools import analyze
-from sprayer_control.boom.model import SEED_PID
+from sprayer_control.boom.analysis import analyze
+from sprayer_control.boom.model import LIFT_GAIN, SEED_PID
 from sprayer_control.boom.tuning import tune
+from sprayer_control.common.figures import save_figure, subplots
+from sprayer_sim.faults import FaultSchedule
 from sprayer_sim.harness.boom_graph import run_boom_graph
 from sprayer_sim.loops.boom_loop import boom_figures
-from sprayer_sim.faults import FaultSchedule
-from sprayer_sim.demos.flow_demo import save_figure
 
 CROSSING_S = 10.0
 PSO_SEED = 0
@@ -55,7 +55,6 @@ def crossing_table(results):
 
 
 #: The boom's lift at the sensor per metre of cylinder (Gb(0)) [m/m].
-LIFT_GAIN = 10.0058
 
 
 #: A failure is seen after ``height_hold_s`` (height lost) or the plant's
@@ -118,10 +117,7 @@ def fault_table(rows):
 
 
 def plot(results, path):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(3, 2, figsize=(13, 8.5), sharex=True)
+    fig, axes = subplots(3, 2, figsize=(13, 8.5), sharex=True)
     for col, mount in enumerate(('pendulum', 'rigid')):
         for label, run in results:
             if not label.endswith(mount):

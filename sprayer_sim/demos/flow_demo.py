@@ -14,11 +14,11 @@ DDS on simulated time. Prints the tables and writes the plots.
 """
 
 import argparse
-import os
 
 import numpy as np
 from tqdm import tqdm
 
+from sprayer_control.common.figures import save_figure, subplots
 from sprayer_control.flow.controller import FlowController
 from sprayer_sim.faults import FaultSchedule
 from sprayer_sim.harness.flow_graph import run_flow_graph
@@ -137,10 +137,7 @@ def noise_table(runs):
 
 def plot(seed_runs, noise_runs, path):
     """Seed Fig. 5-like plot (flow and duty per solver) and the noise runs, in one PNG."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex='col')
+    fig, axes = subplots(2, 2, figsize=(13, 7.5), sharex='col')
     for label, run in seed_runs.items():
         tr = run.trace
         axes[0, 0].plot(tr.t_s, tr.flow_lpm, label=label)
@@ -158,20 +155,6 @@ def plot(seed_runs, noise_runs, path):
                    ylabel='flow [l/min]')
     axes[1, 1].set(xlabel='t [s]', ylabel='valve duty Dv [%]')
     save_figure(fig, path)
-
-
-def save_figure(fig, path):
-    """Grid on every axis and a legend on those with labelled lines, then write ``fig`` to
-    ``path`` (PNG) and close it."""
-    import matplotlib.pyplot as plt
-    for ax in fig.axes:
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:      # an empty panel gets no legend
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 #: Faults played on the seed scenario by default (``--faults`` replaces them).

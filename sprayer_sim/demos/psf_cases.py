@@ -19,14 +19,14 @@ value (the reference), counted from the event.
 import argparse
 from dataclasses import dataclass, field
 import math
-import os
 
 import numpy as np
 from scipy import signal
 
+from sprayer_control.common.figures import save_figure, subplots
+from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import zoh_model
-from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.solvers import make_solver
 
 #: The controllers compared, in the seed's order, and their labels.
@@ -289,10 +289,7 @@ def table(case, runs):
 
 def plot(all_runs, path):
     """y and u of every controller per case (seed Figs 3.7-3.16), one PNG."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(len(all_runs), 2, figsize=(13, 3.2 * len(all_runs)))
+    fig, axes = subplots(len(all_runs), 2, figsize=(13, 3.2 * len(all_runs)))
     for row, runs in zip(np.atleast_2d(axes), all_runs.values()):
         for name, run in runs.items():
             row[0].plot(run.t_s, run.y, label=LABELS[name])
@@ -307,13 +304,8 @@ def plot(all_runs, path):
         row[0].title.set_fontsize(8)
         row[1].set(ylabel='u applied')
         for ax in row:
-            ax.grid(alpha=0.3)
             ax.set_xlabel('t [s]')
-        row[0].legend(fontsize=7)
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def main(argv=None):

@@ -12,16 +12,16 @@ import numpy as np
 
 import msg_defs
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
-from sprayer_control.nodes.boom_controller import BoomControllerNode
 from sprayer_control.common.params import merged
-from sprayer_sim.loops.boom_loop import BoomTrace
-from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
-from sprayer_sim.nodes.boom_plant import BoomPlantNode
+from sprayer_control.nodes.boom_controller import BoomControllerNode
 from sprayer_sim.faults import lockstep_pauses
 from sprayer_sim.harness.graph import SimGraph
+from sprayer_sim.loops.boom_loop import BoomTrace
+from sprayer_sim.nodes.boom_plant import BoomPlantNode
 from sprayer_sim.nodes.sim_clock import SimClockNode
-from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
 from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
+from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
+from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
 
 
 @dataclass

@@ -7,17 +7,19 @@ from the controller's per-step records.
 """
 
 from dataclasses import dataclass
+import math
+
 import msg_defs
+from sprayer_control.common.params import merged
 from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.nodes.flow_controller import FlowControllerNode
-from sprayer_control.common.params import merged
 from sprayer_sim.faults import lockstep_pauses
-from sprayer_sim.loops.flow_loop import trace_from_rows
-from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
-from sprayer_sim.nodes.flow_plant import FlowPlantNode
 from sprayer_sim.harness.graph import SimGraph
-from sprayer_sim.scenarios.schedule import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM
+from sprayer_sim.loops.flow_loop import trace_from_rows, trace_row
+from sprayer_sim.nodes.flow_plant import FlowPlantNode
 from sprayer_sim.nodes.sim_clock import SimClockNode
+from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
+from sprayer_sim.scenarios.schedule import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM
 
 
 @dataclass
@@ -90,13 +92,7 @@ def run_flow_graph(controller=None, plant=None, setpoint_lpm=SEED_FLOW_SETPOINT_
                 msg_defs.LPM_PER_M3S for s, m in msgs[msg_defs.FLOW_MEASURED.name]}
         commands = [(s, msg_defs.joint_value(msg_defs.FLOW_VALVE_COMMAND, m, 'effort') * 100.0)
                     for s, m in msgs[msg_defs.FLOW_VALVE_COMMAND.name]]
-        rows = []
-        for rec in records:
-            st, res = rec.step, rec.step.result
-            rows.append((rec.t_ns / 1e9, st.setpoint_lpm, true.get(rec.t_ns, float('nan')),
-                         meas.get(rec.t_ns, float('nan')), st.duty_pct, st.mode,
-                         res.qp.iterations if res else 0, res.qp.status if res else st.mode,
-                         res.saturated if res else False, res.qp.violation if res else 0.0,
-                         rec.compute_s))
+        rows = [trace_row(rec.t_ns, rec.step, true.get(rec.t_ns, math.nan),
+                          meas.get(rec.t_ns, math.nan), rec.compute_s) for rec in records]
         return FlowGraphRun(trace_from_rows(rows), commands, wall, clock.now_ns / 1e9,
                             clock.ticks, clock.missed, records)

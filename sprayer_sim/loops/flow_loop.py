@@ -66,17 +66,24 @@ def simulate_flow_loop(controller, plant, meter, setpoint_lpm, duration_s, chang
         step = controller.step(r, last_meas)
         dt = time.perf_counter() - t0
         duty = step.duty_pct
-        res = step.result
-        rows.append((t_ns / 1e9, step.setpoint_lpm, flow, meas, duty, step.mode,
-                     res.qp.iterations if res else 0, res.qp.status if res else step.mode,
-                     res.saturated if res else False, res.qp.violation if res else 0.0, dt))
+        rows.append(trace_row(t_ns, step, flow, meas, dt))
         last_meas = meas
     return trace_from_rows(rows)
 
 
+def trace_row(t_ns, step, flow_lpm, measured_lpm, compute_s):
+    """The row of :func:`trace_from_rows` for one control instant: ``step`` the
+    controller's FlowStep at ``t_ns`` [ns], the true and measured flow [l/min] of that
+    instant and the step's wall time [s]."""
+    res = step.result
+    return (t_ns / 1e9, step.setpoint_lpm, flow_lpm, measured_lpm, step.duty_pct, step.mode,
+            res.qp.iterations if res else 0, res.qp.status if res else step.mode,
+            res.saturated if res else False, res.qp.violation if res else 0.0, compute_s)
+
+
 def trace_from_rows(rows):
-    """Build a FlowTrace from tuples (t_s, setpoint, flow, measured, duty, mode, iterations,
-    status, saturated, violation, compute_s)."""
+    """Build a FlowTrace from :func:`trace_row` tuples (t_s, setpoint, flow, measured, duty,
+    mode, iterations, status, saturated, violation, compute_s)."""
     cols = list(zip(*rows)) if rows else [()] * 11
     sp = np.array([np.nan if v is None else v for v in cols[1]], dtype=float)
     return FlowTrace(

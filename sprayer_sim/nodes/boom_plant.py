@@ -15,11 +15,11 @@ from rclpy.node import Node
 
 import msg_defs
 from sprayer_control.ros import diagnostics
-from sprayer_control.ros.runner import run
 from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.runner import run
+from sprayer_sim.faults import actuator_command, FaultSchedule
 from sprayer_sim.loops.boom_loop import BoomPlantStepper
 from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS, boom_rig_from_config
-from sprayer_sim.faults import actuator_command, FaultSchedule
 
 
 class BoomPlantNode(Node):

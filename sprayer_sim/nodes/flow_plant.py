@@ -15,8 +15,8 @@ from rclpy.node import Node
 
 import msg_defs
 from sprayer_control.ros import diagnostics
-from sprayer_control.ros.runner import run
 from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.runner import run
 from sprayer_sim.faults import actuator_command, FaultSchedule
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, faulty_reading, flow_rig_from_config
 

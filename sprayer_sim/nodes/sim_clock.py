@@ -25,10 +25,10 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 
 import msg_defs
-from sprayer_control.ros import diagnostics
-from sprayer_control.ros.runner import run
 from sprayer_control.common.params import ParamSpec
+from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.runner import run
 from sprayer_sim.harness.lockstep import Barrier, Event, EventPlayer, LockstepSchedule, parse_pause
 from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
 

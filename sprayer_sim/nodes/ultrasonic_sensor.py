@@ -16,8 +16,8 @@ from sensor_msgs.msg import Range
 
 import msg_defs
 from sprayer_control.ros import diagnostics
-from sprayer_control.ros.runner import run
 from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.runner import run
 from sprayer_sim.faults import FaultSchedule
 from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
 from sprayer_sim.sensors.ultrasonic import faulty_range, ULTRASONIC_PARAMS, ultrasonic_from_config

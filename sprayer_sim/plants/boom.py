@@ -16,14 +16,9 @@ import math
 import numpy as np
 from scipy import linalg, signal
 
-from sprayer_control.boom.model import dc_gain, FLEX_BOOM, hydraulic_tf, reduce_hydraulic
+from sprayer_control.boom.model import (balanced_state_space, FLEX_BOOM, hydraulic_tf,
+                                        LIFT_GAIN, reduce_hydraulic)
 from sprayer_control.common.params import merged, ParamSpec
-
-
-def _ss(tf):
-    a, b, c, d = signal.tf2ss(*tf)
-    _, (scale, _) = linalg.matrix_balance(a, permute=False, separate=True)
-    return np.diag(1 / scale) @ a @ np.diag(scale), b / scale[:, None], c * scale, d
 
 
 class BoomPlant:
@@ -48,8 +43,8 @@ class BoomPlant:
         gh = hydraulic_tf()
         if hydraulics == 'reduced':
             gh = reduce_hydraulic(*gh)
-        ah, bh, ch, _ = _ss(gh)
-        ab, bb, cb, _ = _ss(FLEX_BOOM)
+        ah, bh, ch, _ = balanced_state_space(gh)
+        ab, bb, cb, _ = balanced_state_space(FLEX_BOOM)
         nh, nb = ah.shape[0], ab.shape[0]
         # States [hydraulics, boom]; inputs [voltage, equivalent cylinder displacement];
         # outputs [cylinder position, boom height change at the sensor].
@@ -70,7 +65,7 @@ class BoomPlant:
         self.valve_limit_v = float(valve_limit_v)
         self.height0_m = float(height0_m)
         self.sensor_lever_m = float(sensor_lever_m)
-        self._lever_gain = sensor_lever_m / dc_gain(FLEX_BOOM)
+        self._lever_gain = sensor_lever_m / LIFT_GAIN
         self._x = np.zeros(ad.shape[0])
         self.cylinder_m = 0.0
         self.boom_m = 0.0

@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 
-from sprayer_control.flow.model import PolyModel, PolySimulator, SEED_FLOW_MODEL
 from sprayer_control.common.params import merged, ParamSpec
+from sprayer_control.flow.model import PolyModel, PolySimulator, SEED_FLOW_MODEL
 
 FLOW_PLANT_PARAMS = (
     ParamSpec('sample_time_s', SEED_FLOW_MODEL.sample_time_s,

@@ -1,0 +1,171 @@
+"""Flow loop faults: bad flow input, stale measurements, actuator faults and safe states."""
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from fault_helpers import _flooded_graph, _Injector, statuses, with_diagnostics
+import msg_defs
+from sprayer_control.nodes.flow_controller import FlowControllerNode
+from sprayer_sim.harness.flow_graph import run_flow_graph
+from sprayer_sim.harness.graph import SimGraph
+from sprayer_sim.nodes.flow_plant import FlowPlantNode
+
+
+# --- bad measurements -----------------------------------------------------------------
+
+@pytest.mark.parametrize('solver', ['exact', 'psf_sat'])
+def test_flow_garbage_is_never_fed_to_the_controller(solver):
+    store = {}
+    run = run_flow_graph(controller={'solver': solver}, plant={'faults': ['garbage@25-27']},
+                         on_built=with_diagnostics(store))
+    tr = run.trace
+    # A sample that came as garbage is bridged by the model's one-step prediction.
+    assert 'control_predicted' in tr.mode
+    assert np.all(np.isfinite(tr.duty_pct)) and np.all(np.abs(tr.duty_pct) <= 100.0)
+    assert store['controller'].rejected_messages >= 6
+    used = [r.step.flow_lpm for r in run.records if r.step.flow_lpm is not None]
+    assert all(0.0 <= f <= 40.0 for f in used)          # only plausible flows reached it
+    assert abs(tr.flow_lpm[-1] - 15.0) < 0.05            # and its memory is sound after
+    gpc = [s for s in statuses(store['diag'], 'flow_controller: flow GPC')]
+    assert any(s.level == DiagnosticStatus.ERROR for s in gpc)
+
+
+def test_bad_stamps_are_not_used():
+    with SimGraph() as graph:
+        ctrl = graph.add(FlowControllerNode, sim_time=False, params={'sample_time_s': 0.05})
+        inj = graph.add(_Injector, sim_time=False)
+        graph.spin_until(lambda: ctrl.count_publishers('flow/measured') > 0, 10.0)
+        now = inj.get_clock().now().nanoseconds
+        for offset_s, flow in ((100.0, 30.0), (-100.0, 25.0)):      # future, far past
+            msg = JointState(name=['flowmeter'], velocity=[flow / msg_defs.LPM_PER_M3S])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now + int(offset_s * 1e9),
+                                                                    10 ** 9)
+            inj.pubs['flow/measured'].publish(msg)
+        records = []
+        ctrl.step_observers.append(records.append)
+        graph.spin_until(lambda: len(records) >= 10, 20.0)
+        assert ctrl.rejected_messages == 1                          # the future one
+        assert all(r.step.flow_lpm is None for r in records)        # the old one is stale
+        assert all(r.step.mode == 'fault_stale_measurement' for r in records[-3:])
+
+
+# --- stale data and safe states -------------------------------------------------------
+
+@pytest.mark.parametrize('solver', ['exact', 'psf_sat'])
+def test_flow_stale_stream_holds_the_valve_and_recovers_bumplessly(solver):
+    store = {}
+    run = run_flow_graph(controller={'solver': solver}, plant={'faults': ['stale@25-30']},
+                         on_built=with_diagnostics(store))
+    tr = run.trace
+    modes = np.array(tr.mode)
+    fault = modes == 'fault_stale_measurement'
+    assert fault.any() and np.all(tr.duty_pct[fault] == 0.0)        # the plunger holds
+    # The rate cannot be verified: the off-rate alarm is on at once, and off once it is.
+    alarm = [r.alarm for r in run.records if r.step.mode == 'fault_stale_measurement']
+    assert alarm and all(alarm) and not run.records[-1].alarm
+    # Two control periods (0.6 s) after the last sample, not before.
+    assert tr.t_s[np.argmax(fault)] == pytest.approx(25.8)
+    after = np.argmax(tr.t_s > 30.0)
+    normal = np.max(np.abs(np.diff(tr.duty_pct[100:150])))          # steps around 30-45 s
+    assert np.max(np.abs(np.diff(tr.duty_pct[after:after + 10]))) <= max(normal, 5.0)
+    levels = [s.level for s in statuses(store['diag'], 'flow_controller: flow GPC')]
+    assert DiagnosticStatus.ERROR in levels and levels[-1] == DiagnosticStatus.OK
+
+
+# --- setpoints and parameters -----------------------------------------------------------
+
+def test_bad_setpoints_and_a_burst_of_updates_leave_the_loops_running():
+    store = {}
+
+    def hook(graph, nodes):
+        store.update(nodes)
+        ctrl = nodes['controller']
+        inj = graph.add(_Injector)
+        rng = np.random.default_rng(0)
+        names = ['lambda', 'nu', 'n2', 't_filter', 'u_min_pct', 'solver', 'e0', 'delta']
+
+        store['results'] = []
+
+        def observer(rec):
+            if rec.t_ns != 30_000_000_000:
+                return
+            for i in range(1000):
+                name = names[i % len(names)]
+                value = {'lambda': float(rng.uniform(-1, 5)), 'nu': int(rng.integers(0, 30)),
+                         'n2': int(rng.integers(0, 40)),
+                         't_filter': [1.0, float(rng.uniform(-1.5, 0.5))],
+                         'u_min_pct': float(rng.uniform(-150, 50)),
+                         'solver': ['exact', 'pgs', 'gpad', 'osqp'][i % 4],
+                         'e0': float(rng.uniform(-0.1, 1)),
+                         'delta': float(rng.uniform(-1, 20))}[name]
+                store['results'] += ctrl.set_parameters([Parameter(name, value=value)])
+                inj.pubs['flow/setpoint'].publish(Float64(data=float(rng.choice(
+                    [math.nan, -1.0, 1e300, rng.uniform(0, 5e-4)]))))
+            ctrl.set_parameters_atomically([Parameter(n, value=v) for n, v in (
+                ('lambda', 1.0), ('nu', 3), ('n2', 20), ('t_filter', [1.0]),
+                ('u_min_pct', -100.0), ('solver', 'exact'), ('e0', 0.1), ('delta', 15.0))])
+        ctrl.step_observers.append(observer)
+
+    run = run_flow_graph(on_built=hook)
+    assert [s for s, _ in run.commands] == [k * 300_000_000 for k in range(1, 201)]
+    duties = np.array([d for _, d in run.commands])
+    assert np.all(np.isfinite(duties)) and np.all(np.abs(duties) <= 100.0)
+    sp = [r.step.setpoint_lpm for r in run.records if r.step.setpoint_lpm is not None]
+    assert all(0.0 <= s <= 100.0 for s in sp)      # NaN, negative rejected; 1e300 clamped
+    refused = [r for r in store['results'] if not r.successful]
+    assert len(store['results']) == 1000 and len(refused) > 100
+    assert all(r.reason for r in refused)
+
+
+# --- actuator faults --------------------------------------------------------------------
+
+def test_the_flow_plant_stops_the_valve_driver_when_commands_stop():
+    """Control failure on the flow side: with no command for ``command_timeout_s`` the
+    plant's H-bridge stops (duty 0: the plunger holds), once."""
+    with SimGraph() as graph:
+        plant = graph.add(FlowPlantNode, sim_time=False,
+                          params={'sample_time_s': 0.02, 'command_timeout_s': 0.1})
+        inj = graph.add(_Injector, sim_time=False)
+        graph.spin_until(lambda: inj.count_subscribers('flow/valve_command') > 0, 10.0)
+        inj.pubs['flow/valve_command'].publish(msg_defs.joint_state(
+            msg_defs.FLOW_VALVE_COMMAND, inj.get_clock().now().to_msg(), effort=0.5))
+        graph.spin_until(lambda: plant._duty_pct == 50.0, 5.0)
+        end = time.monotonic() + 0.5
+        graph.spin_until(lambda: time.monotonic() > end, 5.0)
+        assert plant._duty_pct == 0.0 and plant.watchdog_trips == 1
+
+
+@pytest.mark.parametrize('fault', ['stuck_valve@25-60', 'valve_limit@20-60:1',
+                                   'dead_zone@20-60:50'])
+def test_flow_actuator_faults_raise_the_off_rate_alarm(fault):
+    store = {}
+    run = run_flow_graph(plant={'faults': [fault]}, controller={'off_rate_delay_s': 3.0},
+                         on_built=with_diagnostics(store))
+    assert np.all(np.abs(run.trace.duty_pct) <= 100.0)
+    gpc = statuses(store['diag'], 'flow_controller: flow GPC')
+    alarms = [s for s in gpc if 'off-rate' in s.message]
+    assert alarms and all(s.level == DiagnosticStatus.WARN for s in alarms)
+
+
+# --- message floods -----------------------------------------------------------------------
+
+def test_a_flooded_measurement_topic_keeps_the_period_and_flat_memory():
+    # 100 messages every 0.1 s of simulated time: 1 kHz.
+    sent, steps, marks, ctrl = _flooded_graph(
+        FlowControllerNode, FlowPlantNode,
+        [('flow/measured', 0.1), ('flow/valve_command', 0.3)], msg_defs.FLOW_MEASURED, 60.0,
+        step_s=0.1, per_tick=100)
+    assert sent >= 60_000                                    # 1 kHz for 60 s of sim time
+    assert steps == [k * 300_000_000 for k in range(1, 201)]
+    # The sensor QoS keeps the last 5 of each burst: the node sees thousands, not 60 000.
+    assert ctrl.rejected_messages > 2_000
+    # Flat: between the marks (15 s, 60 s) the node takes ~2 250 messages; keeping each one
+    # would add 1.5 MB of RSS; the measured growth without a leak is 12-41 kB.
+    assert marks[1] - marks[0] < 512 * 1024
