@@ -10,8 +10,7 @@ from scipy import signal
 
 from sprayer_control.boom.model import (dc_gain, FLEX_BOOM, hydraulic_tf, modes_hz,
                                         reduce_hydraulic, SEED_REDUCED_HYDRAULICS)
-from sprayer_sim.field.terrain import (BaseMotion, ContourLine, Ditch, RoughField, SprayerGeometry,
-                                       seed_contour_crossing)
+from sprayer_sim.field.terrain import BaseMotion, ContourLine, Ditch, RoughField, SprayerGeometry
 from sprayer_sim.plants.boom import BoomPlant, boom_rig_from_config
 from sprayer_sim.sensors.ultrasonic import speed_of_sound, UltrasonicSensor
 
@@ -91,9 +90,9 @@ def test_other_profiles():
     assert np.std(za) == pytest.approx(0.05, rel=0.25)
     np.testing.assert_array_equal(za, RoughField(rms_m=0.05, seed=1).elevation(x, 3.0))
     assert not np.allclose(za, b.elevation(x, 3.0))
-    heave, roll, ground = seed_contour_crossing().at(np.array([0.0, 2.0]))
+    heave, roll, ground = boom_rig_from_config()[1].at(np.array([0.0, 2.0]))
     assert roll.tolist() == [0.0, 0.0]           # the pendulum suspension isolates the roll
-    assert seed_contour_crossing(1.0).at(1.5)[1] != 0.0
+    assert boom_rig_from_config({'roll_transmission': 1.0})[1].at(1.5)[1] != 0.0
 
 
 def test_rig_builds_every_profile():

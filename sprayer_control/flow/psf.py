@@ -100,11 +100,6 @@ class PsfStructure:
         z_inv = self._z_inv(w_rad_s)
         return _poly_at(self.fr, z_inv) / _poly_at(self.t, z_inv)
 
-    def ceq_response(self, w_rad_s):
-        """``C_eq(e^{jωTs})`` (complex; infinite at ω = 0, the integrator)."""
-        z_inv = self._z_inv(w_rad_s)
-        return _poly_at(self.t, z_inv) / _poly_at(self.ceq_den, z_inv)
-
     def noise_to_control(self, w_rad_s, plant):
         """``U/N = -F_r C_eq / (1 + F_r C_eq P)`` at ``w_rad_s`` [rad/s] (complex).
 

@@ -158,10 +158,3 @@ class BaseMotion:
         x_boom = g.speed_m_s * np.asarray(t, float) - g.boom_offset_m
         ground = self.profile.elevation(x_boom, g.sensor_y_m)
         return pivot, g.roll_transmission * roll, ground
-
-
-def seed_contour_crossing(roll_transmission=0.0):
-    """Seed 001's worst case: a 1 m x 6 m contour ridge crossed at 15 km/h and 30 deg."""
-    return BaseMotion(ContourLine(1.0, 6.0, 30.0, start_m=5.0, track_m=2.7),
-                      SprayerGeometry(speed_kmh=15.0, track_m=2.7,
-                                      roll_transmission=roll_transmission))

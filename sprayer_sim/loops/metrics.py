@@ -44,14 +44,6 @@ def bound_violation(u, u_min, u_max):
     return float(max(0.0, np.max(u - u_max), np.max(u_min - u)))
 
 
-def saturated_fraction(u, u_min, u_max, tol=1e-9):
-    """Fraction of samples with u on a bound (within tol x range)."""
-    u = np.asarray(u, dtype=float)
-    span = u_max - u_min
-    on = np.minimum(u - u_min, u_max - u) <= tol * span
-    return float(np.mean(on)) if u.size else 0.0
-
-
 def percentiles(values, qs=(50, 99)):
     """The given percentiles of ``values`` (NaN for an empty sequence)."""
     values = np.asarray(values, dtype=float)
