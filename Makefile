@@ -56,7 +56,7 @@ bench-fresh: $(BENCH_STAMP)
 
 ## Regenerate the README's executables / topics / parameters tables.
 docs: $(STAMP)
-	$(PY) -m tools.reference_docs README.md --write
+	$(PY) -m tools.reference_docs --write
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info

@@ -110,7 +110,7 @@ def run_in_process(duration_s=DURATION_S):
     with SimGraph() as graph:
         graph.add(FlowControllerNode).step_observers.append(lambda r: flow_t.append(r.t_ns))
         graph.add(FlowPlantNode)
-        graph.add(BoomControllerNode).step_observers.append(lambda t, s, c: boom_t.append(t))
+        graph.add(BoomControllerNode).step_observers.append(lambda r: boom_t.append(r.t_ns))
         graph.add(BoomPlantNode)
         graph.add(UltrasonicSensorNode)
         clock = graph.add(SimClockNode, sim_time=False, params=params)

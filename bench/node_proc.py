@@ -102,16 +102,9 @@ def instrumented(name, first_flag=None):
         getattr(base, periodic)(self)
         self.probe.ends.append(time.time_ns())
 
-    def observe(self, *record):
+    def observe(self, rec):
         start = self.probe.starts[-1] if self.probe.starts else None
-        if len(record) == 1:                      # flow: a ControlRecord
-            rec = record[0]
-            self.probe.steps.append((start, rec.measurement_stamp_ns, rec.step.mode,
-                                     rec.compute_s))
-        else:                                     # boom: (t_ns, BoomStep, compute_s)
-            t_ns, step, compute_s = record
-            used = self._heights.latest_before(t_ns)
-            self.probe.steps.append((start, used[0] if used else None, step.mode, compute_s))
+        self.probe.steps.append((start, rec.measurement_stamp_ns, rec.step.mode, rec.compute_s))
 
     attrs = {'__init__': __init__, periodic: on_periodic, '_probe_observe': observe}
     for callback in inputs:

@@ -33,6 +33,22 @@ boom_controller:
     height_timeout_s: 0.5
     # A cylinder position older than this is stale: the valve stops (0 V) [s].
     cylinder_timeout_s: 0.05
+    # Heights below this are implausible and discarded, whatever the message's min_range [m].
+    height_min_m: 0.2
+    # Heights above this are implausible and discarded, whatever the message's max_range [m].
+    height_max_m: 3.0
+    # A height that differs from the last accepted one by more than this per second is discarded (a true jump is taken once that much time has passed) [m/s]; 0 for no rate rule.
+    height_max_rate_m_s: 10.0
+    # Only Range messages with this header.frame_id are heights.
+    height_frame_id: 'boom_height_sensor'
+    # Only Range messages of this radiation type are heights.
+    height_radiation_type: 'ultrasound'
+    # Cylinder positions below this are implausible and discarded [m].
+    cylinder_min_m: -1.0
+    # Cylinder positions above this are implausible and discarded [m].
+    cylinder_max_m: 1.0
+    # Readings stamped further than this in the future are discarded [s].
+    max_stamp_skew_s: 0.5
     # Cylinder travel of the fault raise [m] (x 10 at the sensor).
     safe_raise_m: 0.05
     # Cylinder speed of the fault raise [m/s].

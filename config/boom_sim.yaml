@@ -73,6 +73,8 @@ ultrasonic_sensor:
     echo_mode: 'soil'
     # Seed of the noise, missed echoes and canopy.
     seed: 0
+    # header.frame_id of the Range messages.
+    frame_id: 'boom_height_sensor'
     # Injected faults, kind@start-end[:value]: stale, dropout, noise_burst (m), garbage.
     # faults: []
 sim_clock:

@@ -45,6 +45,8 @@ flow_controller:
     measurement_timeout_s: 0.0
     # Readings above this (or below 0) are implausible and discarded [l/min].
     max_flow_lpm: 200.0
+    # Readings that differ from the last accepted one by more than this per second are implausible and discarded [l/min/s]; 0 for no rate rule.
+    max_flow_rate_lpm_s: 0.0
     # Readings stamped further than this in the future are discarded [s].
     max_stamp_skew_s: 0.5
     # Off-rate alarm: flow off the setpoint by more than this [% of the setpoint]...

@@ -9,12 +9,14 @@ Names are relative (they follow the node's namespace) except ``/clock`` and
 ``/diagnostics``.
 
 Timing rule of every consumer of a stamped topic: at instant t it uses the newest sample
-stamped strictly before t (:class:`StampedBuffer`). On a machine that is the latest
-reading; on simulated time it makes the graph deterministic, a sample published at the
-same instant being used at the next one.
+stamped strictly before t (:meth:`sprayer_control.common.conditioning.Conditioner.latest`).
+On a machine that is the latest reading; on simulated time it makes the graph
+deterministic, a sample published at the same instant being used at the next one.
+
+Each node reports its health on ``/diagnostics`` as one status named after the node's fully
+qualified name and its :class:`Diagnostic` (``/left/flow_controller: flow GPC``).
 """
 
-from collections import deque
 from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -123,6 +125,33 @@ TOPICS = (FLOW_SETPOINT, FLOW_MEASURED, FLOW_VALVE_COMMAND, FLOW_TRUE, BOOM_HEIG
           BOOM_HEIGHT, BOOM_CYLINDER, BOOM_VALVE_COMMAND, BOOM_TRUE_HEIGHT, DIAGNOSTICS, CLOCK)
 
 
+@dataclass(frozen=True)
+class Diagnostic:
+    """The status a node publishes on ``/diagnostics``: ``component`` names what it reports
+    on, ``hardware_id`` the device."""
+
+    component: str
+    hardware_id: str
+
+    def status_name(self, node_name):
+        """The status name for the node called ``node_name`` (its fully qualified name)."""
+        return f'{node_name}: {self.component}'
+
+
+FLOW_CONTROLLER_DIAGNOSTIC = Diagnostic('flow GPC', 'flow_valve')
+BOOM_CONTROLLER_DIAGNOSTIC = Diagnostic('boom height', 'boom_servo_valve')
+FLOW_PLANT_DIAGNOSTIC = Diagnostic('flow plant', 'flowmeter')
+BOOM_PLANT_DIAGNOSTIC = Diagnostic('boom plant', 'boom')
+ULTRASONIC_DIAGNOSTIC = Diagnostic('ultrasonic', 'boom_height_sensor')
+SIM_CLOCK_DIAGNOSTIC = Diagnostic('clock', 'sim')
+#: Every node's diagnostic status, by node name.
+DIAGNOSTICS_BY_NODE = {
+    'flow_controller': FLOW_CONTROLLER_DIAGNOSTIC, 'boom_controller': BOOM_CONTROLLER_DIAGNOSTIC,
+    'flow_plant': FLOW_PLANT_DIAGNOSTIC, 'boom_plant': BOOM_PLANT_DIAGNOSTIC,
+    'ultrasonic_sensor': ULTRASONIC_DIAGNOSTIC, 'sim_clock': SIM_CLOCK_DIAGNOSTIC,
+}
+
+
 def by_name(name):
     """The :class:`Topic` called ``name`` (leading '/' ignored for relative names)."""
     for topic in TOPICS:
@@ -173,22 +202,3 @@ def publisher(node, topic):
 def subscription(node, topic, callback):
     """``node.create_subscription`` for a Topic of the contract."""
     return node.create_subscription(topic.msg_type, topic.name, callback, topic.qos)
-
-
-class StampedBuffer:
-    """The last few (stamp_ns, value) samples of a stream, in arrival order."""
-
-    def __init__(self, maxlen=16):
-        self._samples = deque(maxlen=maxlen)
-
-    def add(self, stamp_ns, value):
-        self._samples.append((stamp_ns, value))
-
-    def latest_before(self, t_ns):
-        """``(stamp_ns, value)`` of the newest sample stamped strictly before ``t_ns``, or
-        None."""
-        best = None
-        for sample in self._samples:
-            if sample[0] < t_ns and (best is None or sample[0] >= best[0]):
-                best = sample
-        return best

@@ -7,7 +7,8 @@ from scipy import signal
 
 from sprayer_control.boom.controller import BoomController
 from sprayer_control.boom.model import FLEX_BOOM, hydraulic_tf, SEED_KPH, SEED_PID
-from sprayer_sim.loops.boom_loop import boom_figures, simulate_boom_loop, valid_height
+from sprayer_control.common.conditioning import rep117_reason
+from sprayer_sim.loops.boom_loop import boom_figures, simulate_boom_loop
 from sprayer_sim.plants.boom import boom_rig_from_config
 from sprayer_sim.sensors.ultrasonic import ultrasonic_from_config
 
@@ -104,11 +105,11 @@ def test_anti_windup_limits_the_overshoot_of_a_saturated_step(mode):
 
 
 def test_invalid_readings_are_never_heights():
-    assert valid_height(float('inf'), 0.2, 3.0) is None
-    assert valid_height(-float('inf'), 0.2, 3.0) is None
-    assert valid_height(float('nan'), 0.2, 3.0) is None
-    assert valid_height(3.5, 0.2, 3.0) is None
-    assert valid_height(1.0, 0.2, 3.0) == 1.0
+    assert rep117_reason(float('inf'), 0.2, 3.0) == 'no_echo'
+    assert rep117_reason(-float('inf'), 0.2, 3.0) == 'too_close'
+    assert rep117_reason(float('nan'), 0.2, 3.0) == 'not_finite'
+    assert rep117_reason(3.5, 0.2, 3.0) == 'outside_sensor_range'
+    assert rep117_reason(1.0, 0.2, 3.0) is None
     c, trace = loop(sensor={'missed_echo_prob': 0.4, 'seed': 3, 'max_range_m': 1.3})
     readings = np.array([r for _, r in trace.readings])
     assert np.mean(~np.isfinite(readings)) > 0.3          # many +Inf readings came in...

@@ -17,6 +17,9 @@ from sprayer_sim.harness.boom_graph import run_boom_graph
 from sprayer_sim.harness.graph import SimGraph
 from sprayer_sim.loops.boom_loop import boom_figures
 
+#: Diagnostic status names of the nodes (msg_defs).
+BOOM_STATUS = msg_defs.BOOM_CONTROLLER_DIAGNOSTIC.status_name('/boom_controller')
+
 G0 = LIFT_GAIN          # boom height at the sensor per metre of cylinder (Gb(0))
 
 
@@ -36,7 +39,7 @@ def test_boom_messages_stamped_in_the_future_are_not_used():
         inj.pubs['boom/height'].publish(height)
         inj.pubs['boom/cylinder'].publish(cylinder)
         steps = []
-        ctrl.step_observers.append(lambda t, step, dt: steps.append(step))
+        ctrl.step_observers.append(lambda record: steps.append(record.step))
         graph.spin_until(lambda: len(steps) >= 20, 20.0)
         assert ctrl.invalid_readings == 1 and ctrl.rejected_messages == 1
         assert all(s.mode == 'stop_no_cylinder' and s.voltage_v == 0.0 for s in steps)
@@ -51,7 +54,7 @@ def test_a_stale_cylinder_position_stops_the_valve_with_an_error():
                if m == 'stop_no_cylinder' and t > 1.0]
     assert stopped and all(v == 0.0 for v in stopped)
     assert c['mode'][-1] == 'control'
-    levels = {s.message: s.level for s in statuses(store['diag'], 'boom_controller: boom height')}
+    levels = {s.message: s.level for s in statuses(store['diag'], BOOM_STATUS)}
     assert levels.get('valve stopped: no cylinder position') == DiagnosticStatus.ERROR
 
 
@@ -93,7 +96,7 @@ def test_boom_height_loss_holds_then_raises_and_never_lowers(fault):
                 if c['mode'][k] == 'control' and c['mode'][k - 1] != 'control')
     ref = c['cylinder_ref_m']
     assert abs(ref[back] - ref[back - 1]) <= 2 * np.max(np.abs(np.diff(ref[50:200])))
-    levels = [s.level for s in statuses(store['diag'], 'boom_controller: boom height')]
+    levels = [s.level for s in statuses(store['diag'], BOOM_STATUS)]
     assert DiagnosticStatus.ERROR in levels
 
 
@@ -159,8 +162,8 @@ def test_a_burst_of_boom_updates_and_setpoints_leaves_the_loop_running():
         inj = graph.add(_Injector)
         rng = np.random.default_rng(3)
 
-        def observer(t_ns, step, dt):
-            if t_ns != 3_000_000_000:
+        def observer(record):
+            if record.t_ns != 3_000_000_000:
                 return
             for i in range(1000):
                 name, value = [('kp', float(rng.uniform(-0.2, 1.0))),
@@ -200,7 +203,7 @@ def test_boom_actuator_faults_are_reported_not_tracking(fault):
     run = run_boom_graph(plant={'faults': [fault], 'terrain': 'flat'},
                          setpoints={1.5: 1.5}, duration_s=8.0, on_built=with_diagnostics(store))
     assert np.all(np.abs(run.trace.control['voltage_v']) <= 10.0)
-    msgs = [s.message for s in statuses(store['diag'], 'boom_controller: boom height')]
+    msgs = [s.message for s in statuses(store['diag'], BOOM_STATUS)]
     assert any('not tracking' in m for m in msgs)
 
 
@@ -213,7 +216,7 @@ def test_boom_command_saturation_is_reported():
                          on_built=with_diagnostics(store))
     v = run.trace.control['voltage_v']
     assert np.all(np.abs(v) <= 0.2) and np.isclose(np.max(v), 0.2)
-    msgs = [s.message for s in statuses(store['diag'], 'boom_controller: boom height')]
+    msgs = [s.message for s in statuses(store['diag'], BOOM_STATUS)]
     assert 'servo-valve command saturated' in msgs
 
 

@@ -16,6 +16,11 @@ from sprayer_sim.loops.boom_loop import boom_figures, simulate_boom_loop
 from sprayer_sim.plants.boom import boom_rig_from_config
 from sprayer_sim.sensors.ultrasonic import ultrasonic_from_config
 
+#: Diagnostic status names of the nodes (msg_defs).
+BOOM_STATUS = msg_defs.BOOM_CONTROLLER_DIAGNOSTIC.status_name('/boom_controller')
+BOOM_PLANT_STATUS = msg_defs.BOOM_PLANT_DIAGNOSTIC.status_name('/boom_plant')
+SENSOR_STATUS = msg_defs.ULTRASONIC_DIAGNOSTIC.status_name('/ultrasonic_sensor')
+
 ITSE = {'kp': 0.2638, 'ki': 0.6235, 'kd': 0.3, 'tf_s': 1 / 5.7368}
 
 
@@ -106,8 +111,8 @@ def test_boom_controller_parameters_and_diagnostics():
         ctrl = nodes['controller']
         results['rec'] = graph.record([msg_defs.DIAGNOSTICS], name='diag_recorder')
 
-        def observer(t_ns, step, dt):
-            if t_ns == 2_000_000_000:
+        def observer(record):
+            if record.t_ns == 2_000_000_000:
                 results['bad'] = ctrl.set_parameters([Parameter('valve_min_v', value=2.0)])[0]
                 results['good'] = ctrl.set_parameters([Parameter('kp', value=0.5)])[0]
         ctrl.step_observers.append(observer)
@@ -120,9 +125,9 @@ def test_boom_controller_parameters_and_diagnostics():
     assert abs(v[k] - v[k - 1]) < 3 * np.max(np.abs(np.diff(v[150:199])))
     statuses = [s for _, msg in results['rec'].messages['/diagnostics'] for s in msg.status]
     names = {s.name for s in statuses}
-    assert {'boom_controller: boom height', 'boom_plant: boom plant',
-            'ultrasonic_sensor: ultrasonic'} <= names
-    last = [s for s in statuses if s.name == 'boom_controller: boom height'][-1]
+    assert {BOOM_STATUS, BOOM_PLANT_STATUS,
+            SENSOR_STATUS} <= names
+    last = [s for s in statuses if s.name == BOOM_STATUS][-1]
     values = {kv.key: kv.value for kv in last.values}
     assert last.level == DiagnosticStatus.OK
     assert not math.isnan(float(values['height_m']))

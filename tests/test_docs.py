@@ -8,7 +8,7 @@ from tools import reference_docs as docs
 
 
 def test_generated_docs_and_yaml_are_up_to_date(repo):
-    assert docs.stale_files(str(repo / 'README.md')) == [], 'run `make docs`'
+    assert docs.stale_files(str(repo)) == [], 'run `make docs`'
 
 
 def test_readme_names_every_executable_topic_and_the_quick_start(repo):

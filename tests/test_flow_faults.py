@@ -17,6 +17,9 @@ from sprayer_sim.harness.flow_graph import run_flow_graph
 from sprayer_sim.harness.graph import SimGraph
 from sprayer_sim.nodes.flow_plant import FlowPlantNode
 
+#: Diagnostic status names of the nodes (msg_defs).
+FLOW_STATUS = msg_defs.FLOW_CONTROLLER_DIAGNOSTIC.status_name('/flow_controller')
+
 
 # --- bad measurements -----------------------------------------------------------------
 
@@ -33,7 +36,7 @@ def test_flow_garbage_is_never_fed_to_the_controller(solver):
     used = [r.step.flow_lpm for r in run.records if r.step.flow_lpm is not None]
     assert all(0.0 <= f <= 40.0 for f in used)          # only plausible flows reached it
     assert abs(tr.flow_lpm[-1] - 15.0) < 0.05            # and its memory is sound after
-    gpc = [s for s in statuses(store['diag'], 'flow_controller: flow GPC')]
+    gpc = [s for s in statuses(store['diag'], FLOW_STATUS)]
     assert any(s.level == DiagnosticStatus.ERROR for s in gpc)
 
 
@@ -75,7 +78,7 @@ def test_flow_stale_stream_holds_the_valve_and_recovers_bumplessly(solver):
     after = np.argmax(tr.t_s > 30.0)
     normal = np.max(np.abs(np.diff(tr.duty_pct[100:150])))          # steps around 30-45 s
     assert np.max(np.abs(np.diff(tr.duty_pct[after:after + 10]))) <= max(normal, 5.0)
-    levels = [s.level for s in statuses(store['diag'], 'flow_controller: flow GPC')]
+    levels = [s.level for s in statuses(store['diag'], FLOW_STATUS)]
     assert DiagnosticStatus.ERROR in levels and levels[-1] == DiagnosticStatus.OK
 
 
@@ -149,7 +152,7 @@ def test_flow_actuator_faults_raise_the_off_rate_alarm(fault):
     run = run_flow_graph(plant={'faults': [fault]}, controller={'off_rate_delay_s': 3.0},
                          on_built=with_diagnostics(store))
     assert np.all(np.abs(run.trace.duty_pct) <= 100.0)
-    gpc = statuses(store['diag'], 'flow_controller: flow GPC')
+    gpc = statuses(store['diag'], FLOW_STATUS)
     alarms = [s for s in gpc if 'off-rate' in s.message]
     assert alarms and all(s.level == DiagnosticStatus.WARN for s in alarms)
 

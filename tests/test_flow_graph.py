@@ -21,6 +21,9 @@ from sprayer_sim.nodes.flow_plant import FlowPlantNode
 from sprayer_sim.plants.flow import flow_rig_from_config
 from sprayer_sim.scenarios.schedule import SEED_FLOW_SETPOINT_LPM
 
+#: Diagnostic status names of the nodes (msg_defs).
+FLOW_STATUS = msg_defs.FLOW_CONTROLLER_DIAGNOSTIC.status_name('/flow_controller')
+
 
 def core_reference(controller=None, plant=None, changes=None, duration_s=60.0):
     rig = flow_rig_from_config(plant or {})
@@ -224,7 +227,7 @@ def test_diagnostics_report_solver_iterations_saturation_and_timing(solver):
         hook.rec = graph.record([msg_defs.DIAGNOSTICS], name='diagnostics_recorder')
     run_flow_graph(controller={'solver': solver}, on_built=hook, duration_s=12.0)
     statuses = [st for _, msg in hook.rec.messages['/diagnostics'] for st in msg.status
-                if st.name == 'flow_controller: flow GPC']
+                if st.name == FLOW_STATUS]
     assert len(statuses) >= 10
     values = {kv.key: kv.value for kv in statuses[-1].values}
     for key in ('solver', 'iterations_mean', 'iterations_max', 'saturated_pct',

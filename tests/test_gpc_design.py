@@ -15,7 +15,7 @@ from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
 SEED_ARGS = ['--a', '1,-1.467,0.2452,0.2222', '--b', '0,0,0,0.00277,0.0001954', '--delay', '1',
              '--n2', '20', '--nu', '3', '--lam', '1', '--delta', '15']
 
-# DOMAIN.md §1, recomputed from the seed's data (the seed prints 2 decimals).
+# docs/seeds.md#design-matrices-eqs-15-and-16-recomputed (the seed prints 2 decimals).
 S_EQ15 = [[2.4253, 1.2840, 1.1456], [1.2840, 2.1593, 1.0367], [1.1456, 1.0367, 1.9294]]
 XT_EQ15 = [[1.5686, 1.4102, 1.2556], [1.7135, 1.5376, 1.3664], [1.8596, 1.6658, 1.4778],
            [0.1232, 0.1103, 0.0979], [679.891, 608.034, 538.546], [-947.664, -848.412, -752.236],

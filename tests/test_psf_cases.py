@@ -22,7 +22,7 @@ def test_tables_3_2_and_3_3(runs, case, controller):
     """Overshoot within 0.2 points, both settling times within one sample, every technique.
 
     Table 3.2 prints 3.1 % for Sat and GPC where this measures 3.27 %, the largest gap of
-    all three tables (DOMAIN.md's recomputation reads 3.3 %: a typo in the table)."""
+    all three tables (docs/seeds.md#case-studies-34-tables-31-33 recomputes 3.3 %: a typo)."""
     overshoot, settle_ref, settle_dist = figures(runs[case.name][controller])
     seed_os, seed_ref, seed_dist = case.seed[controller]
     assert overshoot == pytest.approx(seed_os, abs=0.2)

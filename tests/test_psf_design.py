@@ -73,7 +73,7 @@ def test_stable_case_eqs_3_29_to_3_32():
     psf = PsfStructure.from_design(seed002_design(model, 10, 10, 0.5))
     np.testing.assert_allclose(psf.ceq_den, [1.0, -0.3794, -0.6206], atol=TOL4)    # eq 3.30
     np.testing.assert_allclose(psf.fr, [3.711, -2.694], atol=1.001e-3)              # eq 3.31
-    np.testing.assert_allclose(psf.fr, [3.7114, -2.6942], atol=TOL4)        # DOMAIN.md §3
+    np.testing.assert_allclose(psf.fr, [3.7114, -2.6942], atol=TOL4)  # docs/seeds.md#design-values
     assert psf.F == pytest.approx(1.0171, abs=TOL4)                                  # eq 3.32
 
 
@@ -85,7 +85,7 @@ def test_unstable_case_eqs_3_35_to_3_38():
     assert model.a[1] == pytest.approx(-1.05, abs=0.001)         # printed with 2 decimals
     psf = PsfStructure.from_design(seed002_design(model, 30, 20, 4.0))
     np.testing.assert_allclose(psf.fr, [4.951, -4.554], atol=1.001e-3)              # eq 3.37
-    np.testing.assert_allclose(psf.fr, [4.9510, -4.5539], atol=TOL4)        # DOMAIN.md §3
+    np.testing.assert_allclose(psf.fr, [4.9510, -4.5539], atol=TOL4)  # docs/seeds.md#design-values
     assert psf.F == pytest.approx(0.3970, abs=TOL4)                                  # eq 3.38
 
 

@@ -1,9 +1,9 @@
-"""Generate the README's reference tables and the default parameter YAML files.
+"""Generate the reference tables (README.md, docs/parameters.md) and the parameter YAML files.
 
-``python -m tools.reference_docs --write README.md`` rewrites the blocks between
-``<!-- BEGIN GENERATED: x -->`` and ``<!-- END GENERATED: x -->`` and the files in
-``config/``; ``--check`` exits 1 when any of them is out of date (the test suite runs it),
-so the docs cannot drift from ``msg_defs`` and the parameter declarations.
+``python -m tools.reference_docs --write`` rewrites the blocks between
+``<!-- BEGIN GENERATED: x -->`` and ``<!-- END GENERATED: x -->`` of :data:`DOCUMENTS` and
+the files in ``config/``; ``--check`` exits 1 when any of them is out of date (the test
+suite runs it), so the docs cannot drift from ``msg_defs`` and the parameter declarations.
 """
 
 import argparse
@@ -139,20 +139,23 @@ def boom_sim_yaml():
 
 BLOCKS = {'executables': executables_table, 'topics': topics_table,
           'parameters': parameters_tables}
+#: Each document and the generated blocks it holds.
+DOCUMENTS = {'README.md': ('executables', 'topics'),
+             os.path.join('docs', 'parameters.md'): ('parameters',)}
 FILES = {os.path.join('config', 'flow.yaml'): flow_yaml,
          os.path.join('config', 'flow_sim.yaml'): flow_sim_yaml,
          os.path.join('config', 'boom.yaml'): boom_yaml,
          os.path.join('config', 'boom_sim.yaml'): boom_sim_yaml}
 
 
-def render_readme(text):
-    """README text with every generated block replaced by its current content."""
-    for name, fn in BLOCKS.items():
+def render(text, blocks):
+    """``text`` with each of the generated ``blocks`` replaced by its current content."""
+    for name in blocks:
         pattern = re.compile(rf'(<!-- BEGIN GENERATED: {name} -->\n).*?(<!-- END GENERATED: '
                              rf'{name} -->)', re.S)
         if not pattern.search(text):
-            raise ValueError(f'README has no generated block {name!r}')
-        text = pattern.sub(lambda m: m.group(1) + fn() + '\n' + m.group(2), text)
+            raise ValueError(f'no generated block {name!r}')
+        text = pattern.sub(lambda m: m.group(1) + BLOCKS[name]() + '\n' + m.group(2), text)
     return text
 
 
@@ -161,39 +164,38 @@ def _read(path):
         return f.read()
 
 
-def stale_files(readme):
-    """Paths whose content differs from what this module generates."""
-    root = os.path.dirname(os.path.abspath(readme))
-    stale = []
-    text = _read(readme)
-    if text != render_readme(text):
-        stale.append(readme)
-    for rel, fn in FILES.items():
+def generated(root):
+    """{path: the content this module generates for it} under the repository ``root``."""
+    out = {}
+    for rel, blocks in DOCUMENTS.items():
         path = os.path.join(root, rel)
-        if not os.path.exists(path) or _read(path) != fn():
-            stale.append(path)
-    return stale
+        out[path] = render(_read(path), blocks)
+    for rel, fn in FILES.items():
+        out[os.path.join(root, rel)] = fn()
+    return out
+
+
+def stale_files(root):
+    """Paths under ``root`` whose content differs from what this module generates."""
+    return [path for path, text in generated(root).items()
+            if not os.path.exists(path) or _read(path) != text]
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog='python -m tools.reference_docs', description=__doc__)
-    p.add_argument('readme')
+    p.add_argument('--root', default='.', help='the repository (default: .)')
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument('--write', action='store_true')
     g.add_argument('--check', action='store_true')
     args = p.parse_args(argv)
     if args.check:
-        stale = stale_files(args.readme)
+        stale = stale_files(args.root)
         for path in stale:
             print(f'out of date: {path} (run `make docs`)', file=sys.stderr)
         return 1 if stale else 0
-    root = os.path.dirname(os.path.abspath(args.readme))
-    text = render_readme(_read(args.readme))
-    with open(args.readme, 'w') as f:
-        f.write(text)
-    for rel, fn in FILES.items():
-        with open(os.path.join(root, rel), 'w') as f:
-            f.write(fn())
+    for path, text in generated(args.root).items():
+        with open(path, 'w') as f:
+            f.write(text)
     return 0
 
 

@@ -75,6 +75,23 @@ BOOM_CONTROLLER_PARAMS = (
               '/diagnostics ERROR [s].', lo=0.0, hi=3600.0),
     ParamSpec('cylinder_timeout_s', 0.05, 'A cylinder position older than this is stale: the '
               'valve stops (0 V) [s].', lo=0.0, hi=60.0),
+    ParamSpec('height_min_m', 0.2, 'Heights below this are implausible and discarded, whatever '
+              'the message\'s min_range [m].', lo=0.0, hi=100.0),
+    ParamSpec('height_max_m', 3.0, 'Heights above this are implausible and discarded, whatever '
+              'the message\'s max_range [m].', lo=0.0, hi=100.0),
+    ParamSpec('height_max_rate_m_s', 10.0, 'A height that differs from the last accepted one by '
+              'more than this per second is discarded (a true jump is taken once that much time '
+              'has passed) [m/s]; 0 for no rate rule.', lo=0.0, hi=1e4),
+    ParamSpec('height_frame_id', 'boom_height_sensor', 'Only Range messages with this '
+              'header.frame_id are heights.'),
+    ParamSpec('height_radiation_type', 'ultrasound', 'Only Range messages of this radiation '
+              'type are heights.', choices=('ultrasound', 'infrared')),
+    ParamSpec('cylinder_min_m', -1.0, 'Cylinder positions below this are implausible and '
+              'discarded [m].', lo=-100.0, hi=100.0),
+    ParamSpec('cylinder_max_m', 1.0, 'Cylinder positions above this are implausible and '
+              'discarded [m].', lo=-100.0, hi=100.0),
+    ParamSpec('max_stamp_skew_s', 0.5, 'Readings stamped further than this in the future are '
+              'discarded [s].', lo=0.0, hi=3600.0),
     ParamSpec('safe_raise_m', 0.05, 'Cylinder travel of the fault raise [m] (x 10 at the '
               'sensor).', lo=0.0, hi=1.0),
     ParamSpec('safe_raise_speed_m_s', 0.01, 'Cylinder speed of the fault raise [m/s].',
@@ -171,6 +188,10 @@ class BoomStep:
     height_m: float
     mode: str
 
+    #: The cascade is explicit: no solver iterations, no solver status.
+    iterations = None
+    status = None
+
 
 class BoomController:
     """The cascade; ``config`` is a dict of :data:`BOOM_CONTROLLER_PARAMS` values."""
@@ -201,9 +222,11 @@ class BoomController:
         old = self.tuning
         # The integrator takes over the change of the proportional term.
         self._i += (old.kp - tuning.kp) * self._e
+        self.tuning = tuning
         if tuning.height_setpoint_m != old.height_setpoint_m:
             self.setpoint_m = tuning.height_setpoint_m
-        self.tuning = tuning
+        else:                  # the setpoint in use obeys new limits at once
+            self.set_setpoint(self.setpoint_m)
         self._coeffs = tuning.derivative_filter()
 
     @property

@@ -67,6 +67,9 @@ FLOW_CONTROLLER_PARAMS = (
               '/diagnostics says ERROR [s]; 0 means two control periods.', lo=0.0, hi=3600.0),
     ParamSpec('max_flow_lpm', 200.0, 'Readings above this (or below 0) are implausible and '
               'discarded [l/min].', lo=0.0, hi=1e6),
+    ParamSpec('max_flow_rate_lpm_s', 0.0, 'Readings that differ from the last accepted one by '
+              'more than this per second are implausible and discarded [l/min/s]; 0 for no '
+              'rate rule.', lo=0.0, hi=1e6),
     ParamSpec('max_stamp_skew_s', 0.5, 'Readings stamped further than this in the future are '
               'discarded [s].', lo=0.0, hi=3600.0),
     ParamSpec('off_rate_pct', 10.0, 'Off-rate alarm: flow off the setpoint by more than this '
@@ -102,6 +105,21 @@ class FlowStep:
     setpoint_lpm: float = None
     flow_lpm: float = None
     result: object = None
+
+    @property
+    def saturated(self):
+        """True when the applied duty sits on a bound."""
+        return self.result.saturated if self.result else False
+
+    @property
+    def iterations(self):
+        """Solver iterations of the step (0 when it did not control)."""
+        return self.result.qp.iterations if self.result else 0
+
+    @property
+    def status(self):
+        """The solver's status, or the mode when the step did not control."""
+        return self.result.qp.status if self.result else self.mode
 
 
 def design_from_config(config):

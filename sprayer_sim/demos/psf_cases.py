@@ -118,7 +118,7 @@ UNSTABLE = PsfCase(
     '|u| <= 1; r 2.0 at 110 s, disturbance 0.2 at 350 s', 5.0,
     Continuous((3.433,), (103.1, -1.0), 20.0), Continuous((3.433,), (103.1, -1.0), 20.0),
     30, 20, 4.0, -1.0, 1.0, 110.0, 2.0, 350.0, 0.2, 600.0,
-    # The seed prints 3.1 % for Sat and GPC; the verified recomputation is 3.3 % (DOMAIN.md).
+    # The seed prints 3.1 % for Sat and GPC; the verified recomputation is 3.3 % (docs/seeds.md).
     {'psf_none': (11.3, 120.0, 90.0), 'psf_sat': (3.1, 80.0, 30.0),
      'psf_incremental': (2.3, 90.0, 90.0), 'psf_output_mod': (7.4, 115.0, 80.0),
      'exact': (3.1, 80.0, 30.0)})

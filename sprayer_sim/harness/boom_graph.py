@@ -77,13 +77,13 @@ def run_boom_graph(controller=None, plant=None, sensor=None, duration_s=10.0, se
                             msg_defs.BOOM_HEIGHT])
         ctrl = graph.add(BoomControllerNode, params=dict(controller or {}))
         steps = []
-        ctrl.step_observers.append(lambda t, step, dt: steps.append((t, step, dt)))
+        ctrl.step_observers.append(lambda r: steps.append((r.t_ns, r.step, r.compute_s)))
         clock_extra = dict(clock_extra or {})
         if controller_fails_at_s is not None:
             fail_ns = int(round(controller_fails_at_s * 1e9))
 
-            def fail(t_ns, step, dt):
-                if t_ns >= fail_ns:
+            def fail(record):
+                if record.t_ns >= fail_ns:
                     next(iter(ctrl.timers)).cancel()       # the control timer
             ctrl.step_observers.append(fail)
             clock_extra['lockstep_pauses'] = clock_extra.get('lockstep_pauses', []) + [

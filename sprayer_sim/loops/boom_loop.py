@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from sprayer_control.boom.supervisor import BoomSupervisor
+from sprayer_control.common.conditioning import RADIATION_TYPES
 from sprayer_sim.scenarios.schedule import to_ns
 
 
@@ -79,22 +81,26 @@ class BoomTrace:
     readings: list = field(default_factory=list)
 
 
-def valid_height(reading, min_range, max_range):
-    """The reading as a height, or None when REP 117 says it is not one."""
-    return reading if math.isfinite(reading) and min_range <= reading <= max_range else None
-
-
 def simulate_boom_loop(controller, plant, motion, sensor, duration_s, plant_period_s=0.01,
                        setpoints=None):
-    """Run the cascade ``controller`` (BoomController) on ``plant`` (BoomPlant) crossing
-    ``motion`` (BaseMotion), measured by ``sensor`` (UltrasonicSensor).
+    """Run the cascade ``controller`` (a BoomController, or the BoomSupervisor the node runs)
+    on ``plant`` (BoomPlant) crossing ``motion`` (BaseMotion), measured by ``sensor``
+    (UltrasonicSensor). Every reading goes through the supervisor's conditioning as a
+    ``sensor_msgs/Range`` from the expected sensor, as in the node.
 
     setpoints: optional {t_s: height_m} applied before the first control instant at or
     after t_s. Returns a :class:`BoomTrace`.
     """
+    sup = controller if isinstance(controller, BoomSupervisor) else \
+        BoomSupervisor(controller=controller)
+    frame_id = sup.config['height_frame_id']
+    radiation = RADIATION_TYPES[sup.config['height_radiation_type']]
+    # The Range message carries float32 fields.
+    min_range = float(np.float32(sensor.min_range_m))
+    max_range = float(np.float32(sensor.max_range_m))
     stepper = BoomPlantStepper(plant, motion, plant_period_s)
     p_ns = stepper.period_ns
-    c_ns = to_ns(controller.tuning.sample_time_s)
+    c_ns = to_ns(sup.controller.tuning.sample_time_s)
     s_ns = to_ns(sensor.period_s)
     for period, name in ((c_ns, 'control'), (s_ns, 'sensor')):
         if period % p_ns:
@@ -114,24 +120,19 @@ def simulate_boom_loop(controller, plant, motion, sensor, duration_s, plant_peri
             sample = latest(plant_samples, ping_ns, inclusive=True)
             value = sensor.ping(sample[1][1] if sample else math.nan).range_m
             # sensor_msgs/Range carries float32.
-            readings.append((t, float(np.float32(value))))
+            value = float(np.float32(value))
+            readings.append((t, value))
+            sup.on_height(t, t, value, min_range, max_range, frame_id, radiation)
         if t % c_ns == 0:
             while pending and pending[0][0] <= t:
-                controller.set_setpoint(pending.pop(0)[1])
-            h, age = None, t / 1e9
-            for stamp, value in reversed(readings):
-                if stamp < t:
-                    h = valid_height(value, sensor.min_range_m, sensor.max_range_m)
-                    if h is not None:
-                        age = (t - stamp) / 1e9
-                        break
-            c = latest(plant_samples, t)
-            step = controller.step(h, c[1][0] if c else None, age)
+                sup.on_setpoint(t, pending.pop(0)[1])
+            step = sup.control(t).step
             commands.append((t, step.voltage_v))
             c_rows.append((t / 1e9, step.voltage_v, step.setpoint_m, step.saturated, step.mode,
                            math.nan if step.height_m is None else step.height_m,
                            step.cylinder_ref_m))
         plant_samples.append((t, (cyl, height)))
+        sup.on_cylinder(t, t, cyl)
         p_rows.append((t / 1e9, height, cyl, ground))
     return _trace(p_rows, c_rows, readings)
 

@@ -12,10 +12,10 @@ node graph reproduces it sample for sample.
 """
 
 from dataclasses import dataclass, field
-import time
 
 import numpy as np
 
+from sprayer_control.flow.supervisor import FlowSupervisor
 from sprayer_sim.scenarios.schedule import to_ns
 
 
@@ -42,32 +42,34 @@ class FlowTrace:
 
 
 def simulate_flow_loop(controller, plant, meter, setpoint_lpm, duration_s, changes=None):
-    """Run ``controller`` (FlowController) on ``plant`` (FlowPlant) through ``meter``
-    (Flowmeter) for ``duration_s`` against the ``setpoint_lpm`` Schedule; return FlowTrace.
+    """Run ``controller`` (a FlowController, or the FlowSupervisor the node runs) on
+    ``plant`` (FlowPlant) through ``meter`` (Flowmeter) for ``duration_s`` against the
+    ``setpoint_lpm`` Schedule; return FlowTrace. Every reading and setpoint goes through
+    the supervisor's conditioning, as in the node.
 
-    changes: optional {t_s: {parameter: value}}: each is applied with
-    ``controller.reconfigure`` just before the first control instant at or after t_s, as a
-    parameter update reaches the node between two control steps.
+    changes: optional {t_s: {parameter: value}}: each is applied with ``reconfigure`` just
+    before the first control instant at or after t_s, as a parameter update reaches the
+    node between two control steps.
     """
+    sup = controller if isinstance(controller, FlowSupervisor) else \
+        FlowSupervisor(controller=controller)
     ts_ns = to_ns(plant.sample_time_s)
     n = int(to_ns(duration_s) // ts_ns)
     pending = sorted((to_ns(t), c) for t, c in (changes or {}).items())
     rows = []
-    duty = controller.duty_pct
-    last_meas = None
+    duty = sup.controller.duty_pct
     for k in range(1, n + 1):
         t_ns = k * ts_ns
         while pending and pending[0][0] <= t_ns:
-            controller.reconfigure(pending.pop(0)[1])
+            sup.reconfigure(pending.pop(0)[1])
         flow = plant.step(duty)
         meas = meter.measure(flow).flow_lpm
-        r = setpoint_lpm.value_at(t_ns)
-        t0 = time.perf_counter()
-        step = controller.step(r, last_meas)
-        dt = time.perf_counter() - t0
-        duty = step.duty_pct
-        rows.append(trace_row(t_ns, step, flow, meas, dt))
-        last_meas = meas
+        sup.on_setpoint(t_ns, setpoint_lpm.value_at(t_ns))
+        record = sup.control(t_ns)
+        # Published at t_k, stamped t_k: used from the next control instant on.
+        sup.on_measurement(t_ns, t_ns, meas)
+        duty = record.step.duty_pct
+        rows.append(trace_row(t_ns, record.step, flow, meas, record.compute_s))
     return trace_from_rows(rows)
 
 

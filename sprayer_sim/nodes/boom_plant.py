@@ -14,7 +14,9 @@ import math
 from rclpy.node import Node
 
 import msg_defs
-from sprayer_control.ros import diagnostics
+from sprayer_control.common.conditioning import Conditioner, SignalRules
+from sprayer_control.common.health import ERROR, Health, OK, ThrottledWarning, WARN
+from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs
 from sprayer_control.ros.runner import run
 from sprayer_sim.faults import actuator_command, FaultSchedule
@@ -27,11 +29,12 @@ class BoomPlantNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('boom_plant', **kwargs)
-        self._warn = diagnostics.ThrottledWarning(self.get_logger())
+        self._warn = ThrottledWarning(self.get_logger())
         values = declare_specs(self, BOOM_PLANT_PARAMS)
         self.plant, self.motion = boom_rig_from_config(values)
         self._stepper = BoomPlantStepper(self.plant, self.motion, values['sample_time_s'])
-        self._commands = msg_defs.StampedBuffer()        # valve voltage [V]
+        # Any finite voltage [V] with any stamp: the valve saturates it, the watchdog ages it.
+        self._commands = Conditioner(SignalRules('valve command', 'V', max_skew_s=math.inf))
         self._command_timeout_ns = int(values['command_timeout_s'] * 1e9)
         self.faults = FaultSchedule(values['faults'], 'boom_plant')
         self._active = {}
@@ -40,7 +43,6 @@ class BoomPlantNode(Node):
         self._t0_ns = None
         self._prev = None
         self._min_height = math.inf
-        self.rejected_messages = 0
         msg_defs.subscription(self, msg_defs.BOOM_VALVE_COMMAND, self._on_command)
         self._cylinder_pub = msg_defs.publisher(self, msg_defs.BOOM_CYLINDER)
         self._true_pub = msg_defs.publisher(self, msg_defs.BOOM_TRUE_HEIGHT)
@@ -48,17 +50,15 @@ class BoomPlantNode(Node):
         self.create_timer(values['sample_time_s'], self._on_timer)
         self.create_timer(1.0, self._publish_diagnostics)
 
+    @property
+    def rejected_messages(self):
+        """Valve commands refused so far."""
+        return self._commands.rejected_total()
+
     def _on_command(self, msg):
-        try:
-            v = msg_defs.joint_value(msg_defs.BOOM_VALVE_COMMAND, msg, 'effort')
-        except ValueError as exc:
-            self.rejected_messages += 1
-            self._warn.warn(f'ignored valve command: {exc}')
-            return
-        if math.isfinite(v):
-            self._commands.add(msg_defs.stamp_ns(msg), v)
-        else:
-            self.rejected_messages += 1
+        inputs.offer_joint(msg_defs.BOOM_VALVE_COMMAND, msg, 'effort',
+                           self.get_clock().now().nanoseconds, self._commands.offer,
+                           self._commands.refuse, self._warn)
 
     def _on_timer(self):
         now = self.get_clock().now()
@@ -66,17 +66,17 @@ class BoomPlantNode(Node):
         if self._t0_ns is None:
             # The field crossing starts when the node starts (t = 0 on simulated time).
             self._t0_ns = t_ns - self._stepper.period_ns
-        newest = self._commands.latest_before(t_ns)
+        newest = self._commands.latest(t_ns)
         if newest is not None:
-            self._voltage_v = newest[1]
+            self._voltage_v = newest.value
         # Control failure: commands stopped coming. The load-holding valve locks the
         # cylinder; it stays locked until a command stamped after the lock arrives.
-        fresh = newest is not None and t_ns - newest[0] <= self._command_timeout_ns
+        fresh = newest is not None and t_ns - newest.stamp_ns <= self._command_timeout_ns
         if not fresh and newest is not None and not self.plant.locked:
             self.plant.locked = True
             self._locked_at = t_ns
             self.lock_events += 1
-        elif self.plant.locked and fresh and newest[0] > self._locked_at:
+        elif self.plant.locked and fresh and newest.stamp_ns > self._locked_at:
             self.plant.locked = False
         self._active = self.faults.active(t_ns * 1e-9 - self._t0_ns * 1e-9)
         voltage = actuator_command(self._voltage_v, self._active)
@@ -95,24 +95,25 @@ class BoomPlantNode(Node):
 
     def _publish_diagnostics(self):
         p = self.plant
-        level, message = diagnostics.OK, 'simulating'
+        level, message = OK, 'simulating'
         if p.height_m <= 0.0 or self._min_height <= 0.0:
-            level, message = diagnostics.ERROR, 'the boom has touched the ground'
+            level, message = ERROR, 'the boom has touched the ground'
         elif p.locked:
-            level, message = diagnostics.ERROR, 'no valve command: cylinder locked'
+            level, message = ERROR, 'no valve command: cylinder locked'
         elif self._active:
-            level = diagnostics.WARN
+            level = WARN
             message = 'injected faults: ' + ', '.join(str(f) for f in self._active.values())
         elif abs(p.voltage_v) >= p.valve_limit_v:
-            level, message = diagnostics.WARN, 'servo-valve input saturated'
+            level, message = WARN, 'servo-valve input saturated'
         values = {'locked': p.locked, 'lock_events': self.lock_events,
                   'active_faults': ' '.join(str(f) for f in self._active.values()),
                   'height_m': p.height_m, 'min_height_m': self._min_height,
                   'cylinder_m': p.cylinder_m, 'valve_v': p.voltage_v,
                   'rejected_messages': self.rejected_messages}
         self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
-            diagnostics.status(f'{self.get_name()}: boom plant', 'boom', level, message,
-                               values)]))
+            diagnostics.status(
+                msg_defs.BOOM_PLANT_DIAGNOSTIC.status_name(self.get_fully_qualified_name()),
+                msg_defs.BOOM_PLANT_DIAGNOSTIC.hardware_id, Health(level, message, values))]))
 
 
 def main(args=None):

@@ -14,7 +14,9 @@ import numpy as np
 from rclpy.node import Node
 
 import msg_defs
-from sprayer_control.ros import diagnostics
+from sprayer_control.common.conditioning import Conditioner, SignalRules
+from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
+from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs
 from sprayer_control.ros.runner import run
 from sprayer_sim.faults import actuator_command, FaultSchedule
@@ -28,7 +30,7 @@ class FlowPlantNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('flow_plant', **kwargs)
-        self._warn = diagnostics.ThrottledWarning(self.get_logger())
+        self._warn = ThrottledWarning(self.get_logger())
         values = declare_specs(self, FLOW_PLANT_PARAMS)
         self.plant, self.meter = flow_rig_from_config(values)
         self._ts = values['sample_time_s']
@@ -38,13 +40,13 @@ class FlowPlantNode(Node):
         self._t0_ns = self.get_clock().now().nanoseconds
         self._active = {}
         self.watchdog_trips = 0
-        self._commands = msg_defs.StampedBuffer()        # duty [%]
+        # Any finite duty [%] with any stamp: the plant saturates it, the watchdog ages it.
+        self._commands = Conditioner(SignalRules('valve command', '%', max_skew_s=math.inf))
         self._duty_pct = 0.0
         self._last_ns = None
         self._volume_m3 = 0.0
         self._last_reading = None
         self._out_of_range = 0
-        self.rejected_messages = 0
 
         msg_defs.subscription(self, msg_defs.FLOW_VALVE_COMMAND, self._on_command)
         self._measured_pub = msg_defs.publisher(self, msg_defs.FLOW_MEASURED)
@@ -53,24 +55,22 @@ class FlowPlantNode(Node):
         self.create_timer(self._ts, self._on_timer)
         self.create_timer(1.0, self._publish_diagnostics)
 
+    @property
+    def rejected_messages(self):
+        """Valve commands refused so far."""
+        return self._commands.rejected_total()
+
     def _on_command(self, msg):
-        try:
-            duty = msg_defs.joint_value(msg_defs.FLOW_VALVE_COMMAND, msg, 'effort') * 100.0
-        except ValueError as exc:
-            self.rejected_messages += 1
-            self._warn.warn(f'ignored command: {exc}')
-            return
-        if not math.isfinite(duty):
-            self.rejected_messages += 1
-            return
-        self._commands.add(msg_defs.stamp_ns(msg), duty)
+        inputs.offer_joint(msg_defs.FLOW_VALVE_COMMAND, msg, 'effort',
+                           self.get_clock().now().nanoseconds, self._commands.offer,
+                           self._commands.refuse, self._warn, scale=100.0)
 
     def _on_timer(self):
         now = self.get_clock().now()
         t_ns = now.nanoseconds
-        newest = self._commands.latest_before(t_ns)
-        if newest is not None and t_ns - newest[0] <= self._command_timeout_ns:
-            self._duty_pct = newest[1]
+        newest = self._commands.latest(t_ns)
+        if newest is not None and t_ns - newest.stamp_ns <= self._command_timeout_ns:
+            self._duty_pct = newest.value
         elif self._duty_pct != 0.0:
             self._duty_pct = 0.0           # watchdog: no command, the valve holds
             self.watchdog_trips += 1
@@ -100,11 +100,11 @@ class FlowPlantNode(Node):
 
     def _publish_diagnostics(self):
         reading = self._last_reading
-        level, message = diagnostics.OK, 'simulating'
+        level, message = OK, 'simulating'
         if reading is not None and reading.status != 'ok':
-            level, message = diagnostics.WARN, f'flowmeter {reading.status}'
+            level, message = WARN, f'flowmeter {reading.status}'
         if self._active:
-            level = diagnostics.WARN
+            level = WARN
             message = 'injected faults: ' + ', '.join(str(f) for f in self._active.values())
         values = {
             'active_faults': ' '.join(str(f) for f in self._active.values()),
@@ -118,8 +118,9 @@ class FlowPlantNode(Node):
             'rejected_messages': self.rejected_messages,
         }
         self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
-            diagnostics.status(f'{self.get_name()}: flow plant', 'flowmeter', level, message,
-                               values)]))
+            diagnostics.status(
+                msg_defs.FLOW_PLANT_DIAGNOSTIC.status_name(self.get_fully_qualified_name()),
+                msg_defs.FLOW_PLANT_DIAGNOSTIC.hardware_id, Health(level, message, values))]))
 
 
 def main(args=None):

@@ -25,6 +25,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 
 import msg_defs
+from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.common.params import ParamSpec
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs
@@ -76,7 +77,7 @@ class SimClockNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('sim_clock', **kwargs)
-        self._warn = diagnostics.ThrottledWarning(self.get_logger())
+        self._warn = ThrottledWarning(self.get_logger())
         if self.get_parameter('use_sim_time').value:
             raise ValueError('sim_clock is the time source: start it with use_sim_time false')
         v = declare_specs(self, SIM_CLOCK_PARAMS)
@@ -202,18 +203,20 @@ class SimClockNode(Node):
                 return
 
     def _publish_diagnostics(self):
-        level, message = diagnostics.OK, self._state
+        level, message = OK, self._state
         if self._state == 'waiting':
-            level = diagnostics.WARN
+            level = WARN
             missing = [n for n in self._lockstep if self.count_publishers(n) == 0]
             message = f'waiting for publishers on {missing}' if missing else 'starting'
         elif self.missed:
-            level, message = diagnostics.WARN, f'{self.missed} lock-step messages missed'
+            level, message = WARN, f'{self.missed} lock-step messages missed'
         wall = time.monotonic() - self._start_wall if self._start_wall else 0.0
         values = {'sim_time_s': self.now_ns / 1e9, 'ticks': self.ticks, 'missed': self.missed,
                   'real_time_factor_achieved': (self.now_ns / 1e9 / wall) if wall > 0 else 0.0}
         self._diag_pub.publish(diagnostics.array(_time_msg(self.now_ns), [
-            diagnostics.status(f'{self.get_name()}: clock', 'sim', level, message, values)]))
+            diagnostics.status(
+                msg_defs.SIM_CLOCK_DIAGNOSTIC.status_name(self.get_fully_qualified_name()),
+                msg_defs.SIM_CLOCK_DIAGNOSTIC.hardware_id, Health(level, message, values))]))
 
 
 def main(args=None):

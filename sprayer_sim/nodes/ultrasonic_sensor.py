@@ -9,13 +9,17 @@ one latency before its stamp. ``faults`` injects the faults of
 :data:`sprayer_sim.faults.KINDS` ['ultrasonic_sensor'].
 """
 
+import math
+
 import numpy as np
 
 from rclpy.node import Node
 from sensor_msgs.msg import Range
 
 import msg_defs
-from sprayer_control.ros import diagnostics
+from sprayer_control.common.conditioning import Conditioner, SignalRules
+from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
+from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs
 from sprayer_control.ros.runner import run
 from sprayer_sim.faults import FaultSchedule
@@ -33,7 +37,11 @@ class UltrasonicSensorNode(Node):
         self.faults = FaultSchedule(values['faults'], 'ultrasonic_sensor')
         self._fault_rng = np.random.default_rng(values['seed'] + 1)
         self._t0_ns = self.get_clock().now().nanoseconds
-        self._truth = msg_defs.StampedBuffer(maxlen=256)   # true sensor-soil distance [m]
+        self._warn = ThrottledWarning(self.get_logger())
+        self._frame_id = values['frame_id']
+        # The true sensor-soil distance [m]: any finite value, any stamp (it is the plant's).
+        self._truth = Conditioner(SignalRules('true height', 'm', max_skew_s=math.inf),
+                                  maxlen=256)
         self.counts = {}
         msg_defs.subscription(self, msg_defs.BOOM_TRUE_HEIGHT, self._on_truth)
         self._range_pub = msg_defs.publisher(self, msg_defs.BOOM_HEIGHT)
@@ -42,20 +50,18 @@ class UltrasonicSensorNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _on_truth(self, msg):
-        try:
-            d = msg_defs.joint_value(msg_defs.BOOM_TRUE_HEIGHT, msg, 'position')
-        except ValueError:
-            return
-        self._truth.add(msg_defs.stamp_ns(msg), d)
+        inputs.offer_joint(msg_defs.BOOM_TRUE_HEIGHT, msg, 'position',
+                           self.get_clock().now().nanoseconds, self._truth.offer,
+                           self._truth.refuse, self._warn)
 
     def _on_timer(self):
         t_ns = self.get_clock().now().nanoseconds
-        last = self._truth.latest_before(t_ns)
+        last = self._truth.latest(t_ns)
         if last is None:
             return
-        ping_ns = t_ns - to_ns(self.sensor.latency_s(last[1]))
-        sample = self._truth.latest_before(ping_ns + 1)        # stamped at or before the ping
-        ping = self.sensor.ping(sample[1] if sample else float('nan'))
+        ping_ns = t_ns - to_ns(self.sensor.latency_s(last.value))
+        sample = self._truth.latest(ping_ns + 1)        # stamped at or before the ping
+        ping = self.sensor.ping(sample.value if sample else math.nan)
         active = self.faults.active((t_ns - self._t0_ns) * 1e-9)
         value = faulty_range(ping.range_m, active, self._fault_rng)
         status = 'fault ' + ' '.join(sorted(active)) if active else ping.status
@@ -67,21 +73,22 @@ class UltrasonicSensorNode(Node):
                     min_range=s.min_range_m, max_range=s.max_range_m, range=float(value),
                     variance=s.variance)
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, NS_PER_S)
-        msg.header.frame_id = 'boom_height_sensor'
+        msg.header.frame_id = self._frame_id
         self._range_pub.publish(msg)
 
     def _publish_diagnostics(self):
         total = sum(self.counts.values())
         bad = total - self.counts.get('ok', 0)
-        level, message = diagnostics.OK, 'measuring'
+        level, message = OK, 'measuring'
         if total == 0:
-            level, message = diagnostics.WARN, 'no true height received yet'
+            level, message = WARN, 'no true height received yet'
         elif bad:
-            level, message = diagnostics.WARN, f'{bad} of {total} readings not valid'
-        values = dict(self.counts, readings=total)
+            level, message = WARN, f'{bad} of {total} readings not valid'
+        values = dict(self.counts, readings=total, rejected_messages=self._truth.rejected_total())
+        d = msg_defs.ULTRASONIC_DIAGNOSTIC
         self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
-            diagnostics.status(f'{self.get_name()}: ultrasonic', 'boom_height_sensor', level,
-                               message, values)]))
+            diagnostics.status(d.status_name(self.get_fully_qualified_name()), d.hardware_id,
+                               Health(level, message, values))]))
         self.counts = {}
 
 

@@ -140,6 +140,8 @@ ULTRASONIC_PARAMS = (
               choices=UltrasonicSensor.ECHO_MODES, read_only=True),
     ParamSpec('seed', 0, 'Seed of the noise, missed echoes and canopy.', lo=0, hi=2**31 - 1,
               read_only=True),
+    ParamSpec('frame_id', 'boom_height_sensor', 'header.frame_id of the Range messages.',
+              read_only=True),
     ParamSpec('faults', (), 'Injected faults, kind@start-end[:value]: stale, dropout, '
               'noise_burst (m), garbage.', read_only=True, array_of=str),
 )
@@ -164,4 +166,4 @@ def faulty_range(range_m, active, rng):
 def ultrasonic_from_config(config=None):
     """The :class:`UltrasonicSensor` of a dict keyed by :data:`ULTRASONIC_PARAMS` names."""
     c = merged(ULTRASONIC_PARAMS, dict(config or {}))
-    return UltrasonicSensor(**{k: c[k] for k in c if k != 'faults'})
+    return UltrasonicSensor(**{k: c[k] for k in c if k not in ('faults', 'frame_id')})

@@ -1,0 +1,176 @@
+"""Input conditioning: one ROS-free mechanism for every measured quantity.
+
+A :class:`Conditioner` holds the rules of one quantity (:class:`SignalRules`): where it must
+come from, its plausible range, its largest credible rate of change, how far in the future a
+stamp may be and when a sample is stale. Every reading is offered to it with the instant it
+arrives; it is kept only when it passes every rule, and each rejection is counted by reason
+(:data:`REASONS`). A controller reads the conditioner, never the raw stream, so a rejected
+reading never reaches a controller's memory. The nodes and the ROS-free loops offer their
+readings to the same objects.
+
+Timing rule (the ``msg_defs`` contract): at instant t a consumer uses the newest accepted
+sample stamped strictly before t (:meth:`Conditioner.latest`). On a machine that is the
+latest reading; on simulated time it makes the graph deterministic, a sample published at
+the same instant being used at the next one.
+
+Rate rule: a reading is compared with the newest accepted sample; it is refused when it
+differs by more than ``max_rate_per_s`` times the time between their stamps. A true jump
+(a ditch edge under the boom) is therefore accepted once enough time has passed since the
+last accepted sample, after ``|jump| / max_rate_per_s`` seconds at most, and a lone spike is
+never accepted.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+import math
+
+#: Why a reading was refused.
+REASONS = {
+    'malformed': 'the message does not carry the value (no such entry or field)',
+    'wrong_source': 'not from the expected source (frame id, joint, radiation type)',
+    'not_finite': 'NaN or infinite',
+    'too_close': 'REP 117 -Inf: closer than the sensor can measure',
+    'no_echo': 'REP 117 +Inf: nothing within the sensor\'s range',
+    'outside_sensor_range': 'outside the min_range..max_range the message itself states',
+    'implausible': 'outside the plausible range configured for the quantity',
+    'rate': 'changed faster than the largest credible rate since the last accepted sample',
+    'future_stamp': 'stamped further in the future than the allowed clock skew',
+}
+
+
+@dataclass(frozen=True)
+class SignalRules:
+    """The rules of one measured quantity.
+
+    name: what it is, for messages ('flow', 'boom height'); unit: of the values;
+    lo, hi: plausible range [unit] (inclusive); max_rate_per_s: largest credible change per
+    second [unit/s] (0 for no rate rule); max_skew_s: how far in the future a stamp may be
+    [s]; timeout_s: a sample older than this is stale [s] (inf: never); sources: the accepted
+    source names (frame ids, joint names), empty for any.
+    """
+
+    name: str
+    unit: str
+    lo: float = -math.inf
+    hi: float = math.inf
+    max_rate_per_s: float = 0.0
+    max_skew_s: float = 0.5
+    timeout_s: float = math.inf
+    sources: tuple = ()
+
+    def __post_init__(self):
+        if not self.lo <= self.hi:
+            raise ValueError(f'{self.name}: the plausible range needs lo <= hi, got '
+                             f'[{self.lo}, {self.hi}]')
+        if not (self.max_rate_per_s >= 0.0 and self.max_skew_s >= 0.0 and self.timeout_s > 0):
+            raise ValueError(f'{self.name}: max_rate_per_s and max_skew_s must be >= 0 and '
+                             f'timeout_s > 0')
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """An accepted reading: ``stamp_ns`` [ns] and ``value`` [the rules' unit]."""
+
+    stamp_ns: int
+    value: float
+
+
+#: ``sensor_msgs/Range.radiation_type`` values (REP 117).
+RADIATION_TYPES = {'ultrasound': 0, 'infrared': 1}
+
+
+def rep117_reason(range_m, min_range_m, max_range_m):
+    """Why a ``sensor_msgs/Range`` reading is no distance (REP 117), or None when it is one:
+    -Inf too close, +Inf no echo, NaN invalid, and only ``min_range <= range <= max_range``
+    counts."""
+    if math.isnan(range_m):
+        return 'not_finite'
+    if range_m == -math.inf:
+        return 'too_close'
+    if range_m == math.inf:
+        return 'no_echo'
+    if not min_range_m <= range_m <= max_range_m:
+        return 'outside_sensor_range'
+    return None
+
+
+class Conditioner:
+    """Accepts or refuses the readings of one quantity under ``rules`` (:class:`SignalRules`)
+    and keeps the last ``maxlen`` accepted samples.
+
+    ``rejected`` counts refusals by reason; ``accepted`` counts the samples kept.
+    """
+
+    def __init__(self, rules, maxlen=16):
+        self.rules = rules
+        self._samples = deque(maxlen=maxlen)
+        self._newest = None
+        self.accepted = 0
+        self.rejected = {}
+
+    def reconfigure(self, rules):
+        """New rules from the next reading on; the samples already accepted stay."""
+        self.rules = rules
+
+    def refuse(self, reason):
+        """Count a refusal found before the value could be read (e.g. 'malformed'); return
+        the reason."""
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        return reason
+
+    def check(self, now_ns, stamp_ns, value, source=None):
+        """The reason a reading would be refused, or None; nothing is counted or kept."""
+        r = self.rules
+        if r.sources and source not in r.sources:
+            return 'wrong_source'
+        if not math.isfinite(value):
+            return 'not_finite'
+        if not r.lo <= value <= r.hi:
+            return 'implausible'
+        if stamp_ns > now_ns + r.max_skew_s * 1e9:
+            return 'future_stamp'
+        last = self._newest
+        if r.max_rate_per_s and last is not None and \
+                abs(value - last.value) > r.max_rate_per_s * abs(stamp_ns - last.stamp_ns) * 1e-9:
+            return 'rate'
+        return None
+
+    def offer(self, now_ns, stamp_ns, value, source=None):
+        """Offer a reading that arrived at ``now_ns`` [ns], stamped ``stamp_ns`` [ns], from
+        ``source``; keep it if it passes every rule. Returns None when accepted, else the
+        reason (a key of :data:`REASONS`)."""
+        value = float(value)
+        reason = self.check(now_ns, stamp_ns, value, source)
+        if reason is not None:
+            return self.refuse(reason)
+        sample = Sample(int(stamp_ns), value)
+        self._samples.append(sample)
+        if self._newest is None or sample.stamp_ns >= self._newest.stamp_ns:
+            self._newest = sample
+        self.accepted += 1
+        return None
+
+    def latest(self, t_ns):
+        """The newest accepted :class:`Sample` stamped strictly before ``t_ns``, or None (also
+        when it is older than the timeout)."""
+        best = None
+        for sample in self._samples:
+            if sample.stamp_ns < t_ns and (best is None or sample.stamp_ns >= best.stamp_ns):
+                best = sample
+        if best is not None and t_ns - best.stamp_ns > self.rules.timeout_s * 1e9:
+            return None
+        return best
+
+    def rejected_total(self):
+        """Refusals of every reason."""
+        return sum(self.rejected.values())
+
+    def counts(self, prefix):
+        """``{prefix + reason: count}`` of the refusals, for a diagnostics key-value list."""
+        return {f'{prefix}{reason}': n for reason, n in sorted(self.rejected.items())}
+
+
+def refusal_text(rules, reason, value=None):
+    """A log line for a refused reading of ``rules``' quantity."""
+    shown = '' if value is None else f' {value!r} {rules.unit}'
+    return f'ignored {rules.name}{shown}: {REASONS.get(reason, reason)}'

@@ -1,0 +1,152 @@
+"""The flow controller with its inputs, alarm and health: what a node or a loop steps.
+
+ROS-free. :class:`FlowSupervisor` conditions the flow measurement and the setpoint
+(:mod:`~sprayer_control.common.conditioning`), picks the sample each control instant uses,
+decides when the stream is stale, steps the :class:`~sprayer_control.flow.controller.
+FlowController`, runs the off-rate alarm and turns a window of steps into a
+:class:`~sprayer_control.common.health.Health`. The ``flow_controller`` node and the
+ROS-free :func:`~sprayer_sim.loops.flow_loop.simulate_flow_loop` both call it, so the
+policy exists once.
+"""
+
+import math
+import time
+
+from sprayer_control.common.conditioning import Conditioner, SignalRules
+from sprayer_control.common.health import ERROR, Health, OK, StepRecord, StepWindow, WARN
+from sprayer_control.flow.controller import FlowController, OffRateAlarm
+
+#: Solver statuses of a step that went as it should.
+_SOLVER_OK = ('optimal', 'converged', 'explicit')
+
+
+def measurement_rules(config):
+    """The :class:`SignalRules` of the flow measurement [l/min] under a parameter dict."""
+    timeout = config['measurement_timeout_s'] or 2.0 * config['sample_time_s']
+    return SignalRules('flow measurement', 'l/min', lo=0.0, hi=config['max_flow_lpm'],
+                       max_rate_per_s=config['max_flow_rate_lpm_s'],
+                       max_skew_s=config['max_stamp_skew_s'], timeout_s=timeout)
+
+
+#: A setpoint is a flow: finite and >= 0 [l/min] (the controller clamps it to its maximum).
+SETPOINT_RULES = SignalRules('flow setpoint', 'l/min', lo=0.0, max_skew_s=math.inf)
+
+
+class FlowSupervisor:
+    """The flow loop's policy around a :class:`FlowController`.
+
+    config: parameter values by :data:`~sprayer_control.flow.controller.
+    FLOW_CONTROLLER_PARAMS` name, or ``controller``: a FlowController to supervise as it is;
+    start_ns: when the loop starts [ns] (a missing first measurement is a fault only one
+    timeout after it).
+    """
+
+    def __init__(self, config=None, start_ns=0, controller=None):
+        self.controller = controller if controller is not None else FlowController(config)
+        self.measurement = Conditioner(measurement_rules(self.config))
+        self.setpoints = Conditioner(SETPOINT_RULES)
+        self.alarm = OffRateAlarm(self.config['off_rate_pct'], self.config['off_rate_delay_s'])
+        self.window = StepWindow()
+        self.setpoint_lpm = None
+        self.last = None
+        self._start_ns = int(start_ns)
+        self._last_stamp = None
+
+    @property
+    def config(self):
+        """The parameter values in use."""
+        return self.controller.config
+
+    prepare = staticmethod(FlowController.prepare)
+
+    def apply(self, parts):
+        """Switch to prepared parts (see :meth:`FlowController.prepare`) from the next step."""
+        self.controller.apply(parts)
+        c = parts.config
+        self.measurement.reconfigure(measurement_rules(c))
+        self.alarm.pct, self.alarm.delay_s = c['off_rate_pct'], c['off_rate_delay_s']
+
+    def reconfigure(self, changes):
+        """Validate and apply a dict of parameter changes in one go."""
+        config = dict(self.config)
+        config.update(changes)
+        self.apply(self.prepare(config))
+
+    def on_measurement(self, now_ns, stamp_ns, flow_lpm):
+        """Offer a flow reading [l/min] stamped ``stamp_ns`` that arrived at ``now_ns`` [ns];
+        None when it is kept, else the reason it was refused."""
+        return self.measurement.offer(now_ns, stamp_ns, flow_lpm)
+
+    def on_setpoint(self, now_ns, setpoint_lpm):
+        """A new target flow [l/min], used from the next control instant; None when taken,
+        else the reason it was refused."""
+        reason = self.setpoints.offer(now_ns, now_ns, setpoint_lpm)
+        if reason is None:
+            self.setpoint_lpm = float(setpoint_lpm)
+        return reason
+
+    def control(self, t_ns):
+        """One control instant at ``t_ns`` [ns]: the newest measurement stamped before it (a
+        sample already used counts as lost; none within the timeout is a stale stream, once
+        the first had time to arrive); returns the :class:`StepRecord`."""
+        sample = self.measurement.latest(t_ns)
+        stale = sample is None and (self._last_stamp is not None or
+                                    t_ns - self._start_ns > self.measurement.rules.timeout_s * 1e9)
+        stamp = sample.stamp_ns if sample else None
+        fresh = stamp is not None and stamp != self._last_stamp
+        t0 = time.perf_counter()
+        step = self.controller.step(self.setpoint_lpm, sample.value if fresh else None,
+                                    stale=stale)
+        compute_s = time.perf_counter() - t0
+        self.alarm.update(t_ns * 1e-9, step.setpoint_lpm, step.flow_lpm, stale)
+        if stamp is not None:
+            self._last_stamp = stamp
+        record = StepRecord(t_ns, step, compute_s, stamp, fresh, self.alarm.active)
+        self.window.add(record)
+        self.last = record
+        return record
+
+    def rejected_total(self):
+        """Refused measurements and setpoints."""
+        return self.measurement.rejected_total() + self.setpoints.rejected_total()
+
+    def health(self, t_ns):
+        """The verdict on the steps since the last call (which starts a new window)."""
+        w = self.window
+        values = w.summary()
+        values['steps_without_new_measurement'] = w.stale
+        t_s = t_ns * 1e-9
+        level, message = OK, 'controlling'
+        if w.steps == 0:
+            level, message = WARN, 'no control step in the last period'
+        elif w.modes.get('fault_stale_measurement'):
+            level, message = ERROR, 'flow measurement stale: valve held (duty 0)'
+        elif w.modes.get('hold_no_measurement'):
+            level, message = WARN, 'holding the valve: no flow measurement yet'
+        elif w.modes.get('hold_no_setpoint'):
+            level, message = WARN, 'holding the valve: no flow setpoint yet'
+        elif self.alarm.active:
+            level = WARN
+            message = f'off-rate: not tracking the setpoint for {self.alarm.off_for_s(t_s):.1f} s'
+        elif w.saturated == w.steps:
+            level, message = WARN, 'valve command saturated'
+        elif any(k not in _SOLVER_OK + tuple(w.modes) for k in w.statuses):
+            level, message = WARN, 'solver did not converge on some steps'
+        elif w.stale:
+            level, message = WARN, 'some steps reused an old measurement'
+        cfg = self.config
+        step = self.last.step if self.last else None
+        values.update({
+            'off_rate_alarm': self.alarm.active,
+            'off_rate_for_s': self.alarm.off_for_s(t_s),
+            'solver': cfg['solver'] + (f' (alpha {cfg["gpad_alpha"]:g})'
+                                       if cfg['solver'] == 'gpad' else ''),
+            'duty_pct': self.controller.duty_pct,
+            'flow_lpm': step.flow_lpm if step and step.flow_lpm is not None else math.nan,
+            'setpoint_lpm': math.nan if self.setpoint_lpm is None else self.setpoint_lpm,
+            'rejected_messages': self.rejected_total(),
+        })
+        values.update(self.measurement.counts('rejected_measurement_'))
+        values.update(self.setpoints.counts('rejected_setpoint_'))
+        w.reset()
+        return Health(level, message, values)
