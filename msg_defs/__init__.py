@@ -143,7 +143,7 @@ BOOM_CONTROLLER_DIAGNOSTIC = Diagnostic('boom height', 'boom_servo_valve')
 FLOW_PLANT_DIAGNOSTIC = Diagnostic('flow plant', 'flowmeter')
 BOOM_PLANT_DIAGNOSTIC = Diagnostic('boom plant', 'boom')
 ULTRASONIC_DIAGNOSTIC = Diagnostic('ultrasonic', 'boom_height_sensor')
-SIM_CLOCK_DIAGNOSTIC = Diagnostic('clock', 'sim')
+SIM_CLOCK_DIAGNOSTIC = Diagnostic('simulated clock', 'sim')
 #: Every node's diagnostic status, by node name.
 DIAGNOSTICS_BY_NODE = {
     'flow_controller': FLOW_CONTROLLER_DIAGNOSTIC, 'boom_controller': BOOM_CONTROLLER_DIAGNOSTIC,

@@ -12,7 +12,8 @@ from sprayer_sim.harness.graph import SimGraph
 
 
 def statuses(recorder, name):
-    return [s for _, m in recorder.messages['/diagnostics'] for s in m.status if s.name == name]
+    return [s for _, m in recorder.messages[msg_defs.DIAGNOSTICS.name] for s in m.status
+            if s.name == name]
 
 
 def with_diagnostics(hook_store):
@@ -28,7 +29,7 @@ class _Injector(Node):
     def __init__(self, **kwargs):
         super().__init__('injector', **kwargs)
         self.pubs = {t.name: msg_defs.publisher(self, t) for t in msg_defs.TOPICS
-                     if t.name != '/clock'}
+                     if t.name != msg_defs.CLOCK.name}
 
 
 class _Flood(Node):
@@ -53,7 +54,7 @@ class _Flood(Node):
             msg = Range(range=self._value(), min_range=abs(self._value()) % 5,
                         max_range=abs(self._value()) % 5)
         else:
-            names = ['flowmeter', 'boom_cylinder', 'x']
+            names = [msg_defs.FLOW_MEASURED.joint, msg_defs.BOOM_CYLINDER.joint, 'x']
             msg = JointState(
                 name=[names[int(i)] for i in self.rng.integers(0, 3, self.rng.integers(0, 3))],
                 position=[self._value() for _ in range(int(self.rng.integers(0, 3)))],

@@ -11,6 +11,7 @@ from rclpy.context import Context
 
 from bench import graph_bench, node_proc, pso_bench, qp_bench, suite_bench
 from bench.report import exit_code, fmt, Goal, goal_table, ratio, stats_us, table
+import msg_defs
 from sprayer_control.boom.analysis import CascadeEvaluator
 from sprayer_control.flow.solvers import make_solver
 from sprayer_sim.harness.lockstep import LockstepSchedule
@@ -83,8 +84,9 @@ def test_combined_clock_covers_both_loops_with_a_step_dividing_every_period():
     schedule = LockstepSchedule(p['step_s'], dict(zip(p['lockstep_topics'],
                                                       p['lockstep_periods_s'])))
     assert len(schedule.periods_ns) == 6
-    assert {'flow/measured', 'flow/valve_command', 'boom/cylinder', 'boom/true_height',
-            'boom/height', 'boom/valve_command'} == set(p['lockstep_topics'])
+    lockstep = (msg_defs.FLOW_MEASURED, msg_defs.FLOW_VALVE_COMMAND, msg_defs.BOOM_CYLINDER,
+                msg_defs.BOOM_TRUE_HEIGHT, msg_defs.BOOM_HEIGHT, msg_defs.BOOM_VALVE_COMMAND)
+    assert {t.name for t in lockstep} == set(p['lockstep_topics'])
     assert p['events_time_s'] == [0.0, 20.0, 42.0] and p['duration_s'] == 60.0
 
 

@@ -29,15 +29,15 @@ def test_boom_messages_stamped_in_the_future_are_not_used():
     with SimGraph() as graph:
         ctrl = graph.add(BoomControllerNode, sim_time=False)
         inj = graph.add(_Injector, sim_time=False)
-        graph.spin_until(lambda: ctrl.count_publishers('boom/height') > 0 and
-                         ctrl.count_publishers('boom/cylinder') > 0, 10.0)
+        graph.spin_until(lambda: ctrl.count_publishers(msg_defs.BOOM_HEIGHT.name) > 0 and
+                         ctrl.count_publishers(msg_defs.BOOM_CYLINDER.name) > 0, 10.0)
         stamp = inj.get_clock().now().nanoseconds + 100 * 10 ** 9
         height = Range(range=1.0, min_range=0.2, max_range=3.0)
-        cylinder = JointState(name=['boom_cylinder'], position=[0.1])
+        cylinder = JointState(name=[msg_defs.BOOM_CYLINDER.joint], position=[0.1])
         for msg in (height, cylinder):
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10 ** 9)
-        inj.pubs['boom/height'].publish(height)
-        inj.pubs['boom/cylinder'].publish(cylinder)
+        inj.pubs[msg_defs.BOOM_HEIGHT.name].publish(height)
+        inj.pubs[msg_defs.BOOM_CYLINDER.name].publish(cylinder)
         steps = []
         ctrl.step_observers.append(lambda record: steps.append(record.step))
         graph.spin_until(lambda: len(steps) >= 20, 20.0)
@@ -173,7 +173,7 @@ def test_a_burst_of_boom_updates_and_setpoints_leaves_the_loop_running():
                                ('anti_windup', ['conditional', 'back_calculation',
                                                 'bogus'][i % 3])][i % 5]
                 store['results'] += ctrl.set_parameters([Parameter(name, value=value)])
-                inj.pubs['boom/height_setpoint'].publish(Float64(data=float(rng.choice(
+                inj.pubs[msg_defs.BOOM_HEIGHT_SETPOINT.name].publish(Float64(data=float(rng.choice(
                     [math.nan, -1.0, 1e300, rng.uniform(0.5, 1.5)]))))
             ctrl.set_parameters_atomically([Parameter(n, value=v) for n, v in (
                 ('kp', 0.37), ('ki', 0.25), ('kd', 0.101), ('tf_s', 0.174),
@@ -228,7 +228,8 @@ def test_random_fields_on_the_boom_topics():
     for topic in (msg_defs.BOOM_HEIGHT, msg_defs.BOOM_CYLINDER):
         sent, steps, _, ctrl = _flooded_graph(
             BoomControllerNode, BoomPlantNode,
-            [('boom/cylinder', 0.01), ('boom/valve_command', 0.01)], topic, 2.0,
+            [(msg_defs.BOOM_CYLINDER.name, 0.01), (msg_defs.BOOM_VALVE_COMMAND.name, 0.01)],
+            topic, 2.0,
             extra=(UltrasonicSensorNode,))
         assert sent >= 2000 and steps == [k * 10_000_000 for k in range(1, 201)]
         assert math.isfinite(ctrl.controller.voltage_v)

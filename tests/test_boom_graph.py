@@ -123,7 +123,8 @@ def test_boom_controller_parameters_and_diagnostics():
     v = run.trace.control['voltage_v']
     k = 200                                     # the first step with kp = 0.5
     assert abs(v[k] - v[k - 1]) < 3 * np.max(np.abs(np.diff(v[150:199])))
-    statuses = [s for _, msg in results['rec'].messages['/diagnostics'] for s in msg.status]
+    statuses = [s for _, msg in results['rec'].messages[msg_defs.DIAGNOSTICS.name]
+                for s in msg.status]
     names = {s.name for s in statuses}
     assert {BOOM_STATUS, BOOM_PLANT_STATUS,
             SENSOR_STATUS} <= names

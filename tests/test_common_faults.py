@@ -49,7 +49,7 @@ def test_clock_pauses_and_jumps_are_survived():
         graph.add(FlowPlantNode)
         graph.add(BoomControllerNode)
         clock = graph.add(_Clock, sim_time=False)
-        graph.spin_until(lambda: clock.count_subscribers('/clock') >= 4, 10.0)
+        graph.spin_until(lambda: clock.count_subscribers(msg_defs.CLOCK.name) >= 4, 10.0)
         # Steady, a pause, a jump forward of 1000 s, a jump back of 500 s, steady again.
         times = [0.1 * k for k in range(1, 60)] + [5.9] * 20 + \
             [1005.9 + 0.1 * k for k in range(30)] + [505.0 + 0.1 * k for k in range(30)]
@@ -58,8 +58,8 @@ def test_clock_pauses_and_jumps_are_survived():
             graph.spin_until(lambda: True, 1.0)
             for _ in range(3):
                 graph.executor.spin_once(timeout_sec=0.005)
-        flow = [m for _, m in rec.messages['flow/valve_command']]
-        boom = [m for _, m in rec.messages['boom/valve_command']]
+        flow = [m for _, m in rec.messages[msg_defs.FLOW_VALVE_COMMAND.name]]
+        boom = [m for _, m in rec.messages[msg_defs.BOOM_VALVE_COMMAND.name]]
         # No burst of catch-up commands: at most one per clock message the nodes saw.
         assert 0 < len(flow) <= len(times) and 0 < len(boom) <= len(times)
         for m in flow + boom:

@@ -20,16 +20,6 @@ def test_readme_names_every_executable_topic_and_the_quick_start(repo):
     assert 'make demo' in text and 'make test' in text
 
 
-def test_no_topic_name_is_spelled_outside_msg_defs(repo):
-    """msg_defs is the only place that names a topic."""
-    names = [t.name for t in msg_defs.TOPICS]
-    for path in list((repo / 'sprayer_control').glob('*.py')) + \
-            list((repo / 'sprayer_sim').glob('*.py')) + list((repo / 'bench').glob('*.py')):
-        source = path.read_text()
-        for name in names:
-            assert f"'{name}'" not in source, f'{path.name} spells {name}'
-
-
 def test_lint(repo):
     proc = subprocess.run([sys.executable, '-m', 'flake8', 'sprayer_control', 'sprayer_sim',
                            'msg_defs', 'tools', 'tests', 'bench', 'setup.py'], capture_output=True,

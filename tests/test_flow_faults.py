@@ -44,13 +44,14 @@ def test_bad_stamps_are_not_used():
     with SimGraph() as graph:
         ctrl = graph.add(FlowControllerNode, sim_time=False, params={'sample_time_s': 0.05})
         inj = graph.add(_Injector, sim_time=False)
-        graph.spin_until(lambda: ctrl.count_publishers('flow/measured') > 0, 10.0)
+        graph.spin_until(lambda: ctrl.count_publishers(msg_defs.FLOW_MEASURED.name) > 0, 10.0)
         now = inj.get_clock().now().nanoseconds
         for offset_s, flow in ((100.0, 30.0), (-100.0, 25.0)):      # future, far past
-            msg = JointState(name=['flowmeter'], velocity=[flow / msg_defs.LPM_PER_M3S])
+            msg = JointState(name=[msg_defs.FLOW_MEASURED.joint],
+                             velocity=[flow / msg_defs.LPM_PER_M3S])
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now + int(offset_s * 1e9),
                                                                     10 ** 9)
-            inj.pubs['flow/measured'].publish(msg)
+            inj.pubs[msg_defs.FLOW_MEASURED.name].publish(msg)
         records = []
         ctrl.step_observers.append(records.append)
         graph.spin_until(lambda: len(records) >= 10, 20.0)
@@ -109,7 +110,7 @@ def test_bad_setpoints_and_a_burst_of_updates_leave_the_loops_running():
                          'e0': float(rng.uniform(-0.1, 1)),
                          'delta': float(rng.uniform(-1, 20))}[name]
                 store['results'] += ctrl.set_parameters([Parameter(name, value=value)])
-                inj.pubs['flow/setpoint'].publish(Float64(data=float(rng.choice(
+                inj.pubs[msg_defs.FLOW_SETPOINT.name].publish(Float64(data=float(rng.choice(
                     [math.nan, -1.0, 1e300, rng.uniform(0, 5e-4)]))))
             ctrl.set_parameters_atomically([Parameter(n, value=v) for n, v in (
                 ('lambda', 1.0), ('nu', 3), ('n2', 20), ('t_filter', [1.0]),
@@ -136,8 +137,8 @@ def test_the_flow_plant_stops_the_valve_driver_when_commands_stop():
         plant = graph.add(FlowPlantNode, sim_time=False,
                           params={'sample_time_s': 0.02, 'command_timeout_s': 0.1})
         inj = graph.add(_Injector, sim_time=False)
-        graph.spin_until(lambda: inj.count_subscribers('flow/valve_command') > 0, 10.0)
-        inj.pubs['flow/valve_command'].publish(msg_defs.joint_state(
+        graph.spin_until(lambda: inj.count_subscribers(msg_defs.FLOW_VALVE_COMMAND.name) > 0, 10.0)
+        inj.pubs[msg_defs.FLOW_VALVE_COMMAND.name].publish(msg_defs.joint_state(
             msg_defs.FLOW_VALVE_COMMAND, inj.get_clock().now().to_msg(), effort=0.5))
         graph.spin_until(lambda: plant._duty_pct == 50.0, 5.0)
         end = time.monotonic() + 0.5
@@ -163,7 +164,8 @@ def test_a_flooded_measurement_topic_keeps_the_period_and_flat_memory():
     # 100 messages every 0.1 s of simulated time: 1 kHz.
     sent, steps, marks, ctrl = _flooded_graph(
         FlowControllerNode, FlowPlantNode,
-        [('flow/measured', 0.1), ('flow/valve_command', 0.3)], msg_defs.FLOW_MEASURED, 60.0,
+        [(msg_defs.FLOW_MEASURED.name, 0.1), (msg_defs.FLOW_VALVE_COMMAND.name, 0.3)],
+        msg_defs.FLOW_MEASURED, 60.0,
         step_s=0.1, per_tick=100)
     assert sent >= 60_000                                    # 1 kHz for 60 s of sim time
     assert steps == [k * 300_000_000 for k in range(1, 201)]

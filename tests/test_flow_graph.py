@@ -215,8 +215,8 @@ def test_nodes_run_on_wall_time_without_a_clock():
         rec = graph.record([msg_defs.FLOW_VALVE_COMMAND, msg_defs.DIAGNOSTICS])
         graph.add(FlowControllerNode, sim_time=False, params={'sample_time_s': 0.05})
         graph.add(FlowPlantNode, sim_time=False, params={'sample_time_s': 0.05})
-        graph.spin_until(lambda: len(rec.messages['flow/valve_command']) >= 25, 20.0)
-        stamps = np.array([s for s, _ in rec.messages['flow/valve_command']]) / 1e9
+        graph.spin_until(lambda: len(rec.messages[msg_defs.FLOW_VALVE_COMMAND.name]) >= 25, 20.0)
+        stamps = np.array([s for s, _ in rec.messages[msg_defs.FLOW_VALVE_COMMAND.name]]) / 1e9
         assert stamps[0] > 1e9                 # wall-clock stamps, not simulated time
         assert 0.03 < np.median(np.diff(stamps)) < 0.08
 
@@ -226,7 +226,7 @@ def test_diagnostics_report_solver_iterations_saturation_and_timing(solver):
     def hook(graph, nodes):
         hook.rec = graph.record([msg_defs.DIAGNOSTICS], name='diagnostics_recorder')
     run_flow_graph(controller={'solver': solver}, on_built=hook, duration_s=12.0)
-    statuses = [st for _, msg in hook.rec.messages['/diagnostics'] for st in msg.status
+    statuses = [st for _, msg in hook.rec.messages[msg_defs.DIAGNOSTICS.name] for st in msg.status
                 if st.name == FLOW_STATUS]
     assert len(statuses) >= 10
     values = {kv.key: kv.value for kv in statuses[-1].values}

@@ -21,7 +21,7 @@ from sprayer_control.common.health import ERROR, Health, OK, StepRecord, StepWin
 def height_rules(config):
     """The :class:`SignalRules` of the height readings [m] under a parameter dict. A height
     is never stale in the conditioner: its age decides hold and fault in the controller."""
-    return SignalRules('boom height', 'm', lo=config['height_min_m'], hi=config['height_max_m'],
+    return SignalRules('height reading', 'm', lo=config['height_min_m'], hi=config['height_max_m'],
                        max_rate_per_s=config['height_max_rate_m_s'],
                        max_skew_s=config['max_stamp_skew_s'], sources=(config['height_frame_id'],))
 

@@ -54,9 +54,6 @@ def crossing_table(results):
     return '\n'.join(lines)
 
 
-#: The boom's lift at the sensor per metre of cylinder (Gb(0)) [m/m].
-
-
 #: A failure is seen after ``height_hold_s`` (height lost) or the plant's
 #: ``command_timeout_s`` (control failure); the lowering column starts this long after it.
 BRAKED_AFTER_S = 0.1

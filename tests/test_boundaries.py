@@ -1,0 +1,95 @@
+"""The house's boundaries: ROS stays in the nodes and the harness; names stay in msg_defs."""
+
+import ast
+import subprocess
+import sys
+
+import msg_defs
+
+#: Rooms whose modules may import rclpy, ROS message packages or msg_defs (which does).
+ROS_ROOMS = ('msg_defs/', 'sprayer_control/nodes/', 'sprayer_control/ros/',
+             'sprayer_sim/nodes/', 'sprayer_sim/harness/')
+#: Python packages that only exist with ROS.
+ROS_PACKAGES = {'rclpy', 'msg_defs', 'builtin_interfaces', 'rcl_interfaces', 'rosgraph_msgs',
+                'std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'ament_index_python'}
+
+
+def _python_files(repo, *prefixes):
+    files = subprocess.run(['git', 'ls-files', '*.py'], capture_output=True, text=True,
+                           cwd=repo, check=True).stdout.split()
+    return [f for f in files if f.startswith(prefixes)]
+
+
+def _imports(tree):
+    """(line, top-level package) of every import in ``tree``, function bodies included."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name.split('.')[0]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            yield node.lineno, node.module.split('.')[0]
+
+
+def test_only_the_nodes_and_the_harness_import_ros(repo):
+    offenders = []
+    for path in _python_files(repo, 'sprayer_control/', 'sprayer_sim/'):
+        if path.startswith(ROS_ROOMS):
+            continue
+        tree = ast.parse((repo / path).read_text())
+        offenders += [f'{path}:{line} imports {pkg}' for line, pkg in _imports(tree)
+                      if pkg in ROS_PACKAGES]
+    assert offenders == []
+
+
+def test_the_ros_free_core_imports_without_ros(repo):
+    """A second method: import every core module in a process where rclpy cannot load."""
+    modules = [p[:-3].replace('/', '.').removesuffix('.__init__')
+               for p in _python_files(repo, 'sprayer_control/', 'sprayer_sim/')
+               if not p.startswith(ROS_ROOMS) and '/demos/' not in p]
+    code = ('import sys\n'
+            f'for name in {sorted(ROS_PACKAGES)!r}:\n'
+            '    sys.modules[name] = None\n'
+            f'for m in {modules!r}:\n'
+            '    __import__(m)\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          cwd=repo)
+    assert proc.returncode == 0, proc.stderr
+
+
+def _names():
+    """The contract's names a module must take from msg_defs: topics (relative ones also
+    with a leading slash), joint entries and diagnostic components."""
+    names = {}
+    for t in msg_defs.TOPICS:
+        names[t.name] = names['/' + t.name.lstrip('/')] = f'topic {t.name}'
+        if t.joint:
+            names[t.joint] = f'joint of {t.name}'
+    for d in msg_defs.DIAGNOSTICS_BY_NODE.values():
+        names[d.component] = f'diagnostic {d.component!r}'
+    return names
+
+
+def test_no_topic_joint_or_diagnostic_name_is_spelled_outside_msg_defs(repo):
+    names = _names()
+    components = [d.component for d in msg_defs.DIAGNOSTICS_BY_NODE.values()]
+    offenders = []
+    for path in _python_files(repo, 'sprayer_control/', 'sprayer_sim/', 'tools/', 'bench/',
+                              'tests/'):
+        for node in ast.walk(ast.parse((repo / path).read_text())):
+            if not (isinstance(node, ast.Constant) and isinstance(node.value, str)):
+                continue
+            if node.value in names:
+                offenders.append(f'{path}:{node.lineno} spells the {names[node.value]}')
+            # A status name written out, as in f'{node}: flow GPC'.
+            offenders += [f'{path}:{node.lineno} spells a status name of {c!r}'
+                          for c in components if node.value.endswith(f': {c}')]
+    assert offenders == []
+
+
+def test_the_guard_sees_a_spelled_name():
+    """The check above is not vacuous: it flags the forms it looks for."""
+    names = _names()
+    tree = ast.parse("x = ['boom/height', '/clock', 'flowmeter']\ny = f'{n}: flow GPC'\n")
+    found = [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and
+             isinstance(n.value, str) and (n.value in names or n.value.endswith(': flow GPC'))]
+    assert found == ['boom/height', '/clock', 'flowmeter', ': flow GPC']
