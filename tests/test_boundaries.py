@@ -75,6 +75,8 @@ def test_no_topic_joint_or_diagnostic_name_is_spelled_outside_msg_defs(repo):
     offenders = []
     for path in _python_files(repo, 'sprayer_control/', 'sprayer_sim/', 'tools/', 'bench/',
                               'tests/'):
+        if path == 'tests/test_boundaries.py':          # its own guard's examples
+            continue
         for node in ast.walk(ast.parse((repo / path).read_text())):
             if not (isinstance(node, ast.Constant) and isinstance(node.value, str)):
                 continue

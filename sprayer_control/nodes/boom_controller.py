@@ -7,38 +7,28 @@ readings are heights, REP 117, staleness, hold and raise, health) is the ROS-fre
 :class:`~sprayer_control.boom.supervisor.BoomSupervisor`.
 """
 
-from rclpy.node import Node
-
 import msg_defs
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.boom.supervisor import BoomSupervisor
 from sprayer_control.common.conditioning import refusal_text
-from sprayer_control.common.health import ThrottledWarning
-from sprayer_control.ros import diagnostics, inputs
-from sprayer_control.ros.parameters import declare_specs, ParamBinding
+from sprayer_control.ros import inputs
+from sprayer_control.ros.controller_node import ControllerNode
 from sprayer_control.ros.runner import run
 
 
-class BoomControllerNode(Node):
+class BoomControllerNode(ControllerNode):
     """The boom-height controller node; ``kwargs`` go to :class:`rclpy.node.Node`."""
+
+    SPECS = BOOM_CONTROLLER_PARAMS
+    SUPERVISOR = BoomSupervisor
+    DIAGNOSTIC = msg_defs.BOOM_CONTROLLER_DIAGNOSTIC
+    COMMAND = msg_defs.BOOM_VALVE_COMMAND
 
     def __init__(self, **kwargs):
         super().__init__('boom_controller', **kwargs)
-        self._warn = ThrottledWarning(self.get_logger())
-        values = declare_specs(self, BOOM_CONTROLLER_PARAMS)
-        self.supervisor = BoomSupervisor(values, self.get_clock().now().nanoseconds)
-        self.controller = self.supervisor.controller
-        self._binding = ParamBinding(self, BOOM_CONTROLLER_PARAMS, values,
-                                     BoomSupervisor.prepare, self.supervisor.apply)
-        #: Callables called with a StepRecord after every control instant.
-        self.step_observers = []
         msg_defs.subscription(self, msg_defs.BOOM_HEIGHT, self._on_height)
         msg_defs.subscription(self, msg_defs.BOOM_CYLINDER, self._on_cylinder)
         msg_defs.subscription(self, msg_defs.BOOM_HEIGHT_SETPOINT, self._on_setpoint)
-        self._command_pub = msg_defs.publisher(self, msg_defs.BOOM_VALVE_COMMAND)
-        self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
-        self.create_timer(values['sample_time_s'], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
 
     @property
     def invalid_readings(self):
@@ -50,9 +40,6 @@ class BoomControllerNode(Node):
         """Cylinder positions and setpoints refused so far."""
         s = self.supervisor
         return s.cylinder.rejected_total() + s.setpoints.rejected_total()
-
-    def _now_ns(self):
-        return self.get_clock().now().nanoseconds
 
     def _on_height(self, msg):
         # Refused heights are only counted: a dropout or a crop gap is routine for the sensor.
@@ -72,20 +59,8 @@ class BoomControllerNode(Node):
         elif used != msg.data:
             self._warn.warn(f'height setpoint {msg.data} m clamped to {used} m')
 
-    def _on_timer(self):
-        now = self.get_clock().now()
-        record = self.supervisor.control(now.nanoseconds)
-        self._command_pub.publish(msg_defs.joint_state(
-            msg_defs.BOOM_VALVE_COMMAND, now.to_msg(), effort=record.step.voltage_v))
-        for observer in self.step_observers:
-            observer(record)
-
-    def _publish_diagnostics(self):
-        now = self.get_clock().now()
-        health = self.supervisor.health(now.nanoseconds)
-        self._diag_pub.publish(diagnostics.array(now.to_msg(), [diagnostics.status(
-            msg_defs.BOOM_CONTROLLER_DIAGNOSTIC.status_name(self.get_fully_qualified_name()),
-            msg_defs.BOOM_CONTROLLER_DIAGNOSTIC.hardware_id, health)]))
+    def command(self, record, stamp):
+        return msg_defs.joint_state(self.COMMAND, stamp, effort=record.step.voltage_v)
 
 
 def main(args=None):

@@ -29,3 +29,11 @@ def _text(v):
     if isinstance(v, float):
         return f'{v:.6g}'
     return str(v)
+
+
+def publish(node, publisher, diagnostic, health, stamp):
+    """Publish ``health`` as ``node``'s status ``diagnostic`` (a msg_defs Diagnostic), named
+    after the node's fully qualified name, in a DiagnosticArray stamped ``stamp``."""
+    publisher.publish(array(stamp, [status(
+        diagnostic.status_name(node.get_fully_qualified_name()), diagnostic.hardware_id,
+        health)]))

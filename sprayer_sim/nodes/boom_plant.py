@@ -110,10 +110,8 @@ class BoomPlantNode(Node):
                   'height_m': p.height_m, 'min_height_m': self._min_height,
                   'cylinder_m': p.cylinder_m, 'valve_v': p.voltage_v,
                   'rejected_messages': self.rejected_messages}
-        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
-            diagnostics.status(
-                msg_defs.BOOM_PLANT_DIAGNOSTIC.status_name(self.get_fully_qualified_name()),
-                msg_defs.BOOM_PLANT_DIAGNOSTIC.hardware_id, Health(level, message, values))]))
+        diagnostics.publish(self, self._diag_pub, msg_defs.BOOM_PLANT_DIAGNOSTIC,
+                            Health(level, message, values), self.get_clock().now().to_msg())
 
 
 def main(args=None):

@@ -117,10 +117,8 @@ class FlowPlantNode(Node):
             'volume_m3': self._volume_m3,
             'rejected_messages': self.rejected_messages,
         }
-        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
-            diagnostics.status(
-                msg_defs.FLOW_PLANT_DIAGNOSTIC.status_name(self.get_fully_qualified_name()),
-                msg_defs.FLOW_PLANT_DIAGNOSTIC.hardware_id, Health(level, message, values))]))
+        diagnostics.publish(self, self._diag_pub, msg_defs.FLOW_PLANT_DIAGNOSTIC,
+                            Health(level, message, values), self.get_clock().now().to_msg())
 
 
 def main(args=None):

@@ -213,10 +213,8 @@ class SimClockNode(Node):
         wall = time.monotonic() - self._start_wall if self._start_wall else 0.0
         values = {'sim_time_s': self.now_ns / 1e9, 'ticks': self.ticks, 'missed': self.missed,
                   'real_time_factor_achieved': (self.now_ns / 1e9 / wall) if wall > 0 else 0.0}
-        self._diag_pub.publish(diagnostics.array(_time_msg(self.now_ns), [
-            diagnostics.status(
-                msg_defs.SIM_CLOCK_DIAGNOSTIC.status_name(self.get_fully_qualified_name()),
-                msg_defs.SIM_CLOCK_DIAGNOSTIC.hardware_id, Health(level, message, values))]))
+        diagnostics.publish(self, self._diag_pub, msg_defs.SIM_CLOCK_DIAGNOSTIC,
+                            Health(level, message, values), _time_msg(self.now_ns))
 
 
 def main(args=None):

@@ -85,10 +85,8 @@ class UltrasonicSensorNode(Node):
         elif bad:
             level, message = WARN, f'{bad} of {total} readings not valid'
         values = dict(self.counts, readings=total, rejected_messages=self._truth.rejected_total())
-        d = msg_defs.ULTRASONIC_DIAGNOSTIC
-        self._diag_pub.publish(diagnostics.array(self.get_clock().now().to_msg(), [
-            diagnostics.status(d.status_name(self.get_fully_qualified_name()), d.hardware_id,
-                               Health(level, message, values))]))
+        diagnostics.publish(self, self._diag_pub, msg_defs.ULTRASONIC_DIAGNOSTIC,
+                            Health(level, message, values), self.get_clock().now().to_msg())
         self.counts = {}
 
 
