@@ -5,7 +5,8 @@ import pytest
 from scipy import signal
 
 from sprayer_control.flow.model import PolyModel, PolySimulator, SEED_FLOW_MODEL
-from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, FlowPlant, Flowmeter, flow_rig_from_config
+from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, flow_rig_from_config, FlowPlant
+from sprayer_sim.sensors.flowmeter import Flowmeter
 
 
 def test_seed_model_poles():
