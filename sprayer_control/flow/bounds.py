@@ -37,9 +37,23 @@ class InputBounds:
         return math.isfinite(self.du_min) or math.isfinite(self.du_max)
 
     def clip(self, u_prev, u):
-        """Nearest input to ``u`` within the bounds; the amplitude bound takes priority."""
+        """Nearest input to ``u`` within the bounds.
+
+        Priority: when the two bounds conflict (``u_prev`` farther outside the amplitude
+        range than one rate step, after the bounds were narrowed), the amplitude bound wins
+        and the rate bound is broken for that step (:meth:`conflict` tells). A NaN ``u`` is
+        the held input, ``u_prev`` within the amplitude bounds: holding always satisfies
+        the rate bound.
+        """
+        if u != u:
+            u = u_prev
         u = min(max(u, u_prev + self.du_min), u_prev + self.du_max)
         return min(max(u, self.u_min), self.u_max)
+
+    def conflict(self, u_prev):
+        """True when no input after ``u_prev`` meets both the amplitude and the rate
+        bounds (one rate step cannot bring it back within [u_min, u_max])."""
+        return u_prev + self.du_max < self.u_min or u_prev + self.du_min > self.u_max
 
     def violation(self, u_prev, u):
         """How far ``u`` (after ``u_prev``) is outside the amplitude or rate bounds, >= 0."""

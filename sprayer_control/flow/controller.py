@@ -10,6 +10,9 @@ all speak the same names. Units: duty Dv [%] in, flow [l/min] out.
 import copy
 from dataclasses import dataclass
 import math
+import time
+
+import numpy as np
 
 from sprayer_control.common.params import merged, ParamSpec
 from sprayer_control.flow.bounds import InputBounds
@@ -60,6 +63,10 @@ FLOW_CONTROLLER_PARAMS = (
               'gap (duality gap and violation <= e0).', choices=('seed', 'gap')),
     ParamSpec('e0', 0.1, 'PGS / GPAD stopping tolerance e0 on wᵀ(CΔu - r_t).', lo=0.0, hi=1e12),
     ParamSpec('max_iter', 300, 'PGS / GPAD iteration budget int_max.', lo=1, hi=1_000_000),
+    ParamSpec('step_budget_pct', 50.0, 'Share of the control period a step may take [%]: a '
+              'configuration whose warm-up or worst case (max_iter iterations) exceeds it is '
+              'refused; a solve that overruns it stops and that step applies the '
+              'unconstrained move clipped to the bounds.', lo=1.0, hi=100.0),
     ParamSpec('max_setpoint_lpm', 100.0, 'Setpoints above this are clamped to it [l/min].',
               lo=0.0, hi=1e6),
     ParamSpec('measurement_timeout_s', 0.0,
@@ -131,15 +138,51 @@ def design_from_config(config):
     return GpcDesign(model, tuning)
 
 
+def step_budget_s(config):
+    """The wall time a control step may take under a parameter dict [s]."""
+    return config['step_budget_pct'] / 100.0 * config['sample_time_s']
+
+
 def warm_up(parts, steps=6):
     """Run a throwaway controller on a copy of ``parts``' solver through a setpoint step to
     the maximum and back, so that the first calls of the step's code (numpy's, the solver's,
     CPython's specialisation of the bytecode) are paid here and not by the first control
-    step. The solver itself is left untouched (its warm start state included)."""
+    step, and measure it. The solver itself is left untouched (its warm start state
+    included). Returns ``(slowest step [s], slowest iteration [s] or None, any step over
+    budget)``."""
     gpc = GpcController(parts.design, parts.bounds, copy.deepcopy(parts.solver))
     top = parts.config['max_setpoint_lpm']
+    slowest, per_iteration, over = 0.0, None, False
     for k in range(steps):
-        gpc.step(top if k < steps // 2 else 0.0, 0.0)
+        t0 = time.perf_counter()
+        res = gpc.step(top if k < steps // 2 else 0.0, 0.0)
+        dt = time.perf_counter() - t0
+        slowest = max(slowest, dt)
+        over |= res.qp.status == 'over_budget'
+        if res.qp.iterations:
+            it = dt / res.qp.iterations
+            per_iteration = it if per_iteration is None else max(per_iteration, it)
+    return slowest, per_iteration, over
+
+
+def check_budget(parts, measured):
+    """Raise ValueError, with the figures, when the step of ``parts`` cannot fit its budget:
+    a warm-up step overran it, or a dual solver's ``max_iter`` iterations would."""
+    c = parts.config
+    budget = step_budget_s(c)
+    slowest, per_iteration, over = measured
+    where = (f'the step budget of {budget * 1e3:.3g} ms (step_budget_pct {c["step_budget_pct"]:g} '
+             f'% of sample_time_s {c["sample_time_s"]:g} s)')
+    if over or slowest > budget:
+        raise ValueError(f'{c["solver"]}: a warm-up step took {slowest * 1e3:.3g} ms or more, '
+                         f'beyond {where}; shorten the horizons or pick a faster solver')
+    max_iter = getattr(parts.solver, 'max_iter', None)
+    if max_iter and per_iteration and per_iteration * max_iter > budget:
+        fit = int(budget / per_iteration)
+        raise ValueError(f'{c["solver"]}: max_iter {max_iter} iterations at '
+                         f'{per_iteration * 1e6:.3g} µs each could take '
+                         f'{per_iteration * max_iter:.3g} s per step, beyond {where}; '
+                         f'at most {fit} iterations fit')
 
 
 class FlowController:
@@ -162,7 +205,16 @@ class FlowController:
 
     @staticmethod
     def prepare(config):
-        """Validate ``config`` and build its parts without touching a running controller."""
+        """Validate ``config`` and build its parts without touching a running controller;
+        measure its step against the budget (:func:`check_budget`)."""
+        try:
+            return FlowController._prepare(config)
+        except np.linalg.LinAlgError as exc:
+            raise ValueError(f'the design failed ({exc}): the model or the tuning is '
+                             f'degenerate; check model_a, model_b and their units') from None
+
+    @staticmethod
+    def _prepare(config):
         config = merged(FLOW_CONTROLLER_PARAMS, dict(config))
         design = design_from_config(config)
         bounds = InputBounds(config['u_min_pct'], config['u_max_pct'],
@@ -171,8 +223,9 @@ class FlowController:
                              e0=config['e0'], max_iter=config['max_iter'],
                              gpad_stop=config['gpad_stop'])
         GpcController.check(design, bounds, solver)     # what configure() would refuse
+        solver.set_time_budget(step_budget_s(config))
         parts = FlowControllerParts(config, design, bounds, solver)
-        warm_up(parts)
+        check_budget(parts, warm_up(parts))
         return parts
 
     def apply(self, parts):
@@ -199,7 +252,13 @@ class FlowController:
         GPC's memory; ``stale`` (the stream stopped) and a missing first measurement hold
         the valve (duty 0) and restart the GPC from the next measurement. Without a
         setpoint the valve holds and the GPC keeps track of the flow.
+
+        Raises ValueError, the controller untouched, for a measurement outside
+        [0, max_flow_lpm] (NaN included) or a negative setpoint.
         """
+        if flow_lpm is not None and not 0.0 <= flow_lpm <= self.config['max_flow_lpm']:
+            raise ValueError(f'the flow measurement must be finite and within [0, max_flow_lpm = '
+                             f'{self.config["max_flow_lpm"]:g}] l/min, got {flow_lpm}')
         if flow_lpm is None and (stale or not self.gpc.initialized):
             self.gpc.stop(0.0)
             mode = 'fault_stale_measurement' if stale else 'hold_no_measurement'

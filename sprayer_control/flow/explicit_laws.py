@@ -26,10 +26,15 @@ class ExplicitLaw:
     reads_own_du = False
     reads_modified_y = False
     free_running = False
+    #: One dot product per step: nothing to stop, the budget is only recorded.
+    time_budget_s = None
 
     def __init__(self, S, bounds):
         self.S = np.asarray(S, dtype=float)
         self.bounds = bounds
+
+    def set_time_budget(self, seconds):
+        self.time_budget_s = seconds
 
     def check(self, design, k):
         """Raise ValueError when the law cannot run ``design`` with gain ``k``."""

@@ -120,6 +120,20 @@ class GpcDesign:
     X: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
+        # Overflow is checked for below, with a reason, instead of numpy's warnings.
+        with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+            try:
+                self._design()
+            except np.linalg.LinAlgError as exc:
+                raise ValueError(f'the design model cannot be designed for ({exc}): '
+                                 f'{self._degenerate()}') from None
+
+    def _degenerate(self):
+        return (f'its predictions over N2 = {self.tuning.n2} samples overflow or vanish: A or B '
+                f'are far too large or small, or A is unstable; check model_a and model_b, '
+                f'and their units (duty % in, flow l/min out)')
+
+    def _design(self):
         m, tu = self.model, self.tuning
         n = m.numerator
         if n[0] != 0.0:
@@ -146,6 +160,8 @@ class GpcDesign:
             c_t = lower_toeplitz(t, npred)
             P = c_t @ P - H @ hankel_tail(t[1:], npred, n_du)
             Q = c_t @ Q + hankel_tail(t[1:], npred, n_y)
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(P)) and np.all(np.isfinite(Q))):
+            raise ValueError(f'the design model is degenerate: {self._degenerate()}')
         rows = slice(tu.n1 - 1, tu.n2)
         h1 = H[rows, :tu.nu]
         if np.max(np.abs(h1[:, 0])) <= 1e-12 * np.max(np.abs(nb_coeffs)):
@@ -156,12 +172,16 @@ class GpcDesign:
                 f'model answers after {dead} samples, so N2 must be at least {dead}')
         d = tu.delta
         S = d * h1.T @ h1 + tu.lam * np.eye(tu.nu)
+        if not np.all(np.isfinite(S)):
+            raise ValueError(f'the design model is degenerate: {self._degenerate()}')
         if np.linalg.cond(S) > 1e12:
             raise ValueError(
                 'S = δ H1ᵀH1 + λI is singular: with λ = 0 the rows N1..N2 must see every '
                 'move of the control horizon (increase N2 or λ, or decrease Nu)')
         X = np.hstack([d * h1.T @ P[rows], d * h1.T @ Q[rows],
                        -d * h1.sum(axis=0)[:, None]])
+        if not np.all(np.isfinite(X)):
+            raise ValueError(f'the design model is degenerate: {self._degenerate()}')
         self.H, self.P, self.Q, self.S, self.X = H, P, Q, S, X
         self.n_du, self.n_y = n_du, n_y
 
@@ -299,11 +319,21 @@ class _History:
         t: T's coefficients from z^0 (a tuple of floats is quickest)."""
         n = self._n
         h = self._head - 1 if self._head else n - 1
+        # What the push overwrites, so that undo_push can restore it.
+        self._undo = (self._head, self._raw[h], self._filt[h])
         self._head = h
         self._raw[h] = self._raw[h + n] = value
         if len(t) > 1:
             value = value - sum(map(mul, t[1:], self._filt[h + 1:h + len(t)]))
         self._filt[h] = self._filt[h + n] = value
+
+    def undo_push(self):
+        """Take back the last :meth:`push` (and any :meth:`shift_newest` after it)."""
+        head, raw, filt = self._undo
+        h, n = self._head, self._n
+        self._raw[h] = self._raw[h + n] = raw
+        self._filt[h] = self._filt[h + n] = filt
+        self._head = head
 
     def shift_newest(self, delta):
         """Add ``delta`` to the newest sample. Its filtered value is the raw one minus terms
@@ -415,25 +445,40 @@ class GpcController:
     def step(self, r, y):
         """Compute and apply the input for this sample from reference r and measurement y.
 
-        Raises ValueError for a non-finite r or y, leaving the controller as it was.
+        Raises ValueError for a non-finite r or y, or when they make the law's input
+        non-finite (a value so large that the law overflows), leaving the controller as it
+        was: one NaN in the memory would poison every later step.
         """
         r, y = float(r), float(y)
         if not (math.isfinite(r) and math.isfinite(y)):
-            # Refused before any memory is touched: one NaN would poison every later step.
             raise ValueError(f'reference and measurement must be finite, got r={r}, y={y}')
         if not self.initialized:
             self.reset(y)
         d, t = self.design, self._t_seq
         self._y.push(y, t)
         self._y_mod.push(y, t)
-        u_prev = self.u
+        u_prev, u_free = self.u, self.u_free
         if self._law is None:
             a = d.a_vector(self._du.newest_filt(d.n_du), self._y.newest_filt(d.n_y), r)
-            qp = self.solver.solve(a, u_prev)
-            u = self.bounds.clip(u_prev, u_prev + float(qp.du[0]))
+            if self.bounds.conflict(u_prev):
+                # No input meets both bounds: no QP to solve; clip() keeps the amplitude.
+                du_free = -self.solver.S_inv @ a
+                qp = QpResult(du_free, 0, 'bounds_conflict',
+                              self.bounds.violation(u_prev, u_prev + float(du_free[0])))
+            else:
+                qp = self.solver.solve(a, u_prev)
+            asked = u_prev + float(qp.du[0])
+            u = self.bounds.clip(u_prev, asked)
             du_law = u - u_prev
         else:
             qp, u, du_law = self._explicit(r, u_prev)
+            asked = u_prev + float(qp.du[0])
+        if not math.isfinite(asked):
+            self._y.undo_push()
+            self._y_mod.undo_push()
+            self.u_free = u_free
+            raise ValueError(f'the law\'s input is not finite for r={r}, y={y} (they overflow '
+                             f'the law): step refused, the controller is as it was')
         du = u - u_prev
         self._du.push(du, t)
         self._du_law.push(du_law, t)
@@ -451,8 +496,12 @@ class GpcController:
         u = self.bounds.clip(u_prev, u_asked)
         law.clipped(self, u, u_asked)
         # clip() returns u_asked unchanged only when it is within every bound.
-        violation = 0.0 if u == u_asked else self.bounds.violation(u_prev, u_asked)
-        qp = QpResult(np.array([u_asked - u_prev]), 0, 'explicit', violation)
+        status, violation = 'explicit', 0.0
+        if u != u_asked:
+            violation = self.bounds.violation(u_prev, u_asked)
+            if self.bounds.conflict(u_prev):
+                status = 'bounds_conflict'
+        qp = QpResult(np.array([u_asked - u_prev]), 0, status, violation)
         return qp, u, (du_law if self._law_du is self._du_law else u - u_prev)
 
     @property

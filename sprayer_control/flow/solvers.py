@@ -27,6 +27,10 @@ bound is within ``move_tol``, 'inexact' when its test fired but the bound is lar
 'max_iter' when its budget ran out.
 
 Solvers return what they found; the controller clips the applied input to its bounds.
+A solver given a time budget (:meth:`ControlQp.set_time_budget`) stops a solve that
+overruns it with status 'over_budget' and returns the unconstrained optimum: that step
+applies the unconstrained GPC's move clipped to the bounds (the law of ``psf_sat``), as it
+does when DAQP fails.
 
 :data:`SOLVER_MAP` names every law the controller can run: the QP solvers here and the
 explicit laws of :mod:`~sprayer_control.flow.explicit_laws`; each entry's class declares the
@@ -36,13 +40,14 @@ name. A new solver is one class and one line in :data:`SOLVER_MAP`.
 
 from dataclasses import dataclass
 import math
+import time
 
 import daqp
 import numpy as np
 
 from sprayer_control.flow import explicit_laws
 
-_DAQP_STATUS = {1: 'optimal', 2: 'optimal', -1: 'infeasible', -2: 'cycling',
+_DAQP_STATUS = {1: 'optimal', 2: 'optimal', -7: 'over_budget', -1: 'infeasible', -2: 'cycling',
                 -3: 'unbounded', -4: 'max_iter', -5: 'nonconvex', -6: 'overdetermined'}
 
 
@@ -78,6 +83,8 @@ class ControlQp:
     name = 'abstract'
     explicit = False
     OPTIONS = {}
+    #: Wall time a solve may take [s] (None: no limit); see :meth:`set_time_budget`.
+    time_budget_s = None
 
     def __init__(self, S, bounds):
         S = np.asarray(S, dtype=float)
@@ -125,6 +132,21 @@ class ControlQp:
             return 0.0
         return max(0.0, float(np.max(self.C @ du - self.rhs(u_prev))))
 
+    def set_time_budget(self, seconds):
+        """Stop a solve that runs longer than ``seconds`` (None: never) with status
+        'over_budget'; the result's moves are then the unconstrained optimum, which the
+        controller clips to the bounds."""
+        self.time_budget_s = None if seconds is None else float(seconds)
+
+    def _deadline(self):
+        """perf_counter() value past which a solve gives up (inf without a budget)."""
+        budget = self.time_budget_s
+        return math.inf if budget is None else time.perf_counter() + budget
+
+    def _over_budget(self, du_free, iterations, u_prev):
+        """The result of a solve stopped by its time budget: the unconstrained optimum."""
+        return QpResult(du_free, iterations, 'over_budget', self.violation(du_free, u_prev))
+
     def solve(self, a, u_prev):
         """Return a :class:`QpResult` for ``a`` (shape Nu) and the previous input."""
         raise NotImplementedError
@@ -166,6 +188,11 @@ class ExactQp(ControlQp):
         self._model = daqp.Model()
         self._model.setup(self._hv, self._f, self._a, self._hi, self._lo,
                           np.zeros(self._hi.size, dtype=np.intc))
+        self._model.settings = {'time_limit': self.time_budget_s or 0.0}   # 0: no limit
+
+    def set_time_budget(self, seconds):
+        super().set_time_budget(seconds)
+        self._model.settings = {'time_limit': self.time_budget_s or 0.0}
 
     # The DAQP workspace is a C object that neither pickles nor copies: a copy gets its own,
     # set up afresh (the optimum is unique, so only the warm start is lost).
@@ -302,7 +329,10 @@ class Pgs(_DualSolver):
         grad = rt - self.C @ du_free              # ∇ of the dual = -(C Δu(φ) - r_t)
         stopped = False
         j = 0
+        deadline = self._deadline()
         while j < self.max_iter:
+            if time.perf_counter() > deadline:
+                return self._over_budget(du_free, j, u_prev)
             largest = 0.0
             for i in range(phi.size):
                 new = max(0.0, phi[i] - grad[i] / diag[i])
@@ -351,7 +381,10 @@ class Gpad(_DualSolver):
         j = 0
         seed_test = self.stop == 'seed'
         w = phi
+        deadline = self._deadline()
         while j < self.max_iter:
+            if time.perf_counter() > deadline:
+                return self._over_budget(du_free, j, u_prev)
             gamma = 0.0 if j == 0 else (j - 1.0) / (j + 2.0)
             w = phi + gamma * (phi - phi_prev)
             du = du_free - self._sict @ w
