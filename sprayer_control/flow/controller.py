@@ -102,7 +102,8 @@ class FlowStep:
 
     duty_pct: applied valve duty Dv [%]; mode: 'control', 'control_predicted' (on the
     model's prediction of a lost sample), 'hold_no_measurement', 'hold_no_setpoint' or
-    'fault_stale_measurement' (the three holds put the duty at 0:
+    'fault_stale_measurement' (the three holds put the duty at 0, as does the supervisor's
+    'fault_refused_step' for a step the core refused:
     the valve plunger, an integrator, keeps its position); setpoint_lpm / flow_lpm: what the
     step used (None when absent); result: the GPC's StepResult when mode is 'control'.
     """

@@ -14,7 +14,8 @@ import time
 
 from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import ERROR, Health, OK, StepRecord, StepWindow, WARN
-from sprayer_control.flow.controller import FlowController, OffRateAlarm
+from sprayer_control.flow.controller import (FlowController, FlowStep, OffRateAlarm,
+                                             step_budget_s)
 
 #: Solver statuses of a step that went as it should.
 _SOLVER_OK = ('optimal', 'converged', 'explicit')
@@ -49,6 +50,11 @@ class FlowSupervisor:
         self.window = StepWindow()
         self.setpoint_lpm = None
         self.last = None
+        #: Steps that took longer than the step budget, and the last refused step's reason.
+        self.over_budget = 0
+        self._reported_over_budget = 0
+        self.last_refusal = None
+        self._budget_s = step_budget_s(self.config)
         self._start_ns = int(start_ns)
         self._last_stamp = None
 
@@ -65,6 +71,7 @@ class FlowSupervisor:
         c = parts.config
         self.measurement.reconfigure(measurement_rules(c))
         self.alarm.pct, self.alarm.delay_s = c['off_rate_pct'], c['off_rate_delay_s']
+        self._budget_s = step_budget_s(c)
 
     def reconfigure(self, changes):
         """Validate and apply a dict of parameter changes in one go."""
@@ -95,9 +102,18 @@ class FlowSupervisor:
         stamp = sample.stamp_ns if sample else None
         fresh = stamp is not None and stamp != self._last_stamp
         t0 = time.perf_counter()
-        step = self.controller.step(self.setpoint_lpm, sample.value if fresh else None,
-                                    stale=stale)
+        try:
+            step = self.controller.step(self.setpoint_lpm, sample.value if fresh else None,
+                                        stale=stale)
+        except ValueError as exc:
+            # The core refused the step, its memory untouched: hold the valve, restart
+            # from the next measurement.
+            self.controller.gpc.stop(0.0)
+            step = FlowStep(0.0, 'fault_refused_step', self.setpoint_lpm, None)
+            self.last_refusal = str(exc)
         compute_s = time.perf_counter() - t0
+        if compute_s > self._budget_s:
+            self.over_budget += 1
         self.alarm.update(t_ns * 1e-9, step.setpoint_lpm, step.flow_lpm, stale)
         if stamp is not None:
             self._last_stamp = stamp
@@ -119,6 +135,8 @@ class FlowSupervisor:
         level, message = OK, 'controlling'
         if w.steps == 0:
             level, message = WARN, 'no control step in the last period'
+        elif w.modes.get('fault_refused_step'):
+            level, message = ERROR, f'control step refused, valve held: {self.last_refusal}'
         elif w.modes.get('fault_stale_measurement'):
             level, message = ERROR, 'flow measurement stale: valve held (duty 0)'
         elif w.modes.get('hold_no_measurement'):
@@ -128,6 +146,14 @@ class FlowSupervisor:
         elif self.alarm.active:
             level = WARN
             message = f'off-rate: not tracking the setpoint for {self.alarm.off_for_s(t_s):.1f} s'
+        elif w.statuses.get('over_budget') or self.over_budget > self._reported_over_budget:
+            level = WARN
+            message = (f'steps over the {self._budget_s * 1e3:.3g} ms budget: the solver '
+                       f'stopped and the unconstrained move, clipped, was applied')
+        elif w.statuses.get('bounds_conflict'):
+            level = WARN
+            message = (f'amplitude and rate bounds conflict on {w.statuses["bounds_conflict"]} '
+                       f'steps: the amplitude bound is kept, the rate bound broken')
         elif w.saturated == w.steps:
             level, message = WARN, 'valve command saturated'
         elif any(k not in _SOLVER_OK + tuple(w.modes) for k in w.statuses):
@@ -145,7 +171,10 @@ class FlowSupervisor:
             'flow_lpm': step.flow_lpm if step and step.flow_lpm is not None else math.nan,
             'setpoint_lpm': math.nan if self.setpoint_lpm is None else self.setpoint_lpm,
             'rejected_messages': self.rejected_total(),
+            'step_budget_ms': self._budget_s * 1e3,
+            'steps_over_budget': self.over_budget,
         })
+        self._reported_over_budget = self.over_budget
         values.update(self.measurement.counts('rejected_measurement_'))
         values.update(self.setpoints.counts('rejected_setpoint_'))
         w.reset()

@@ -26,9 +26,9 @@ class BoomControllerNode(ControllerNode):
 
     def __init__(self, **kwargs):
         super().__init__('boom_controller', **kwargs)
-        msg_defs.subscription(self, msg_defs.BOOM_HEIGHT, self._on_height)
-        msg_defs.subscription(self, msg_defs.BOOM_CYLINDER, self._on_cylinder)
-        msg_defs.subscription(self, msg_defs.BOOM_HEIGHT_SETPOINT, self._on_setpoint)
+        self.subscribe(msg_defs.BOOM_HEIGHT, self._on_height)
+        self.subscribe(msg_defs.BOOM_CYLINDER, self._on_cylinder)
+        self.subscribe(msg_defs.BOOM_HEIGHT_SETPOINT, self._on_setpoint)
 
     @property
     def invalid_readings(self):

@@ -27,8 +27,8 @@ class FlowControllerNode(ControllerNode):
 
     def __init__(self, **kwargs):
         super().__init__('flow_controller', **kwargs)
-        msg_defs.subscription(self, msg_defs.FLOW_MEASURED, self._on_measurement)
-        msg_defs.subscription(self, msg_defs.FLOW_SETPOINT, self._on_setpoint)
+        self.subscribe(msg_defs.FLOW_MEASURED, self._on_measurement)
+        self.subscribe(msg_defs.FLOW_SETPOINT, self._on_setpoint)
 
     @property
     def rejected_messages(self):
