@@ -176,3 +176,38 @@ def test_tune_cli_refuses_bad_settings_before_it_runs(args, reason, capsys):
 def test_analyze_cli_refuses_non_finite_gains(gain, capsys):
     assert analyze_main([gain, 'nan']) == 2 and analyze_main([gain, 'inf']) == 2
     assert 'finite' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('gains, stable, crossings', [
+    # The two loops: stable with three crossovers, unstable with three.
+    ((0.9751, 1.3510, 0.3878, 0.1204), True, [(9.27, 41.6), (47.4, -14.7), (50.4, -126.4)]),
+    ((0.4014, 0.2823, 0.3063, 0.0315), False, None),
+    (SEED_PID, True, [(4.04, 50.5)]),
+])
+def test_every_gain_crossover_is_reported_and_stability_comes_from_the_poles(
+        capsys, gains, stable, crossings):
+    kp, ki, kd, tf = gains
+    out = cli_json(capsys, ['--kp', str(kp), '--ki', str(ki), '--kd', str(kd), '--tf', str(tf)])
+    # Second method: python-control's closed loop and frequency response.
+    s = control.tf('s')
+    h = control.feedback(SEED_KPH * control.tf(*SEED_REDUCED_HYDRAULICS), 1) * \
+        control.tf(*FLEX_BOOM)
+    loop = (kp + ki / s + kd * s / (tf * s + 1)) * h
+    assert out['stable'] is stable
+    assert bool(np.all(control.feedback(loop, 1).poles().real < 0)) is stable
+    for c in out['crossovers']:
+        resp = loop(1j * c['rad_s'])
+        assert abs(resp) == pytest.approx(1.0, abs=1e-6)
+        phase = (180.0 + np.degrees(np.angle(resp)) + 180.0) % 360.0 - 180.0
+        assert c['phase_margin_deg'] == pytest.approx(phase, abs=1e-6)
+    ret = np.abs(1 + loop(1j * np.logspace(-3, 4, 200000)))
+    assert out['modulus_margin'] == pytest.approx(ret.min(), rel=1e-3)
+    if not stable:
+        assert out['phase_margin_deg'] is None and out['gain_margin_db'] is None
+        return
+    got = [(c['rad_s'], c['phase_margin_deg']) for c in out['crossovers']]
+    assert len(got) == len(crossings)
+    for (w, pm), (w_want, pm_want) in zip(got, crossings):
+        assert w == pytest.approx(w_want, rel=1.5e-3) and pm == pytest.approx(pm_want, abs=0.1)
+    assert out['phase_margin_deg'] == pytest.approx(min(abs(pm) for _, pm in crossings),
+                                                    abs=0.1)

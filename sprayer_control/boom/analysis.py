@@ -258,26 +258,75 @@ def figures_from_step(t, y, stable, work=None, criteria=CRITERIA):
                        settling * nan, overshoot * nan, t[peak] * nan, stable.copy())
 
 
-def margins(kp, ki, kd, tf, hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH, boom=FLEX_BOOM):
-    """Gain margin [dB], phase margin [deg] and gain-crossover frequency [rad/s] of the outer
-    loop ``Cb H`` (python-control); inf when the phase or the gain never crosses."""
+def loop_polynomials(kp, ki, kd, tf, hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH,
+                     boom=FLEX_BOOM):
+    """``(num, den)`` of the outer loop ``L = Cb H`` in descending powers of s, with
+    ``Cb = (Kp s (Tf s + 1) + Ki (Tf s + 1) + Kd s²) / (s (Tf s + 1))`` and
+    ``H = Kph Gh / (1 + Kph Gh) Gb``."""
+    nh, dh = (np.asarray(p, dtype=float) for p in hydraulics)
+    nb, db = (np.asarray(p, dtype=float) for p in boom)
+    cb_num = np.polyadd(np.polyadd(kp * np.array([tf, 1.0, 0.0]), ki * np.array([tf, 1.0])),
+                        kd * np.array([1.0, 0.0, 0.0]))
+    cb_den = np.array([tf, 1.0, 0.0])
+    num = np.polymul(np.polymul(cb_num, kph * nh), nb)
+    den = np.polymul(np.polymul(cb_den, np.polyadd(dh, kph * nh)), db)
+    return num, den
+
+
+def margins(kp, ki, kd, tf, hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH, boom=FLEX_BOOM,
+            w_range_rad_s=(1e-3, 1e4), points=40000):
+    """Stability margins of the outer loop ``L = Cb H``, every gain crossover included.
+
+    Returns a dict: ``crossovers``, each gain crossover's frequency [rad/s] and phase margin
+    ``180° + ∠L`` wrapped to (-180°, 180°] [deg]; ``phase_margin_deg``, the smallest
+    |phase margin| over the crossovers (the least phase change, lag or lead, that brings
+    L onto -1), with ``crossover_rad_s`` where it is; ``modulus_margin``, min |1 + L(jω)|,
+    at ``modulus_margin_rad_s``; ``gain_margin_db`` (python-control's, inf when the phase
+    never crosses -180°). Whether the closed loop is stable is not read from these (with
+    several crossovers no single margin tells): see :class:`CascadeEvaluator`'s poles.
+    """
     import control
+    from scipy.optimize import brentq
+    num, den = loop_polynomials(kp, ki, kd, tf, hydraulics, kph, boom)
+
+    def loop(w):
+        s = 1j * np.asarray(w, dtype=float)
+        return np.polyval(num, s) / np.polyval(den, s)
+
+    w = np.logspace(np.log10(w_range_rad_s[0]), np.log10(w_range_rad_s[1]), points)
+    gain = np.log(np.abs(loop(w)))
+    crossovers = []
+    for i in np.flatnonzero(np.sign(gain[:-1]) != np.sign(gain[1:])):
+        wc = brentq(lambda x: float(np.log(np.abs(loop(x)))), w[i], w[i + 1], xtol=1e-12)
+        pm = (180.0 + np.degrees(np.angle(loop(wc))) + 180.0) % 360.0 - 180.0
+        crossovers.append({'rad_s': float(wc), 'phase_margin_deg': float(pm)})
+    ret = 1.0 + loop(w)
+    k = int(np.argmin(np.abs(ret)))
+    closest = min(crossovers, key=lambda c: abs(c['phase_margin_deg']), default=None)
     s = control.tf('s')
-    gh = control.tf(*hydraulics)
-    h = control.feedback(kph * gh, 1) * control.tf(*boom)
-    cb = kp + ki / s + kd * s / (tf * s + 1)
-    gm, pm, _, _, wc, _ = control.stability_margins(cb * h)
-    gm_db = float(20.0 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float('inf')
-    return (gm_db, float(pm) if np.isfinite(pm) else float('inf'),
-            float(wc) if np.isfinite(wc) else float('inf'))
+    h = control.feedback(kph * control.tf(*hydraulics), 1) * control.tf(*boom)
+    gm = control.stability_margins((kp + ki / s + kd * s / (tf * s + 1)) * h)[0]
+    return {
+        'gain_margin_db': float(20.0 * np.log10(gm)) if np.isfinite(gm) and gm > 0
+        else float('inf'),
+        'phase_margin_deg': abs(closest['phase_margin_deg']) if closest else float('inf'),
+        'crossover_rad_s': closest['rad_s'] if closest else float('inf'),
+        'crossovers': crossovers,
+        'modulus_margin': float(np.abs(ret[k])),
+        'modulus_margin_rad_s': float(w[k]),
+    }
 
 
 def analyze(kp, ki, kd, tf):
     """Seed 001's closed-loop figures of one PID (reduced hydraulics, Kph, flexible boom): the
-    step figures of :class:`StepFigures`, the margins, and ``meets_requirements``."""
+    step figures of :class:`StepFigures` (``stable`` from the closed-loop poles), the
+    :func:`margins` (``phase_margin_deg``, ``gain_margin_db`` and ``crossover_rad_s`` None
+    for an unstable closed loop), and ``meets_requirements``."""
     figures = CascadeEvaluator().figures(kp, ki, kd, tf)
     fig = figures.row()
-    gm, pm, wc = margins(kp, ki, kd, tf)
-    fig.update({'gain_margin_db': gm, 'phase_margin_deg': pm, 'crossover_rad_s': wc})
+    fig.update(margins(kp, ki, kd, tf))
+    if not fig['stable']:
+        # A margin of an unstable loop is no margin: none is reported.
+        fig['phase_margin_deg'] = fig['gain_margin_db'] = fig['crossover_rad_s'] = None
     fig['meets_requirements'] = bool(figures.meets()[0])
     return fig

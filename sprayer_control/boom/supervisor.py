@@ -60,7 +60,14 @@ class BoomSupervisor:
         """The parameter values in use."""
         return self.controller.config
 
-    prepare = staticmethod(BoomController.prepare)
+    @staticmethod
+    def prepare(config):
+        """Validate ``config`` (ValueError with the reason) and return its tuning, the input
+        rules included."""
+        tuning = BoomController.prepare(config)
+        height_rules(tuning.config)
+        cylinder_rules(tuning.config)
+        return tuning
 
     def apply(self, tuning):
         """Switch to a prepared :class:`~sprayer_control.boom.controller.BoomTuning`."""

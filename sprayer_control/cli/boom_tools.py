@@ -52,9 +52,16 @@ def analyze_main(argv=None):
           f'settling (2 %) {fig["settling_time_s"]:.3f} s (<= {req.settling_time_s})')
     print(f'  overshoot {fig["overshoot_pct"]:.2f} % (<= {req.overshoot_pct})   peak '
           f'{fig["peak_time_s"]:.3f} s (<= {req.peak_time_s})')
-    print(f'  gain margin {fig["gain_margin_db"]:.2f} dB   phase margin '
-          f'{fig["phase_margin_deg"]:.2f} deg at {fig["crossover_rad_s"]:.2f} rad/s   '
-          f'{"stable" if fig["stable"] else "UNSTABLE"}   '
+    if fig['stable']:
+        print(f'  gain margin {fig["gain_margin_db"]:.2f} dB   phase margin '
+              f'{fig["phase_margin_deg"]:.2f} deg at {fig["crossover_rad_s"]:.2f} rad/s (the '
+              f'smallest over the gain crossovers)   stable')
+    else:
+        print('  UNSTABLE (closed-loop poles): no margin')
+    print('  gain crossovers: ' + ', '.join(f'{c["phase_margin_deg"]:+.1f} deg at '
+                                            f'{c["rad_s"]:.2f} rad/s' for c in fig['crossovers']))
+    print(f'  modulus margin min|1 + L| {fig["modulus_margin"]:.3f} at '
+          f'{fig["modulus_margin_rad_s"]:.2f} rad/s   '
           f'requirements {"met" if fig["meets_requirements"] else "NOT met"}')
     return 0
 

@@ -174,9 +174,6 @@ def check_budget(parts, measured):
     slowest, per_iteration, over = measured
     where = (f'the step budget of {budget * 1e3:.3g} ms (step_budget_pct {c["step_budget_pct"]:g} '
              f'% of sample_time_s {c["sample_time_s"]:g} s)')
-    if over or slowest > budget:
-        raise ValueError(f'{c["solver"]}: a warm-up step took {slowest * 1e3:.3g} ms or more, '
-                         f'beyond {where}; shorten the horizons or pick a faster solver')
     max_iter = getattr(parts.solver, 'max_iter', None)
     if max_iter and per_iteration and per_iteration * max_iter > budget:
         fit = int(budget / per_iteration)
@@ -184,6 +181,9 @@ def check_budget(parts, measured):
                          f'{per_iteration * 1e6:.3g} µs each could take '
                          f'{per_iteration * max_iter:.3g} s per step, beyond {where}; '
                          f'at most {fit} iterations fit')
+    if over or slowest > budget:
+        raise ValueError(f'{c["solver"]}: a warm-up step took {slowest * 1e3:.3g} ms or more, '
+                         f'beyond {where}; shorten the horizons or pick a faster solver')
 
 
 class FlowController:

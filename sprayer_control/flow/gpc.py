@@ -379,6 +379,8 @@ class GpcController:
     """
 
     HISTORY = 256
+    #: Largest |r| and |y| a step takes [model units]: beyond it the law could overflow.
+    MAX_MAGNITUDE = 1e100
 
     def __init__(self, design, bounds, solver, u0=0.0):
         self._y = _History(self.HISTORY)          # measured y
@@ -450,8 +452,9 @@ class GpcController:
         was: one NaN in the memory would poison every later step.
         """
         r, y = float(r), float(y)
-        if not (math.isfinite(r) and math.isfinite(y)):
-            raise ValueError(f'reference and measurement must be finite, got r={r}, y={y}')
+        if not (abs(r) <= self.MAX_MAGNITUDE and abs(y) <= self.MAX_MAGNITUDE):
+            raise ValueError(f'reference and measurement must be finite and within '
+                             f'±{self.MAX_MAGNITUDE:g}, got r={r}, y={y}')
         if not self.initialized:
             self.reset(y)
         d, t = self.design, self._t_seq

@@ -63,7 +63,13 @@ class FlowSupervisor:
         """The parameter values in use."""
         return self.controller.config
 
-    prepare = staticmethod(FlowController.prepare)
+    @staticmethod
+    def prepare(config):
+        """Validate ``config`` (ValueError with the reason) and build the controller's
+        parts, the measurement rules included."""
+        parts = FlowController.prepare(config)
+        measurement_rules(parts.config)
+        return parts
 
     def apply(self, parts):
         """Switch to prepared parts (see :meth:`FlowController.prepare`) from the next step."""
@@ -143,9 +149,6 @@ class FlowSupervisor:
             level, message = WARN, 'holding the valve: no flow measurement yet'
         elif w.modes.get('hold_no_setpoint'):
             level, message = WARN, 'holding the valve: no flow setpoint yet'
-        elif self.alarm.active:
-            level = WARN
-            message = f'off-rate: not tracking the setpoint for {self.alarm.off_for_s(t_s):.1f} s'
         elif w.statuses.get('over_budget') or self.over_budget > self._reported_over_budget:
             level = WARN
             message = (f'steps over the {self._budget_s * 1e3:.3g} ms budget: the solver '
@@ -154,6 +157,9 @@ class FlowSupervisor:
             level = WARN
             message = (f'amplitude and rate bounds conflict on {w.statuses["bounds_conflict"]} '
                        f'steps: the amplitude bound is kept, the rate bound broken')
+        elif self.alarm.active:
+            level = WARN
+            message = f'off-rate: not tracking the setpoint for {self.alarm.off_for_s(t_s):.1f} s'
         elif w.saturated == w.steps:
             level, message = WARN, 'valve command saturated'
         elif any(k not in _SOLVER_OK + tuple(w.modes) for k in w.statuses):

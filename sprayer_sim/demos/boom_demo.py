@@ -70,8 +70,18 @@ def fault_row(label, failure_at=None, **kw):
     f['missed'] = r.missed
     f['modes'] = {m: r.trace.control['mode'].count(m) for m in set(r.trace.control['mode'])}
     f['lift'] = (p['t_s'], np.gradient(p['cylinder_m'], p['t_s']) * LIFT_GAIN)
+    f['tip'] = (p['t_s'], np.gradient(p['tip_m'], p['t_s']))
     f['failure_at'] = failure_at
     return label, f
+
+
+def tip_down_max(tip, start_s, window_s=2.0):
+    """The boom's fastest downward speed at the sensor [m/s, >= 0] from ``start_s`` for
+    ``window_s``: the cylinder's lowering plus the flexible boom swinging down; ``tip`` is
+    ``(t_s, speed_m_s)``."""
+    t, speed = tip
+    window = (t >= start_s) & (t < start_s + window_s)
+    return max(0.0, -float(speed[window].min()))
 
 
 def fault_rows(plant_faults=(), sensor_faults=()):
@@ -96,20 +106,21 @@ def fault_rows(plant_faults=(), sensor_faults=()):
 
 def fault_table(rows):
     head = (f'{"case":<22} {"RMS":>6} {"+-10cm":>7} {"min h":>7} {"hold":>5} {"raise":>6} '
-            f'{"lift at failure":>15} {"lowering from 0.1 s":>19}')
+            f'{"lift at failure":>15} {"lowering from 0.1 s":>19} {"tip down, 2 s":>13}')
     lines = [head, f'{"":<22} {"m":>6} {"%":>7} {"m":>7} {"steps":>5} {"steps":>6} '
-                   f'{"mm/s":>15} {"max mm/s":>19}']
+                   f'{"mm/s":>15} {"max mm/s":>19} {"max mm/s":>13}']
     for label, f in rows:
         t, lift = f['lift']
         start = f['failure_at']
-        at = after = '-'
+        at = after = tip = '-'
         if start is not None:
             at = f'{lift[np.searchsorted(t, start)] * 1e3:+.0f}'
             window = (t > start + BRAKED_AFTER_S) & (t < start + 2.0)
             after = f'{max(0.0, -lift[window].min()) * 1e3:.1f}'
+            tip = f'{tip_down_max(f["tip"], start) * 1e3:.0f}'
         lines.append(f'{label:<22} {f["rms_error_m"]:6.3f} {100 * f["within_10cm"]:7.1f} '
                      f'{f["min_height_m"]:7.3f} {f["modes"].get("hold_no_height", 0):5d} '
-                     f'{f["modes"].get("fault_raise", 0):6d} {at:>15} {after:>19}')
+                     f'{f["modes"].get("fault_raise", 0):6d} {at:>15} {after:>19} {tip:>13}')
     return '\n'.join(lines)
 
 

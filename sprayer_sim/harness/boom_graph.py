@@ -101,15 +101,19 @@ def run_boom_graph(controller=None, plant=None, sensor=None, duration_s=10.0, se
         m = rec.messages
         height = {s: msg_defs.joint_value(msg_defs.BOOM_TRUE_HEIGHT, x, 'position')
                   for s, x in m[msg_defs.BOOM_TRUE_HEIGHT.name]}
+        # The plant's cylinder samples (a test may publish others on the topic).
         cyl = {s: msg_defs.joint_value(msg_defs.BOOM_CYLINDER, x, 'position')
-               for s, x in m[msg_defs.BOOM_CYLINDER.name]}
+               for s, x in m[msg_defs.BOOM_CYLINDER.name] if s in height}
         stamps = sorted(height)
-        ground = plant_node.motion.at(np.array(stamps) / 1e9)[2]
+        heave, _, ground = (np.broadcast_to(v, (len(stamps),)) for v in
+                            plant_node.motion.at(np.array(stamps) / 1e9))
+        h = np.array([height[s] for s in stamps])
         trace = BoomTrace(
-            plant={'t_s': np.array(stamps) / 1e9,
-                   'height_m': np.array([height[s] for s in stamps]),
+            plant={'t_s': np.array(stamps) / 1e9, 'height_m': h,
                    'cylinder_m': np.array([cyl.get(s, np.nan) for s in stamps]),
-                   'ground_m': np.broadcast_to(ground, (len(stamps),)).copy()},
+                   'ground_m': ground.copy(),
+                   # The sensor height less the vehicle's motion and the ground: the boom's.
+                   'tip_m': h - plant_node.plant.height0_m - heave + ground},
             control={'t_s': np.array([t for t, _, _ in steps]) / 1e9,
                      'voltage_v': np.array([s.voltage_v for _, s, _ in steps]),
                      'setpoint_m': np.array([s.setpoint_m for _, s, _ in steps]),

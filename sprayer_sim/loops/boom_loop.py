@@ -70,7 +70,8 @@ class BoomPlantStepper:
 class BoomTrace:
     """Samples of one run.
 
-    plant: arrays at every plant tick: t_s, height_m (true), cylinder_m, ground_m;
+    plant: arrays at every plant tick: t_s, height_m (true), cylinder_m, ground_m, tip_m
+    (the flexible boom's displacement at the sensor, cylinder and bending, from rest);
     control: arrays at every control instant: t_s, voltage_v, setpoint_m, saturated, mode,
     height_m (the reading used, NaN when none), cylinder_ref_m;
     readings: (stamp_s, range_m) of every sensor reading.
@@ -133,7 +134,7 @@ def simulate_boom_loop(controller, plant, motion, sensor, duration_s, plant_peri
                            step.cylinder_ref_m))
         plant_samples.append((t, (cyl, height)))
         sup.on_cylinder(t, t, cyl)
-        p_rows.append((t / 1e9, height, cyl, ground))
+        p_rows.append((t / 1e9, height, cyl, ground, plant.boom_m))
     return _trace(p_rows, c_rows, readings)
 
 
@@ -142,7 +143,8 @@ def _trace(p_rows, c_rows, readings):
     c = list(zip(*c_rows))
     return BoomTrace(
         plant={'t_s': np.array(p[0]), 'height_m': np.array(p[1]),
-               'cylinder_m': np.array(p[2]), 'ground_m': np.array(p[3])},
+               'cylinder_m': np.array(p[2]), 'ground_m': np.array(p[3]),
+               'tip_m': np.array(p[4])},
         control={'t_s': np.array(c[0]), 'voltage_v': np.array(c[1]),
                  'setpoint_m': np.array(c[2]), 'saturated': np.array(c[3], bool),
                  'mode': list(c[4]), 'height_m': np.array(c[5]),
