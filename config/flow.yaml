@@ -39,6 +39,8 @@ flow_controller:
     e0: 0.1
     # PGS / GPAD iteration budget int_max.
     max_iter: 300
+    # Share of the control period a step may take [%]: a configuration whose warm-up or worst case (max_iter iterations) exceeds it is refused; a solve that overruns it stops and that step applies the unconstrained move clipped to the bounds.
+    step_budget_pct: 50.0
     # Setpoints above this are clamped to it [l/min].
     max_setpoint_lpm: 100.0
     # A measurement older than this is stale: the valve holds (duty 0) and /diagnostics says ERROR [s]; 0 means two control periods.

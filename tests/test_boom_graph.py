@@ -48,6 +48,9 @@ def test_graph_runs_in_lock_step_with_the_core_simulation(controller, plant, sen
     np.testing.assert_array_equal(run.trace.control['voltage_v'], ref.control['voltage_v'])
     np.testing.assert_array_equal(run.trace.plant['height_m'], ref.plant['height_m'])
     assert run.trace.control['mode'] == ref.control['mode']
+    # The boom's displacement at the sensor: the plant's state (core) against the sensor
+    # height less the vehicle's motion and the ground (graph).
+    np.testing.assert_allclose(run.trace.plant['tip_m'], ref.plant['tip_m'], atol=1e-9)
 
 
 @pytest.fixture(scope='module')
@@ -78,8 +81,10 @@ def test_the_demo_prints_the_figures_of_the_runs_and_plots_them(crossings, tmp_p
             (f['rms_error_m'], f['max_deviation_m'], f['min_height_m']), abs=5e-4)
     row = fault_row('control failure 4 s', 4.0, controller_fails_at_s=4.0)
     cells = fault_table([row]).splitlines()[2].split()
-    assert float(cells[-2]) < -500.0           # lift at the failure [mm/s]: coming down
-    assert float(cells[-1]) <= 10.0            # the fastest lowering from 0.1 s after it
+    assert float(cells[-3]) < -500.0           # lift at the failure [mm/s]: coming down
+    assert float(cells[-2]) <= 10.0            # the fastest lowering from 0.1 s after it
+    # The tip swings down faster than the cylinder lowers it, for a moment after it.
+    assert float(cells[-1]) >= float(cells[-2])
     plot(list(crossings.items()), tmp_path / 'boom.png')
     assert (tmp_path / 'boom.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 

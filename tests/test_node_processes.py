@@ -1,0 +1,159 @@
+"""Controller nodes as real processes: any /clock value, and parameter sets that take long
+to prepare, leave them running, commanding on time, and stopping cleanly."""
+
+from contextlib import contextmanager
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.srv import SetParametersAtomically
+from rosgraph_msgs.msg import Clock
+
+import msg_defs
+from sprayer_sim.harness.graph import pick_domain_id
+
+NODES = {'flow_controller': ('sprayer_control.nodes.flow_controller',
+                             msg_defs.FLOW_CONTROLLER_DIAGNOSTIC, msg_defs.FLOW_VALVE_COMMAND),
+         'boom_controller': ('sprayer_control.nodes.boom_controller',
+                             msg_defs.BOOM_CONTROLLER_DIAGNOSTIC, msg_defs.BOOM_VALVE_COMMAND)}
+
+
+@contextmanager
+def node_process(name, *params):
+    """Start the node ``name`` as a process on a private DDS domain; yield (process, probe
+    node, spin(seconds)) with the probe in a private context on the same domain."""
+    module = NODES[name][0]
+    domain = 150 + pick_domain_id() % 50
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    args = [sys.executable, '-m', module, '--ros-args']
+    for p in params:
+        args += ['-p', p]
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    probe = Node('probe', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(probe)
+
+    def spin(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+    try:
+        yield proc, probe, spin
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        proc.stdout.close()
+        executor.shutdown()
+        probe.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def _statuses(received, name):
+    return [s for m in received for s in m.status if s.name == name]
+
+
+@pytest.mark.parametrize('name', sorted(NODES))
+def test_every_clock_value_leaves_the_node_running_and_reported(name):
+    _, diagnostic, command = NODES[name]
+    with node_process(name, 'use_sim_time:=true') as (proc, probe, spin):
+        clock = probe.create_publisher(Clock, msg_defs.CLOCK.name, msg_defs.CLOCK.qos)
+        diags, commands = [], []
+        msg_defs.subscription(probe, msg_defs.DIAGNOSTICS, diags.append)
+        msg_defs.subscription(probe, command, commands.append)
+        deadline = time.monotonic() + 30.0
+        while probe.count_subscribers(msg_defs.CLOCK.name) == 0 or \
+                probe.count_publishers(command.name) == 0:
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
+            spin(0.1)
+
+        def play(times_s):
+            for t in times_s:
+                msg = Clock()
+                msg.clock.sec, msg.clock.nanosec = divmod(int(round(t * 1e9)), 10 ** 9)
+                clock.publish(msg)
+                spin(0.02)
+        play([0.1 * k for k in range(1, 25)])
+        bad = Clock()
+        bad.clock.sec = -5                                     # rclpy refuses it
+        clock.publish(bad)
+        spin(0.2)
+        play([2.5 + 0.1 * k for k in range(10)])
+        play([1.0 + 0.1 * k for k in range(15)])               # back by 2.4 s
+        play([1000.0 + 0.1 * k for k in range(25)])            # forward by 998 s
+        spin(0.5)
+        assert proc.poll() is None, proc.stdout.read()
+        status = _statuses(diags, diagnostic.status_name('/' + name))[-1]
+        values = {kv.key: kv.value for kv in status.values}
+        assert int(values['callback_errors']) >= 1
+        assert int(values['clock_jumps_back']) >= 1 and int(values['clock_jumps_forward']) >= 1
+        assert len(commands) > 20
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(15) == 0
+        out = proc.stdout.read()
+        assert 'Traceback' not in out and 'cannot start' not in out
+
+
+def test_a_long_parameter_preparation_never_stops_the_control_timer():
+    period = 0.1
+    with node_process('flow_controller', f'sample_time_s:={period}') as (proc, probe, spin):
+        measured = msg_defs.publisher(probe, msg_defs.FLOW_MEASURED)
+        setpoint = msg_defs.publisher(probe, msg_defs.FLOW_SETPOINT)
+        stamps = []
+        msg_defs.subscription(probe, msg_defs.FLOW_VALVE_COMMAND,
+                              lambda m: stamps.append(msg_defs.stamp_ns(m)))
+        client = probe.create_client(SetParametersAtomically,
+                                     '/flow_controller/set_parameters_atomically')
+        deadline = time.monotonic() + 30.0
+        while not client.service_is_ready() or not stamps:
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stdout.read()
+            spin(0.1)
+
+        def feed(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                stamp = probe.get_clock().now().to_msg()
+                measured.publish(msg_defs.joint_state(msg_defs.FLOW_MEASURED, stamp,
+                                                      velocity=10.0 / msg_defs.LPM_PER_M3S))
+                setpoint.publish(msg_defs.FLOW_SETPOINT.msg_type(data=15.0 /
+                                                                 msg_defs.LPM_PER_M3S))
+                spin(period / 2)
+        feed(1.0)
+        start, t0 = len(stamps), time.monotonic()
+        replies = []
+        for params in ([('n2', 1000), ('nu', 1000)],
+                       [('solver', 'gpad'), ('gpad_stop', 'gap'), ('e0', 1e-300),
+                        ('max_iter', 1000000)]):
+            request = SetParametersAtomically.Request(parameters=[
+                Parameter(k, value=v).to_parameter_msg() for k, v in params])
+            future = client.call_async(request)
+            deadline = time.monotonic() + 60.0
+            while not future.done():
+                assert time.monotonic() < deadline
+                feed(0.2)
+            replies.append(future.result().result)
+        feed(0.5)
+        assert proc.poll() is None, proc.stdout.read()
+        for result in replies:                            # refused, with the figures
+            assert not result.successful and 'budget' in result.reason, result.reason
+        # A command every period all along, none missed by more than one period.
+        expected = (time.monotonic() - t0) / period
+        assert len(stamps) - start >= 0.8 * expected, (len(stamps) - start, expected)
+        gaps = [(b - a) * 1e-9 for a, b in zip(stamps[start:], stamps[start + 1:])]
+        assert max(gaps) <= 2 * period, max(gaps)
