@@ -19,6 +19,7 @@ from scipy import linalg, signal
 from sprayer_control.boom.model import (balanced_state_space, FLEX_BOOM, hydraulic_tf,
                                         LIFT_GAIN, reduce_hydraulic)
 from sprayer_control.common.params import merged, ParamSpec
+from sprayer_sim.field import terrain as tr
 
 
 class BoomPlant:
@@ -96,6 +97,21 @@ class BoomPlant:
         return self.cylinder_m, self.height_m
 
 
+def _crossing(cls):
+    return lambda c: cls(c['terrain_height_m'], c['terrain_length_m'], c['terrain_angle_deg'],
+                         c['terrain_start_m'], c['track_m'])
+
+
+#: The field profiles by ``terrain`` parameter value: each builds its profile from the config.
+TERRAINS = {
+    'contour': _crossing(tr.ContourLine),
+    'ditch': _crossing(tr.Ditch),
+    'rough': lambda c: tr.RoughField(c['terrain_height_m'], min(2.0, c['terrain_length_m']),
+                                     c['terrain_length_m'], seed=c['terrain_seed']),
+    'flat': lambda c: tr.Flat(),
+}
+
+
 BOOM_PLANT_PARAMS = (
     ParamSpec('sample_time_s', 0.01, 'Publication period of the plant outputs [s].',
               lo=1e-4, hi=1.0, read_only=True),
@@ -108,7 +124,7 @@ BOOM_PLANT_PARAMS = (
     ParamSpec('height0_m', 1.0, 'Sensor height over level ground, cylinder at 0 [m].',
               lo=0.0, hi=10.0, read_only=True),
     ParamSpec('terrain', 'contour', 'Field profile: contour, ditch, rough or flat.',
-              choices=('contour', 'ditch', 'rough', 'flat'), read_only=True),
+              choices=tuple(TERRAINS), read_only=True),
     ParamSpec('terrain_height_m', 1.0, 'Ridge height, ditch depth or rough-field rms [m].',
               lo=0.0, hi=10.0, read_only=True),
     ParamSpec('terrain_length_m', 6.0, 'Ridge or ditch length across it, or the rough '
@@ -139,25 +155,13 @@ BOOM_PLANT_PARAMS = (
 
 def boom_rig_from_config(config=None):
     """(BoomPlant, BaseMotion) of a dict keyed by :data:`BOOM_PLANT_PARAMS` names."""
-    from sprayer_sim.field import terrain as tr
     c = merged(BOOM_PLANT_PARAMS, dict(config or {}))
     ratio = c['sample_time_s'] / c['internal_step_s']
     if abs(ratio - round(ratio)) > 1e-9:
         raise ValueError('internal_step_s must divide sample_time_s')
     plant = BoomPlant(c['hydraulics'], c['internal_step_s'], c['valve_limit_v'],
                       c['height0_m'], c['sensor_lever_m'])
-    kind = c['terrain']
-    if kind == 'contour':
-        profile = tr.ContourLine(c['terrain_height_m'], c['terrain_length_m'],
-                                 c['terrain_angle_deg'], c['terrain_start_m'], c['track_m'])
-    elif kind == 'ditch':
-        profile = tr.Ditch(c['terrain_height_m'], c['terrain_length_m'],
-                           c['terrain_angle_deg'], c['terrain_start_m'], c['track_m'])
-    elif kind == 'rough':
-        profile = tr.RoughField(c['terrain_height_m'], min(2.0, c['terrain_length_m']),
-                                c['terrain_length_m'], seed=c['terrain_seed'])
-    else:
-        profile = tr.Flat()
+    profile = TERRAINS[c['terrain']](c)
     geometry = tr.SprayerGeometry(c['speed_kmh'], c['track_m'], c['boom_offset_m'],
                                   c['pivot_y_m'], c['sensor_lever_m'], c['roll_transmission'])
     return plant, tr.BaseMotion(profile, geometry)
