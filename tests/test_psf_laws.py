@@ -247,11 +247,11 @@ def test_unknown_law_and_mismatched_solver_are_refused():
 def test_the_controller_history_is_the_signal_and_its_1_over_t_filtering():
     """The ring buffer behind every memory, over several wrap-arounds and a T change."""
     from scipy.signal import lfilter
-    from sprayer_control.flow.gpc import _History
+    from sprayer_control.flow.memory import SignalHistory
     rng = np.random.default_rng(9)
     x = rng.normal(size=700)
     t = np.array([1.0, -0.8, 0.15])
-    h = _History(64)
+    h = SignalHistory(64)
     h.fill(0.0, t)
     for v in x:
         h.push(v, t)
