@@ -157,3 +157,63 @@ def test_a_long_parameter_preparation_never_stops_the_control_timer():
         assert len(stamps) - start >= 0.8 * expected, (len(stamps) - start, expected)
         gaps = [(b - a) * 1e-9 for a, b in zip(stamps[start:], stamps[start + 1:])]
         assert max(gaps) <= 2 * period, max(gaps)
+
+
+#: Every node executable's module, with the stop signals it gets (a terminal's Ctrl-C, then
+#: ros2 launch's; a service manager's SIGTERM; mixed).
+STOPS = [('sprayer_control.nodes.flow_controller', ['SIGINT']),
+         ('sprayer_control.nodes.boom_controller', ['SIGINT', 'SIGINT']),
+         ('sprayer_sim.nodes.flow_plant', ['SIGTERM']),
+         ('sprayer_sim.nodes.boom_plant', ['SIGINT', 'SIGTERM']),
+         ('sprayer_sim.nodes.ultrasonic_sensor', ['SIGTERM', 'SIGINT']),
+         ('sprayer_sim.nodes.sim_clock', ['SIGINT', 'SIGINT']),
+         ('sprayer_control.nodes.flow_controller', ['SIGINT', 'SIGINT']),
+         ('sprayer_control.nodes.boom_controller', ['SIGTERM'])]
+
+
+def _start(module, *args, domain=None):
+    domain = 150 + pick_domain_id() % 50 if domain is None else domain
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    return subprocess.Popen([sys.executable, '-m', module, *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def test_every_node_stops_cleanly_on_sigint_once_or_twice_and_sigterm():
+    domain = 150 + pick_domain_id() % 50
+    procs = [(_start(module, domain=domain), signals) for module, signals in STOPS]
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    probe = Node('probe', context=ctx)
+    try:
+        deadline = time.monotonic() + 60.0               # all up and spinning
+        while len(probe.get_node_names_and_namespaces()) < len(STOPS) + 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        for proc, signals in procs:
+            assert proc.poll() is None
+            for name in signals:
+                proc.send_signal(getattr(signal, name))
+                time.sleep(0.01)
+        for (proc, signals), (module, _) in zip(procs, STOPS):
+            code = proc.wait(15)
+            out = proc.stdout.read()
+            assert code == 0 and 'Traceback' not in out and 'Error' not in out, \
+                (module, signals, code, out)
+    finally:
+        probe.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        for proc, _ in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
+
+
+def test_a_start_up_error_is_one_fatal_line_under_the_node_name():
+    proc = _start('sprayer_control.nodes.flow_controller', '--ros-args', '-p', 'nu:=0')
+    code = proc.wait(30)
+    out = proc.stdout.read().strip()
+    proc.stdout.close()
+    assert code == 1 and len(out.splitlines()) == 1, out
+    assert 'FATAL' in out and '[flow_controller]' in out and 'cannot start' in out, out

@@ -19,13 +19,14 @@ from sprayer_control.ros.runner import run
 class BoomControllerNode(ControllerNode):
     """The boom-height controller node; ``kwargs`` go to :class:`rclpy.node.Node`."""
 
+    NODE_NAME = 'boom_controller'
     SPECS = BOOM_CONTROLLER_PARAMS
     SUPERVISOR = BoomSupervisor
     DIAGNOSTIC = msg_defs.BOOM_CONTROLLER_DIAGNOSTIC
     COMMAND = msg_defs.BOOM_VALVE_COMMAND
 
     def __init__(self, **kwargs):
-        super().__init__('boom_controller', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         self.subscribe(msg_defs.BOOM_HEIGHT, self._on_height)
         self.subscribe(msg_defs.BOOM_CYLINDER, self._on_cylinder)
         self.subscribe(msg_defs.BOOM_HEIGHT_SETPOINT, self._on_setpoint)

@@ -20,13 +20,14 @@ from sprayer_control.ros.runner import run
 class FlowControllerNode(ControllerNode):
     """The flow GPC node; ``kwargs`` go to :class:`rclpy.node.Node`."""
 
+    NODE_NAME = 'flow_controller'
     SPECS = FLOW_CONTROLLER_PARAMS
     SUPERVISOR = FlowSupervisor
     DIAGNOSTIC = msg_defs.FLOW_CONTROLLER_DIAGNOSTIC
     COMMAND = msg_defs.FLOW_VALVE_COMMAND
 
     def __init__(self, **kwargs):
-        super().__init__('flow_controller', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         self.subscribe(msg_defs.FLOW_MEASURED, self._on_measurement)
         self.subscribe(msg_defs.FLOW_SETPOINT, self._on_setpoint)
 

@@ -1,51 +1,82 @@
-"""The ``main()`` of every node executable (Jazzy idiom)."""
+"""The ``main()`` of every node executable (Jazzy idiom), with a clean start and stop."""
+
+import signal
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 #: Errors a node cannot start with: a bad --ros-args -p or --params-file value.
 START_ERRORS = (ValueError, InvalidParameterTypeException, InvalidParameterValueException)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _ignore(signum, frame):
+    """A stop signal during the shutdown: nothing more to do. (A Python handler, not
+    SIG_IGN: rclpy's wait set reports a signal that arrives while it is ignored.)"""
 
 
 def spin(executor, node):
     """Spin until shutdown; an error a callback raises on a bad value (ValueError, e.g.
     rclpy's own refusal of a negative /clock time) is logged and counted by the node
-    (``on_callback_error``) instead of ending it."""
+    (``on_callback_error``) instead of ending it. Errors of callbacks caught by the
+    shutdown (a publisher whose context is gone) end the spin quietly."""
     while executor.context.ok():
         try:
             executor.spin_once(timeout_sec=0.5)
+        except ExternalShutdownException:
+            return
         except ValueError as exc:
+            if not executor.context.ok():
+                return
             handler = getattr(node, 'on_callback_error', None)
             if handler is not None:
                 handler(exc)
             else:
                 node.get_logger().error(f'a callback failed and was skipped: {exc}')
+        except Exception:
+            if executor.context.ok():
+                raise
+            return
 
 
 def run(node_factory, args=None):
-    """Init rclpy, spin the node ``node_factory()`` builds until Ctrl-C or shutdown, clean up.
+    """Init rclpy, spin the node ``node_factory()`` builds until SIGINT or SIGTERM, clean up.
 
     Two threads: a controller's control timer keeps running while a parameter update is
-    prepared. Returns 0, or 1 when the node could not be built (the reason is logged).
+    prepared. The first SIGINT or SIGTERM shuts the node down; further ones, during the
+    shutdown, are ignored (a terminal and ``ros2 launch`` each send one). Returns 0, or 1
+    when the node could not be built: one FATAL line under the node's name
+    (``node_factory.NODE_NAME``), no traceback.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    context = rclpy.get_default_context()
+
+    def stop(signum, frame):
+        for s in STOP_SIGNALS:
+            signal.signal(s, _ignore)
+        context.try_shutdown()
+    for s in STOP_SIGNALS:
+        signal.signal(s, stop)
     node = None
-    code = 0
     try:
         try:
             node = node_factory()
         except START_ERRORS as exc:
-            # One line, not a traceback.
-            rclpy.logging.get_logger('sprayer_control').fatal(f'cannot start: {exc}')
+            name = getattr(node_factory, 'NODE_NAME', 'sprayer_control')
+            rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
             return 1
         executor = MultiThreadedExecutor(num_threads=2)
         executor.add_node(node)
         spin(executor, node)
+        executor.shutdown()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for s in STOP_SIGNALS:
+            signal.signal(s, _ignore)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return code
+    return 0

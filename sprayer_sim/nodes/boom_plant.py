@@ -27,8 +27,10 @@ from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS, boom_rig_from_config
 class BoomPlantNode(Node):
     """The boom plant simulator node; ``kwargs`` go to :class:`rclpy.node.Node`."""
 
+    NODE_NAME = 'boom_plant'
+
     def __init__(self, **kwargs):
-        super().__init__('boom_plant', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())
         values = declare_specs(self, BOOM_PLANT_PARAMS)
         self.plant, self.motion = boom_rig_from_config(values)

@@ -26,10 +26,12 @@ from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, faulty_reading, flow_rig_
 class FlowPlantNode(Node):
     """The flow plant simulator node; ``kwargs`` go to :class:`rclpy.node.Node`."""
 
+    NODE_NAME = 'flow_plant'
+
     MAX_CATCH_UP = 100
 
     def __init__(self, **kwargs):
-        super().__init__('flow_plant', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())
         values = declare_specs(self, FLOW_PLANT_PARAMS)
         self.plant, self.meter = flow_rig_from_config(values)

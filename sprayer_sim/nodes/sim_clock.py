@@ -75,8 +75,10 @@ class SimClockNode(Node):
     Attributes for an in-process harness: ``now_ns``, ``done``, ``ticks``, ``missed``.
     """
 
+    NODE_NAME = 'sim_clock'
+
     def __init__(self, **kwargs):
-        super().__init__('sim_clock', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())
         if self.get_parameter('use_sim_time').value:
             raise ValueError('sim_clock is the time source: start it with use_sim_time false')

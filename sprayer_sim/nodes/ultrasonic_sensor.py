@@ -30,8 +30,10 @@ from sprayer_sim.sensors.ultrasonic import faulty_range, ULTRASONIC_PARAMS, ultr
 class UltrasonicSensorNode(Node):
     """The sensor node; ``kwargs`` go to :class:`rclpy.node.Node`."""
 
+    NODE_NAME = 'ultrasonic_sensor'
+
     def __init__(self, **kwargs):
-        super().__init__('ultrasonic_sensor', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         values = declare_specs(self, ULTRASONIC_PARAMS)
         self.sensor = ultrasonic_from_config(values)
         self.faults = FaultSchedule(values['faults'], 'ultrasonic_sensor')
