@@ -109,7 +109,7 @@ def test_tune_cli_writes_a_parameter_file(tmp_path, capsys):
                       '--iterations', '8', '--out', str(out), '--quiet']) == 0
     text = capsys.readouterr().out
     assert 'closed loops in' in text and 'wall time' in text
-    params = yaml.safe_load(out.read_text())['boom_controller']['ros__parameters']
+    params = yaml.safe_load(out.read_text())['/**/boom_controller']['ros__parameters']
     assert set(params) == {'kp', 'ki', 'kd', 'tf_s'}
     assert tune_main(['--criterion', 'itae', '--lower', '0,0,0', '--upper', '1,0,1']) == 2
 

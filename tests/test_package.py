@@ -20,6 +20,7 @@ from sprayer_control.nodes.boom_controller import BoomControllerNode
 from sprayer_control.nodes.flow_controller import FlowControllerNode
 from sprayer_sim.nodes.boom_plant import BoomPlantNode
 from sprayer_sim.nodes.flow_plant import FlowPlantNode
+from sprayer_sim.nodes.sim_clock import SimClockNode
 from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
 from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
@@ -133,6 +134,25 @@ def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
         rclpy.try_shutdown(context=context)
 
 
+@pytest.mark.parametrize('namespace', ['', 'left', 'fleet/right'])
+def test_the_sim_configs_apply_under_any_namespace(repo, namespace):
+    """The generated files key each node as /**/name: under a namespace they still set
+    use_sim_time and the clock's scenario."""
+    context = Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(repo / 'config' / 'flow_sim.yaml')],
+               context=context, domain_id=os.getpid() % 90 + 5)
+    try:
+        for node_cls in (FlowControllerNode, FlowPlantNode):
+            node = node_cls(context=context, namespace=namespace)
+            assert node.get_parameter('use_sim_time').value is True
+            node.destroy_node()
+        clock = SimClockNode(context=context, namespace=namespace)
+        assert clock.get_parameter('duration_s').value == 60.0
+        clock.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def test_tuner_output_loads_into_the_boom_node(tmp_path):
     from sprayer_control.cli.boom_tools import tune_main
     out = tmp_path / 'tuned.yaml'
@@ -143,7 +163,7 @@ def test_tuner_output_loads_into_the_boom_node(tmp_path):
                domain_id=os.getpid() % 90 + 5)
     try:
         import yaml
-        wanted = yaml.safe_load(out.read_text())['boom_controller']['ros__parameters']
+        wanted = yaml.safe_load(out.read_text())['/**/boom_controller']['ros__parameters']
         node = BoomControllerNode(context=context)
         assert node.controller.tuning.kp == pytest.approx(wanted['kp'])
         assert node.controller.tuning.tf_s == pytest.approx(wanted['tf_s'])

@@ -145,7 +145,7 @@ def tune_main(argv=None):
     print(f'  {result.evaluations} closed loops in {result.wall_s:.2f} s wall time '
           f'(seed {args.seed})')
     if args.out:
-        doc = {'boom_controller': {'ros__parameters': {
+        doc = {'/**/boom_controller': {'ros__parameters': {
             'kp': kp, 'ki': ki, 'kd': kd, 'tf_s': result.tf}}}
         with open(args.out, 'w') as fh:
             fh.write(f'# sprayer-tune-boom --criterion {args.criterion} --seed {args.seed}: '

@@ -102,7 +102,7 @@ def _from_yaml(path, node):
             raise ValueError(f'{path}: not valid YAML: {exc}') from None
     if not isinstance(doc, dict):
         raise ValueError(f'{path}: expected a mapping of node names, got {type(doc).__name__}')
-    for key in (node, '/' + node, '/**'):
+    for key in (node, '/' + node, '/**/' + node, '/**'):
         section = doc.get(key)
         if isinstance(section, dict) and 'ros__parameters' in section:
             params = section['ros__parameters'] or {}
