@@ -59,3 +59,5 @@
     tracking_tolerance_m: 0.25
     # ...for longer than this [s].
     tracking_delay_s: 2.0
+    # Configure and activate at start-up; false: wait for the lifecycle transitions (ros2 lifecycle set <node> configure, activate).
+    autostart: true

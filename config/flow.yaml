@@ -55,3 +55,5 @@
     off_rate_pct: 10.0
     # ...for longer than this [s] (a stale measurement sets it at once).
     off_rate_delay_s: 5.0
+    # Configure and activate at start-up; false: wait for the lifecycle transitions (ros2 lifecycle set <node> configure, activate).
+    autostart: true

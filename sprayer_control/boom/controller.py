@@ -240,6 +240,15 @@ class BoomController:
         config.update(changes)
         self.apply(self.prepare(config))
 
+    def release(self):
+        """The loop stops commanding (the valve is held at 0 V): the next step engages again
+        from the cylinder's position, bumplessly."""
+        self._y_prev = None
+        self._x_prev = None
+        self.voltage_v = 0.0
+        self.cylinder_ref_m = -math.inf          # none: a hold starts from the cylinder
+        self.mode = 'released'
+
     def set_setpoint(self, height_m):
         """Set the target height [m], clamped to [min_setpoint_m, max_setpoint_m]; return it.
 

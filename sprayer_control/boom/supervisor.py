@@ -81,6 +81,10 @@ class BoomSupervisor:
         config.update(changes)
         self.apply(self.prepare(config))
 
+    def release(self):
+        """Stop commanding: see :meth:`BoomController.release`."""
+        self.controller.release()
+
     def on_height(self, now_ns, stamp_ns, range_m, min_range_m, max_range_m, frame_id,
                   radiation_type):
         """Offer one ``sensor_msgs/Range`` reading (its fields; ``radiation_type`` the

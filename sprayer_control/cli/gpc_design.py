@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from sprayer_control.common.figures import save_figure, subplots
-from sprayer_control.common.params import merged
+from sprayer_control.common.params import LIFECYCLE_PARAMS, merged
 from sprayer_control.flow.controller import design_from_config, FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow.model import PolyModel
 from sprayer_control.flow.psf import frequency_grid, PsfStructure
@@ -73,7 +73,8 @@ def parser():
     return p
 
 
-_SPECS = {spec.name: spec for spec in FLOW_CONTROLLER_PARAMS}
+# The flow_controller node's parameters: the controller's and the lifecycle's.
+_SPECS = {spec.name: spec for spec in FLOW_CONTROLLER_PARAMS + LIFECYCLE_PARAMS}
 
 
 def _as_spec_type(spec, value):

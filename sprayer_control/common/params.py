@@ -128,3 +128,12 @@ def markdown_table(specs):
         lines.append(f'| `{s.name}` | `{s.default_text()}` | {s.range_text()} | '
                      f'{s.description}{ro} |')
     return '\n'.join(lines)
+
+
+#: Parameters every controller node has beside its controller's (see
+#: :mod:`sprayer_control.ros.controller_node`).
+LIFECYCLE_PARAMS = (
+    ParamSpec('autostart', True, 'Configure and activate at start-up; false: wait for the '
+              'lifecycle transitions (ros2 lifecycle set <node> configure, activate).',
+              read_only=True),
+)

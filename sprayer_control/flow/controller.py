@@ -240,6 +240,11 @@ class FlowController:
         config.update(changes)
         self.apply(self.prepare(config))
 
+    def release(self):
+        """The loop stops commanding (duty 0: the plunger holds): the GPC restarts from the
+        next measurement, bumplessly."""
+        self.gpc.stop(0.0)
+
     @property
     def duty_pct(self):
         """The last applied duty [%]."""

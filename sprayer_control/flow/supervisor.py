@@ -85,6 +85,10 @@ class FlowSupervisor:
         config.update(changes)
         self.apply(self.prepare(config))
 
+    def release(self):
+        """Stop commanding: see :meth:`FlowController.release`."""
+        self.controller.release()
+
     def on_measurement(self, now_ns, stamp_ns, flow_lpm):
         """Offer a flow reading [l/min] stamped ``stamp_ns`` that arrived at ``now_ns`` [ns];
         None when it is kept, else the reason it was refused."""

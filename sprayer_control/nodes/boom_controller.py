@@ -63,6 +63,9 @@ class BoomControllerNode(ControllerNode):
     def command(self, record, stamp):
         return msg_defs.joint_state(self.COMMAND, stamp, effort=record.step.voltage_v)
 
+    def hold(self, stamp):
+        return msg_defs.joint_state(self.COMMAND, stamp, effort=0.0)      # the cylinder holds
+
 
 def main(args=None):
     """Entry point of ``ros2 run sprayer_control boom_controller``."""

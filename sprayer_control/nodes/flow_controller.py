@@ -51,6 +51,9 @@ class FlowControllerNode(ControllerNode):
     def command(self, record, stamp):
         return msg_defs.joint_state(self.COMMAND, stamp, effort=record.step.duty_pct / 100.0)
 
+    def hold(self, stamp):
+        return msg_defs.joint_state(self.COMMAND, stamp, effort=0.0)      # the plunger holds
+
 
 def main(args=None):
     """Entry point of ``ros2 run sprayer_control flow_controller``."""

@@ -1,4 +1,13 @@
-"""The skeleton every controller node shares: parameters, supervisor, command, health.
+"""The skeleton every controller node shares: a managed (lifecycle) node with parameters,
+supervisor, command and health.
+
+Lifecycle: *configure* validates the parameters and designs (builds the supervisor);
+*activate* starts commanding; *deactivate* goes to the safe state, the hold command every
+period (flow valve duty 0: the plunger holds; boom servo-valve 0 V: the cylinder holds) and
+the controller restarts bumplessly on the next activation; *cleanup* drops the design. Every
+transition is on ``/diagnostics``. With ``autostart`` (the default) the node configures and
+activates itself at start-up, as ``ros2 run`` and the launch files expect; without it, it
+waits for the operator's transitions (``ros2 lifecycle set``).
 
 The control timer has its own callback group: under :func:`~sprayer_control.ros.runner.run`
 (a two-thread executor) it keeps stepping the running controller while a parameter update
@@ -10,11 +19,12 @@ import time
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 import msg_defs
 from sprayer_control.common.clock import ClockWatch
 from sprayer_control.common.health import Health, ThrottledWarning, WARN
+from sprayer_control.common.params import LIFECYCLE_PARAMS
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, ParamBinding
 
@@ -22,14 +32,14 @@ from sprayer_control.ros.parameters import declare_specs, ParamBinding
 CLOCK_SILENCE_S = 2.0
 
 
-class ControllerNode(Node):
-    """A node that runs a ROS-free supervisor on a timer.
+class ControllerNode(LifecycleNode):
+    """A managed node that runs a ROS-free supervisor on a timer.
 
     A subclass names its parameter specs (``SPECS``), its supervisor class (``SUPERVISOR``:
-    ``prepare``, ``apply``, ``control(t_ns)``, ``health(t_ns)``), its diagnostic status
-    (``DIAGNOSTIC``, from msg_defs) and its command topic (``COMMAND``), subscribes its
-    inputs with :meth:`subscribe` and turns a StepRecord into the command message
-    (:meth:`command`).
+    ``prepare``, ``apply``, ``control(t_ns)``, ``health(t_ns)``, ``release()``), its
+    diagnostic status (``DIAGNOSTIC``, from msg_defs) and its command topic (``COMMAND``),
+    subscribes its inputs with :meth:`subscribe` and turns a StepRecord into the command
+    message (:meth:`command`) and a stamp into the hold command (:meth:`hold`).
     """
 
     SPECS = ()
@@ -37,13 +47,19 @@ class ControllerNode(Node):
     DIAGNOSTIC = None
     COMMAND = None
 
+    @classmethod
+    def declared_params(cls):
+        """Every parameter the node declares: its controller's and the lifecycle's."""
+        return tuple(cls.SPECS) + LIFECYCLE_PARAMS
+
     def __init__(self, name, **kwargs):
         super().__init__(name, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())
         self._lock = threading.Lock()
-        values = declare_specs(self, self.SPECS)
-        self.supervisor = self.SUPERVISOR(values, self.get_clock().now().nanoseconds)
-        self.controller = self.supervisor.controller
+        values = declare_specs(self, self.declared_params())
+        autostart = values.pop('autostart')
+        self.supervisor = self.controller = None
+        self._waiting = {}
         self._binding = ParamBinding(self, self.SPECS, values, self.SUPERVISOR.prepare,
                                      self._apply)
         #: Callables called with a StepRecord after every control instant.
@@ -52,6 +68,9 @@ class ControllerNode(Node):
         #: Callback errors the executor caught (e.g. a negative /clock), and the last one.
         self.callback_errors = 0
         self.last_callback_error = None
+        #: The lifecycle state ('unconfigured', 'inactive', 'active') and its last change.
+        self.lifecycle_state = 'unconfigured'
+        self.last_transition = None
         self._last_step_wall = time.monotonic()
         self._command_pub = msg_defs.publisher(self, self.COMMAND)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
@@ -60,23 +79,85 @@ class ControllerNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
         self._wall = Clock(clock_type=ClockType.SYSTEM_TIME)
         self.create_timer(1.0, self._watch_clock, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if autostart:
+            self._design()           # a bad parameter stops the start-up, with the reason
+            self.trigger_configure()
+            self.trigger_activate()
+
+    # --- lifecycle ---------------------------------------------------------------------
+
+    def _design(self):
+        with self._lock:
+            self.supervisor = self.SUPERVISOR(self._binding.values,
+                                              self.get_clock().now().nanoseconds)
+            self.controller = self.supervisor.controller
+            waiting, self._waiting = self._waiting, {}
+            for callback, msg in waiting.values():
+                callback(msg)
+
+    def _transition(self, label, state):
+        self.lifecycle_state, self.last_transition = state, label
+        self.get_logger().info(f'{label}: {state}')
+        self._publish_diagnostics()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state):
+        if self.supervisor is None:
+            try:
+                self._design()
+            except ValueError as exc:
+                self.get_logger().error(f'configure failed: {exc}')
+                self.last_transition = f'configure failed: {exc}'
+                return TransitionCallbackReturn.FAILURE
+        return self._transition('configured', 'inactive')
+
+    def on_activate(self, state):
+        return self._transition('activated', 'active')
+
+    def on_deactivate(self, state):
+        with self._lock:
+            self.lifecycle_state = 'inactive'
+            self.supervisor.release()
+        return self._transition('deactivated: holding', 'inactive')
+
+    def on_cleanup(self, state):
+        with self._lock:
+            self.supervisor = self.controller = None
+        return self._transition('cleaned up', 'unconfigured')
+
+    def on_shutdown(self, state):
+        with self._lock:
+            self.lifecycle_state = 'finalized'
+        return TransitionCallbackReturn.SUCCESS
+
+    # --- inputs, steps, health -------------------------------------------------------
 
     def subscribe(self, topic, callback):
-        """Subscribe ``topic`` (msg_defs) with ``callback`` run under the node's lock."""
+        """Subscribe ``topic`` (msg_defs) with ``callback`` run under the node's lock. Before
+        the node is configured the newest message of each topic is kept and handed over
+        when it is (a setpoint sent to a waiting controller is not lost)."""
         def locked(msg):
             with self._lock:
-                callback(msg)
+                if self.supervisor is None:
+                    self._waiting[topic.name] = (callback, msg)
+                else:
+                    callback(msg)
         return msg_defs.subscription(self, topic, locked)
 
     def _apply(self, parts):
         with self._lock:
-            self.supervisor.apply(parts)
+            if self.supervisor is not None:
+                self.supervisor.apply(parts)
 
     def _now_ns(self):
         return self.get_clock().now().nanoseconds
 
     def command(self, record, stamp):
         """The command message of ``record`` (a StepRecord), stamped ``stamp``."""
+        raise NotImplementedError
+
+    def hold(self, stamp):
+        """The safe hold command, stamped ``stamp``."""
         raise NotImplementedError
 
     def on_callback_error(self, exc):
@@ -91,17 +172,28 @@ class ControllerNode(Node):
         if jump:
             self._warn.warn(jump)
         with self._lock:
-            record = self.supervisor.control(now.nanoseconds)
+            record = None
+            if self.lifecycle_state == 'active':
+                record = self.supervisor.control(now.nanoseconds)
         self._last_step_wall = time.monotonic()
+        if record is None:
+            self._command_pub.publish(self.hold(now.to_msg()))
+            return
         self._command_pub.publish(self.command(record, now.to_msg()))
         for observer in self.step_observers:
             observer(record)
 
     def _health(self, t_ns):
         with self._lock:
-            health = self.supervisor.health(t_ns)
+            if self.lifecycle_state == 'active':
+                health = self.supervisor.health(t_ns)
+            else:
+                health = Health(WARN, f'{self.lifecycle_state}: not controlling, holding '
+                                      f'(lifecycle)', {})
         health.values.update(self.clock_watch.counts())
-        health.values['callback_errors'] = self.callback_errors
+        health.values.update(callback_errors=self.callback_errors,
+                             lifecycle_state=self.lifecycle_state,
+                             last_transition=self.last_transition or '')
         problem = self.clock_watch.last_event or self.last_callback_error
         if problem and health.level < WARN:
             health.level, health.message = WARN, problem

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 
 import msg_defs
-from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.common.params import merged
 from sprayer_control.nodes.boom_controller import BoomControllerNode
 from sprayer_sim.faults import lockstep_pauses
@@ -69,7 +68,7 @@ def run_boom_graph(controller=None, plant=None, sensor=None, duration_s=10.0, se
     clock_extra: sim_clock parameters to add or override. controller_fails_at_s: a control
     failure: the controller stops commanding after that control instant.
     """
-    c_cfg = merged(BOOM_CONTROLLER_PARAMS, dict(controller or {}))
+    c_cfg = merged(BoomControllerNode.declared_params(), dict(controller or {}))
     p_cfg = merged(BOOM_PLANT_PARAMS, dict(plant or {}))
     s_cfg = merged(ULTRASONIC_PARAMS, dict(sensor or {}))
     with SimGraph() as graph:

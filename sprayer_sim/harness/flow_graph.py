@@ -11,7 +11,6 @@ import math
 
 import msg_defs
 from sprayer_control.common.params import merged
-from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.nodes.flow_controller import FlowControllerNode
 from sprayer_sim.faults import lockstep_pauses
 from sprayer_sim.harness.graph import SimGraph
@@ -70,7 +69,7 @@ def run_flow_graph(controller=None, plant=None, setpoint_lpm=SEED_FLOW_SETPOINT_
     (nodes: dict with 'controller', 'plant', 'clock', 'recorder'). clock_extra: sim_clock
     parameters to add or override.
     """
-    c_cfg = merged(FLOW_CONTROLLER_PARAMS, dict(controller or {}))
+    c_cfg = merged(FlowControllerNode.declared_params(), dict(controller or {}))
     p_cfg = merged(FLOW_PLANT_PARAMS, dict(plant or {}))
     with SimGraph() as graph:
         recorder = graph.record([msg_defs.FLOW_MEASURED, msg_defs.FLOW_TRUE,
