@@ -153,11 +153,15 @@ DIAGNOSTICS_BY_NODE = {
 
 
 def by_name(name):
-    """The :class:`Topic` called ``name`` (leading '/' ignored for relative names)."""
+    """The :class:`Topic` of ``name``: a contract name, or one under a namespace
+    (``/left/flow/measured`` is ``flow/measured``). Raises ValueError for any other."""
+    bare = name.lstrip('/')
     for topic in TOPICS:
-        if topic.name == name or topic.name == name.lstrip('/'):
+        if topic.name == name or topic.name == bare or \
+                (not topic.name.startswith('/') and bare.endswith('/' + topic.name)):
             return topic
-    raise KeyError(f'no topic {name!r} in msg_defs; known: {[t.name for t in TOPICS]}')
+    raise ValueError(f'no topic {name!r} in msg_defs (under any namespace); known: '
+                     f'{[t.name for t in TOPICS]}')
 
 
 def joint_state(topic, stamp, *, position=None, velocity=None, effort=None):
@@ -194,11 +198,13 @@ def stamp_ns(msg):
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def publisher(node, topic):
-    """``node.create_publisher`` for a Topic of the contract."""
-    return node.create_publisher(topic.msg_type, topic.name, topic.qos)
+def publisher(node, topic, name=None):
+    """``node.create_publisher`` for a Topic of the contract (``name``: the topic under
+    another namespace, by default its own name)."""
+    return node.create_publisher(topic.msg_type, name or topic.name, topic.qos)
 
 
-def subscription(node, topic, callback):
-    """``node.create_subscription`` for a Topic of the contract."""
-    return node.create_subscription(topic.msg_type, topic.name, callback, topic.qos)
+def subscription(node, topic, callback, name=None):
+    """``node.create_subscription`` for a Topic of the contract (``name`` as for
+    :func:`publisher`)."""
+    return node.create_subscription(topic.msg_type, name or topic.name, callback, topic.qos)

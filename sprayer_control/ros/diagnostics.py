@@ -33,7 +33,10 @@ def _text(v):
 
 def publish(node, publisher, diagnostic, health, stamp):
     """Publish ``health`` as ``node``'s status ``diagnostic`` (a msg_defs Diagnostic), named
-    after the node's fully qualified name, in a DiagnosticArray stamped ``stamp``."""
+    after the node's fully qualified name, its hardware id under the node's namespace
+    (``left/flow_valve``), in a DiagnosticArray stamped ``stamp``."""
+    namespace = node.get_namespace().strip('/')
+    hardware_id = f'{namespace}/{diagnostic.hardware_id}' if namespace else \
+        diagnostic.hardware_id
     publisher.publish(array(stamp, [status(
-        diagnostic.status_name(node.get_fully_qualified_name()), diagnostic.hardware_id,
-        health)]))
+        diagnostic.status_name(node.get_fully_qualified_name()), hardware_id, health)]))

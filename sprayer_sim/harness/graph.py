@@ -90,9 +90,10 @@ class SimGraph:
         self.executor.add_node(node)
         return node
 
-    def record(self, topics, name='recorder'):
-        """Add a :class:`Recorder` node ``name`` for ``topics`` (msg_defs Topics); return it."""
-        return self.add(Recorder, topics=topics, name=name)
+    def record(self, topics, name='recorder', namespace=''):
+        """Add a :class:`Recorder` node ``name`` for ``topics`` (msg_defs Topics, under
+        ``namespace``); return it."""
+        return self.add(Recorder, topics=topics, name=name, namespace=namespace)
 
     def spin_until(self, condition, timeout_s):
         """Spin until ``condition()`` is true; raise TimeoutError after ``timeout_s`` wall s."""

@@ -109,14 +109,15 @@ class SimClockNode(Node):
                 raise ValueError(f'event topic {ev.topic} is not a std_msgs/Float64 setpoint')
             if not math.isfinite(ev.value):
                 raise ValueError(f'event value {ev.value} at {ev.t_s} s is not finite')
-            if topic.name not in self._event_pubs:
-                self._event_pubs[topic.name] = msg_defs.publisher(self, topic)
+            if ev.topic not in self._event_pubs:
+                self._event_pubs[ev.topic] = msg_defs.publisher(self, topic, ev.topic)
         self._events = EventPlayer(events)
         self._lockstep = []
         for name in topics:
             topic = msg_defs.by_name(name)
-            msg_defs.subscription(self, topic, lambda msg, n=name: self._on_lockstep(n, msg))
-            self._lockstep.append(topic.name)
+            msg_defs.subscription(self, topic, lambda msg, n=name: self._on_lockstep(n, msg),
+                                  name)
+            self._lockstep.append(name)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
 
         self.now_ns = 0
@@ -139,7 +140,7 @@ class SimClockNode(Node):
 
     def _publish_events(self, t_ns):
         for ev in self._events.until(t_ns):
-            pub = self._event_pubs[msg_defs.by_name(ev.topic).name]
+            pub = self._event_pubs[ev.topic]
             pub.publish(Float64(data=float(ev.value)))
             # Delivered before the tick that makes it effective.
             pub.wait_for_all_acked(Duration(seconds=1.0))
