@@ -25,10 +25,10 @@
     u_min_pct: -100.0
     # Upper bound on the valve duty Dv [%].
     u_max_pct: 100.0
-    # Lower bound on ΔDv per sample [%]; -.inf for none.
-    du_min_pct: -.inf
-    # Upper bound on ΔDv per sample [%]; .inf for none.
-    du_max_pct: .inf
+    # Lower bound on ΔDv per sample [%]; the whole duty range (u_max_pct - u_min_pct) or more below 0 is none.
+    du_min_pct: -200.0
+    # Upper bound on ΔDv per sample [%]; the whole duty range or more is none.
+    du_max_pct: 200.0
     # Control law. QP solvers: exact (DAQP), pgs (projected Gauss-Seidel), gpad (seed 000 Alg. 1); explicit PSF laws with anti-windup (seed 002): psf_sat (Alg. 3), psf_incremental (Alg. 4), psf_output_mod (Alg. 5).
     solver: 'exact'
     # GPAD step scaling α, 0 < α <= 1 (L = α ||C S^-1 Cᵀ||_F).

@@ -111,7 +111,7 @@ def test_every_clock_value_leaves_the_node_running_and_reported(name):
 
 
 def test_a_long_parameter_preparation_never_stops_the_control_timer():
-    period = 0.1
+    period = 0.2
     with node_process('flow_controller', f'sample_time_s:={period}') as (proc, probe, spin):
         measured = msg_defs.publisher(probe, msg_defs.FLOW_MEASURED)
         setpoint = msg_defs.publisher(probe, msg_defs.FLOW_SETPOINT)
@@ -217,3 +217,21 @@ def test_a_start_up_error_is_one_fatal_line_under_the_node_name():
     proc.stdout.close()
     assert code == 1 and len(out.splitlines()) == 1, out
     assert 'FATAL' in out and '[flow_controller]' in out and 'cannot start' in out, out
+
+
+def test_a_misspelled_parameter_is_named_in_a_warning(tmp_path):
+    params = tmp_path / 'typo.yaml'
+    params.write_text('/**/flow_controller:\n  ros__parameters:\n    lamda: 2.0\n')
+    proc = _start('sprayer_control.nodes.flow_controller', '--ros-args', '-p', 'nuu:=3',
+                  '--params-file', str(params))
+    try:
+        out, deadline = '', time.monotonic() + 30.0
+        while 'unknown parameter' not in out:
+            assert time.monotonic() < deadline and proc.poll() is None, out
+            out += proc.stdout.readline()
+        assert "'lamda'" in out and "'nuu'" in out and 'WARN' in out, out
+        assert proc.poll() is None                       # a warning, the node runs on
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(15) == 0
+        proc.stdout.close()

@@ -12,6 +12,7 @@ from ament_index_python.packages import get_package_prefix
 import pytest
 import rclpy
 from rclpy.context import Context
+from rclpy.parameter import Parameter
 
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.common.params import defaults
@@ -167,6 +168,57 @@ def test_tuner_output_loads_into_the_boom_node(tmp_path):
         node = BoomControllerNode(context=context)
         assert node.controller.tuning.kp == pytest.approx(wanted['kp'])
         assert node.controller.tuning.tf_s == pytest.approx(wanted['tf_s'])
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+NODE_CLASSES = (FlowControllerNode, FlowPlantNode, BoomControllerNode, BoomPlantNode,
+                UltrasonicSensorNode, SimClockNode)
+
+
+def test_no_parameter_defaults_to_a_value_a_dump_cannot_load_back():
+    """ros2 param dump writes ±inf as text that ros2 param load refuses: no default is
+    non-finite (a rate bound as wide as the duty range says "none")."""
+    import math
+    from sprayer_control.common.params import LIFECYCLE_PARAMS
+    from tools.reference_docs import NODES
+    for _, specs in NODES.values():
+        for spec in tuple(specs) + LIFECYCLE_PARAMS:
+            values = spec.default if isinstance(spec.default, tuple) else (spec.default,)
+            assert all(math.isfinite(v) for v in values if isinstance(v, float)), spec.name
+
+
+@pytest.mark.parametrize('node_cls', NODE_CLASSES)
+def test_a_dump_of_the_parameters_loads_back(tmp_path, node_cls):
+    """What ``ros2 param dump`` writes (the node's parameters under its full name) loads
+    back through the ROS parameter-file parser with the same values."""
+    import yaml
+    context = Context()
+    rclpy.init(context=context, domain_id=os.getpid() % 90 + 5)
+    try:
+        params = {'use_sim_time': False} if node_cls is SimClockNode else {}
+        node = node_cls(context=context, namespace='left',
+                        parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        dumped = {name: p.value.tolist() if hasattr(p.value, 'tolist') else p.value
+                  for name, p in node._parameters.items()
+                  if p.type_ != Parameter.Type.NOT_SET}
+        dumped = {k: list(v) if isinstance(v, tuple) else v for k, v in dumped.items()}
+        path = tmp_path / 'dump.yaml'
+        path.write_text(yaml.safe_dump({node.get_fully_qualified_name():
+                                        {'ros__parameters': dumped}}))
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    context = Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(path)], context=context,
+               domain_id=os.getpid() % 90 + 5)
+    try:
+        node = node_cls(context=context, namespace='left')
+        for name, value in dumped.items():
+            got = node.get_parameter(name).value
+            got = list(got) if isinstance(got, (list, tuple)) or hasattr(got, 'tolist') else got
+            assert got == value, name
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)

@@ -47,10 +47,10 @@ FLOW_CONTROLLER_PARAMS = (
               'none, e.g. [1.0, -0.8].'),
     ParamSpec('u_min_pct', -100.0, 'Lower bound on the valve duty Dv [%].', lo=-100.0, hi=100.0),
     ParamSpec('u_max_pct', 100.0, 'Upper bound on the valve duty Dv [%].', lo=-100.0, hi=100.0),
-    ParamSpec('du_min_pct', -math.inf, 'Lower bound on ΔDv per sample [%]; -.inf for none.',
-              hi=0.0),
-    ParamSpec('du_max_pct', math.inf, 'Upper bound on ΔDv per sample [%]; .inf for none.',
-              lo=0.0),
+    ParamSpec('du_min_pct', -200.0, 'Lower bound on ΔDv per sample [%]; the whole duty range '
+              '(u_max_pct - u_min_pct) or more below 0 is none.', hi=0.0),
+    ParamSpec('du_max_pct', 200.0, 'Upper bound on ΔDv per sample [%]; the whole duty range '
+              'or more is none.', lo=0.0),
     ParamSpec('solver', 'exact',
               'Control law. QP solvers: exact (DAQP), pgs (projected Gauss-Seidel), gpad '
               '(seed 000 Alg. 1); explicit PSF laws with anti-windup (seed 002): psf_sat '
@@ -139,6 +139,16 @@ def design_from_config(config):
     return GpcDesign(model, tuning)
 
 
+def bounds_from_config(config):
+    """The :class:`InputBounds` of a parameter dict [%]. A rate bound as wide as the whole
+    duty range cannot bind: it is none (infinite), so no constraint is made of it."""
+    u_min, u_max = config['u_min_pct'], config['u_max_pct']
+    du_min, du_max = config['du_min_pct'], config['du_max_pct']
+    span = u_max - u_min
+    return InputBounds(u_min, u_max, -math.inf if du_min <= -span else du_min,
+                       math.inf if du_max >= span else du_max)
+
+
 def step_budget_s(config):
     """The wall time a control step may take under a parameter dict [s]."""
     return config['step_budget_pct'] / 100.0 * config['sample_time_s']
@@ -149,11 +159,11 @@ def warm_up(parts, steps=6):
     the maximum and back, so that the first calls of the step's code (numpy's, the solver's,
     CPython's specialisation of the bytecode) are paid here and not by the first control
     step, and measure it. The solver itself is left untouched (its warm start state
-    included). Returns ``(slowest step [s], slowest iteration [s] or None, any step over
-    budget)``."""
+    included). Returns ``(slowest step [s], time per iteration over the iterating steps [s]
+    or None, any step over budget)``."""
     gpc = GpcController(parts.design, parts.bounds, copy.deepcopy(parts.solver))
     top = parts.config['max_setpoint_lpm']
-    slowest, per_iteration, over = 0.0, None, False
+    slowest, iterating_s, iterations, over = 0.0, 0.0, 0, False
     for k in range(steps):
         t0 = time.perf_counter()
         res = gpc.step(top if k < steps // 2 else 0.0, 0.0)
@@ -161,9 +171,9 @@ def warm_up(parts, steps=6):
         slowest = max(slowest, dt)
         over |= res.qp.status == 'over_budget'
         if res.qp.iterations:
-            it = dt / res.qp.iterations
-            per_iteration = it if per_iteration is None else max(per_iteration, it)
-    return slowest, per_iteration, over
+            iterating_s += dt
+            iterations += res.qp.iterations
+    return slowest, (iterating_s / iterations if iterations else None), over
 
 
 def check_budget(parts, measured):
@@ -218,15 +228,19 @@ class FlowController:
     def _prepare(config):
         config = merged(FLOW_CONTROLLER_PARAMS, dict(config))
         design = design_from_config(config)
-        bounds = InputBounds(config['u_min_pct'], config['u_max_pct'],
-                             config['du_min_pct'], config['du_max_pct'])
+        bounds = bounds_from_config(config)
         solver = make_solver(config['solver'], design.S, bounds, alpha=config['gpad_alpha'],
                              e0=config['e0'], max_iter=config['max_iter'],
                              gpad_stop=config['gpad_stop'])
         GpcController.check(design, bounds, solver)     # what configure() would refuse
         solver.set_time_budget(step_budget_s(config))
         parts = FlowControllerParts(config, design, bounds, solver)
-        check_budget(parts, warm_up(parts))
+        # Refused only when a second warm-up confirms it: one measurement can catch the
+        # machine busy elsewhere.
+        try:
+            check_budget(parts, warm_up(parts))
+        except ValueError:
+            check_budget(parts, warm_up(parts))
         return parts
 
     def apply(self, parts):

@@ -54,7 +54,19 @@ def declare_specs(node, specs):
             default = list(spec.default) if spec.kind.endswith('_array') else spec.default
             value = node.declare_parameter(spec.name, default, desc).value
         values[spec.name] = _value(spec, value)
+    unknown = undeclared_overrides(node)
+    if unknown:
+        node.get_logger().warning(
+            f'unknown parameter(s) {unknown} ignored (a misspelling?); {node.get_name()} '
+            f'declares: {", ".join(sorted(node._parameters))}')
     return values
+
+
+def undeclared_overrides(node):
+    """The names given to ``node`` by -p or a parameter file that it did not declare
+    (QoS overrides apart), sorted."""
+    return sorted(name for name in node._parameter_overrides
+                  if name not in node._parameters and not name.startswith('qos_overrides.'))
 
 
 class ParamBinding:

@@ -63,7 +63,11 @@ def run(node_factory, args=None):
     try:
         try:
             node = node_factory()
-        except START_ERRORS as exc:
+        except Exception as exc:
+            if not context.ok():
+                return 0                     # stopped by a signal while it was starting
+            if not isinstance(exc, START_ERRORS):
+                raise
             name = getattr(node_factory, 'NODE_NAME', 'sprayer_control')
             rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
             return 1
