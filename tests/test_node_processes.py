@@ -210,13 +210,25 @@ def test_every_node_stops_cleanly_on_sigint_once_or_twice_and_sigterm():
             proc.stdout.close()
 
 
-def test_a_start_up_error_is_one_fatal_line_under_the_node_name():
-    proc = _start('sprayer_control.nodes.flow_controller', '--ros-args', '-p', 'nu:=0')
+@pytest.mark.parametrize('case', ['bad value', 'broken file', 'unknown topic'])
+def test_a_start_up_error_is_one_fatal_line_under_the_node_name(tmp_path, case):
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('/**/flow_controller:\n  ros__parameters:\n    n2: [1\n')
+    module, args, name = {
+        'bad value': ('sprayer_control.nodes.flow_controller', ['-p', 'nu:=0'],
+                      'flow_controller'),
+        'broken file': ('sprayer_control.nodes.flow_controller',
+                        ['--params-file', str(broken)], 'flow_controller'),
+        'unknown topic': ('sprayer_sim.nodes.sim_clock',
+                          ['-p', 'lockstep_topics:=[left/flow/nothing]',
+                           '-p', 'lockstep_periods_s:=[0.1]'], 'sim_clock')}[case]
+    proc = _start(module, '--ros-args', *args)
     code = proc.wait(30)
     out = proc.stdout.read().strip()
     proc.stdout.close()
-    assert code == 1 and len(out.splitlines()) == 1, out
-    assert 'FATAL' in out and '[flow_controller]' in out and 'cannot start' in out, out
+    fatal = [line for line in out.splitlines() if 'FATAL' in line]
+    assert code == 1 and 'Traceback' not in out, out
+    assert len(fatal) == 1 and f'[{name}]' in fatal[0] and 'cannot start' in fatal[0], out
 
 
 def test_a_misspelled_parameter_is_named_in_a_warning(tmp_path):

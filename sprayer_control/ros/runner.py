@@ -4,6 +4,7 @@ import signal
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
@@ -50,7 +51,13 @@ def run(node_factory, args=None):
     when the node could not be built: one FATAL line under the node's name
     (``node_factory.NODE_NAME``), no traceback.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    name = getattr(node_factory, 'NODE_NAME', 'sprayer_control')
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as exc:
+        # A broken --params-file or --ros-args: rcl refuses the arguments.
+        rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
+        return 1
     context = rclpy.get_default_context()
 
     def stop(signum, frame):
@@ -68,7 +75,6 @@ def run(node_factory, args=None):
                 return 0                     # stopped by a signal while it was starting
             if not isinstance(exc, START_ERRORS):
                 raise
-            name = getattr(node_factory, 'NODE_NAME', 'sprayer_control')
             rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
             return 1
         executor = MultiThreadedExecutor(num_threads=2)
