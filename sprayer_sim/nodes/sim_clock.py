@@ -130,7 +130,10 @@ class SimClockNode(Node):
         self._tick_wall = 0.0
         self._start_wall = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.002, self._on_pump, clock=steady)
+        # Paced runs need a fine pump; lock-step runs advance on the messages themselves and
+        # the pump only watches timeouts. None once the scenario is done.
+        self._pump = self.create_timer(0.002 if self._rtf > 0.0 else 0.02, self._on_pump,
+                                       clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self._publish_clock(0)
 
@@ -193,6 +196,7 @@ class SimClockNode(Node):
             if self._duration_ns and self.now_ns >= self._duration_ns:
                 self._state = 'done'
                 self.done = True
+                self._pump.cancel()
                 return
             t_ns = self.now_ns + self._schedule.step_ns
             self._publish_events(t_ns)
