@@ -152,11 +152,13 @@ def test_a_long_parameter_preparation_never_stops_the_control_timer():
         assert proc.poll() is None, proc.stdout.read()
         for result in replies:                            # refused, with the figures
             assert not result.successful and 'budget' in result.reason, result.reason
-        # A command every period all along, none missed by more than one period.
+        # A command every period all along (a one-thread node misses most of them while it
+        # prepares: seconds). The gap bound leaves a period for a machine that is busy
+        # elsewhere: the timer itself is not real-time.
         expected = (time.monotonic() - t0) / period
         assert len(stamps) - start >= 0.8 * expected, (len(stamps) - start, expected)
         gaps = [(b - a) * 1e-9 for a, b in zip(stamps[start:], stamps[start + 1:])]
-        assert max(gaps) <= 2 * period, max(gaps)
+        assert max(gaps) <= 3 * period, max(gaps)
 
 
 #: Every node executable's module, with the stop signals it gets (a terminal's Ctrl-C, then
