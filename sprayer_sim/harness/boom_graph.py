@@ -59,22 +59,31 @@ def boom_clock_params(controller_cfg, plant_cfg, sensor_cfg, duration_s, setpoin
     return params
 
 
+#: The topics a bag of the boom graph holds.
+BOOM_BAG_TOPICS = (msg_defs.BOOM_HEIGHT_SETPOINT, msg_defs.BOOM_HEIGHT, msg_defs.BOOM_CYLINDER,
+                   msg_defs.BOOM_VALVE_COMMAND, msg_defs.BOOM_TRUE_HEIGHT, msg_defs.DIAGNOSTICS)
+
+
 def run_boom_graph(controller=None, plant=None, sensor=None, duration_s=10.0, setpoints=None,
                    wall_timeout_s=300.0, on_built=None, clock_extra=None,
-                   controller_fails_at_s=None):
+                   controller_fails_at_s=None, bag=None):
     """Run the boom graph; controller / plant / sensor: parameter overrides (dicts); faults
     go in ``plant['faults']`` and ``sensor['faults']`` (see :mod:`sprayer_sim.faults`).
 
     setpoints: {t_s: height_m} scenario events. on_built: optional ``f(graph, nodes)``.
     clock_extra: sim_clock parameters to add or override. controller_fails_at_s: a control
-    failure: the controller stops commanding after that control instant.
+    failure: the controller stops commanding after that control instant. bag: a directory
+    to record :data:`BOOM_BAG_TOPICS` to (rosbag2, MCAP storage; see
+    :meth:`SimGraph.record`).
     """
     c_cfg = merged(BOOM_CONTROLLER_PARAMS, dict(controller or {}))
     p_cfg = merged(BOOM_PLANT_PARAMS, dict(plant or {}))
     s_cfg = merged(ULTRASONIC_PARAMS, dict(sensor or {}))
     with SimGraph() as graph:
-        rec = graph.record([msg_defs.BOOM_TRUE_HEIGHT, msg_defs.BOOM_CYLINDER,
-                            msg_defs.BOOM_HEIGHT])
+        topics = [msg_defs.BOOM_TRUE_HEIGHT, msg_defs.BOOM_CYLINDER, msg_defs.BOOM_HEIGHT]
+        if bag is not None:
+            topics = list(BOOM_BAG_TOPICS)
+        rec = graph.record(topics, bag=bag)
         ctrl = graph.add(BoomControllerNode, params=dict(controller or {}))
         steps = []
         ctrl.step_observers.append(lambda r: steps.append((r.t_ns, r.step, r.compute_s)))

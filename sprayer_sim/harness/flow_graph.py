@@ -60,21 +60,29 @@ def clock_params(controller_cfg, plant_cfg, setpoint_lpm, duration_s):
     return params
 
 
+#: The topics a bag of the flow graph holds.
+FLOW_BAG_TOPICS = (msg_defs.FLOW_SETPOINT, msg_defs.FLOW_MEASURED, msg_defs.FLOW_VALVE_COMMAND,
+                   msg_defs.FLOW_TRUE, msg_defs.DIAGNOSTICS)
+
+
 def run_flow_graph(controller=None, plant=None, setpoint_lpm=SEED_FLOW_SETPOINT_LPM,
                    duration_s=SEED_FLOW_DURATION_S, wall_timeout_s=120.0, on_built=None,
-                   clock_extra=None):
+                   clock_extra=None, bag=None):
     """Run the flow graph; ``controller`` / ``plant``: parameter overrides (dicts); faults
     go in ``plant['faults']`` (see :mod:`sprayer_sim.faults`).
 
     on_built: optional ``f(graph, nodes)`` called once the graph exists, before it runs
     (nodes: dict with 'controller', 'plant', 'clock', 'recorder'). clock_extra: sim_clock
-    parameters to add or override.
+    parameters to add or override. bag: a directory to record :data:`FLOW_BAG_TOPICS` to
+    (rosbag2, MCAP storage; see :meth:`SimGraph.record`).
     """
     c_cfg = merged(FLOW_CONTROLLER_PARAMS, dict(controller or {}))
     p_cfg = merged(FLOW_PLANT_PARAMS, dict(plant or {}))
     with SimGraph() as graph:
-        recorder = graph.record([msg_defs.FLOW_MEASURED, msg_defs.FLOW_TRUE,
-                                 msg_defs.FLOW_VALVE_COMMAND])
+        topics = [msg_defs.FLOW_MEASURED, msg_defs.FLOW_TRUE, msg_defs.FLOW_VALVE_COMMAND]
+        if bag is not None:
+            topics = list(FLOW_BAG_TOPICS)
+        recorder = graph.record(topics, bag=bag)
         ctrl = graph.add(FlowControllerNode, params=dict(controller or {}))
         records = []
         ctrl.step_observers.append(records.append)

@@ -2,7 +2,8 @@
 
 :class:`SimGraph` gives the graph its own rclpy context on an isolated DDS domain with
 localhost-only discovery, one single-threaded executor, and a :class:`Recorder` that keeps
-every message of the topics asked for. Nodes talk over real DDS topics, exactly as when
+every message of the topics asked for, and writes them to a rosbag2 bag (MCAP storage) when
+asked (:mod:`~sprayer_sim.harness.bag`). Nodes talk over real DDS topics, exactly as when
 started one per process with ``ros2 run``.
 """
 
@@ -18,7 +19,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
-import msg_defs
+from sprayer_sim.harness.bag import BagWriter, parameter_file, PARAMETERS_KEY, stamp_of, START_KEY
 
 _domain_counter = itertools.count()
 
@@ -32,23 +33,30 @@ class Recorder(Node):
     """Subscribes to topics of the contract and keeps ``(stamp_ns, msg)`` per topic name.
 
     The stamp is ``header.stamp`` when the message has one, else the receive time on the
-    node's (simulated) clock.
+    node's (simulated) clock. bag: a :class:`~sprayer_sim.harness.bag.BagWriter` that also
+    gets every message, logged at that stamp, on the topic's fully qualified name.
     """
 
-    def __init__(self, topics, name='recorder', **kwargs):
+    def __init__(self, topics, name='recorder', bag=None, **kwargs):
         super().__init__(name, **kwargs)
         self.messages = {}
+        self.bag = bag
+        self.start_ns = self.get_clock().now().nanoseconds
         for topic in topics:
             self.messages[topic.name] = []
             qos = QoSProfile(history=topic.qos.history, depth=10000,
                              reliability=topic.qos.reliability, durability=topic.qos.durability)
+            full = self.resolve_topic_name(topic.name)
+            if bag is not None:
+                bag.add_topic(full, topic.msg_type, topic.qos)
             self.create_subscription(topic.msg_type, topic.name,
-                                     lambda msg, n=topic.name: self._on(n, msg), qos)
+                                     lambda msg, n=topic.name, f=full: self._on(n, f, msg), qos)
 
-    def _on(self, name, msg):
-        stamp = msg_defs.stamp_ns(msg) if hasattr(msg, 'header') else \
-            self.get_clock().now().nanoseconds
+    def _on(self, name, full, msg):
+        stamp = stamp_of(msg, self.get_clock().now().nanoseconds)
         self.messages[name].append((stamp, msg))
+        if self.bag is not None:
+            self.bag.write(full, stamp, msg)
 
 
 class SimGraph:
@@ -71,6 +79,7 @@ class SimGraph:
         rclpy.init(context=self.context, domain_id=self.domain_id)
         self.executor = self.EXECUTORS[executor](context=self.context)
         self.nodes = []
+        self._bags = []
 
     def add(self, node_cls, *, sim_time=True, params=None, **kwargs):
         """Build ``node_cls(context=..., parameter_overrides=...)`` and spin it with the rest.
@@ -90,9 +99,26 @@ class SimGraph:
         self.executor.add_node(node)
         return node
 
-    def record(self, topics, name='recorder'):
-        """Add a :class:`Recorder` node ``name`` for ``topics`` (msg_defs Topics); return it."""
-        return self.add(Recorder, topics=topics, name=name)
+    def record(self, topics, name='recorder', bag=None):
+        """Add a :class:`Recorder` node ``name`` for ``topics`` (msg_defs Topics); return it.
+
+        bag: a directory (that must not exist) to record them to as a rosbag2 bag with MCAP
+        storage; it is closed with the graph, with every node's parameters at that time and
+        the recorder's start in its metadata (``custom_data``).
+        """
+        writer = BagWriter(bag) if bag is not None else None
+        if writer is not None:
+            self._bags.append(writer)
+        try:
+            recorder = self.add(Recorder, topics=topics, name=name, bag=writer)
+        except Exception:
+            if writer is not None:
+                writer.close()
+                self._bags.remove(writer)
+            raise
+        if writer is not None:
+            writer.set_custom(START_KEY, recorder.start_ns)
+        return recorder
 
     def spin_until(self, condition, timeout_s):
         """Spin until ``condition()`` is true; raise TimeoutError after ``timeout_s`` wall s."""
@@ -115,7 +141,13 @@ class SimGraph:
         return wall
 
     def close(self):
-        """Destroy every node and shut the context down."""
+        """Close the bags, destroy every node and shut the context down."""
+        for writer in self._bags:
+            try:
+                writer.set_custom(PARAMETERS_KEY, parameter_file(self.nodes))
+            finally:
+                writer.close()
+        self._bags = []
         for node in self.nodes:
             self.executor.remove_node(node)
             node.destroy_node()
