@@ -16,15 +16,17 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py pa
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-## Seeds 000 and 001 through the node graphs on simulated time: tables + out/*.png.
+## Seeds 000 and 001 through the node graphs on simulated time: tables + out/*.png, and one
+## rosbag2 bag (MCAP) per loop: out/flow_demo_bag, out/boom_demo_bag (docs/recording.md).
 ## Faults (kind@start-end[:value], see sprayer_sim/faults.py), e.g.
 ## make demo FLOW_FAULTS='stale@20-25' BOOM_SENSOR_FAULTS='dropout@3-3.5'
 FLOW_FAULTS ?=
 BOOM_PLANT_FAULTS ?=
 BOOM_SENSOR_FAULTS ?=
 demo: $(STAMP)
-	$(PY) -m sprayer_sim.demos.flow_demo --out out/flow_demo.png $(if $(FLOW_FAULTS),--faults $(FLOW_FAULTS))
-	$(PY) -m sprayer_sim.demos.boom_demo --out out/boom_demo.png \
+	$(PY) -m sprayer_sim.demos.flow_demo --out out/flow_demo.png --bag out/flow_demo_bag \
+		$(if $(FLOW_FAULTS),--faults $(FLOW_FAULTS))
+	$(PY) -m sprayer_sim.demos.boom_demo --out out/boom_demo.png --bag out/boom_demo_bag \
 		$(if $(BOOM_PLANT_FAULTS),--plant-faults $(BOOM_PLANT_FAULTS)) \
 		$(if $(BOOM_SENSOR_FAULTS),--sensor-faults $(BOOM_SENSOR_FAULTS))
 

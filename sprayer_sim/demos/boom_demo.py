@@ -7,7 +7,8 @@
    pendulum-suspended boom (roll isolated, the default) and a rigidly mounted one (seed
    Fig. 29's geometry).
 
-Prints the tables and writes the plot.
+Prints the tables and writes the plot; with ``--bag DIR``, records the eq 4.2 PID's crossing
+with the pendulum mount to a rosbag2 bag (MCAP storage, see docs/recording.md).
 """
 
 import argparse
@@ -19,23 +20,29 @@ from sprayer_control.boom.model import LIFT_GAIN, SEED_PID
 from sprayer_control.boom.tuning import tune
 from sprayer_control.common.figures import save_figure, subplots
 from sprayer_sim.faults import FaultSchedule
+from sprayer_sim.harness.bag import remove_bag
 from sprayer_sim.harness.boom_graph import run_boom_graph
 from sprayer_sim.loops.boom_loop import boom_figures
 
 CROSSING_S = 10.0
 PSO_SEED = 0
+#: The crossing run that ``--bag`` records.
+BAG_RUN = 'eq 4.2, pendulum'
 
 
-def runs(itse_gains):
-    """[(label, FlowGraphRun)] of the crossing with each PID and mount."""
+def runs(itse_gains, bag=None):
+    """[(label, BoomGraphRun)] of the crossing with each PID and mount; bag: a directory to
+    record the :data:`BAG_RUN` run to."""
     pids = (('eq 4.2', dict(zip(('kp', 'ki', 'kd', 'tf_s'), SEED_PID))),
             ('PSO-ITSE', itse_gains))
     out = []
     for mount, roll in (('pendulum', 0.0), ('rigid', 1.0)):
         for name, gains in pids:
-            out.append((f'{name}, {mount}',
-                        run_boom_graph(controller=gains, plant={'roll_transmission': roll},
-                                       duration_s=CROSSING_S)))
+            label = f'{name}, {mount}'
+            out.append((label, run_boom_graph(controller=gains,
+                                              plant={'roll_transmission': roll},
+                                              duration_s=CROSSING_S,
+                                              bag=bag if label == BAG_RUN else None)))
     return out
 
 
@@ -154,11 +161,16 @@ def main(argv=None):
                    help='boom_plant faults kind@start-end[:value] for an extra fault run')
     p.add_argument('--sensor-faults', nargs='*', default=[],
                    help='ultrasonic_sensor faults kind@start-end[:value] for it')
+    p.add_argument('--bag', metavar='DIR',
+                   help=f'record the crossing run "{BAG_RUN}" to this rosbag2 bag (MCAP '
+                        'storage; a bag already there is replaced)')
     args = p.parse_args(argv)
     try:                                # before minutes of runs, not after them
         FaultSchedule(args.plant_faults, 'boom_plant')
         FaultSchedule(args.sensor_faults, 'ultrasonic_sensor')
-    except ValueError as exc:
+        if args.bag:
+            remove_bag(args.bag)
+    except ValueError as exc:          # BagError included
         p.error(str(exc))
     result = tune('itse', seed=PSO_SEED)
     kp, ki, kd = result.gains
@@ -173,7 +185,7 @@ def main(argv=None):
         print(f'{name:<9} {f["IAE"]:7.4f} {f["ISE"]:7.4f} {f["ITAE"]:7.4f} {f["ITSE"]:7.4f} '
               f'{f["rise_time_s"]:7.3f} {f["settling_time_s"]:8.3f} {f["overshoot_pct"]:11.2f} '
               f'{f["gain_margin_db"]:6.1f} {f["phase_margin_deg"]:6.1f}')
-    results = runs(itse)
+    results = runs(itse, args.bag)
     print(f'\nContour ridge (1 m x 6 m) crossed at 15 km/h and 30 deg, {CROSSING_S:g} s, target '
           '1 m, through the node graph (true sensor height; pendulum: vehicle roll isolated, '
           'rigid: seed Fig. 29):')
@@ -189,6 +201,8 @@ def main(argv=None):
     print(f'lock-step messages missed: {sum(f["missed"] for _, f in rows)}')
     plot(results, args.out)
     print(f'\nplot: {args.out}')
+    if args.bag:
+        print(f'bag: {args.bag} (crossing, {BAG_RUN})')
     return 0
 
 

@@ -10,7 +10,8 @@
    its ratio to the exact QP's.
 
 Every run of 1. and 2. is the flow_controller, flow_plant and sim_clock nodes talking over
-DDS on simulated time. Prints the tables and writes the plots.
+DDS on simulated time. Prints the tables and writes the plots; with ``--bag DIR``, records
+the exact QP run of 1. to a rosbag2 bag (MCAP storage, see docs/recording.md).
 """
 
 import argparse
@@ -21,6 +22,7 @@ from tqdm import tqdm
 from sprayer_control.common.figures import save_figure, subplots
 from sprayer_control.flow.controller import FlowController
 from sprayer_sim.faults import FaultSchedule
+from sprayer_sim.harness.bag import remove_bag
 from sprayer_sim.harness.flow_graph import run_flow_graph
 from sprayer_sim.loops.flow_loop import noise_figures, scenario_figures, simulate_flow_loop
 from sprayer_sim.plants.flow import flow_rig_from_config
@@ -36,6 +38,8 @@ SEED_RUNS = (
     ('PSF incr', {'solver': 'psf_incremental'}),
     ('PSF outmod', {'solver': 'psf_output_mod'}),
 )
+#: The run of SEED_RUNS that ``--bag`` records.
+BAG_RUN = 'exact QP'
 #: Repetitions of the ROS-free seed scenario per run of SEED_RUNS for the timing table.
 TIMING_REPEATS = 10
 #: The noise experiment: flowmeter noise std [l/min], duration [s], statistics from [s].
@@ -45,11 +49,12 @@ NOISE_FROM_S = 15.0
 NOISE_RUNS = (('T = 1', {'t_filter': (1.0,)}), ('T = 1 - 0.8 z^-1', {'t_filter': (1.0, -0.8)}))
 
 
-def run_seed_scenario(progress=None):
-    """{label: FlowGraphRun} for :data:`SEED_RUNS`."""
+def run_seed_scenario(progress=None, bag=None):
+    """{label: FlowGraphRun} for :data:`SEED_RUNS`; bag: a directory to record the
+    :data:`BAG_RUN` run to."""
     out = {}
     for label, params in SEED_RUNS:
-        out[label] = run_flow_graph(controller=params)
+        out[label] = run_flow_graph(controller=params, bag=bag if label == BAG_RUN else None)
         if progress:
             progress.update()
     return out
@@ -192,14 +197,19 @@ def main(argv=None):
     p.add_argument('--faults', nargs='*', default=list(DEFAULT_FAULTS),
                    help='flow_plant faults kind@start-end[:value] for the fault run '
                         '(see sprayer_sim.faults)')
+    p.add_argument('--bag', metavar='DIR',
+                   help=f'record the seed scenario\'s {BAG_RUN} run to this rosbag2 bag (MCAP '
+                        'storage; a bag already there is replaced)')
     args = p.parse_args(argv)
     try:                                # before minutes of runs, not after them
         FaultSchedule(args.faults, 'flow_plant')
-    except ValueError as exc:
+        if args.bag:
+            remove_bag(args.bag)
+    except ValueError as exc:          # BagError included
         p.error(str(exc))
     with tqdm(total=len(SEED_RUNS) + len(NOISE_RUNS) + TIMING_REPEATS, desc='runs',
               unit='run') as bar:
-        seed_runs = run_seed_scenario(bar)
+        seed_runs = run_seed_scenario(bar, args.bag)
         noise_runs = run_noise_experiment(bar)
         times = time_steps(progress=bar)
     print('\nSeed 000 scenario: 15 -> 20 l/min at 20 s -> 15 l/min at 42 s, |Dv| <= 100 %, '
@@ -223,6 +233,8 @@ def main(argv=None):
         print(fault_table(faulty, seed_runs['exact QP']))
     plot(seed_runs, noise_runs, args.out)
     print(f'\nplot: {args.out}')
+    if args.bag:
+        print(f'bag: {args.bag} (seed scenario, {BAG_RUN})')
     return 0
 
 
