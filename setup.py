@@ -35,6 +35,7 @@ setup(
             'sprayer-boom-analyze = sprayer_control.cli.boom_tools:analyze_main',
             'sprayer-tune-boom = sprayer_control.cli.boom_tools:tune_main',
             'sprayer-boom-demo = sprayer_sim.demos.boom_demo:main',
+            'sprayer-replay = sprayer_sim.harness.replay:main',
         ],
     },
 )
