@@ -56,9 +56,10 @@ bench: $(BENCH_STAMP)
 bench-fresh: $(BENCH_STAMP)
 	$(PY) -m bench --only suite --fresh-clone --wait-quiet 120 --json out/bench-fresh.json
 
-## Regenerate the README's executables / topics / parameters tables.
+## Regenerate the README's executables / topics / parameters tables and the Foxglove layout.
 docs: $(STAMP)
 	$(PY) -m tools.reference_docs --write
+	$(PY) -m sprayer_sim.harness.foxglove --write
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info

@@ -11,7 +11,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.json')),
     ],
     # The ROS 2 runtime (rclpy, messages) comes from ROS or from requirements-ros.txt,
     # never from here: PyPI wheels would shadow an apt-installed ROS.

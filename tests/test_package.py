@@ -58,7 +58,8 @@ def test_every_executable_resolves_like_ros2_run(colcon_install, monkeypatch):
     share = colcon_install / PKG / 'share' / PKG
     assert (share / 'package.xml').exists()
     installed = {p.name for p in (share / 'config').iterdir()}
-    assert installed == {p.name for p in (REPO / 'config').glob('*.yaml')}
+    assert installed == {p.name for p in (REPO / 'config').glob('*.yaml')} | \
+        {'foxglove_layout.json'}
     assert {'flow.yaml', 'flow_sim.yaml', 'boom.yaml', 'boom_sim.yaml'} <= installed
 
 
