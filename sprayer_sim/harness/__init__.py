@@ -1,1 +1,2 @@
-"""Node graphs in one process on simulated time: the harness and the flow and boom graphs."""
+"""Node graphs in one process on simulated time: the harness, the flow and boom graphs, their
+bags, the replay of a bag through a controller and the Foxglove layout."""

@@ -2,8 +2,9 @@
 
 A bag is a rosbag2 directory (``metadata.yaml`` and one ``.mcap`` file), metadata version 9
 as Jazzy's ``ros2 bag record -s mcap`` writes it: messages CDR-serialised by rclpy, each
-topic with its type, type hash and offered QoS, so ``ros2 bag info``/``play`` and Foxglove
-open it. The container is written and read with the ``rosbags`` library. Each message is
+topic with its type, type hash and offered QoS, for ``ros2 bag`` and Foxglove (what is
+checked without ROS: docs/recording.md). The container is written and read with the
+``rosbags`` library. Each message is
 logged at its ``header.stamp``, or at its receive time on the recording node's clock when
 it has no header (a ``std_msgs/Float64`` setpoint).
 
@@ -312,11 +313,3 @@ def recorded_start_ns(info):
         return int(info.custom[START_KEY])
     except (KeyError, ValueError):
         return info.start_ns
-
-
-def summary(info):
-    """A JSON-able dict of a :class:`BagInfo` (for scripts and the docs)."""
-    return {'storage': info.storage, 'version': info.version, 'ros_distro': info.ros_distro,
-            'start_ns': info.start_ns, 'duration_ns': info.duration_ns,
-            'topics': {name: {'type': typ, 'messages': info.counts[name]}
-                       for name, typ in sorted(info.topics.items())}}
