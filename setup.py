@@ -11,12 +11,12 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.json')),
     ],
     # The ROS 2 runtime (rclpy, messages) comes from ROS or from requirements-ros.txt,
     # never from here: PyPI wheels would shadow an apt-installed ROS.
     install_requires=['setuptools', 'numpy', 'scipy', 'daqp', 'control', 'pyyaml', 'matplotlib',
-                      'tqdm'],
+                      'tqdm', 'rosbags'],
     zip_safe=True,
     maintainer='Sprayer control maintainers',
     maintainer_email='maintainers@users.noreply.sprayercontrol.example',
@@ -35,6 +35,7 @@ setup(
             'sprayer-boom-analyze = sprayer_control.cli.boom_tools:analyze_main',
             'sprayer-tune-boom = sprayer_control.cli.boom_tools:tune_main',
             'sprayer-boom-demo = sprayer_sim.demos.boom_demo:main',
+            'sprayer-replay = sprayer_sim.harness.replay:main',
         ],
     },
 )

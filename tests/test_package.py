@@ -31,7 +31,7 @@ PKG = 'sprayer_control'
 REPO = Path(__file__).resolve().parent.parent
 EXECUTABLES = ('flow_controller', 'flow_plant', 'sim_clock', 'sprayer-gpc-design',
                'sprayer-flow-demo', 'boom_controller', 'boom_plant', 'ultrasonic_sensor',
-               'sprayer-boom-analyze', 'sprayer-tune-boom', 'sprayer-boom-demo')
+               'sprayer-boom-analyze', 'sprayer-tune-boom', 'sprayer-boom-demo', 'sprayer-replay')
 
 
 @pytest.fixture(scope='module')
@@ -59,7 +59,8 @@ def test_every_executable_resolves_like_ros2_run(colcon_install, monkeypatch):
     share = colcon_install / PKG / 'share' / PKG
     assert (share / 'package.xml').exists()
     installed = {p.name for p in (share / 'config').iterdir()}
-    assert installed == {p.name for p in (REPO / 'config').glob('*.yaml')}
+    assert installed == {p.name for p in (REPO / 'config').glob('*.yaml')} | \
+        {'foxglove_layout.json'}
     assert {'flow.yaml', 'flow_sim.yaml', 'boom.yaml', 'boom_sim.yaml'} <= installed
 
 
