@@ -28,7 +28,7 @@ class FlowGraphRun:
     trace: FlowTrace at the control instants; commands: (stamp_ns, duty_pct) of every
     published valve command; wall_s: wall time of the simulated run; sim_s: simulated time;
     ticks, missed: clock ticks and lock-step messages missed; records: the controller's
-    ControlRecords.
+    StepRecords.
     """
 
     trace: object
