@@ -12,6 +12,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     # The ROS 2 runtime (rclpy, messages) comes from ROS or from requirements-ros.txt,
     # never from here: PyPI wheels would shadow an apt-installed ROS.

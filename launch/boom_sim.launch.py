@@ -1,0 +1,72 @@
+"""The boom loop on simulated time: boom_plant, ultrasonic_sensor, boom_controller, sim_clock.
+
+Seed 001's contour-ridge crossing (config/boom_sim.yaml): sim_clock publishes /clock and runs
+the loop in lock step. ``ros2 launch sprayer_control boom_sim.launch.py -s`` lists the
+arguments; docs/launch.md says more.
+"""
+
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+PACKAGE = 'sprayer_control'
+
+
+def _config(name):
+    """The installed config/<name> of the package."""
+    return PathJoinSubstitution([FindPackageShare(PACKAGE), 'config', name])
+
+
+def _param_file(context, argument):
+    """The path the launch argument names; a path that is not a file stops the launch."""
+    path = LaunchConfiguration(argument).perform(context)
+    if not os.path.isfile(path):
+        raise RuntimeError(f'{argument}:={path} is not a parameter file')
+    return path
+
+
+def _nodes(context):
+    boom_file = _param_file(context, 'boom_file')
+    sim_file = _param_file(context, 'boom_sim_file')
+    tuning = LaunchConfiguration('boom_tuning_file').perform(context)
+    tuning = [_param_file(context, 'boom_tuning_file')] if tuning else []
+    return [
+        Node(package='sprayer_control', executable='boom_plant', name='boom_plant',
+             namespace=LaunchConfiguration('namespace'),
+             parameters=[sim_file], output='screen'),
+        Node(package='sprayer_control', executable='ultrasonic_sensor', name='ultrasonic_sensor',
+             namespace=LaunchConfiguration('namespace'),
+             parameters=[sim_file], output='screen'),
+        Node(package='sprayer_control', executable='boom_controller', name='boom_controller',
+             namespace=LaunchConfiguration('namespace'),
+             parameters=[boom_file, sim_file, *tuning], output='screen'),
+        Node(package='sprayer_control', executable='sim_clock', name='sim_clock',
+             namespace=LaunchConfiguration('namespace'),
+             parameters=[sim_file], output='screen'),
+    ]
+
+
+def generate_launch_description():
+    """Arguments: namespace, boom_file, boom_sim_file, boom_tuning_file."""
+    return LaunchDescription([
+        DeclareLaunchArgument(
+            'namespace', default_value='',
+            description='Namespace of every node and topic (/clock and /diagnostics stay '
+                        'global).'),
+        DeclareLaunchArgument(
+            'boom_file', default_value=_config('boom.yaml'),
+            description='boom_controller parameters (the cascade and its gains).'),
+        DeclareLaunchArgument(
+            'boom_sim_file', default_value=_config('boom_sim.yaml'),
+            description='boom_plant, ultrasonic_sensor and sim_clock parameters (the field '
+                        'crossing) and use_sim_time.'),
+        DeclareLaunchArgument(
+            'boom_tuning_file', default_value='',
+            description='Extra boom_controller parameters loaded last, e.g. the gains '
+                        'sprayer-tune-boom --out writes; empty: none.'),
+        OpaqueFunction(function=_nodes),
+    ])
