@@ -36,7 +36,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q tests
 
 lint: $(STAMP)
-	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tools tests bench setup.py
+	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tools tests bench launch setup.py
 
 ## Benchmark-only peers (QP solvers, psutil): never runtime dependencies.
 $(BENCH_STAMP): requirements-bench.txt $(STAMP)

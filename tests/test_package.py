@@ -60,6 +60,9 @@ def test_every_executable_resolves_like_ros2_run(colcon_install, monkeypatch):
     installed = {p.name for p in (share / 'config').iterdir()}
     assert installed == {p.name for p in (REPO / 'config').glob('*.yaml')}
     assert {'flow.yaml', 'flow_sim.yaml', 'boom.yaml', 'boom_sim.yaml'} <= installed
+    launch = {p.name for p in (share / 'launch').iterdir()}
+    assert launch == {p.name for p in (REPO / 'launch').glob('*.launch.py')}
+    assert len(launch) == 4
 
 
 def test_installed_cli_runs(colcon_install):

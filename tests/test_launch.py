@@ -1,0 +1,289 @@
+"""The launch files: what they declare and start, read with ast (CI has no launch_ros), and
+with launch_ros, when it is importable, the node actions they generate."""
+
+import ast
+import re
+
+import pytest
+
+import msg_defs
+
+PKG = 'sprayer_control'
+#: Each launch file: the nodes it starts itself, the launch files it includes.
+LAUNCH_FILES = {
+    'flow_sim.launch.py': ({'flow_plant', 'flow_controller', 'sim_clock'}, set()),
+    'boom_sim.launch.py': ({'boom_plant', 'ultrasonic_sensor', 'boom_controller', 'sim_clock'},
+                           set()),
+    'sprayer_sim.launch.py': (set(), {'flow_sim.launch.py', 'boom_sim.launch.py'}),
+    'machine.launch.py': ({'flow_controller', 'boom_controller'}, set()),
+}
+#: Each launch file's arguments: the namespace, one per parameter file, the tuning choices of
+#: its controllers; use_sim_time only where the time source is a choice (not in the sims,
+#: whose sim_clock is the time source).
+ARGUMENTS = {
+    'flow_sim.launch.py': {'namespace', 'flow_file', 'flow_sim_file', 'solver'},
+    'boom_sim.launch.py': {'namespace', 'boom_file', 'boom_sim_file', 'boom_tuning_file'},
+    'sprayer_sim.launch.py': {'namespace', 'flow_file', 'flow_sim_file', 'boom_file',
+                              'boom_sim_file', 'solver', 'boom_tuning_file'},
+    'machine.launch.py': {'namespace', 'flow_file', 'boom_file', 'use_sim_time', 'solver',
+                          'boom_tuning_file'},
+}
+
+
+def _tree(repo, name):
+    return ast.parse((repo / 'launch' / name).read_text())
+
+
+def _calls(tree, func_name):
+    """Every call of ``func_name`` (a plain name or an attribute) in ``tree``."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            f = node.func
+            if getattr(f, 'id', None) == func_name or getattr(f, 'attr', None) == func_name:
+                yield node
+
+
+def _keywords(call):
+    return {k.arg: k.value for k in call.keywords}
+
+
+def _literal(tree, node):
+    """The value of ``node``: a literal, or a module-level constant's name."""
+    if isinstance(node, ast.Name):
+        node = next(a.value for a in tree.body if isinstance(a, ast.Assign)
+                    and getattr(a.targets[0], 'id', None) == node.id)
+    return ast.literal_eval(node)
+
+
+def _declared(tree):
+    return {c.args[0].value for c in _calls(tree, 'DeclareLaunchArgument')}
+
+
+def _strings(tree):
+    return {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+            and isinstance(n.value, str)}
+
+
+def _console_scripts(repo):
+    """The executables setup.py's console_scripts declare."""
+    tree = ast.parse((repo / 'setup.py').read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values):
+                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
+                    return {ast.literal_eval(e).split('=')[0].strip() for e in value.elts}
+    raise AssertionError('setup.py declares no console_scripts')
+
+
+def _documented_arguments(repo):
+    """docs/launch.md: the arguments in the table under each launch file's heading."""
+    documented, current = {}, None
+    for line in (repo / 'docs' / 'launch.md').read_text().splitlines():
+        heading = re.match(r'###\s+`([\w.]+\.launch\.py)`', line)
+        if heading:
+            current = documented.setdefault(heading.group(1), set())
+        elif line.startswith('#'):
+            current = None
+        elif current is not None:
+            row = re.match(r'\|\s*`(\w+)`\s*\|', line)
+            if row:
+                current.add(row.group(1))
+    return documented
+
+
+def test_the_launch_folder_holds_the_four_files(repo):
+    assert {p.name for p in (repo / 'launch').iterdir() if p.suffix == '.py'} == set(
+        LAUNCH_FILES)
+
+
+@pytest.mark.parametrize('name', sorted(LAUNCH_FILES))
+def test_declares_the_documented_arguments(repo, name):
+    assert _declared(_tree(repo, name)) == ARGUMENTS[name]
+    assert _documented_arguments(repo).get(name) == ARGUMENTS[name], 'docs/launch.md'
+
+
+@pytest.mark.parametrize('name', sorted(LAUNCH_FILES))
+def test_nodes_are_declared_executables_named_as_their_parameter_keys(repo, name):
+    tree = _tree(repo, name)
+    scripts = _console_scripts(repo)
+    started = set()
+    for call in _calls(tree, 'Node'):
+        kw = _keywords(call)
+        assert _literal(tree, kw['package']) == PKG
+        executable = _literal(tree, kw['executable'])
+        assert executable in scripts
+        # config/*.yaml key each node as /**/<name>: the name must be the node's own.
+        assert _literal(tree, kw['name']) == executable
+        ns = kw['namespace']
+        assert isinstance(ns, ast.Call) and ns.func.id == 'LaunchConfiguration'
+        assert _literal(tree, ns.args[0]) == 'namespace'
+        assert _literal(tree, kw['output']) == 'screen'
+        assert 'parameters' in kw
+        started.add(executable)
+    assert started == LAUNCH_FILES[name][0]
+
+
+@pytest.mark.parametrize('name', sorted(LAUNCH_FILES))
+def test_names_only_config_files_and_launch_files_that_exist(repo, name):
+    strings = _strings(_tree(repo, name))
+    configs = {s for s in strings if s.endswith('.yaml')}
+    assert configs, 'the defaults are the installed config files'
+    assert configs <= {p.name for p in (repo / 'config').glob('*.yaml')}
+    assert {s for s in strings if s.endswith('.launch.py')} == LAUNCH_FILES[name][1]
+
+
+@pytest.mark.parametrize('name', sorted(n for n in LAUNCH_FILES if 'solver' in ARGUMENTS[n]))
+def test_solver_choices_are_the_nodes(repo, name):
+    from sprayer_control.flow.controller import FLOW_SOLVERS
+    tree = _tree(repo, name)
+    assert _literal(tree, ast.Name('SOLVERS')) == [''] + list(FLOW_SOLVERS)
+
+
+def test_sprayer_sim_gives_each_loop_its_namespace_and_clock(repo):
+    """Each loop's group: the namespace pushed, /clock remapped into it, then the include."""
+    group = next(_calls(_tree(repo, 'sprayer_sim.launch.py'), 'GroupAction'))
+    actions = group.args[0].elts
+    assert [a.func.id for a in actions] == ['PushROSNamespace', 'SetRemap',
+                                            'IncludeLaunchDescription']
+    remap = _keywords(actions[1])
+    assert ast.unparse(remap['src']) == 'CLOCK.name'
+    assert ast.unparse(remap['dst']) == "CLOCK.name.lstrip('/')"
+
+
+def test_setup_installs_the_launch_files(repo):
+    assert 'launch/*.launch.py' in _strings(ast.parse((repo / 'setup.py').read_text()))
+
+
+def test_readme_shows_each_launch_command(repo):
+    text = (repo / 'README.md').read_text()
+    for name in LAUNCH_FILES:
+        assert f'ros2 launch {PKG} {name}' in text
+
+
+# With launch_ros: generate each description and check its node actions.
+
+def _launch_ros():
+    return pytest.importorskip(
+        'launch_ros', reason='launch_ros is not on the registry this project installs from; '
+        'verified by hand with ros2 launch, see docs')
+
+
+@pytest.fixture
+def installed_share(repo, tmp_path, monkeypatch):
+    """A prefix where FindPackageShare finds the repository's config/ and launch/."""
+    _launch_ros()
+    import tempfile
+    monkeypatch.setattr(tempfile, 'tempdir', str(tmp_path))    # launch_ros's params files
+    index = tmp_path / 'share' / 'ament_index' / 'resource_index' / 'packages'
+    index.mkdir(parents=True)
+    (index / PKG).touch()
+    share = tmp_path / 'share' / PKG
+    share.mkdir()
+    for sub in ('config', 'launch'):
+        (share / sub).symlink_to(repo / sub)
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path))
+    return share
+
+
+def _node_actions(path, arguments):
+    """The Node actions the launch file ``path`` yields with ``arguments``, substituted in the
+    context they run in (namespace pushed, remaps set), the way LaunchService visits them."""
+    from launch import LaunchContext
+    from launch.launch_description_sources import get_launch_description_from_python_launch_file
+    from launch_ros.actions import Node
+    context = LaunchContext()
+    context.launch_configurations.update(arguments)
+    nodes = []
+
+    def visit(entity):
+        if isinstance(entity, Node):
+            entity._perform_substitutions(context)
+            params = [p for p, _ in entity._Node__expanded_parameter_arguments]
+            nodes.append((entity.node_executable, entity.node_name, params,
+                          entity.expanded_remapping_rules or []))
+            return
+        for sub in entity.visit(context) or []:
+            visit(sub)
+    visit(get_launch_description_from_python_launch_file(str(path)))
+    return nodes
+
+
+def _param(path, name):
+    import yaml
+    with open(path) as fh:
+        sections = yaml.safe_load(fh).values()
+    for section in sections:
+        if name in section.get('ros__parameters', {}):
+            return section['ros__parameters'][name]
+    return None
+
+
+@pytest.mark.parametrize('namespace', ['', 'left'])
+def test_flow_sim_generates_the_readme_command_lines(installed_share, namespace):
+    nodes = _node_actions(installed_share / 'launch' / 'flow_sim.launch.py',
+                          {'namespace': namespace, 'solver': 'psf_sat'})
+    config = installed_share / 'config'
+    prefix = f'/{namespace}' if namespace else ''
+    by_exe = {exe: (name, params, remaps) for exe, name, params, remaps in nodes}
+    assert sorted(by_exe) == ['flow_controller', 'flow_plant', 'sim_clock']
+    for exe, (name, params, remaps) in by_exe.items():
+        assert name == f'{prefix}/{exe}'
+        assert remaps == []
+    assert by_exe['flow_plant'][1] == [str(config / 'flow_sim.yaml')]
+    assert by_exe['sim_clock'][1] == [str(config / 'flow_sim.yaml')]
+    controller = by_exe['flow_controller'][1]
+    assert controller[:2] == [str(config / 'flow.yaml'), str(config / 'flow_sim.yaml')]
+    assert _param(controller[2], 'solver') == 'psf_sat'
+
+
+def test_an_empty_solver_keeps_the_files_and_a_wrong_one_stops_the_launch(installed_share):
+    path = installed_share / 'launch' / 'machine.launch.py'
+    nodes = _node_actions(path, {})
+    flow = next(params for exe, _, params, _ in nodes if exe == 'flow_controller')
+    assert [_param(p, 'solver') for p in flow[1:]] == [None]       # only use_sim_time
+    assert _param(flow[1], 'use_sim_time') is False
+    with pytest.raises(Exception, match='solver'):
+        _node_actions(path, {'solver': 'fast'})
+    with pytest.raises(RuntimeError, match='boom_tuning_file'):
+        _node_actions(path, {'boom_tuning_file': str(installed_share / 'missing.yaml')})
+
+
+def test_boom_tuning_file_is_loaded_after_the_boom_files(installed_share, tmp_path):
+    tuning = tmp_path / 'itse.yaml'
+    tuning.write_text("/**/boom_controller:\n  ros__parameters:\n    kp: 0.5\n")
+    nodes = _node_actions(installed_share / 'launch' / 'boom_sim.launch.py',
+                          {'boom_tuning_file': str(tuning)})
+    config = installed_share / 'config'
+    controller = next(params for exe, _, params, _ in nodes if exe == 'boom_controller')
+    assert controller == [str(config / 'boom.yaml'), str(config / 'boom_sim.yaml'),
+                          str(tuning)]
+
+
+def test_machine_runs_the_controllers_on_the_time_asked(installed_share):
+    nodes = _node_actions(installed_share / 'launch' / 'machine.launch.py',
+                          {'namespace': 'left', 'use_sim_time': 'true'})
+    assert sorted((exe, name) for exe, name, _, _ in nodes) == [
+        ('boom_controller', '/left/boom_controller'),
+        ('flow_controller', '/left/flow_controller')]
+    for _, _, params, _ in nodes:
+        assert not any(p.endswith('_sim.yaml') for p in params)
+        assert _param(params[-1], 'use_sim_time') is True
+
+
+@pytest.mark.parametrize('namespace', ['', 'fleet/right'])
+def test_sprayer_sim_runs_each_loop_in_its_namespace_on_its_own_clock(installed_share,
+                                                                      namespace):
+    nodes = _node_actions(installed_share / 'launch' / 'sprayer_sim.launch.py',
+                          {'namespace': namespace})
+    prefix = f'/{namespace}' if namespace else ''
+    names = sorted(name for _, name, _, _ in nodes)
+    assert names == sorted(
+        [f'{prefix}/flow_loop/{n}' for n in ('flow_plant', 'flow_controller', 'sim_clock')]
+        + [f'{prefix}/boom_loop/{n}' for n in ('boom_plant', 'ultrasonic_sensor',
+                                               'boom_controller', 'sim_clock')])
+    clock = msg_defs.CLOCK.name
+    for exe, name, params, remaps in nodes:
+        # Every node of a loop, its clock included, takes /clock from <loop namespace>/clock.
+        assert remaps == [(clock, clock.lstrip('/'))], name
+        loop = name.split('/')[-2].split('_')[0]
+        assert all(f'/config/{loop}' in p for p in params), (name, params)
