@@ -1,6 +1,7 @@
 """The ``main()`` of every node executable (Jazzy idiom), with a clean start and stop."""
 
 import signal
+import threading
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -63,7 +64,9 @@ def run(node_factory, args=None):
     def stop(signum, frame):
         for s in STOP_SIGNALS:
             signal.signal(s, _ignore)
-        context.try_shutdown()
+        # Not here: the signal may interrupt the main thread inside the context's own lock
+        # (Context.ok()); a thread waits for it instead.
+        threading.Thread(target=context.try_shutdown, daemon=True).start()
     for s in STOP_SIGNALS:
         signal.signal(s, stop)
     node = None
@@ -89,4 +92,8 @@ def run(node_factory, args=None):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        # No wait set is left: a signal during the interpreter's exit is now ignored at the
+        # C level (a Python handler would not run any more, the default would kill it).
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
     return 0
