@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from sprayer_control.common.figures import save_figure, subplots
-from sprayer_control.common.params import LIFECYCLE_PARAMS, merged
+from sprayer_control.common.params import from_file_value, LIFECYCLE_PARAMS, merged
 from sprayer_control.flow.controller import design_from_config, FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow.model import PolyModel
 from sprayer_control.flow.psf import frequency_grid, PsfStructure
@@ -77,24 +77,6 @@ def parser():
 _SPECS = {spec.name: spec for spec in FLOW_CONTROLLER_PARAMS + LIFECYCLE_PARAMS}
 
 
-def _as_spec_type(spec, value):
-    """A YAML value in the spec's type: lists become tuples, and a number PyYAML read as a
-    string (YAML 1.1 takes ``1e-3`` for text; ROS takes it for a double) becomes a float."""
-    def number(v):
-        if isinstance(v, str):
-            try:
-                return float(v)
-            except ValueError:
-                return v
-        return v
-    if isinstance(value, list):
-        value = tuple(number(v) for v in value) if spec.kind == 'double_array' else \
-            tuple(value)
-    elif spec.kind == 'double':
-        value = number(value)
-    return value
-
-
 def _from_yaml(path, node):
     with open(path) as f:
         try:
@@ -112,7 +94,7 @@ def _from_yaml(path, node):
             unknown = sorted(set(params) - set(_SPECS))
             if unknown:
                 raise ValueError(f'{path}: unknown parameter(s) of {node}: {unknown}')
-            return {k: _as_spec_type(_SPECS[k], v) for k, v in params.items()
+            return {k: from_file_value(_SPECS[k], v) for k, v in params.items()
                     if k in _DESIGN_KEYS}
     raise ValueError(f'{path}: no "{node}: ros__parameters:" section')
 

@@ -101,6 +101,25 @@ def format_value(v):
     return str(v)
 
 
+def from_file_value(spec, value):
+    """A value read from a YAML parameter file in ``spec``'s type, as ROS reads it: lists
+    become tuples, and numbers for doubles become floats (PyYAML reads ``1e-3`` as text and
+    ``2`` as an integer; ROS takes both for doubles)."""
+    def number(v):
+        if isinstance(v, str):
+            try:
+                return float(v)
+            except ValueError:
+                return v
+        if isinstance(v, int) and not isinstance(v, bool):
+            return float(v)
+        return v
+    kind = spec.kind
+    if isinstance(value, list):
+        return tuple(number(v) for v in value) if kind == 'double_array' else tuple(value)
+    return number(value) if kind == 'double' else value
+
+
 def defaults(specs):
     """``{name: default}`` for a sequence of specs."""
     return {s.name: s.default for s in specs}

@@ -21,7 +21,7 @@ import yaml
 import msg_defs
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.boom.supervisor import BoomSupervisor
-from sprayer_control.common.params import merged
+from sprayer_control.common.params import from_file_value, merged
 from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow.supervisor import FlowSupervisor
 from sprayer_control.ros import inputs
@@ -112,24 +112,6 @@ class _Quiet:
         pass
 
 
-def _as_spec_type(spec, value):
-    """A YAML value in the spec's type: lists become tuples, and numbers for doubles become
-    floats (PyYAML reads ``1e-3`` as text, ROS as a double)."""
-    def number(v):
-        if isinstance(v, str):
-            try:
-                return float(v)
-            except ValueError:
-                return v
-        if isinstance(v, int) and not isinstance(v, bool):
-            return float(v)
-        return v
-    kind = spec.kind
-    if isinstance(value, list):
-        return tuple(number(v) for v in value) if kind == 'double_array' else tuple(value)
-    return number(value) if kind == 'double' else value
-
-
 def node_parameters(doc, node_name, specs, source, strict=True):
     """The parameters of the node ``node_name`` (fully qualified) in a parameter-file
     mapping ``doc``, as ROS applies it: the sections ``/**``, ``/**/name``, ``name`` and
@@ -153,7 +135,7 @@ def node_parameters(doc, node_name, specs, source, strict=True):
         unknown = sorted(set(params) - set(known) - {'use_sim_time'})
         if unknown and strict:
             raise ValueError(f'{source}: unknown parameter(s) of {short}: {unknown}')
-        out.update({k: _as_spec_type(known[k], v) for k, v in params.items() if k in known})
+        out.update({k: from_file_value(known[k], v) for k, v in params.items() if k in known})
     if strict and not found:
         raise ValueError(f'{source}: no "{short}: ros__parameters:" section (keys: '
                          f'{sorted(doc)})')
