@@ -42,6 +42,8 @@ class FlowPlantNode(Node):
         self._t0_ns = self.get_clock().now().nanoseconds
         self._active = {}
         self.watchdog_trips = 0
+        #: When the watchdog last stopped the valve driver [ns of the node's clock].
+        self.last_watchdog_trip_ns = None
         # Any finite duty [%] with any stamp: the plant saturates it, the watchdog ages it.
         self._commands = Conditioner(SignalRules('valve command', '%', max_skew_s=math.inf))
         self._duty_pct = 0.0
@@ -76,6 +78,7 @@ class FlowPlantNode(Node):
         elif self._duty_pct != 0.0:
             self._duty_pct = 0.0           # watchdog: no command, the valve holds
             self.watchdog_trips += 1
+            self.last_watchdog_trip_ns = t_ns
         self._active = self.faults.active((t_ns - self._t0_ns) / 1e9)
         duty = actuator_command(self._duty_pct, self._active)
         # Physics does not skip: a late timer (lost tick, wall-time hiccup) advances the
@@ -111,6 +114,8 @@ class FlowPlantNode(Node):
         values = {
             'active_faults': ' '.join(str(f) for f in self._active.values()),
             'watchdog_trips': self.watchdog_trips,
+            'last_watchdog_trip_s': ('never' if self.last_watchdog_trip_ns is None else
+                                     f'{self.last_watchdog_trip_ns * 1e-9:.3f}'),
             'flow_true_lpm': self.plant.flow_lpm,
             'flow_measured_lpm': reading.flow_lpm if reading else float('nan'),
             'flowmeter_status': reading.status if reading else 'no sample yet',
