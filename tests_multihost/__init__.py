@@ -1,0 +1,1 @@
+"""Multi-host tests: the nodes in separate network namespaces (`make multihost`)."""
