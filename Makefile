@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.bench-installed
 
-.PHONY: venv demo psf-cases test lint docs bench bench-fresh clean
+.PHONY: venv demo psf-cases test multihost lint docs bench bench-fresh clean
 
 venv: $(STAMP)
 
@@ -35,8 +35,15 @@ psf-cases: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q tests
 
+## The nodes on separate hosts: network namespaces on a bridge, one cable pulled (about 2 min,
+## docs/multihost.md; figures in out/multihost.json). Needs root and iproute2; otherwise every
+## test is skipped with the reason and the target still succeeds. Not part of `make test`.
+multihost: $(STAMP)
+	$(PY) -m pytest -q -rs tests_multihost
+
 lint: $(STAMP)
-	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tools tests bench setup.py
+	$(PY) -m flake8 sprayer_control sprayer_sim msg_defs tools tests tests_multihost bench \
+		setup.py
 
 ## Benchmark-only peers (QP solvers, psutil): never runtime dependencies.
 $(BENCH_STAMP): requirements-bench.txt $(STAMP)

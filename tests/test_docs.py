@@ -22,6 +22,6 @@ def test_readme_names_every_executable_topic_and_the_quick_start(repo):
 
 def test_lint(repo):
     proc = subprocess.run([sys.executable, '-m', 'flake8', 'sprayer_control', 'sprayer_sim',
-                           'msg_defs', 'tools', 'tests', 'bench', 'setup.py'], capture_output=True,
-                          text=True, cwd=repo)
+                           'msg_defs', 'tools', 'tests', 'tests_multihost', 'bench', 'setup.py'],
+                          capture_output=True, text=True, cwd=repo)
     assert proc.returncode == 0, proc.stdout + proc.stderr
