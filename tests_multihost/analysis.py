@@ -40,6 +40,28 @@ def first_after(series, stamp_ns):
     return min(later, key=lambda s: s[1]) if later else None
 
 
+def last_across(received, sent, cut_ns, back_ns):
+    """Stamps (lo, hi) that bound the last sample of a stream that crossed a cut cable.
+
+    received: the stream as a probe next to the receiver saw it; lo is the newest sample it
+    received before the cable came back (``back_ns``; samples queued during the cut arrive
+    later). sent: the stream as a probe next to the sender saw it; hi is its newest sample
+    stamped before the cut was complete (``cut_ns``), at least lo. The receiver itself may
+    have got one sample more than its probe, never one sent after the cut.
+    """
+    lo = last_before(received, back_ns)[1]
+    return lo, max([lo] + [s[1] for s in sent if s[1] < cut_ns])
+
+
+def onset(series, end_ns, is_safe):
+    """The first sample of the unbroken run of samples ``is_safe`` that lasts until
+    ``end_ns`` (None when the last sample before it is not safe)."""
+    run = None
+    for s in sorted(window(series, end_ns=end_ns), key=lambda s: s[1]):
+        run = (run or s) if is_safe(s) else None
+    return run
+
+
 def max_step(series, column=2):
     """Largest change of ``column`` between consecutive samples (by stamp)."""
     values = [s[column] for s in sorted(series, key=lambda s: s[1])]

@@ -20,7 +20,6 @@ PLANT_PARAMS = {'terrain': 'flat'}
 #: Control steps after the hold that make the engage [steps].
 ENGAGE_STEPS = 5
 PLANT = merged(BOOM_PLANT_PARAMS, PLANT_PARAMS)
-PERIOD_S = CTRL['sample_time_s']
 STALE_S = CTRL['cylinder_timeout_s']
 LOCK_S = PLANT['command_timeout_s']
 CYLINDER, COMMAND, HEIGHT = (msg_defs.BOOM_CYLINDER.name, msg_defs.BOOM_VALVE_COMMAND.name,
@@ -51,6 +50,7 @@ def run(workdir, several):
         events['down'] = time.time_ns()
         if several:
             topo.set_link('plant', False)
+            events['cut'] = time.time_ns()
             try:
                 h.wait(OUTAGE_S)
             finally:
@@ -92,36 +92,32 @@ def test_the_boom_loop_on_one_host_and_on_two_with_the_plant_cut_off(tmp_path, f
     ctrl, plant, ev, busy = run(tmp_path / 'two', several=True)
     two = normal_figures(ctrl, plant, ev)
     figures.add('boom wall time: two hosts', {**two, 'busy_cores': busy})
-    down, up = ev['down'], ev['up']
+    down, cut, up = ev['down'], ev['cut'], ev['up']
 
-    # The plant: the last command it had; its load-holding valve locks the cylinder at its
-    # first sample more than command_timeout_s later (that sample's own lateness aside) and
-    # keeps it locked until the cable is back.
-    last_cmd = an.last_before(plant[COMMAND], up)
+    # The plant: from its first sample more than command_timeout_s after the last command
+    # that reached it, the load-holding valve keeps the cylinder locked (no motion) until
+    # the cable is back; /diagnostics ERROR.
     cylinder = sorted(plant[CYLINDER], key=lambda s: s[1])
-    lock = next(s for s in cylinder if s[1] > last_cmd[1] and s[3] == 0.0)
-    before_lock = max(s[1] for s in cylinder if s[1] < lock[1])
-    lock_late_s = max(0.0, (lock[1] - before_lock) / NS - PLANT['sample_time_s'])
-    lock_s = (lock[1] - last_cmd[1]) / NS
-    locked = an.window(cylinder, lock[1], up)
-    assert LOCK_S - PLANT['sample_time_s'] < lock_s, lock_s
-    assert lock_s <= LOCK_S + PLANT['sample_time_s'] + lock_late_s + 1e-3, (lock_s, lock_late_s)
-    assert all(s[2] == lock[2] and s[3] == 0.0 for s in locked), locked[:5]
+    lo, hi = an.last_across(plant[COMMAND], ctrl[COMMAND], cut, up)
+    due = an.first_after(cylinder, hi + LOCK_S * NS)
+    frozen = an.window(cylinder, due[1], up)
+    assert frozen and all(s[2] == due[2] and s[3] == 0.0 for s in frozen), frozen[:3]
+    lock = an.onset(cylinder, up, lambda s: s[3] == 0.0)
+    assert lock[1] > lo + LOCK_S * NS, (lock, lo)
     assert an.window(an.statuses(plant[DIAG], '/boom_plant', 2, 'locked'), lock[1], up)
+    lock_ms = an.ms(lock[1] - lo)
+    command_spread_ms = an.ms(hi - lo)
 
-    # The controller: the last cylinder position it had; the valve stopped (0 V) from the
-    # first control instant more than cylinder_timeout_s later until the cable is back;
+    # The controller: from its first step more than cylinder_timeout_s after the last
+    # cylinder position that reached it, the valve stopped (0 V) until the cable is back;
     # /diagnostics ERROR.
-    last_cyl = an.last_before(ctrl[CYLINDER], up)
     commands = sorted(ctrl[COMMAND], key=lambda s: s[1])
-    hold = next(s for s in commands if s[1] > last_cyl[1] and s[2] == 0.0)
-    before_hold = max(s[1] for s in commands if s[1] < hold[1])
-    hold_late_s = max(0.0, (hold[1] - before_hold) / NS - PERIOD_S)
-    hold_s = (hold[1] - last_cyl[1]) / NS
-    assert STALE_S - PERIOD_S < hold_s <= STALE_S + PERIOD_S + hold_late_s + 1e-3, \
-        (hold_s, hold_late_s)
-    assert all(s[2] == 0.0 for s in an.window(commands, hold[1], up))
-    error = an.first_after(an.statuses(ctrl[DIAG], '/boom_controller', 2, 'cylinder'), hold[1])
+    lo, hi = an.last_across(ctrl[CYLINDER], plant[CYLINDER], cut, up)
+    stopped = an.window(commands, an.first_after(commands, hi + STALE_S * NS)[1], up)
+    assert stopped and all(s[2] == 0.0 for s in stopped), stopped[:3]
+    hold = an.onset(commands, up, lambda s: s[2] == 0.0)
+    error = an.first_after(an.statuses(ctrl[DIAG], '/boom_controller', 2, 'cylinder'),
+                           hold[1] - 1)
     assert error is not None and error[1] < up
 
     # Back: control engages without a bump (from the hold's 0 V, the first steps no larger
@@ -132,11 +128,11 @@ def test_the_boom_loop_on_one_host_and_on_two_with_the_plant_cut_off(tmp_path, f
     engage = an.max_step(after[:ENGAGE_STEPS + 1])
     recovery = {
         'cable_pulled_s': (up - down) / NS,
-        'plant_lock_after_last_command_ms': lock_s * 1e3,
-        'plant_lock_tick_late_ms': lock_late_s * 1e3,
-        'controller_hold_after_last_cylinder_ms': hold_s * 1e3,
-        'controller_hold_tick_late_ms': hold_late_s * 1e3,
-        'controller_error_after_last_cylinder_s': (error[1] - last_cyl[1]) / NS,
+        'plant_lock_after_last_command_ms': lock_ms,
+        'plant_last_command_uncertain_by_ms': command_spread_ms,
+        'controller_stop_after_last_cylinder_ms': an.ms(hold[1] - lo),
+        'controller_last_cylinder_uncertain_by_ms': an.ms(hi - lo),
+        'controller_error_after_last_cylinder_s': (error[1] - lo) / NS,
         'first_control_after_cable_back_s': (resumed[1] - up) / NS,
         'cylinder_moving_after_cable_back_s': (moving[1] - up) / NS,
         'largest_valve_step_engage_v': engage,
