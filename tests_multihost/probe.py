@@ -5,7 +5,8 @@ saw as JSON to ``--out`` and exits. Every sample is ``[receive_ns, stamp_ns, val
 (the receive time on this host's wall clock, which the namespaces share); /diagnostics
 statuses are ``[receive_ns, stamp_ns, name, level, message, {key: value}]``. It prints
 ``ready`` once every ``--ready`` topic has delivered a message, and ``done`` once the
-``--done`` topic has delivered one stamped at or after the given time.
+``--done`` topic has delivered one stamped at or after the given time, and ``matched``
+once every recorded topic has a publisher.
 
     python -m tests_multihost.probe --record flow/measured,/diagnostics \\
         --publish flow/setpoint=2.5e-4 --ready flow/measured --out probe.json
@@ -103,10 +104,13 @@ def main(argv=None):
     probe = Probe(args.name, record, publish)
     executor = SingleThreadedExecutor()
     executor.add_node(probe)
-    said_ready = said_done = False
+    said_ready = said_done = said_matched = False
     try:
         while not stop:
             executor.spin_once(timeout_sec=0.05)
+            if not said_matched and all(probe.count_publishers(t) for t in record):
+                print('matched', flush=True)
+                said_matched = True
             if not said_ready and all(probe.samples[t] for t in ready):
                 print('ready', flush=True)
                 said_ready = True

@@ -55,6 +55,7 @@ def run_lockstep(workdir, three):
             h.probe(place['plant'], record=[TRUE])
         h.node(place['plant'], 'sprayer_sim.nodes.flow_plant', SIM_FILES)
         h.node(place['ctrl'], 'sprayer_control.nodes.flow_controller', SIM_FILES)
+        h.wait_for('matched')              # the probes miss nothing once the clock runs
         # The clock starts 1.5 s after it sees the lock-step publishers: every node has
         # found every other by then (0.1 s, the file's value, is not enough across hosts).
         h.node(place['clock'], 'sprayer_sim.nodes.sim_clock', SIM_FILES, start_delay_s=1.5)
