@@ -249,3 +249,39 @@ def test_a_misspelled_parameter_is_named_in_a_warning(tmp_path):
         proc.send_signal(signal.SIGINT)
         assert proc.wait(15) == 0
         proc.stdout.close()
+
+
+ENTRIES = [('sprayer_control.nodes.entry', 'boom_controller'),
+           ('sprayer_control.nodes.entry', 'flow_controller'),
+           ('sprayer_sim.nodes.entry', 'flow_plant'), ('sprayer_sim.nodes.entry', 'sim_clock')]
+
+
+@pytest.mark.parametrize('delay_s', [0.5, 1.5])
+def test_a_ctrl_c_during_start_up_ends_the_executable_quietly(delay_s):
+    """The executables import their node (numpy, scipy, rclpy) under the entry point's
+    guard: a SIGINT while that runs ends them with 0 and no traceback. (Earlier than the
+    interpreter's own start-up, some 0.1 s, nothing of the package runs yet.)"""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + pick_domain_id() % 50),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    procs = []
+    for module, name in ENTRIES:
+        code = f'from {module} import {name} as main; raise SystemExit(main())'
+        procs.append(subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True, env=env))
+    time.sleep(delay_s)
+    for proc in procs:
+        proc.send_signal(signal.SIGINT)
+    for proc, (_, name) in zip(procs, ENTRIES):
+        code = proc.wait(30)
+        out = proc.stdout.read()
+        proc.stdout.close()
+        assert code == 0 and 'Traceback' not in out, (name, code, out)
+
+
+def test_each_executable_entry_says_what_its_node_module_says():
+    import importlib
+    for module, name in ENTRIES + [('sprayer_sim.nodes.entry', 'boom_plant'),
+                                   ('sprayer_sim.nodes.entry', 'ultrasonic_sensor')]:
+        entry = getattr(importlib.import_module(module), name)
+        node = importlib.import_module(f'{module.rsplit(".", 1)[0]}.{name}')
+        assert entry.__doc__.strip() == node.__doc__.strip().splitlines()[0], name

@@ -1,0 +1,13 @@
+"""The controller nodes' executables (console scripts): see sprayer_control.ros.entry."""
+
+from sprayer_control.ros.entry import run_quietly
+
+
+def flow_controller():
+    """``flow_controller``: the spray-liquid flow loop (constrained GPC or PSF law) as a ROS 2 node."""  # noqa: E501
+    return run_quietly('sprayer_control.nodes.flow_controller')
+
+
+def boom_controller():
+    """``boom_controller``: the boom-height cascade (P on the cylinder, filtered PID on the height)."""  # noqa: E501
+    return run_quietly('sprayer_control.nodes.boom_controller')

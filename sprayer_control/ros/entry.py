@@ -1,0 +1,17 @@
+"""Start a node executable so that a Ctrl-C at any moment of its start-up ends it quietly."""
+
+import importlib
+
+
+def run_quietly(module):
+    """Import the node module ``module`` and run its ``main()``; return the exit code.
+
+    The import (numpy, scipy, rclpy: a second or more) happens here rather than in the
+    executable's own import line, so a SIGINT during it, or before ``main()`` has put its
+    own handlers in place, ends the process with 0 instead of a KeyboardInterrupt
+    traceback.
+    """
+    try:
+        return importlib.import_module(module).main()
+    except KeyboardInterrupt:
+        return 0
