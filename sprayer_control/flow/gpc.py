@@ -357,8 +357,8 @@ class GpcController:
         if not self.initialized:
             self.reset(y)
         d, t = self.design, self._t_seq
-        self._y.push(y, t)
-        self._y_mod.push(y, t)
+        self._y.push_undoable(y, t)
+        self._y_mod.push_undoable(y, t)
         u_prev, u_free = self.u, self.u_free
         if self._law is None:
             a = d.a_vector(self._du.newest_filt(d.n_du), self._y.newest_filt(d.n_y), r)
@@ -373,8 +373,7 @@ class GpcController:
             u = self.bounds.clip(u_prev, asked)
             du_law = u - u_prev
         else:
-            qp, u, du_law = self._explicit(r, u_prev)
-            asked = u_prev + float(qp.du[0])
+            qp, u, du_law, asked = self._explicit(r, u_prev)
         if not math.isfinite(asked):
             self._y.undo_push()
             self._y_mod.undo_push()
@@ -390,7 +389,8 @@ class GpcController:
         return StepResult(u, du, r, y, qp, self.bounds.on_bound(u))
 
     def _explicit(self, r, u_prev):
-        """One step of the explicit law: (QpResult, applied u, Δu for the law memory)."""
+        """One step of the explicit law: (QpResult, applied u, Δu for the law memory, the
+        input the law asked for)."""
         law = self._law
         du_law = (self._law_du.dot_filt(self._k_du) + self._law_y.dot_filt(self._k_y)) + \
             self._k_r * r
@@ -404,7 +404,7 @@ class GpcController:
             if self.bounds.conflict(u_prev):
                 status = 'bounds_conflict'
         qp = QpResult(np.array([u_asked - u_prev]), 0, status, violation)
-        return qp, u, (du_law if self._law_du is self._du_law else u - u_prev)
+        return qp, u, (du_law if self._law_du is self._du_law else u - u_prev), u_asked
 
     @property
     def gain_on_y0(self):

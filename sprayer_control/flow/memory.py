@@ -60,14 +60,18 @@ class SignalHistory:
         self._raw[:] = [value] * (2 * self._n)
         self._filt[:] = [value / float(np.sum(t))] * (2 * self._n)
 
+    def push_undoable(self, value, t):
+        """:meth:`push`, keeping what it overwrites so that :meth:`undo_push` can restore it."""
+        h = self._head - 1 if self._head else self._n - 1
+        self._undo = (self._head, self._raw[h], self._filt[h])
+        self.push(value, t)
+
     def push(self, value, t):
         """Append a sample; the filtered sample is ``value - Σ t_i filt(k-i)``.
 
         t: T's coefficients from z^0 (a tuple of floats is quickest)."""
         n = self._n
         h = self._head - 1 if self._head else n - 1
-        # What the push overwrites, so that undo_push can restore it.
-        self._undo = (self._head, self._raw[h], self._filt[h])
         self._head = h
         self._raw[h] = self._raw[h + n] = value
         if len(t) > 1:
@@ -75,7 +79,7 @@ class SignalHistory:
         self._filt[h] = self._filt[h + n] = value
 
     def undo_push(self):
-        """Take back the last :meth:`push` (and any :meth:`shift_newest` after it)."""
+        """Take back the last :meth:`push_undoable` (and any :meth:`shift_newest` after it)."""
         head, raw, filt = self._undo
         h, n = self._head, self._n
         self._raw[h] = self._raw[h + n] = raw
