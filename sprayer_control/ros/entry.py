@@ -13,5 +13,10 @@ def run_quietly(module):
     """
     try:
         return importlib.import_module(module).main()
-    except KeyboardInterrupt:
-        return 0
+    except BaseException as exc:
+        # rclpy turns an interrupted import of its C extension into an ImportError.
+        while exc is not None:
+            if isinstance(exc, KeyboardInterrupt):
+                return 0
+            exc = exc.__cause__ or exc.__context__
+        raise
