@@ -124,6 +124,25 @@ class Hosts:
                 *lines, said[0] = said[0].split(b'\n')
                 said[1].update(line.decode().strip() for line in lines)
 
+    def run_with_outage(self, topo, events, normal_s, outage_s, recovery_s, cut=True):
+        """Wait for the probes, run ``normal_s``, then (``cut``) pull the plant host's cable
+        for ``outage_s`` and run ``recovery_s`` more; record the instants (time_ns) in
+        ``events``: ready, down, and with a cut, cut and up. Returns :meth:`collect`."""
+        self.wait_for('ready')
+        events['ready'] = time.time_ns()
+        self.wait(normal_s)
+        events['down'] = time.time_ns()
+        if cut:
+            topo.set_link('plant', False)
+            events['cut'] = time.time_ns()
+            try:
+                self.wait(outage_s)
+            finally:
+                events['up'] = time.time_ns()
+                topo.set_link('plant', True)
+            self.wait(recovery_s)
+        return self.collect()
+
     def collect(self):
         """Stop the probes and return what each recorded, by host."""
         _stop_all([p for p, _ in self.probes.values()], self.stop_timeout_s, signal.SIGTERM)

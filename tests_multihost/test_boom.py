@@ -1,7 +1,6 @@
 """The boom loop with the plant and the sensor on one host and the controller on another,
 against the same loop on one host; then the plant's cable pulled."""
 
-import time
 
 import numpy as np
 
@@ -44,20 +43,7 @@ def run(workdir, several):
         h.probe(ctrl_host, [CYLINDER, COMMAND, HEIGHT, DIAG], ready=[CYLINDER, COMMAND, HEIGHT])
         if several:
             h.probe(plant_host, [CYLINDER, COMMAND, DIAG], ready=[CYLINDER, COMMAND])
-        h.wait_for('ready')
-        events['ready'] = time.time_ns()
-        h.wait(NORMAL_S)
-        events['down'] = time.time_ns()
-        if several:
-            topo.set_link('plant', False)
-            events['cut'] = time.time_ns()
-            try:
-                h.wait(OUTAGE_S)
-            finally:
-                events['up'] = time.time_ns()
-                topo.set_link('plant', True)
-            h.wait(RECOVERY_S)
-        seen = h.collect()
+        seen = h.run_with_outage(topo, events, NORMAL_S, OUTAGE_S, RECOVERY_S, cut=several)
         for name, (code, out) in h.stop_nodes().items():
             assert code == 0 and 'Traceback' not in out, (name, code, out)
     return seen[ctrl_host]['samples'], seen[plant_host]['samples'], events, load.busy_cores

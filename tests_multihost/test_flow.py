@@ -1,7 +1,6 @@
 """The flow loop with the plant, the controller and the clock on separate hosts (network
 namespaces on a bridge), against the same loop on one host; then one cable pulled."""
 
-import time
 
 import numpy as np
 
@@ -154,20 +153,7 @@ def run_wall(workdir, several):
             h.probe(plant_host, plant_topics, ready=[COMMAND, TRUE])
         else:
             h.probe(ctrl_host, ctrl_topics + [TRUE], setpoint, ready=[MEASURED, COMMAND])
-        h.wait_for('ready')
-        events['ready'] = time.time_ns()
-        h.wait(NORMAL_S)
-        events['down'] = time.time_ns()
-        if several:
-            topo.set_link('plant', False)
-            events['cut'] = time.time_ns()
-            try:
-                h.wait(OUTAGE_S)
-            finally:
-                events['up'] = time.time_ns()
-                topo.set_link('plant', True)
-            h.wait(RECOVERY_S)
-        seen = h.collect()
+        seen = h.run_with_outage(topo, events, NORMAL_S, OUTAGE_S, RECOVERY_S, cut=several)
         _stopped_cleanly(h.stop_nodes())
     events['setpoint'] = seen[ctrl_host]['published'][msg_defs.FLOW_SETPOINT.name][0]
     return seen[ctrl_host]['samples'], seen[plant_host]['samples'], events, load.busy_cores
