@@ -95,7 +95,7 @@ def test_every_clock_value_leaves_the_node_running_and_reported(name):
         clock.publish(bad)
         spin(0.2)
         play([2.5 + 0.1 * k for k in range(10)])
-        play([1.0 + 0.1 * k for k in range(15)])               # back by 2.4 s
+        play([1.0 + 0.1 * k for k in range(30)])               # back by 2.4 s
         play([1000.0 + 0.1 * k for k in range(25)])            # forward by 998 s
         spin(0.5)
         assert proc.poll() is None, proc.stdout.read()

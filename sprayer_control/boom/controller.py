@@ -28,7 +28,7 @@ import math
 from scipy import signal
 
 from sprayer_control.boom.model import SEED_KPH, SEED_PID
-from sprayer_control.common.params import merged, ParamSpec
+from sprayer_control.common.params import merged, ParamSpec, Reconfigurable
 
 
 class AntiWindup(str, Enum):
@@ -193,7 +193,7 @@ class BoomStep:
     status = None
 
 
-class BoomController:
+class BoomController(Reconfigurable):
     """The cascade; ``config`` is a dict of :data:`BOOM_CONTROLLER_PARAMS` values."""
 
     def __init__(self, config=None):
@@ -233,12 +233,6 @@ class BoomController:
     def config(self):
         """The parameter values in use."""
         return self.tuning.config
-
-    def reconfigure(self, changes):
-        """Validate and apply a dict of parameter changes."""
-        config = dict(self.config)
-        config.update(changes)
-        self.apply(self.prepare(config))
 
     def release(self):
         """The loop stops commanding (the valve is held at 0 V): the next step engages again

@@ -16,6 +16,7 @@ from sprayer_control.boom.controller import BoomController
 from sprayer_control.common.conditioning import (Conditioner, RADIATION_TYPES, rep117_reason,
                                                  SignalRules)
 from sprayer_control.common.health import ERROR, Health, OK, StepRecord, StepWindow, WARN
+from sprayer_control.common.params import Reconfigurable
 
 
 def height_rules(config):
@@ -37,7 +38,7 @@ def cylinder_rules(config):
 SETPOINT_RULES = SignalRules('height setpoint', 'm', max_skew_s=math.inf)
 
 
-class BoomSupervisor:
+class BoomSupervisor(Reconfigurable):
     """The boom loop's policy around a :class:`BoomController`.
 
     config: parameter values by :data:`~sprayer_control.boom.controller.
@@ -74,12 +75,6 @@ class BoomSupervisor:
         self.controller.apply(tuning)
         self.heights.reconfigure(height_rules(tuning.config))
         self.cylinder.reconfigure(cylinder_rules(tuning.config))
-
-    def reconfigure(self, changes):
-        """Validate and apply a dict of parameter changes."""
-        config = dict(self.config)
-        config.update(changes)
-        self.apply(self.prepare(config))
 
     def release(self):
         """Stop commanding: see :meth:`BoomController.release`."""

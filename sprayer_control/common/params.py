@@ -156,3 +156,15 @@ LIFECYCLE_PARAMS = (
               'lifecycle transitions (ros2 lifecycle set <node> configure, activate).',
               read_only=True),
 )
+
+
+class Reconfigurable:
+    """``reconfigure(changes)`` for a class with ``config`` (the parameter values in use),
+    ``prepare(config)`` (validate, build; ValueError with the reason) and ``apply(parts)``
+    (switch to what prepare built)."""
+
+    def reconfigure(self, changes):
+        """Validate and apply a dict of parameter changes in one go."""
+        config = dict(self.config)
+        config.update(changes)
+        self.apply(self.prepare(config))

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from sprayer_control.common.params import merged, ParamSpec
+from sprayer_control.common.params import merged, ParamSpec, Reconfigurable
 from sprayer_control.flow.bounds import InputBounds
 from sprayer_control.flow.gpc import GpcController, GpcDesign, GpcTuning
 from sprayer_control.flow.model import LOOP_DELAY, PolyModel, SEED_FLOW_MODEL
@@ -196,7 +196,7 @@ def check_budget(parts, measured):
                          f'beyond {where}; shorten the horizons or pick a faster solver')
 
 
-class FlowController:
+class FlowController(Reconfigurable):
     """GPC on the valve duty (a QP solver or an explicit PSF law, parameter ``solver``),
     held while it has no measurement or no setpoint.
 
@@ -247,12 +247,6 @@ class FlowController:
         """Switch to prepared parts from the next step on, bumplessly."""
         self.gpc.configure(parts.design, parts.bounds, parts.solver)
         self.parts = parts
-
-    def reconfigure(self, changes):
-        """Validate and apply ``changes`` (a dict of parameter values) in one go."""
-        config = dict(self.config)
-        config.update(changes)
-        self.apply(self.prepare(config))
 
     def release(self):
         """The loop stops commanding (duty 0: the plunger holds): the GPC restarts from the

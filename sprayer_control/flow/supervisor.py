@@ -14,6 +14,7 @@ import time
 
 from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import ERROR, Health, OK, StepRecord, StepWindow, WARN
+from sprayer_control.common.params import Reconfigurable
 from sprayer_control.flow.controller import (FlowController, FlowStep, OffRateAlarm,
                                              step_budget_s)
 
@@ -33,7 +34,7 @@ def measurement_rules(config):
 SETPOINT_RULES = SignalRules('flow setpoint', 'l/min', lo=0.0, max_skew_s=math.inf)
 
 
-class FlowSupervisor:
+class FlowSupervisor(Reconfigurable):
     """The flow loop's policy around a :class:`FlowController`.
 
     config: parameter values by :data:`~sprayer_control.flow.controller.
@@ -78,12 +79,6 @@ class FlowSupervisor:
         self.measurement.reconfigure(measurement_rules(c))
         self.alarm.pct, self.alarm.delay_s = c['off_rate_pct'], c['off_rate_delay_s']
         self._budget_s = step_budget_s(c)
-
-    def reconfigure(self, changes):
-        """Validate and apply a dict of parameter changes in one go."""
-        config = dict(self.config)
-        config.update(changes)
-        self.apply(self.prepare(config))
 
     def release(self):
         """Stop commanding: see :meth:`FlowController.release`."""
