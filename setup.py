@@ -17,7 +17,8 @@ setup(
     # The ROS 2 runtime (rclpy, messages) comes from ROS or from requirements-ros.txt,
     # never from here: PyPI wheels would shadow an apt-installed ROS.
     install_requires=['setuptools', 'numpy', 'scipy', 'daqp', 'control', 'pyyaml', 'matplotlib',
-                      'tqdm', 'rosbags'],
+                      'tqdm', 'rosbags', 'shapely', 'geojson'],
+    package_data={'sprayer_sim.plants': ['sprayers/*.yaml']},
     zip_safe=True,
     maintainer='Sprayer control maintainers',
     maintainer_email='maintainers@users.noreply.sprayercontrol.example',

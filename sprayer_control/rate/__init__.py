@@ -1,0 +1,1 @@
+"""The application-rate layer on the flow loop: l/ha, speed, sections, nozzles, maps (ROS-free)."""
