@@ -258,8 +258,11 @@ class FlowController(Reconfigurable):
         """The last applied duty [%]."""
         return self.gpc.u
 
-    def step(self, setpoint_lpm, flow_lpm, stale=False):
-        """One control instant with the setpoint and this sample's measurement [l/min].
+    def step(self, setpoint_lpm, flow_lpm, stale=False, future_lpm=None):
+        """One control instant with the setpoint and this sample's measurement [l/min];
+        ``future_lpm``: the setpoints of the next samples when they are known, r(k+1),
+        r(k+2), ... [l/min] (preview, see :meth:`GpcController.step`), clamped as the
+        setpoint is.
 
         Either may be None. A missing measurement (a lost sample) is replaced by the design
         model's prediction (mode 'control_predicted'), so an old value is never fed to the
@@ -286,8 +289,16 @@ class FlowController(Reconfigurable):
         if not float(setpoint_lpm) >= 0.0:           # NaN included
             raise ValueError(f'the flow setpoint must be finite and >= 0 l/min, got '
                              f'{setpoint_lpm}')
-        r = min(float(setpoint_lpm), self.config['max_setpoint_lpm'])
-        result = self.gpc.step(r, flow_lpm)
+        top = self.config['max_setpoint_lpm']
+        r = min(float(setpoint_lpm), top)
+        future = None
+        if future_lpm is not None:
+            future = np.asarray(future_lpm, dtype=float).ravel()
+            if future.size == 0 or not np.all(future >= 0.0):     # NaN included
+                raise ValueError(f'the future setpoints must be finite and >= 0 l/min, got '
+                                 f'{future.tolist()}')
+            future = np.minimum(future, top)
+        result = self.gpc.step(r, flow_lpm, future)
         return FlowStep(result.u, mode, r, flow_lpm, result)
 
 

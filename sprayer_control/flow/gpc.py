@@ -107,6 +107,8 @@ class GpcDesign:
       H (Np x Np), P (Np x n_du), Q (Np x n_y): predictor, with P, Q the T-filtered
         P̃, Q̃ when T != 1 (then the past signals fed to :meth:`a_vector` are Δu/T, y/T).
       S (Nu x Nu), X (Nu x (n_du + n_y + 1)): compact law, columns of X ordered Δu←, y←, r.
+      R (Nu x (N2 - N1 + 1)): the weights of a known future reference r(k+N1..k+N2)
+        (``-δ H1ᵀ``); with a constant one its rows sum to X's last column.
       n_du = len(Δu←), n_y = len(y←).
     """
 
@@ -177,11 +179,11 @@ class GpcDesign:
             raise ValueError(
                 'S = δ H1ᵀH1 + λI is singular: with λ = 0 the rows N1..N2 must see every '
                 'move of the control horizon (increase N2 or λ, or decrease Nu)')
-        X = np.hstack([d * h1.T @ P[rows], d * h1.T @ Q[rows],
-                       -d * h1.sum(axis=0)[:, None]])
+        R = -d * h1.T
+        X = np.hstack([d * h1.T @ P[rows], d * h1.T @ Q[rows], R.sum(axis=1)[:, None]])
         if not np.all(np.isfinite(X)):
             raise ValueError(f'the design model is degenerate: {self._degenerate()}')
-        self.H, self.P, self.Q, self.S, self.X = H, P, Q, S, X
+        self.H, self.P, self.Q, self.S, self.X, self.R = H, P, Q, S, X, R
         self.n_du, self.n_y = n_du, n_y
 
     @property
@@ -193,10 +195,25 @@ class GpcDesign:
         """First row of ``-S^-1 X``: ``Δu(k) = K [Δu←; y←; r]`` without constraints."""
         return -np.linalg.solve(self.S, self.X)[0]
 
-    def a_vector(self, du_past, y_past, r):
-        """``a = X [Δu←; y←; r]`` (shape Nu) for the (filtered, if T != 1) past signals."""
-        return self.X[:, :self.n_du] @ du_past + self.X[:, self.n_du:-1] @ y_past + \
-            self.X[:, -1] * r
+    def future_rows(self, future):
+        """The reference over the cost's rows, r(k+N1..k+N2) (shape N2 - N1 + 1), from a
+        known future ``future`` = r(k+1), r(k+2), ... (at least one value; one shorter than
+        N2 is held at its last value, one longer is cut)."""
+        f = np.asarray(future, dtype=float).ravel()
+        if f.size == 0:
+            raise ValueError('a future reference needs at least one value')
+        n1, n2 = self.tuning.n1, self.tuning.n2
+        if f.size < n2:
+            f = np.concatenate([f, np.full(n2 - f.size, f[-1])])
+        return f[n1 - 1:n2]
+
+    def a_vector(self, du_past, y_past, r, future=None):
+        """``a = X [Δu←; y←; r]`` (shape Nu) for the (filtered, if T != 1) past signals;
+        with ``future`` (see :meth:`future_rows`) the constant r is replaced by it."""
+        a = self.X[:, :self.n_du] @ du_past + self.X[:, self.n_du:-1] @ y_past
+        if future is None:
+            return a + self.X[:, -1] * r
+        return a + self.R @ self.future_rows(future)
 
     def polynomial_law(self):
         """The unconstrained law as polynomials in z^-1.
@@ -323,6 +340,7 @@ class GpcController:
             n_du, n_y = design.n_du, design.n_y
             self._k_du, self._k_y = k[:n_du].tolist(), k[n_du:n_du + n_y].tolist()
             self._k_r = float(k[-1])
+            self._k_future = -np.linalg.solve(design.S, design.R)[0]
             self._law_du = self._du_law if law.reads_own_du else self._du
             self._law_y = self._y_mod if law.reads_modified_y else self._y
         self._t = new_t
@@ -343,17 +361,26 @@ class GpcController:
             history.fill(0.0, self._t)
         self.initialized = True
 
-    def step(self, r, y):
+    def step(self, r, y, future=None):
         """Compute and apply the input for this sample from reference r and measurement y.
 
-        Raises ValueError for a non-finite r or y, or when they make the law's input
-        non-finite (a value so large that the law overflows), leaving the controller as it
-        was: one NaN in the memory would poison every later step.
+        ``future``: the reference ahead when it is known, r(k+1), r(k+2), ... (held at its
+        last value up to N2, see :meth:`GpcDesign.future_rows`): the cost then tracks it
+        instead of a constant r (preview); ``[r] * N2`` gives the same step as None.
+
+        Raises ValueError for a non-finite r, y or future, or when they make the law's
+        input non-finite (a value so large that the law overflows), leaving the controller
+        as it was: one NaN in the memory would poison every later step.
         """
         r, y = float(r), float(y)
         if not (abs(r) <= self.MAX_MAGNITUDE and abs(y) <= self.MAX_MAGNITUDE):
             raise ValueError(f'reference and measurement must be finite and within '
                              f'±{self.MAX_MAGNITUDE:g}, got r={r}, y={y}')
+        if future is not None:
+            future = np.asarray(future, dtype=float).ravel()
+            if future.size == 0 or not np.all(np.abs(future) <= self.MAX_MAGNITUDE):
+                raise ValueError(f'the future reference must be non-empty, finite and within '
+                                 f'±{self.MAX_MAGNITUDE:g}, got {future.tolist()}')
         if not self.initialized:
             self.reset(y)
         d, t = self.design, self._t_seq
@@ -361,7 +388,8 @@ class GpcController:
         self._y_mod.push_undoable(y, t)
         u_prev, u_free = self.u, self.u_free
         if self._law is None:
-            a = d.a_vector(self._du.newest_filt(d.n_du), self._y.newest_filt(d.n_y), r)
+            a = d.a_vector(self._du.newest_filt(d.n_du), self._y.newest_filt(d.n_y), r,
+                           future)
             if self.bounds.conflict(u_prev):
                 # No input meets both bounds: no QP to solve; clip() keeps the amplitude.
                 du_free = -self.solver.S_inv @ a
@@ -373,7 +401,7 @@ class GpcController:
             u = self.bounds.clip(u_prev, asked)
             du_law = u - u_prev
         else:
-            qp, u, du_law, asked = self._explicit(r, u_prev)
+            qp, u, du_law, asked = self._explicit(r, u_prev, future)
         if not math.isfinite(asked):
             self._y.undo_push()
             self._y_mod.undo_push()
@@ -388,12 +416,14 @@ class GpcController:
             self.u_free = u
         return StepResult(u, du, r, y, qp, self.bounds.on_bound(u))
 
-    def _explicit(self, r, u_prev):
+    def _explicit(self, r, u_prev, future=None):
         """One step of the explicit law: (QpResult, applied u, Δu for the law memory, the
         input the law asked for)."""
         law = self._law
+        reference = self._k_r * r if future is None else \
+            float(self._k_future @ self.design.future_rows(future))
         du_law = (self._law_du.dot_filt(self._k_du) + self._law_y.dot_filt(self._k_y)) + \
-            self._k_r * r
+            reference
         u_asked = law.asked(self, u_prev, du_law)
         u = self.bounds.clip(u_prev, u_asked)
         law.clipped(self, u, u_asked)
