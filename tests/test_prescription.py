@@ -1,0 +1,161 @@
+"""The prescription map: zones and rates from GeoJSON or Python, point queries, the rate
+ahead, overlaps, the round trip and the refusals."""
+
+import json
+import math
+
+import geojson
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from sprayer_control.rate.prescription import PrescriptionMap
+
+FIELD = [(0.0, 0.0), (100.0, 0.0), (100.0, 50.0), (0.0, 50.0)]
+PATCH = [(40.0, 10.0), (60.0, 10.0), (60.0, 30.0), (40.0, 30.0)]
+
+
+def collection(features, **extra):
+    return {'type': 'FeatureCollection', 'features': features, **extra}
+
+
+def feature(ring, **props):
+    return {'type': 'Feature', 'properties': props,
+            'geometry': {'type': 'Polygon', 'coordinates': [[list(p) for p in ring]
+                                                            + [list(ring[0])]]}}
+
+
+def write(tmp_path, obj, name='map.geojson'):
+    path = tmp_path / name
+    path.write_text(json.dumps(obj))
+    return path
+
+
+def test_rate_at_inside_outside_and_on_the_boundary():
+    m = PrescriptionMap.from_zones([(FIELD, 150.0)], default_rate_lha=7.0)
+    assert m.rate_at(10.0, 10.0) == 150.0
+    assert m.rate_at(-0.1, 10.0) == 7.0
+    assert m.rate_at(100.0, 25.0) == 150.0          # boundary points are in the zone
+    assert m.bounds == (0.0, 0.0, 100.0, 50.0)
+
+
+def test_later_zone_wins_where_zones_overlap():
+    m = PrescriptionMap.from_zones([(FIELD, 100.0), (PATCH, 250.0)])
+    assert m.rate_at(50.0, 20.0) == 250.0
+    assert m.rate_at(20.0, 20.0) == 100.0
+    # The other order: the field, later, covers the patch.
+    m = PrescriptionMap.from_zones([(PATCH, 250.0), (FIELD, 100.0)])
+    assert m.rate_at(50.0, 20.0) == 100.0
+
+
+def test_refuse_overlaps_refuses_overlap_but_not_a_shared_edge():
+    with pytest.raises(ValueError, match='zones 0 and 1 overlap'):
+        PrescriptionMap.from_zones([(FIELD, 100.0), (PATCH, 250.0)], overlaps='refuse')
+    left = [(0, 0), (50, 0), (50, 50), (0, 50)]
+    right = [(50, 0), (100, 0), (100, 50), (50, 50)]
+    m = PrescriptionMap.from_zones([(left, 1.0), (right, 2.0)], overlaps='refuse')
+    assert m.rate_at(25, 25) == 1.0 and m.rate_at(75, 25) == 2.0
+    with pytest.raises(ValueError, match='overlaps must be one of'):
+        PrescriptionMap.from_zones([(FIELD, 1.0)], overlaps='first_wins')
+
+
+def test_multipolygon_and_holes_from_a_file(tmp_path):
+    hole = [(10, 10), (20, 10), (20, 20), (10, 20)]
+    fc = collection([
+        {'type': 'Feature', 'properties': {'dose': 80},
+         'geometry': {'type': 'Polygon', 'coordinates': [
+             [list(p) for p in FIELD] + [list(FIELD[0])],
+             [list(p) for p in hole] + [list(hole[0])]]}},
+        {'type': 'Feature', 'properties': {'dose': 120.5},
+         'geometry': {'type': 'MultiPolygon', 'coordinates': [
+             [[[200, 0], [210, 0], [210, 10], [200, 10], [200, 0]]],
+             [[[300, 0], [310, 0], [310, 10], [300, 10], [300, 0]]]]}}])
+    m = PrescriptionMap(write(tmp_path, fc), rate_property='dose', default_rate_lha=1.0)
+    assert m.rate_at(5, 5) == 80.0
+    assert m.rate_at(15, 15) == 1.0                 # in the hole
+    assert m.rate_at(205, 5) == 120.5 and m.rate_at(305, 5) == 120.5
+    assert m.rate_at(250, 5) == 1.0
+
+
+def test_rates_along_a_straight_extrapolation():
+    m = PrescriptionMap.from_zones([(FIELD, 100.0), (PATCH, 250.0)], default_rate_lha=0.0)
+    # East along y = 20 from x = 30 at 2 m/s, every 1 s: x = 32, 34, ..., 70.
+    rates = m.rates_along(30.0, 20.0, 0.0, 2.0, 1.0, 20)
+    xs = 30.0 + 2.0 * np.arange(1, 21)
+    expected = np.where((xs >= 40) & (xs <= 60), 250.0, 100.0)
+    np.testing.assert_array_equal(rates, expected)
+    # North (heading +90°, REP 103) from inside the patch leaves it at y > 30, the field at
+    # y > 50.
+    pos = m.positions_along(50.0, 25.0, math.pi / 2, 10.0, 1.0, 3)
+    np.testing.assert_allclose(pos, [[50, 35], [50, 45], [50, 55]], atol=1e-9)
+    np.testing.assert_array_equal(m.rates_along(50.0, 25.0, math.pi / 2, 10.0, 1.0, 3),
+                                  [100.0, 100.0, 0.0])
+    assert m.rates_along(0, 0, 0, 1, 1, 0).shape == (0,)
+
+
+def test_rates_on_path():
+    m = PrescriptionMap.from_zones([(FIELD, 100.0), (PATCH, 250.0)], default_rate_lha=3.0)
+    np.testing.assert_array_equal(m.rates_on_path([(1, 1), (50, 20), (500, 0)]),
+                                  [100.0, 250.0, 3.0])
+    with pytest.raises(ValueError, match='shape'):
+        m.rates_on_path([1, 2, 3])
+
+
+def test_to_geojson_round_trip(tmp_path):
+    m = PrescriptionMap.from_zones([(FIELD, 100.0), (Polygon(PATCH), 250.0)],
+                                   default_rate_lha=5.0)
+    path = tmp_path / 'out' / 'rx.geojson'
+    fc = m.to_geojson(path)
+    assert fc.is_valid
+    with open(path) as f:
+        back = geojson.load(f)
+    assert back['type'] == 'FeatureCollection' and len(back['features']) == 2
+    m2 = PrescriptionMap(path, default_rate_lha=5.0)
+    pts = np.random.default_rng(0).uniform(-10, 110, (200, 2))
+    np.testing.assert_array_equal(m.rates_on_path(pts), m2.rates_on_path(pts))
+
+
+def test_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match='no such file'):
+        PrescriptionMap(tmp_path / 'missing.geojson')
+    bad = tmp_path / 'bad.geojson'
+    bad.write_text('{not json')
+    with pytest.raises(ValueError, match='not JSON'):
+        PrescriptionMap(bad)
+    with pytest.raises(ValueError, match='expected a GeoJSON FeatureCollection'):
+        PrescriptionMap(write(tmp_path, feature(FIELD, rate_lha=1.0)))
+    with pytest.raises(ValueError, match='no features'):
+        PrescriptionMap(collection([]))
+    with pytest.raises(ValueError, match="feature 1: has no 'rate_lha' property"):
+        PrescriptionMap(collection([feature(FIELD, rate_lha=1.0), feature(PATCH, r=2.0)]))
+    for rate in (-1.0, float('nan'), float('inf'), '120', True):
+        with pytest.raises(ValueError, match='feature 0: the rate must be'):
+            PrescriptionMap(collection([feature(FIELD, rate_lha=rate)]))
+    bowtie = [(0, 0), (10, 10), (10, 0), (0, 10)]
+    with pytest.raises(ValueError, match='invalid polygon'):
+        PrescriptionMap(collection([feature(bowtie, rate_lha=1.0)]))
+    line = {'type': 'Feature', 'properties': {'rate_lha': 1.0},
+            'geometry': {'type': 'LineString', 'coordinates': [[0, 0], [1, 1]]}}
+    with pytest.raises(ValueError, match='Polygon or MultiPolygon'):
+        PrescriptionMap(collection([line]))
+    with pytest.raises(ValueError, match='default rate'):
+        PrescriptionMap.from_zones([(FIELD, 1.0)], default_rate_lha=-2.0)
+    with pytest.raises(ValueError, match='zone 0: the rate'):
+        PrescriptionMap.from_zones([(FIELD, -1.0)])
+    with pytest.raises(ValueError, match='zone 0: a ring needs'):
+        PrescriptionMap.from_zones([([(0, 0), (1, 1)], 1.0)])
+
+
+def test_geographic_coordinates_are_refused():
+    lonlat = [(11.001, 48.001), (11.004, 48.001), (11.004, 48.003), (11.001, 48.003)]
+    with pytest.raises(ValueError, match='look like longitude/latitude'):
+        PrescriptionMap(collection([feature(lonlat, rate_lha=100.0)]))
+    for name in ('urn:ogc:def:crs:OGC:1.3:CRS84', 'EPSG:4326', 'urn:ogc:def:crs:EPSG::4258'):
+        crs = {'type': 'name', 'properties': {'name': name}}
+        with pytest.raises(ValueError, match='geographic CRS'):
+            PrescriptionMap(collection([feature(FIELD, rate_lha=1.0)], crs=crs))
+    # A projected (metric) CRS is fine: UTM 33N.
+    crs = {'type': 'name', 'properties': {'name': 'urn:ogc:def:crs:EPSG::32633'}}
+    utm = [(x + 500000.0, y + 5300000.0) for x, y in FIELD]
+    m = PrescriptionMap(collection([feature(utm, rate_lha=60.0)], crs=crs))
+    assert m.rate_at(500010.0, 5300010.0) == 60.0
