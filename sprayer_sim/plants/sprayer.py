@@ -308,8 +308,10 @@ class SprayerSample:
 
 
 @dataclass(frozen=True)
-class _Split:
-    """The algebraic flow split at one valve position and section state (see module doc)."""
+class FlowSplit:
+    """The algebraic flow split at one valve position and section state (module doc):
+    pressures [bar], flows [l/min], section_flow_lpm a tuple of one per section, and
+    meter_true_lpm what passes the flowmeter (see ``return_metering``)."""
 
     line_pressure_bar: float
     boom_pressure_bar: float
@@ -522,7 +524,7 @@ def _series(g_b, k_m):
 
 def flow_split(spec, x, states):
     """The circuit's flows and pressures at valve position ``x`` (0-1) with the actual
-    section ``states`` (tuple of bools): a :class:`_Split`, in closed form."""
+    section ``states`` (tuple of bools): a :class:`FlowSplit`, in closed form."""
     g_b, g_r, k_m, _ = _conductances(spec, x, states)
     g_eq = _series(g_b, k_m)
     q_p = spec.pump_flow_lpm
@@ -555,7 +557,7 @@ def flow_split(spec, x, states):
         meter = nozzles + bypass
     else:
         meter = nozzles
-    return _Split(p_line, p_boom, section, nozzles, bypass, q_return, relief, meter)
+    return FlowSplit(p_line, p_boom, section, nozzles, bypass, q_return, relief, meter)
 
 
 def _meter_gain(spec, x, states):
