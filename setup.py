@@ -27,6 +27,10 @@ setup(
     entry_points={
         'console_scripts': [
             'flow_controller = sprayer_control.nodes.entry:flow_controller',
+            'rate_controller = sprayer_control.nodes.entry:rate_controller',
+            'sprayer_plant = sprayer_sim.nodes.entry:sprayer_plant',
+            'field_pass = sprayer_sim.nodes.entry:field_pass',
+            'sprayer-field-pass = sprayer_sim.demos.field_pass:main',
             'flow_plant = sprayer_sim.nodes.entry:flow_plant',
             'sim_clock = sprayer_sim.nodes.entry:sim_clock',
             'sprayer-gpc-design = sprayer_control.cli.gpc_design:main',

@@ -18,16 +18,23 @@ qualified name and its :class:`Diagnostic` (``/left/flow_controller: flow GPC``)
 """
 
 from dataclasses import dataclass
+import math
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState, Range
+from sensor_msgs.msg import FluidPressure, JointState, Range
 from std_msgs.msg import Float64
 
 #: m^3/s to l/min.
 LPM_PER_M3S = 60000.0
+#: Pa to bar.
+BAR_PER_PA = 1e-5
+#: m (m^3 of liquid per m^2 of field) to l/ha.
+LHA_PER_M = 1e7
 
 #: Sensor streams: best effort, keep last 5 (rclpy's qos_profile_sensor_data).
 SENSOR_QOS = qos_profile_sensor_data
@@ -112,6 +119,32 @@ BOOM_TRUE_HEIGHT = Topic(
     'boom/true_height', JointState, SENSOR_QOS, 'm', 'every boom_plant sample_time_s',
     'position[0]', 'Simulation only: the true distance from the height sensor to the soil.',
     joint='boom_sensor')
+FLOW_PRESSURE = Topic(
+    'flow/pressure', FluidPressure, SENSOR_QOS, 'Pa', 'every sprayer_plant sample_time_s',
+    'fluid_pressure', 'Boom pressure sensor (gauge). 3 bar = 3e5 Pa. header.stamp is the '
+    'sample time.')
+SECTION_STATES = Topic(
+    'sections/state', JointState, SENSOR_QOS, '1 (open) / 0 (closed)',
+    'on change and at least every sections_timeout_s / 2', 'position[i]',
+    'Boom section valve commands, one entry per section named section_1 .. section_N from '
+    'the left (section_joint(i)); position 1.0 open, 0.0 closed. header.stamp is when they '
+    'apply.', joint='section_')
+VEHICLE_TWIST = Topic(
+    'vehicle/twist', TwistStamped, SENSOR_QOS, 'm/s', 'at the speed sensor\'s rate',
+    'twist.linear.x', 'Ground speed: twist.linear.x, forward in the vehicle frame (REP 103), '
+    'negative reversing. Read by rate_controller with speed_source twist.')
+VEHICLE_ODOMETRY = Topic(
+    'vehicle/odom', Odometry, SENSOR_QOS, 'm; rad; m/s', 'at the localisation\'s rate',
+    'pose.pose.position.x/y; yaw of pose.pose.orientation; twist.twist.linear.x',
+    'Vehicle odometry: position in the map frame of the prescription map, heading and '
+    'forward speed. Read by rate_controller with speed_source odometry.')
+FALLBACK_SPEED = Topic(
+    'vehicle/fallback_twist', TwistStamped, SENSOR_QOS, 'm/s', 'at the sensor\'s rate',
+    'twist.linear.x', 'Second ground-speed source (radar, wheel), used while the primary is '
+    'stale when fallback_speed is set.')
+RATE_TARGET = Topic(
+    'rate/target', Float64, SETPOINT_QOS, 'm (m^3/m^2)', 'on change', 'data',
+    'Target application rate where no prescription map gives one. 200 l/ha = 2e-5 m.')
 DIAGNOSTICS = Topic(
     '/diagnostics', DiagnosticArray, DIAGNOSTICS_QOS, '-', '1 Hz per node', 'status[]',
     'Health of each node: level OK / WARN / ERROR / STALE and key-values (solver, '
@@ -121,8 +154,10 @@ CLOCK = Topic(
     'Simulated time, published by sim_clock; nodes follow it with use_sim_time.')
 
 #: Every topic of the contract, in README order.
-TOPICS = (FLOW_SETPOINT, FLOW_MEASURED, FLOW_VALVE_COMMAND, FLOW_TRUE, BOOM_HEIGHT_SETPOINT,
-          BOOM_HEIGHT, BOOM_CYLINDER, BOOM_VALVE_COMMAND, BOOM_TRUE_HEIGHT, DIAGNOSTICS, CLOCK)
+TOPICS = (FLOW_SETPOINT, FLOW_MEASURED, FLOW_VALVE_COMMAND, FLOW_TRUE, FLOW_PRESSURE,
+          RATE_TARGET, SECTION_STATES, VEHICLE_TWIST, VEHICLE_ODOMETRY, FALLBACK_SPEED,
+          BOOM_HEIGHT_SETPOINT, BOOM_HEIGHT, BOOM_CYLINDER, BOOM_VALVE_COMMAND, BOOM_TRUE_HEIGHT,
+          DIAGNOSTICS, CLOCK)
 
 
 @dataclass(frozen=True)
@@ -139,6 +174,9 @@ class Diagnostic:
 
 
 FLOW_CONTROLLER_DIAGNOSTIC = Diagnostic('flow GPC', 'flow_valve')
+RATE_CONTROLLER_DIAGNOSTIC = Diagnostic('application rate', 'flow_valve')
+SPRAYER_PLANT_DIAGNOSTIC = Diagnostic('sprayer plant', 'flowmeter')
+FIELD_PASS_DIAGNOSTIC = Diagnostic('field pass', 'vehicle')
 BOOM_CONTROLLER_DIAGNOSTIC = Diagnostic('boom height', 'boom_servo_valve')
 FLOW_PLANT_DIAGNOSTIC = Diagnostic('flow plant', 'flowmeter')
 BOOM_PLANT_DIAGNOSTIC = Diagnostic('boom plant', 'boom')
@@ -147,7 +185,9 @@ SIM_CLOCK_DIAGNOSTIC = Diagnostic('simulated clock', 'sim')
 #: Every node's diagnostic status, by node name.
 DIAGNOSTICS_BY_NODE = {
     'flow_controller': FLOW_CONTROLLER_DIAGNOSTIC, 'boom_controller': BOOM_CONTROLLER_DIAGNOSTIC,
-    'flow_plant': FLOW_PLANT_DIAGNOSTIC, 'boom_plant': BOOM_PLANT_DIAGNOSTIC,
+    'rate_controller': RATE_CONTROLLER_DIAGNOSTIC, 'sprayer_plant': SPRAYER_PLANT_DIAGNOSTIC,
+    'field_pass': FIELD_PASS_DIAGNOSTIC, 'flow_plant': FLOW_PLANT_DIAGNOSTIC,
+    'boom_plant': BOOM_PLANT_DIAGNOSTIC,
     'ultrasonic_sensor': ULTRASONIC_DIAGNOSTIC, 'sim_clock': SIM_CLOCK_DIAGNOSTIC,
 }
 
@@ -208,3 +248,42 @@ def subscription(node, topic, callback, name=None):
     """``node.create_subscription`` for a Topic of the contract (``name`` as for
     :func:`publisher`)."""
     return node.create_subscription(topic.msg_type, name or topic.name, callback, topic.qos)
+
+
+def section_joint(index):
+    """The JointState entry name of section ``index`` (0-based, from the left)."""
+    return f'{SECTION_STATES.joint}{index + 1}'
+
+
+def section_states_msg(stamp, states):
+    """A ``sections/state`` message for ``states`` (bools, from the left)."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = [section_joint(i) for i in range(len(states))]
+    msg.position = [1.0 if on else 0.0 for on in states]
+    return msg
+
+
+def section_states(msg, count):
+    """The ``count`` section states of a ``sections/state`` message (entries in any order).
+
+    Raises ValueError when an entry is missing, has no position, or is neither 0 nor 1.
+    """
+    names = list(msg.name)
+    out = []
+    for i in range(count):
+        name = section_joint(i)
+        if name not in names:
+            raise ValueError(f'{SECTION_STATES.name}: no entry {name!r} in {names}')
+        j = names.index(name)
+        if j >= len(msg.position) or msg.position[j] not in (0.0, 1.0):
+            raise ValueError(f'{SECTION_STATES.name}: {name!r} must have position 0 or 1')
+        out.append(msg.position[j] == 1.0)
+    if len(names) != count:
+        raise ValueError(f'{SECTION_STATES.name}: {len(names)} entries for {count} sections')
+    return tuple(out)
+
+
+def yaw_of(q):
+    """Heading [rad] of a geometry_msgs Quaternion (rotation about z)."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))

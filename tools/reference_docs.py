@@ -19,6 +19,9 @@ from sprayer_control.common.params import defaults, format_value, markdown_table
 from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.nodes.boom_controller import BoomControllerNode
 from sprayer_control.nodes.flow_controller import FlowControllerNode
+from sprayer_control.nodes.rate_controller import RateControllerNode
+from sprayer_sim.nodes.field_pass import FIELD_PASS_PARAMS
+from sprayer_sim.nodes.sprayer_plant import SPRAYER_PLANT_PARAMS
 from sprayer_sim.nodes.sim_clock import SIM_CLOCK_PARAMS
 from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
@@ -30,6 +33,9 @@ PACKAGE = 'sprayer_control'
 NODES = {
     'flow_controller': ('flow_controller', FlowControllerNode.declared_params()),
     'flow_plant': ('flow_plant', FLOW_PLANT_PARAMS),
+    'rate_controller': ('rate_controller', RateControllerNode.declared_params()),
+    'sprayer_plant': ('sprayer_plant', SPRAYER_PLANT_PARAMS),
+    'field_pass': ('field_pass', FIELD_PASS_PARAMS),
     'boom_controller': ('boom_controller', BoomControllerNode.declared_params()),
     'boom_plant': ('boom_plant', BOOM_PLANT_PARAMS),
     'ultrasonic_sensor': ('ultrasonic_sensor', ULTRASONIC_PARAMS),

@@ -30,6 +30,9 @@ def measurement_rules(config):
                        max_skew_s=config['max_stamp_skew_s'], timeout_s=timeout)
 
 
+#: The health message while the valve holds for want of a setpoint.
+NO_SETPOINT_MESSAGE = 'holding the valve: no flow setpoint yet'
+
 #: A setpoint is a flow: finite and >= 0 [l/min] (the controller clamps it to its maximum).
 SETPOINT_RULES = SignalRules('flow setpoint', 'l/min', lo=0.0, max_skew_s=math.inf)
 
@@ -97,10 +100,16 @@ class FlowSupervisor(Reconfigurable):
             self.setpoint_lpm = float(setpoint_lpm)
         return reason
 
-    def control(self, t_ns):
+    def command_setpoint(self, setpoint_lpm):
+        """A setpoint the layer above computed for this instant [l/min] (the rate
+        controller's), None to hold the valve; not conditioned as a message is."""
+        self.setpoint_lpm = None if setpoint_lpm is None else float(setpoint_lpm)
+
+    def control(self, t_ns, future_lpm=None):
         """One control instant at ``t_ns`` [ns]: the newest measurement stamped before it (a
         sample already used counts as lost; none within the timeout is a stale stream, once
-        the first had time to arrive); returns the :class:`StepRecord`."""
+        the first had time to arrive); ``future_lpm``: the setpoints ahead when known
+        (preview); returns the :class:`StepRecord`."""
         sample = self.measurement.latest(t_ns)
         stale = sample is None and (self._last_stamp is not None or
                                     t_ns - self._start_ns > self.measurement.rules.timeout_s * 1e9)
@@ -109,11 +118,11 @@ class FlowSupervisor(Reconfigurable):
         t0 = time.perf_counter()
         try:
             step = self.controller.step(self.setpoint_lpm, sample.value if fresh else None,
-                                        stale=stale)
+                                        stale=stale, future_lpm=future_lpm)
         except ValueError as exc:
             # The core refused the step, its memory untouched: hold the valve, restart
             # from the next measurement.
-            self.controller.gpc.stop(0.0)
+            self.controller.release()
             step = FlowStep(0.0, 'fault_refused_step', self.setpoint_lpm, None)
             self.last_refusal = str(exc)
         compute_s = time.perf_counter() - t0
@@ -147,7 +156,7 @@ class FlowSupervisor(Reconfigurable):
         elif w.modes.get('hold_no_measurement'):
             level, message = WARN, 'holding the valve: no flow measurement yet'
         elif w.modes.get('hold_no_setpoint'):
-            level, message = WARN, 'holding the valve: no flow setpoint yet'
+            level, message = WARN, NO_SETPOINT_MESSAGE
         elif w.statuses.get('over_budget') or self.over_budget > self._reported_over_budget:
             level = WARN
             message = (f'steps over the {self._budget_s * 1e3:.3g} ms budget: the solver '

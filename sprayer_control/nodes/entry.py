@@ -11,3 +11,8 @@ def flow_controller():
 def boom_controller():
     """``boom_controller``: the boom-height cascade (P on the cylinder, filtered PID on the height)."""  # noqa: E501
     return run_quietly('sprayer_control.nodes.boom_controller')
+
+
+def rate_controller():
+    """``rate_controller``: the application rate in l/ha (speed, sections, nozzles) on the flow GPC."""  # noqa: E501
+    return run_quietly('sprayer_control.nodes.rate_controller')

@@ -63,6 +63,7 @@ Units: flows [l/min], duty [%] (positive opens), times [s]. ROS-free.
 import math
 
 from sprayer_control.common.params import merged, ParamSpec, Reconfigurable
+from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS, FlowStep
 
 BASELINE_PI_PARAMS = (
     ParamSpec('kp', 120.0, 'Proportional gain beyond the brake point [% duty per unit '
@@ -162,3 +163,51 @@ class NormalisedPi(Reconfigurable):
             return 0.0
         magnitude = min(abs(control) + c['pwm_min_pct'], c['pwm_max_pct'])
         return math.copysign(magnitude, control)
+
+
+class BaselineFlowController:
+    """The :class:`NormalisedPi` behind the flow controller's interface, so that the flow
+    supervisor (conditioning, staleness, off-rate alarm, health) runs the baseline exactly as
+    it runs the GPC and the two are compared on the same inputs.
+
+    config: values by FLOW_CONTROLLER_PARAMS name (the supervisor's: sample time, limits,
+    timeouts, alarm; the GPC's own are ignored) and by :data:`BASELINE_PI_PARAMS` name.
+    """
+
+    def __init__(self, config=None):
+        config = dict(config or {})
+        names = {s.name for s in BASELINE_PI_PARAMS}
+        flow = merged(FLOW_CONTROLLER_PARAMS, {k: v for k, v in config.items()
+                                               if k not in names})
+        self.pi = NormalisedPi({k: v for k, v in config.items() if k in names})
+        #: The supervisor reports config['solver'] as the law that runs.
+        self.config = dict(flow, solver='baseline_pi', **self.pi.config)
+        self.duty_pct = 0.0
+        self._last_flow = None
+
+    def release(self):
+        """Stop commanding: duty 0 (the plunger holds); the PI restarts from its next step."""
+        self.pi.reset()
+        self.duty_pct = 0.0
+
+    def step(self, setpoint_lpm, flow_lpm, stale=False, future_lpm=None):
+        """One control instant, as :meth:`~sprayer_control.flow.controller.FlowController.
+        step` (the future is ignored: the PI has no prediction); a lost sample repeats the
+        last measurement."""
+        if flow_lpm is not None and not 0.0 <= flow_lpm <= self.config['max_flow_lpm']:
+            raise ValueError(f'the flow measurement must be finite and within [0, max_flow_lpm '
+                             f'= {self.config["max_flow_lpm"]:g}] l/min, got {flow_lpm}')
+        if flow_lpm is None and (stale or self._last_flow is None):
+            self.release()
+            mode = 'fault_stale_measurement' if stale else 'hold_no_measurement'
+            return FlowStep(0.0, mode, setpoint_lpm, None)
+        mode = 'control'
+        if flow_lpm is None:
+            flow_lpm, mode = self._last_flow, 'control_predicted'
+        self._last_flow = flow_lpm
+        if setpoint_lpm is None:
+            self.release()
+            return FlowStep(0.0, 'hold_no_setpoint', None, flow_lpm)
+        r = min(float(setpoint_lpm), self.config['max_setpoint_lpm'])
+        self.duty_pct = self.pi.step(r, flow_lpm, self.config['sample_time_s'])
+        return FlowStep(self.duty_pct, mode, r, flow_lpm)

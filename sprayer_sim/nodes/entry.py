@@ -21,3 +21,13 @@ def ultrasonic_sensor():
 def sim_clock():
     """``sim_clock``: the simulation's time source and scenario player."""
     return run_quietly('sprayer_sim.nodes.sim_clock')
+
+
+def sprayer_plant():
+    """``sprayer_plant``: the sprayer's liquid circuit (pump, valves, nozzles, sensors) as a ROS 2 node."""  # noqa: E501
+    return run_quietly('sprayer_sim.nodes.sprayer_plant')
+
+
+def field_pass():
+    """``field_pass``: the vehicle of a simulated field pass (odometry, section states)."""
+    return run_quietly('sprayer_sim.nodes.field_pass')

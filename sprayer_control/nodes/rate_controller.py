@@ -1,0 +1,115 @@
+"""``rate_controller``: the application rate in l/ha on the flow GPC, as a ROS 2 node.
+
+Subscribes the ground speed (``vehicle/twist`` or ``vehicle/odom``, parameter
+``speed_source``; ``vehicle/fallback_twist`` with ``fallback_speed``), ``sections/state``,
+``flow/measured``, ``flow/pressure`` and ``rate/target``; publishes ``flow/valve_command``
+every ``sample_time_s`` and its health on ``/diagnostics`` every second (the nozzle-window,
+off-rate, pressure-gate and speed messages). The policy is the ROS-free
+:class:`~sprayer_control.rate.supervisor.RateSupervisor`; parameters:
+:data:`~sprayer_control.rate.supervisor.RATE_LOOP_PARAMS`.
+"""
+
+import msg_defs
+from sprayer_control.common.conditioning import refusal_text
+from sprayer_control.rate.supervisor import RATE_LOOP_PARAMS, RateSupervisor
+from sprayer_control.ros import inputs
+from sprayer_control.ros.controller_node import ControllerNode
+from sprayer_control.ros.runner import run
+
+
+class RateControllerNode(ControllerNode):
+    """The rate controller node; ``kwargs`` go to :class:`rclpy.node.Node`."""
+
+    NODE_NAME = 'rate_controller'
+    SPECS = RATE_LOOP_PARAMS
+    SUPERVISOR = RateSupervisor
+    DIAGNOSTIC = msg_defs.RATE_CONTROLLER_DIAGNOSTIC
+    COMMAND = msg_defs.FLOW_VALVE_COMMAND
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        values = self._binding.values
+        source = values['speed_source']
+        self.sections_count = len(values['section_nozzles'])
+        if source == 'twist':
+            self.subscribe(msg_defs.VEHICLE_TWIST, self._on_twist)
+        if source == 'odometry' or values['prescription_file']:
+            self.subscribe(msg_defs.VEHICLE_ODOMETRY, self._on_odometry)
+        if values['fallback_speed']:
+            self.subscribe(msg_defs.FALLBACK_SPEED, self._on_fallback)
+        self.subscribe(msg_defs.SECTION_STATES, self._on_sections)
+        self.subscribe(msg_defs.FLOW_MEASURED, self._on_flow)
+        self.subscribe(msg_defs.FLOW_PRESSURE, self._on_pressure)
+        self.subscribe(msg_defs.RATE_TARGET, self._on_rate)
+        self._speed_from_odometry = source == 'odometry'
+
+    @property
+    def rejected_messages(self):
+        """Inputs refused so far."""
+        s = self.supervisor
+        return s.flow.rejected_total() + sum(
+            c.rejected_total() for c in (s.speed, s.fallback, s.sections, s.pressure, s.rates))
+
+    def _refused(self, conditioner, reason, value):
+        if reason is not None:
+            self._warn.warn(refusal_text(conditioner.rules, reason, value))
+
+    def _on_twist(self, msg):
+        v = msg.twist.linear.x
+        self._refused(self.supervisor.speed, self.supervisor.on_speed(
+            self._now_ns(), msg_defs.stamp_ns(msg), v), v)
+
+    def _on_fallback(self, msg):
+        v = msg.twist.linear.x
+        self._refused(self.supervisor.fallback, self.supervisor.on_speed(
+            self._now_ns(), msg_defs.stamp_ns(msg), v, fallback=True), v)
+
+    def _on_odometry(self, msg):
+        p = msg.pose.pose
+        self.supervisor.on_pose(self._now_ns(), msg_defs.stamp_ns(msg), p.position.x,
+                                p.position.y, msg_defs.yaw_of(p.orientation))
+        if self._speed_from_odometry:
+            v = msg.twist.twist.linear.x
+            self._refused(self.supervisor.speed, self.supervisor.on_speed(
+                self._now_ns(), msg_defs.stamp_ns(msg), v), v)
+
+    def _on_sections(self, msg):
+        s = self.supervisor
+        try:
+            states = msg_defs.section_states(msg, self.sections_count)
+        except ValueError as exc:
+            s.sections.refuse('malformed')
+            self._warn.warn(f'ignored {msg_defs.SECTION_STATES.name}: {exc}')
+            return
+        self._refused(s.sections, s.on_sections(self._now_ns(), msg_defs.stamp_ns(msg), states),
+                      states)
+
+    def _on_flow(self, msg):
+        s = self.supervisor
+        inputs.offer_joint(msg_defs.FLOW_MEASURED, msg, 'velocity', self._now_ns(), s.on_flow,
+                           s.flow.measurement.refuse, self._warn, scale=msg_defs.LPM_PER_M3S)
+
+    def _on_pressure(self, msg):
+        p = msg.fluid_pressure * msg_defs.BAR_PER_PA
+        self._refused(self.supervisor.pressure, self.supervisor.on_pressure(
+            self._now_ns(), msg_defs.stamp_ns(msg), p), p)
+
+    def _on_rate(self, msg):
+        rate = msg.data * msg_defs.LHA_PER_M
+        self._refused(self.supervisor.rates, self.supervisor.on_target_rate(self._now_ns(), rate),
+                      rate)
+
+    def command(self, record, stamp):
+        return msg_defs.joint_state(self.COMMAND, stamp, effort=record.duty_pct / 100.0)
+
+    def hold(self, stamp):
+        return msg_defs.joint_state(self.COMMAND, stamp, effort=0.0)      # the plunger holds
+
+
+def main(args=None):
+    """Entry point of ``ros2 run sprayer_control rate_controller``."""
+    return run(RateControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,399 @@
+"""The rate loop's policy: conditioned speed, sections, pressure and rate in, the flow loop's
+setpoint (and the setpoints ahead) out, with the nozzles' window and the health.
+
+ROS-free. :class:`RateSupervisor` wraps a :class:`~sprayer_control.flow.supervisor.
+FlowSupervisor` (the flow GPC, or the baseline PI through the same supervisor) and a
+:class:`~sprayer_control.rate.controller.RateController`. The ``rate_controller`` node and
+the ROS-free field pass (:mod:`sprayer_sim.loops.rate_loop`) both call it.
+
+Speed: the primary source (a TwistStamped or Odometry topic, or a simulated constant for
+stationary tests), then the fallback source when the primary is stale; with neither the
+valve holds and the health is ERROR. Sections: one state per section; a stale stream keeps
+the last states (the section valves keep theirs) and WARNs.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from sprayer_control.common.conditioning import Conditioner, SignalRules
+from sprayer_control.common.health import ERROR, Health, OK, WARN
+from sprayer_control.common.params import merged, ParamSpec, Reconfigurable
+from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
+from sprayer_control.flow.supervisor import FlowSupervisor
+from sprayer_control.rate.application import KMH_PER_MS, rate_lha
+from sprayer_control.rate.controller import RATE_PARAMS, RateController
+from sprayer_control.rate.prescription import PrescriptionMap
+
+INPUT_PARAMS = (
+    ParamSpec('speed_source', 'twist', 'Ground speed from: twist (geometry_msgs/TwistStamped), '
+              'odometry (nav_msgs/Odometry, whose pose also places the prescription map) or '
+              'simulated (simulated_speed_kmh, for stationary tests).',
+              choices=('twist', 'odometry', 'simulated'), read_only=True),
+    ParamSpec('simulated_speed_kmh', 8.0, 'Speed used with speed_source simulated [km/h].',
+              lo=0.0, hi=100.0),
+    ParamSpec('fallback_speed', False, 'Use the fallback speed topic (a radar or wheel speed, '
+              'TwistStamped) while the primary is stale.', read_only=True),
+    ParamSpec('max_speed_kmh', 60.0, 'Speeds above this are implausible and discarded '
+              '[km/h].', lo=0.1, hi=500.0),
+    ParamSpec('max_accel_m_s2', 5.0, 'Speed readings that change faster than this are '
+              'implausible and discarded [m/s²]; 0 for no rate rule.', lo=0.0, hi=1e3),
+    ParamSpec('speed_timeout_s', 0.5, 'A speed older than this is stale [s].', lo=1e-3,
+              hi=3600.0),
+    ParamSpec('sections_timeout_s', 2.0, 'Section states older than this are stale: the last '
+              'ones are kept and /diagnostics WARNs [s].', lo=1e-3, hi=3600.0),
+    ParamSpec('pressure_timeout_s', 1.0, 'A boom pressure older than this is not used by the '
+              'gate [s].', lo=1e-3, hi=3600.0),
+    ParamSpec('resume_hold_s', 1.0, 'When regulation resumes (sections back on, speed back '
+              'above the threshold) the valve holds where it was for this long, while the '
+              'flowmeter catches up with the flow the nozzles already pass [s].', lo=0.0,
+              hi=60.0),
+    ParamSpec('prescription_file', '', 'Prescription map: a GeoJSON FeatureCollection of '
+              'zones in the odometry frame (x east, y north, metres) with a rate_lha '
+              'property; empty for none (then target_rate_lha or rate/target).',
+              read_only=True),
+    ParamSpec('max_pressure_bar', 100.0, 'Pressure readings above this (or below 0) are '
+              'implausible and discarded [bar].', lo=0.1, hi=1e4),
+)
+
+#: Every parameter of the rate loop: the flow law's, the rate layer's and the inputs'.
+RATE_LOOP_PARAMS = FLOW_CONTROLLER_PARAMS + RATE_PARAMS + INPUT_PARAMS
+
+#: A target rate is a dose: finite and >= 0 [l/ha].
+RATE_RULES = SignalRules('target rate', 'l/ha', lo=0.0, hi=1e5, max_skew_s=math.inf)
+
+
+def speed_rules(config, name='ground speed'):
+    """The :class:`SignalRules` of a speed [m/s] (reversing is negative)."""
+    top = config['max_speed_kmh'] / KMH_PER_MS
+    return SignalRules(name, 'm/s', lo=-top, hi=top, max_rate_per_s=config['max_accel_m_s2'],
+                       max_skew_s=config['max_stamp_skew_s'], timeout_s=config['speed_timeout_s'])
+
+
+def sections_rules(config, count):
+    """Section states travel through a :class:`Conditioner` as a bit mask (section i is bit
+    i), so staleness and stamps follow the same rules as every other input."""
+    return SignalRules('section states', 'mask', lo=0, hi=2 ** count - 1,
+                       max_skew_s=config['max_stamp_skew_s'],
+                       timeout_s=config['sections_timeout_s'])
+
+
+def pressure_rules(config):
+    """The :class:`SignalRules` of the boom pressure [bar]."""
+    return SignalRules('boom pressure', 'bar', lo=0.0, hi=config['max_pressure_bar'],
+                       max_skew_s=config['max_stamp_skew_s'],
+                       timeout_s=config['pressure_timeout_s'])
+
+
+def mask_of(states):
+    """Section states (bools, left to right) as a bit mask."""
+    return sum(1 << i for i, on in enumerate(states) if on)
+
+
+def states_of(mask, count):
+    """The bit mask back to ``count`` section states."""
+    mask = int(mask)
+    return tuple(bool(mask >> i & 1) for i in range(count))
+
+
+@dataclass(slots=True)
+class RateStep:
+    """One control instant of the rate loop.
+
+    t_ns: the instant [ns]; target: the :class:`~sprayer_control.rate.controller.RateTarget`;
+    record: the flow loop's :class:`~sprayer_control.common.health.StepRecord` (duty in
+    ``record.step.duty_pct``); speed_source: 'primary', 'fallback', 'simulated' or None;
+    states: the section states used; preview: True when setpoints ahead were given.
+    """
+
+    t_ns: int
+    target: object
+    record: object
+    speed_source: str
+    states: tuple
+    preview: bool
+
+    @property
+    def duty_pct(self):
+        """The valve duty applied [%]."""
+        return self.record.step.duty_pct
+
+
+class RateSupervisor(Reconfigurable):
+    """The rate loop around a flow supervisor.
+
+    config: values by :data:`RATE_LOOP_PARAMS` name; start_ns: when the loop starts [ns];
+    flow: the :class:`FlowSupervisor` to drive (by default one built from ``config``: the
+    GPC); prescription: a map with ``rate_at(x_m, y_m)`` and ``rates_along(x_m, y_m,
+    heading_rad, speed_m_s, dt_s, n)`` (None: the target rate is the parameter or the last
+    rate/target); plan: what is known ahead, an object with ``speeds_kmh(times_s)`` and
+    ``sections(times_s)``, each returning None when unknown (None: nothing is).
+    """
+
+    def __init__(self, config=None, start_ns=0, flow=None, prescription=None, plan=None):
+        config = merged(RATE_LOOP_PARAMS, dict(config or {}))
+        self.flow = flow if flow is not None else FlowSupervisor(
+            {k: config[k] for k in (s.name for s in FLOW_CONTROLLER_PARAMS)}, start_ns)
+        self.rate = RateController(config)
+        self._config = config
+        count = self.rate.layout.count
+        self.speed = Conditioner(speed_rules(config))
+        self.fallback = Conditioner(speed_rules(config, 'fallback ground speed'))
+        self.sections = Conditioner(sections_rules(config, count))
+        self.pressure = Conditioner(pressure_rules(config))
+        self.rates = Conditioner(RATE_RULES)
+        if prescription is None and config['prescription_file']:
+            prescription = PrescriptionMap(config['prescription_file'],
+                                           default_rate_lha=config['target_rate_lha'])
+        self.prescription = prescription
+        self.plan = plan
+        self.states = (True,) * count
+        self.target_rate_lha = config['target_rate_lha']
+        self.pose = None
+        self._poses = deque(maxlen=16)
+        self._was_off = True
+        self._resume_until_ns = 0
+        self.last = None
+        self._start_ns = int(start_ns)
+        self._window = {}
+        self.window_s = 0.0
+
+    @property
+    def controller(self):
+        """The flow law the flow supervisor steps."""
+        return self.flow.controller
+
+    @property
+    def config(self):
+        """The parameter values in use (the flow law's as the flow supervisor has them)."""
+        c = dict(self._config)
+        c.update(self.flow.config)
+        return c
+
+    @staticmethod
+    def prepare(config):
+        """Validate ``config``: (the merged config, the flow supervisor's parts)."""
+        config = merged(RATE_LOOP_PARAMS, dict(config))
+        RateController(config)
+        return config, FlowSupervisor.prepare(
+            {k: config[k] for k in (s.name for s in FLOW_CONTROLLER_PARAMS)})
+
+    def apply(self, parts):
+        """Switch to prepared parts from the next instant."""
+        config, flow_parts = parts
+        if tuple(config['section_nozzles']) != tuple(self._config['section_nozzles']):
+            raise ValueError('section_nozzles is set at start-up only')
+        self.flow.apply(flow_parts)
+        self.rate = RateController(config)
+        self._config = config
+        self.speed.reconfigure(speed_rules(config))
+        self.fallback.reconfigure(speed_rules(config, 'fallback ground speed'))
+        self.sections.reconfigure(sections_rules(config, self.rate.layout.count))
+        self.pressure.reconfigure(pressure_rules(config))
+        if self.rates.accepted == 0:
+            self.target_rate_lha = config['target_rate_lha']
+
+    def release(self):
+        """Stop commanding (the valve holds)."""
+        self.flow.release()
+
+    # Inputs: each returns None when the reading is kept, else the reason it was refused.
+
+    def on_speed(self, now_ns, stamp_ns, speed_m_s, fallback=False):
+        """A ground speed [m/s] from the primary (or the ``fallback``) source."""
+        return (self.fallback if fallback else self.speed).offer(now_ns, stamp_ns, speed_m_s)
+
+    def on_sections(self, now_ns, stamp_ns, states):
+        """Section states, one per section, left to right (a wrong count is 'malformed')."""
+        states = tuple(states)
+        if len(states) != self.rate.layout.count:
+            return self.sections.refuse('malformed')
+        return self.sections.offer(now_ns, stamp_ns, mask_of(states))
+
+    def on_pressure(self, now_ns, stamp_ns, pressure_bar):
+        """A boom pressure reading [bar]."""
+        return self.pressure.offer(now_ns, stamp_ns, pressure_bar)
+
+    def on_flow(self, now_ns, stamp_ns, flow_lpm):
+        """A flowmeter reading [l/min] (the flow supervisor conditions it)."""
+        return self.flow.on_measurement(now_ns, stamp_ns, flow_lpm)
+
+    def on_target_rate(self, now_ns, rate_lha_):
+        """A new target rate [l/ha] (used where no prescription map gives one)."""
+        reason = self.rates.offer(now_ns, now_ns, rate_lha_)
+        if reason is None:
+            self.target_rate_lha = float(rate_lha_)
+        return reason
+
+    def on_pose(self, now_ns, stamp_ns, x_m, y_m, heading_rad):
+        """The vehicle's position in the map frame [m] and heading [rad, from x, counter-
+        clockwise] stamped ``stamp_ns``, for the prescription map; used, as every input,
+        from the first instant after its stamp. Returns None when kept, else the reason."""
+        if not all(math.isfinite(v) for v in (x_m, y_m, heading_rad)):
+            return 'not_finite'
+        if stamp_ns > now_ns + self._config['max_stamp_skew_s'] * 1e9:
+            return 'future_stamp'
+        self._poses.append((int(stamp_ns), (float(x_m), float(y_m), float(heading_rad))))
+        return None
+
+    # The control instant.
+
+    def speed_now(self, t_ns):
+        """(speed [km/h] or None, source) at ``t_ns``."""
+        c = self._config
+        if c['speed_source'] == 'simulated':
+            return c['simulated_speed_kmh'], 'simulated'
+        sample = self.speed.latest(t_ns)
+        if sample is not None:
+            return abs(sample.value) * KMH_PER_MS, 'primary'
+        if c['fallback_speed']:
+            sample = self.fallback.latest(t_ns)
+            if sample is not None:
+                return abs(sample.value) * KMH_PER_MS, 'fallback'
+        return None, None
+
+    def rate_now(self):
+        """The target rate [l/ha] here: the map's at the pose, else the target rate."""
+        if self.prescription is not None and self.pose is not None:
+            return self.prescription.rate_at(self.pose[0], self.pose[1])
+        return self.target_rate_lha
+
+    def future(self, t_ns, speed_kmh, rate):
+        """The setpoints ahead [l/min] over the GPC's N2 when anything ahead is known, else
+        None (then the flow law sees a constant reference)."""
+        if not self._config['preview'] or speed_kmh is None:
+            return None
+        n = self.flow.config['n2']
+        ts = self.flow.config['sample_time_s']
+        times = t_ns * 1e-9 + ts * np.arange(1, n + 1)
+        known = False
+        speeds = rates = states = None
+        if self.plan is not None:
+            speeds = self.plan.speeds_kmh(times)
+            states = self.plan.sections(times)
+            known = speeds is not None or states is not None
+        if self.prescription is not None and self.pose is not None:
+            x, y, heading = self.pose
+            mean_kmh = speed_kmh if speeds is None else None
+            if mean_kmh is not None:
+                rates = self.prescription.rates_along(x, y, heading, speed_kmh / KMH_PER_MS,
+                                                      ts, n)
+            else:
+                dist = np.cumsum(np.asarray(speeds, dtype=float) / KMH_PER_MS * ts)
+                pts = [(x + d * math.cos(heading), y + d * math.sin(heading)) for d in dist]
+                rates = self.prescription.rates_on_path(pts)
+            known = True
+        if not known:
+            return None
+        speeds = [speed_kmh] * n if speeds is None else list(speeds)
+        states = [self.states] * n if states is None else list(states)
+        rates = [rate] * n if rates is None else list(rates)
+        return self.rate.future_flows(rates, speeds, states)
+
+    def control(self, t_ns):
+        """One control instant at ``t_ns`` [ns]; returns the :class:`RateStep`."""
+        before = [p for p in self._poses if p[0] < t_ns]
+        if before:
+            self.pose = max(before, key=lambda p: p[0])[1]
+        sample = self.sections.latest(t_ns)
+        if sample is not None:
+            self.states = states_of(sample.value, self.rate.layout.count)
+        speed_kmh, source = self.speed_now(t_ns)
+        pressure = self.pressure.latest(t_ns)
+        flow = self.flow.last.step.flow_lpm if self.flow.last is not None else None
+        rate = self.rate_now()
+        target = self.rate.target(rate, speed_kmh, self.states,
+                                  pressure.value if pressure is not None else None, flow)
+        future = None
+        if target.flow_lpm is not None:
+            future = self.future(t_ns, speed_kmh, rate)
+            if future is not None:
+                future = np.maximum(future, 0.0)
+        setpoint = target.flow_lpm
+        if setpoint is not None and self._was_off:
+            self._resume_until_ns = t_ns + int(self._config['resume_hold_s'] * 1e9)
+        self._was_off = setpoint is None
+        if t_ns < self._resume_until_ns:
+            setpoint = future = None
+        self.flow.command_setpoint(setpoint)
+        record = self.flow.control(t_ns, future)
+        step = RateStep(t_ns, target, record, source, self.states, future is not None)
+        self._count(step)
+        self.last = step
+        return step
+
+    def _count(self, step):
+        w, t = self._window, step.target
+        w['steps'] = w.get('steps', 0) + 1
+        off = t.off
+        if off == 'no_speed' and not self.speed_lost(step.t_ns):
+            off = 'speed_not_yet'
+        for key in (off and f'off_{off}', t.window, t.limit and f'limit_{t.limit}',
+                    step.speed_source and f'speed_{step.speed_source}'):
+            if key:
+                w[key] = w.get(key, 0) + 1
+        if t.window is not None:
+            self.window_s += self.flow.config['sample_time_s']
+            w['message'] = self.rate.window_message(t)
+
+    def speed_lost(self, t_ns):
+        """True when no speed is known and the loop has run past one speed timeout."""
+        return (self.speed_now(t_ns)[0] is None and
+                t_ns - self._start_ns > self._config['speed_timeout_s'] * 1e9)
+
+    def health(self, t_ns):
+        """The verdict on the instants since the last call (which starts a new window)."""
+        flow = self.flow.health(t_ns)
+        w, self._window = self._window, {}
+        c, last = self._config, self.last
+        level, message = flow.level, flow.message
+        regulation_off = w.get('off_speed', 0) + w.get('off_sections', 0)
+        if w.get('off_no_speed'):
+            level, message = ERROR, 'ground speed lost: valve held'
+        elif level == ERROR:
+            pass
+        elif w.get('message'):
+            level, message = WARN, w['message']
+        elif w.get('limit_gate'):
+            level = WARN
+            message = (f'pressure gate: setpoint capped to keep the boom at or below '
+                       f'{c["line_max_pressure_bar"]:g} bar')
+        elif self.sections.accepted and self.sections.latest(t_ns) is None:
+            level, message = WARN, 'section states stale: keeping the last ones'
+        elif regulation_off and regulation_off == w.get('steps'):
+            level = OK
+            message = ('all sections off: valve held' if w.get('off_sections') else
+                       f'regulation off below {c["regulation_min_speed_kmh"]:g} km/h: valve '
+                       f'held')
+        elif w.get('speed_fallback'):
+            level = max(level, WARN)
+            message = 'primary ground speed stale: using the fallback speed'
+        elif level == OK and last is not None:
+            t = last.target
+            message = (f'applying {t.rate_lha:g} l/ha at {t.speed_kmh:.1f} km/h over '
+                       f'{t.width_m:g} m')
+        values = dict(flow.values)
+        t = last.target if last is not None else None
+        measured = last.record.step.flow_lpm if last is not None else None
+        applied = (rate_lha(measured, t.speed_kmh, t.width_m)
+                   if t is not None and measured is not None and t.speed_kmh == t.speed_kmh
+                   else None)
+        values.update({
+            'target_rate_lha': t.rate_lha if t else math.nan,
+            'applied_rate_lha': math.nan if applied is None else applied,
+            'speed_kmh': t.speed_kmh if t else math.nan,
+            'speed_source': last.speed_source if last else 'none',
+            'width_m': t.width_m if t else math.nan,
+            'open_sections': ''.join('1' if s else '0' for s in self.states),
+            'nozzle_window_kmh': ('%.1f-%.1f' % t.speed_window_kmh
+                                  if t is not None and t.speed_window_kmh else '-'),
+            'outside_window_s': self.window_s,
+            'preview': bool(last.preview) if last else False,
+        })
+        values.update(self.speed.counts('rejected_speed_'))
+        values.update(self.fallback.counts('rejected_fallback_speed_'))
+        values.update(self.sections.counts('rejected_sections_'))
+        values.update(self.pressure.counts('rejected_pressure_'))
+        return Health(level, message, values)

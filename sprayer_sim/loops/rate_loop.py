@@ -1,0 +1,237 @@
+"""A field pass without ROS: the rate supervisor on the physical sprayer plant, with the
+timing of the node graph, scored by the dose that lands on the field.
+
+At t_k = k Ts: the plant advances with the duty of t_(k-1) and publishes its flowmeter and
+pressure readings; the pass commands the sections of t_k (the plant's valves switch after
+their latency) and the vehicle reports its speed and pose; the supervisor controls from the
+newest inputs stamped before t_k (``msg_defs``' timing rule) and every second reports its
+health, whose WARN and ERROR messages are the pass's alarms.
+
+:func:`run_field_pass` is what ``sprayer-field-pass`` and the demo run; the same
+:class:`~sprayer_control.rate.supervisor.RateSupervisor` runs in the ``rate_controller``
+node.
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from sprayer_control.common.health import OK
+from sprayer_control.common.params import merged
+from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
+from sprayer_control.flow.model import LOOP_DELAY
+from sprayer_control.flow.supervisor import FlowSupervisor
+from sprayer_control.rate.application import flow_lpm
+from sprayer_control.rate.as_applied import AsAppliedRecord
+from sprayer_control.rate.baseline_pi import BaselineFlowController
+from sprayer_control.rate.prescription import PrescriptionMap
+from sprayer_control.rate.supervisor import RATE_LOOP_PARAMS, RateSupervisor
+from sprayer_sim.plants.sprayer import linearised_model, load_sprayer, SprayerPlant
+from sprayer_sim.scenarios.field_pass import standard_pass
+from sprayer_sim.scenarios.schedule import to_ns
+
+#: The controllers a pass compares.
+CONTROLLERS = ('gpc_preview', 'gpc', 'baseline_pi')
+#: Flowmeter noise of a pass [l/min] (seed 000's HIL ran with white noise on the meter).
+PASS_NOISE_STD_LPM = 0.1
+#: Recovery: back within this band of the target flow [%] ...
+RECOVERY_BAND_PCT = 5.0
+#: ... and staying there for this long [s].
+RECOVERY_HOLD_S = 1.0
+
+
+def design_speed_kmh(spec, rate_lha):
+    """The speed the flow GPC is designed at [km/h]: the middle of the nozzles' window."""
+    lo, hi = spec.nozzle.speed_window_kmh(rate_lha, spec.layout.spacing_m)
+    return (lo + hi) / 2.0
+
+
+def sprayer_config(spec, rate_lha=200.0, design_flow_lpm=None, **changes):
+    """The rate loop's parameters for a sprayer ``spec``: its boom, nozzles and gate, and the
+    flow GPC designed from the plant's own linearisation at ``design_flow_lpm`` (default:
+    ``rate_lha`` at :func:`design_speed_kmh` over the whole boom), one sample of loop delay
+    added. ``changes`` override any parameter."""
+    if design_flow_lpm is None:
+        design_flow_lpm = flow_lpm(rate_lha, design_speed_kmh(spec, rate_lha),
+                                   spec.layout.width_m)
+    model = linearised_model(spec, design_flow_lpm)
+    config = {
+        'sample_time_s': spec.sample_time_s, 'model_a': model.a, 'model_b': model.b,
+        'model_delay': model.delay + LOOP_DELAY,
+        'max_setpoint_lpm': spec.meter_max_lpm, 'max_flow_lpm': 2.0 * spec.meter_max_lpm,
+        'target_rate_lha': rate_lha, 'nozzle_type': spec.nozzle.name,
+        'nozzle_p_min_bar': spec.nozzle.p_min_bar, 'nozzle_p_max_bar': spec.nozzle.p_max_bar,
+        'section_nozzles': tuple(float(n) for n in spec.layout.sections),
+        'nozzle_spacing_m': spec.layout.spacing_m,
+        'width_basis': 'full' if spec.plumbing == 'bypass' and not spec.return_metering
+        else 'open',
+        'line_max_pressure_bar': spec.line_max_pressure_bar,
+        'speed_source': 'odometry',
+    }
+    config.update(changes)
+    return config
+
+
+def make_supervisor(config, controller, start_ns=0, prescription=None, plan=None):
+    """The :class:`RateSupervisor` of ``controller`` (a :data:`CONTROLLERS` name) for
+    ``config``: the GPC with or without preview, or the baseline PI behind the same
+    supervisor."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f'unknown controller {controller!r}; choose one of {CONTROLLERS}')
+    config = merged(RATE_LOOP_PARAMS, dict(config, preview=controller == 'gpc_preview'))
+    flow = None
+    if controller == 'baseline_pi':
+        flow_config = {k: config[k] for k in (s.name for s in FLOW_CONTROLLER_PARAMS)}
+        flow = FlowSupervisor(controller=BaselineFlowController(flow_config), start_ns=start_ns)
+    return RateSupervisor(config, start_ns, flow=flow, prescription=prescription, plan=plan)
+
+
+@dataclass
+class PassTrace:
+    """The pass at the control instants, arrays of shape (n,): t_s [s]; speed_kmh;
+    target_lpm (the flow the rate needs with the commanded sections), setpoint_lpm (NaN when
+    regulation is off), nozzle_lpm (true), measured_lpm [l/min]; duty_pct; pressure_bar
+    (boom); open_sections (actual valves open, int); rate_lha (target here); ratio: nozzle
+    flow / the flow the rate needs with the sections actually open (NaN when none is)."""
+
+    t_s: np.ndarray
+    speed_kmh: np.ndarray
+    target_lpm: np.ndarray
+    setpoint_lpm: np.ndarray
+    nozzle_lpm: np.ndarray
+    measured_lpm: np.ndarray
+    duty_pct: np.ndarray
+    pressure_bar: np.ndarray
+    open_sections: np.ndarray
+    rate_lha: np.ndarray
+    ratio: np.ndarray
+
+
+@dataclass
+class PassResult:
+    """A pass: its ``trace``, the ``record`` (AsAppliedRecord), the ``alarms`` (one dict per
+    diagnostic raised: t_s, level, message), the ``recovery`` table (one dict per event:
+    t_s, kind, label, recovery_s), the figures, and the parts that ran."""
+
+    sprayer: str
+    controller: str
+    trace: PassTrace
+    record: object
+    alarms: list
+    recovery: list
+    figures: dict = field(default_factory=dict)
+    scenario: object = None
+    spec: object = None
+
+
+def run_field_pass(sprayer='seed_rig', controller='gpc_preview', seed=0, rate_lha=200.0,
+                   zone_rate_lha=150.0, noise_std_lpm=PASS_NOISE_STD_LPM, changes=None,
+                   use_plan=True, duration_s=None):
+    """Run the standard pass (:func:`~sprayer_sim.scenarios.field_pass.standard_pass`) of
+    ``sprayer`` (a shipped name or a YAML path) with ``controller``; ``seed`` the flowmeter
+    noise's; ``changes``: parameter overrides; ``use_plan``: the controller knows the
+    planned speeds and section schedule (else only the prescription map ahead, as the node
+    does); ``duration_s``: stop early. Returns the :class:`PassResult`."""
+    spec = load_sprayer(sprayer)
+    fp = standard_pass(spec.layout, spec.nozzle, rate_lha, zone_rate_lha)
+    prescription = PrescriptionMap.from_zones(fp.zone_polygons(), default_rate_lha=rate_lha)
+    config = sprayer_config(spec, rate_lha, **(changes or {}))
+    sup = make_supervisor(config, controller, prescription=prescription,
+                          plan=fp if use_plan else None)
+    plant = SprayerPlant.from_spec(spec, noise_std_lpm, seed)
+    # The valve left where 8 km/h at the rate needs it, the sections closed from the start.
+    plant.set_operating_point(flow_lpm(rate_lha, 8.0, spec.layout.width_m))
+    plant.command_sections(fp.states_at(0.0), -3600.0)
+    ts = spec.sample_time_s
+    ts_ns = to_ns(ts)
+    record = AsAppliedRecord(spec.layout)
+    rows, alarms = [], []
+    duty, last_alarm, next_health = 0.0, None, 1.0
+    n = int(to_ns(fp.duration_s if duration_s is None else duration_s) // ts_ns)
+    for k in range(1, n + 1):
+        t_ns = k * ts_ns
+        t = t_ns * 1e-9
+        x0, y0, h0 = fp.pose(t - ts)
+        v_mid = float(fp.speed_ms(t - ts / 2.0))
+        sample = plant.step(duty)
+        record.add(t - ts, x0, y0, h0, v_mid, ts, sample.section_flow_lpm,
+                   prescription.rate_at(x0, y0), sample.section_states)
+        states = fp.states_at(t)
+        plant.command_sections(states, t)
+        sup.on_sections(t_ns, t_ns, states)
+        sup.on_speed(t_ns, t_ns, float(fp.speed_ms(t)))
+        sup.on_pose(t_ns, t_ns, *fp.pose(t))
+        step = sup.control(t_ns)
+        sup.on_flow(t_ns, t_ns, sample.meter_lpm)
+        sup.on_pressure(t_ns, t_ns, sample.boom_pressure_bar)
+        duty = step.duty_pct
+        if t + 1e-9 >= next_health:
+            next_health += 1.0
+            health = sup.health(t_ns)
+            key = (health.level, health.message)
+            if health.level > OK and key != last_alarm:
+                alarms.append({'t_s': round(t, 3), 'level': health.level,
+                               'message': health.message})
+            last_alarm = key if health.level > OK else None
+        rate_here = prescription.rate_at(*fp.pose(t)[:2])
+        speed_kmh = float(fp.speed_kmh(t))
+        width_cmd = spec.layout.active_width_m(states)
+        width_act = spec.layout.active_width_m(sample.section_states)
+        need = flow_lpm(rate_here, speed_kmh, width_act)
+        rows.append((t, speed_kmh, flow_lpm(rate_here, speed_kmh, width_cmd),
+                     math.nan if step.target.flow_lpm is None else step.target.flow_lpm,
+                     sample.nozzle_flow_lpm, sample.meter_lpm, duty, sample.boom_pressure_bar,
+                     sum(sample.section_states), rate_here,
+                     sample.nozzle_flow_lpm / need if need > 0.0 else math.nan))
+    cols = [np.array(c, dtype=float) for c in zip(*rows)]
+    trace = PassTrace(*cols)
+    result = PassResult(spec.name, controller, trace, record, alarms,
+                        recovery_table(trace, fp.events), scenario=fp, spec=spec)
+    result.figures = pass_figures(result)
+    return result
+
+
+def recovery_s(trace, t_event_s, band_pct=RECOVERY_BAND_PCT, hold_s=RECOVERY_HOLD_S):
+    """Time from ``t_event_s`` until the nozzle flow is within ``band_pct`` of what the rate
+    needs and stays there for ``hold_s`` [s]; NaN if it never does before the end."""
+    t, ratio = trace.t_s, trace.ratio
+    ok = np.abs(ratio - 1.0) <= band_pct / 100.0
+    for i in np.flatnonzero(t >= t_event_s - 1e-9):
+        end = t[i] + hold_s
+        if end > t[-1] + 1e-9:
+            break
+        if ok[i] and np.all(ok[(t >= t[i]) & (t <= end + 1e-9)]):
+            return float(t[i] - t_event_s)
+    return math.nan
+
+
+def recovery_table(trace, events):
+    """One dict per scenario event: t_s, kind, label, recovery_s (see :func:`recovery_s`)."""
+    return [{'t_s': round(e.t_s, 2), 'kind': e.kind, 'label': e.label,
+             'recovery_s': recovery_s(trace, e.t_s)} for e in events]
+
+
+def pass_figures(result):
+    """The pass's scores: within_5_pct / within_10_pct (percent of the sprayed area),
+    dose_cv_pct, volume_error_pct, outside_window_s (spraying with the boom pressure outside
+    the nozzles' window), recovery_mean_s / recovery_max_s over the events (NaN counted
+    apart as ``not_recovered``), and the alarms."""
+    tr, rec, nozzle = result.trace, result.record, result.spec.nozzle
+    ts = float(np.median(np.diff(tr.t_s)))
+    spraying = tr.open_sections > 0
+    outside = spraying & ((tr.pressure_bar < nozzle.p_min_bar) |
+                          (tr.pressure_bar > nozzle.p_max_bar))
+    rec_s = np.array([r['recovery_s'] for r in result.recovery], dtype=float)
+    done = rec_s[np.isfinite(rec_s)]
+    return {
+        'within_5_pct': rec.within_pct(5.0),
+        'within_10_pct': rec.within_pct(10.0),
+        'dose_cv_pct': rec.dose_cv_pct(),
+        'volume_error_pct': rec.volume_error_pct(),
+        'outside_window_s': float(np.sum(outside) * ts),
+        'recovery_mean_s': float(np.mean(done)) if done.size else math.nan,
+        'recovery_max_s': float(np.max(done)) if done.size else math.nan,
+        'not_recovered': int(np.sum(~np.isfinite(rec_s))),
+        'alarms': list(result.alarms),
+    }

@@ -1,0 +1,76 @@
+"""A field pass on the physical sprayer plant, ROS-free and through the node graph: the
+alarms, the dose bookkeeping, preview at the zone boundaries, the console script."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from sprayer_sim.demos import field_pass as cli
+from sprayer_sim.harness.rate_graph import run_rate_graph
+from sprayer_sim.loops.rate_loop import run_field_pass
+
+WINDOW = 'speed too high for ARAG 11005 at 200 l/ha: at most 15.3 km/h'
+
+
+@pytest.fixture(scope='module')
+def passes():
+    return {c: run_field_pass('seed_rig', c) for c in ('gpc_preview', 'gpc', 'baseline_pi')}
+
+
+def test_the_window_diagnostic_fires_beyond_the_rigs_upper_speed(passes):
+    for result in passes.values():
+        raised = [a for a in result.alarms if a['message'] == WINDOW]
+        # The pass reaches 15.26 km/h at 34 s and goes beyond it at 48 s.
+        assert raised and 34.0 <= raised[0]['t_s'] <= 50.0
+
+
+def test_the_as_applied_volume_is_what_the_nozzles_passed(passes):
+    # Mass balance of the bookkeeping: the strips hold every litre the plant's nozzles let
+    # out while moving, plus what fell at standstill.
+    result = passes['gpc']
+    tr = result.trace
+    delivered_l = float(np.sum(tr.nozzle_lpm) * 0.3 / 60.0)
+    assert result.record.volume_l() == pytest.approx(delivered_l, rel=1e-9)
+    # Sprayed area against the plan: the open width times the distance driven (the
+    # section valves' 0.3 s latency shifts each switch a little).
+    fp, layout = result.scenario, result.spec.layout
+    t = np.arange(0.0, fp.duration_s, 0.01)
+    planned = sum(layout.active_width_m(fp.states_at(ti)) * fp.speed_ms(ti) * 0.01 for ti in t)
+    assert result.record.area_m2() == pytest.approx(planned, rel=0.02)
+
+
+def test_preview_meets_the_prescription_zone_boundaries_sooner(passes):
+    with_, without = passes['gpc_preview'].recovery, passes['gpc'].recovery
+    for label in ('prescription zone at 150 l/ha', 'back to 200 l/ha'):
+        a = next(r['recovery_s'] for r in with_ if r['label'] == label)
+        b = next(r['recovery_s'] for r in without if r['label'] == label)
+        assert a < b - 1.0, (label, a, b)
+
+
+def test_the_console_script_prints_the_figures_for_scripts(capsys, tmp_path):
+    assert cli.main(['--sprayer', 'seed_rig', '--controller', 'baseline_pi', '--json',
+                     '--out', str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ('within_5_pct', 'within_10_pct', 'dose_cv_pct', 'volume_error_pct',
+                'outside_window_s', 'alarms'):
+        assert key in out
+    assert 0.0 <= out['within_5_pct'] <= out['within_10_pct'] <= 100.0
+    assert any(a['message'] == WINDOW for a in out['alarms'])
+    assert {p.suffix for p in tmp_path.iterdir()} == {'.csv', '.geojson', '.png'}
+    with pytest.raises(SystemExit):
+        cli.main(['--sprayer', 'no_such_sprayer', '--json'])
+
+
+def test_the_node_graph_runs_the_same_pass_as_the_rosfree_loop():
+    run = run_rate_graph('seed_rig', duration_s=40.0)
+    loop = run_field_pass('seed_rig', 'gpc_preview', noise_std_lpm=0.0, use_plan=False,
+                          duration_s=40.0)
+    graph = np.array([r.duty_pct for r in run.records])
+    n = loop.trace.duty_pct.size
+    assert run.missed == 0 and graph.size >= n
+    assert np.max(np.abs(graph[:n] - loop.trace.duty_pct)) < 1e-6
+    # The map ahead on the path reaches the node: preview steps happened.
+    assert any(r.preview for r in run.records)
+    assert math.isfinite(run.wall_s) and run.sim_s >= 40.0
