@@ -153,7 +153,7 @@ def boom_sim_yaml():
 BLOCKS = {'executables': executables_table, 'topics': topics_table,
           'parameters': parameters_tables}
 #: Each document and the generated blocks it holds.
-DOCUMENTS = {'README.md': ('executables', 'topics'),
+DOCUMENTS = {'README.md': ('executables',), os.path.join('docs', 'ros.md'): ('topics',),
              os.path.join('docs', 'parameters.md'): ('parameters',)}
 FILES = {os.path.join('config', 'flow.yaml'): flow_yaml,
          os.path.join('config', 'flow_sim.yaml'): flow_sim_yaml,
