@@ -176,7 +176,7 @@ class Diagnostic:
 FLOW_CONTROLLER_DIAGNOSTIC = Diagnostic('flow GPC', 'flow_valve')
 RATE_CONTROLLER_DIAGNOSTIC = Diagnostic('application rate', 'flow_valve')
 SPRAYER_PLANT_DIAGNOSTIC = Diagnostic('sprayer plant', 'flowmeter')
-FIELD_PASS_DIAGNOSTIC = Diagnostic('field pass', 'vehicle')
+FIELD_PASS_DIAGNOSTIC = Diagnostic('simulated vehicle', 'vehicle')
 BOOM_CONTROLLER_DIAGNOSTIC = Diagnostic('boom height', 'boom_servo_valve')
 FLOW_PLANT_DIAGNOSTIC = Diagnostic('flow plant', 'flowmeter')
 BOOM_PLANT_DIAGNOSTIC = Diagnostic('boom plant', 'boom')
