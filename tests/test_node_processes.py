@@ -88,7 +88,8 @@ def test_every_clock_value_leaves_the_node_running_and_reported(name):
                 msg = Clock()
                 msg.clock.sec, msg.clock.nanosec = divmod(int(round(t * 1e9)), 10 ** 9)
                 clock.publish(msg)
-                spin(0.02)
+                # Time for the node's process to take each tick, also on a slow host.
+                spin(0.05)
         play([0.1 * k for k in range(1, 25)])
         bad = Clock()
         bad.clock.sec = -5                                     # rclpy refuses it
