@@ -142,12 +142,12 @@ def test_the_flow_plant_stops_the_valve_driver_when_commands_stop():
         stamp_ns = stamp.nanoseconds
         inj.pubs[msg_defs.FLOW_VALVE_COMMAND.name].publish(msg_defs.joint_state(
             msg_defs.FLOW_VALVE_COMMAND, stamp.to_msg(), effort=0.5))
-        graph.spin_until(lambda: plant._duty_pct == 50.0, 5.0)
+        graph.spin_until(lambda: plant.driver.duty_pct == 50.0, 5.0)
         end = time.monotonic() + 0.5
         graph.spin_until(lambda: time.monotonic() > end, 5.0)
-        assert plant._duty_pct == 0.0 and plant.watchdog_trips == 1
+        assert plant.driver.duty_pct == 0.0 and plant.driver.watchdog_trips == 1
         # Not before command_timeout_s after the command's stamp.
-        assert 0.1 < (plant.last_watchdog_trip_ns - stamp_ns) * 1e-9 < 0.6
+        assert 0.1 < (plant.driver.last_trip_ns - stamp_ns) * 1e-9 < 0.6
 
 
 @pytest.mark.parametrize('fault', ['stuck_valve@25-60', 'valve_limit@20-60:1',

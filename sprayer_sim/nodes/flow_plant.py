@@ -8,19 +8,18 @@ when none came for ``command_timeout_s``), then publishes the flowmeter reading 
 parameter injects the faults of :data:`sprayer_sim.faults.KINDS` ['flow_plant'].
 """
 
-import math
 
 import numpy as np
 from rclpy.node import Node
 
 import msg_defs
-from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs
 from sprayer_control.ros.runner import run
 from sprayer_sim.faults import actuator_command, FaultSchedule
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, faulty_reading, flow_rig_from_config
+from sprayer_sim.plants.valve_driver import ValveDriver
 
 
 class FlowPlantNode(Node):
@@ -36,17 +35,11 @@ class FlowPlantNode(Node):
         values = declare_specs(self, FLOW_PLANT_PARAMS)
         self.plant, self.meter = flow_rig_from_config(values)
         self._ts = values['sample_time_s']
-        self._command_timeout_ns = int(values['command_timeout_s'] * 1e9)
         self.faults = FaultSchedule(values['faults'], 'flow_plant')
         self._fault_rng = np.random.default_rng(values['flowmeter_seed'] + 1)
         self._t0_ns = self.get_clock().now().nanoseconds
         self._active = {}
-        self.watchdog_trips = 0
-        #: When the watchdog last stopped the valve driver [ns of the node's clock].
-        self.last_watchdog_trip_ns = None
-        # Any finite duty [%] with any stamp: the plant saturates it, the watchdog ages it.
-        self._commands = Conditioner(SignalRules('valve command', '%', max_skew_s=math.inf))
-        self._duty_pct = 0.0
+        self.driver = ValveDriver(values['command_timeout_s'])
         self._last_ns = None
         self._volume_m3 = 0.0
         self._last_reading = None
@@ -62,25 +55,19 @@ class FlowPlantNode(Node):
     @property
     def rejected_messages(self):
         """Valve commands refused so far."""
-        return self._commands.rejected_total()
+        return self.driver.commands.rejected_total()
 
     def _on_command(self, msg):
         inputs.offer_joint(msg_defs.FLOW_VALVE_COMMAND, msg, 'effort',
-                           self.get_clock().now().nanoseconds, self._commands.offer,
-                           self._commands.refuse, self._warn, scale=100.0)
+                           self.get_clock().now().nanoseconds, self.driver.commands.offer,
+                           self.driver.commands.refuse, self._warn, scale=100.0)
 
     def _on_timer(self):
         now = self.get_clock().now()
         t_ns = now.nanoseconds
-        newest = self._commands.latest(t_ns)
-        if newest is not None and t_ns - newest.stamp_ns <= self._command_timeout_ns:
-            self._duty_pct = newest.value
-        elif self._duty_pct != 0.0:
-            self._duty_pct = 0.0           # watchdog: no command, the valve holds
-            self.watchdog_trips += 1
-            self.last_watchdog_trip_ns = t_ns
+        duty_pct = self.driver.duty_at(t_ns)
         self._active = self.faults.active((t_ns - self._t0_ns) / 1e9)
-        duty = actuator_command(self._duty_pct, self._active)
+        duty = actuator_command(duty_pct, self._active)
         # Physics does not skip: a late timer (lost tick, wall-time hiccup) advances the
         # plant by every sample period that has passed, at most MAX_CATCH_UP.
         periods = 1
@@ -113,14 +100,14 @@ class FlowPlantNode(Node):
             message = 'injected faults: ' + ', '.join(str(f) for f in self._active.values())
         values = {
             'active_faults': ' '.join(str(f) for f in self._active.values()),
-            'watchdog_trips': self.watchdog_trips,
-            'last_watchdog_trip_s': ('never' if self.last_watchdog_trip_ns is None else
-                                     f'{self.last_watchdog_trip_ns * 1e-9:.3f}'),
+            'watchdog_trips': self.driver.watchdog_trips,
+            'last_watchdog_trip_s': ('never' if self.driver.last_trip_ns is None else
+                                     f'{self.driver.last_trip_ns * 1e-9:.3f}'),
             'flow_true_lpm': self.plant.flow_lpm,
             'flow_measured_lpm': reading.flow_lpm if reading else float('nan'),
             'flowmeter_status': reading.status if reading else 'no sample yet',
             'samples_out_of_range': self._out_of_range,
-            'duty_applied_pct': self._duty_pct,
+            'duty_applied_pct': self.driver.duty_pct,
             'volume_m3': self._volume_m3,
             'rejected_messages': self.rejected_messages,
         }

@@ -10,19 +10,18 @@ flow on ``flow/true``, all stamped now. The circuit is
 :class:`~sprayer_sim.plants.sprayer.SprayerPlant` of the sprayer file ``sprayer``.
 """
 
-import math
 
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure
 
 import msg_defs
-from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.common.params import ParamSpec
 from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs
 from sprayer_control.ros.runner import run
 from sprayer_sim.plants.sprayer import load_sprayer, SprayerPlant
+from sprayer_sim.plants.valve_driver import ValveDriver
 
 SPRAYER_PLANT_PARAMS = (
     ParamSpec('sprayer', 'seed_rig', 'Sprayer file: a shipped name (seed_rig, field_24m) or a '
@@ -60,11 +59,8 @@ class SprayerPlantNode(Node):
             # Closed before the start: a switch time in the past applies at the first step.
             self.plant.command_sections((False,) * self.count, -3600.0)
         self._ts = spec.sample_time_s
-        self._command_timeout_ns = int(values['command_timeout_s'] * 1e9)
-        self._commands = Conditioner(SignalRules('valve command', '%', max_skew_s=math.inf))
-        self._duty_pct = 0.0
+        self.driver = ValveDriver(values['command_timeout_s'])
         self._volume_m3 = 0.0
-        self.watchdog_trips = 0
         self.rejected_sections = 0
         msg_defs.subscription(self, msg_defs.FLOW_VALVE_COMMAND, self._on_command)
         msg_defs.subscription(self, msg_defs.SECTION_STATES, self._on_sections)
@@ -77,8 +73,8 @@ class SprayerPlantNode(Node):
 
     def _on_command(self, msg):
         inputs.offer_joint(msg_defs.FLOW_VALVE_COMMAND, msg, 'effort',
-                           self.get_clock().now().nanoseconds, self._commands.offer,
-                           self._commands.refuse, self._warn, scale=100.0)
+                           self.get_clock().now().nanoseconds, self.driver.commands.offer,
+                           self.driver.commands.refuse, self._warn, scale=100.0)
 
     def _on_sections(self, msg):
         try:
@@ -92,13 +88,7 @@ class SprayerPlantNode(Node):
     def _on_timer(self):
         now = self.get_clock().now()
         t_ns = now.nanoseconds
-        newest = self._commands.latest(t_ns)
-        if newest is not None and t_ns - newest.stamp_ns <= self._command_timeout_ns:
-            self._duty_pct = newest.value
-        elif self._duty_pct != 0.0:
-            self._duty_pct = 0.0           # watchdog: no command, the valve holds
-            self.watchdog_trips += 1
-        sample = self.plant.step(self._duty_pct)
+        sample = self.plant.step(self.driver.duty_at(t_ns))
         self._volume_m3 += sample.meter_lpm / msg_defs.LPM_PER_M3S * self._ts
         stamp = now.to_msg()
         self._measured_pub.publish(msg_defs.joint_state(
@@ -120,8 +110,9 @@ class SprayerPlantNode(Node):
             'nozzle_flow_lpm': s.nozzle_flow_lpm, 'flow_measured_lpm': s.meter_lpm,
             'boom_pressure_bar': s.boom_pressure_bar, 'valve_position': s.valve_position,
             'sections_open': ''.join('1' if on else '0' for on in s.section_states),
-            'duty_applied_pct': self._duty_pct, 'watchdog_trips': self.watchdog_trips,
-            'rejected_messages': self._commands.rejected_total() + self.rejected_sections,
+            'duty_applied_pct': self.driver.duty_pct,
+            'watchdog_trips': self.driver.watchdog_trips,
+            'rejected_messages': self.driver.commands.rejected_total() + self.rejected_sections,
         }
         diagnostics.publish(self, self._diag_pub, msg_defs.SPRAYER_PLANT_DIAGNOSTIC,
                             Health(level, message, values), self.get_clock().now().to_msg())
