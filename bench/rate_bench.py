@@ -13,10 +13,10 @@ import time
 import numpy as np
 
 from bench.report import Goal, table
-from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow.supervisor import FlowSupervisor
 from sprayer_control.rate.application import KMH_PER_MS
 from sprayer_control.rate.prescription import PrescriptionMap
+from sprayer_control.rate.supervisor import flow_config
 from sprayer_sim.harness.rate_graph import run_rate_graph
 from sprayer_sim.loops.rate_loop import make_supervisor, sprayer_config
 from sprayer_sim.plants.sprayer import load_sprayer
@@ -33,7 +33,7 @@ def step_times(sprayer='seed_rig', steps=STEPS):
     config = sprayer_config(spec)
     zones = PrescriptionMap.from_zones(fp.zone_polygons(), default_rate_lha=200.0)
     rate = make_supervisor(config, 'gpc_preview', prescription=zones, plan=fp)
-    flow = FlowSupervisor({k: rate.config[k] for k in (s.name for s in FLOW_CONTROLLER_PARAMS)})
+    flow = FlowSupervisor(flow_config(rate.config))
     ts_ns = int(spec.sample_time_s * 1e9)
     out = {'rate': [], 'flow': []}
     rng = np.random.default_rng(0)

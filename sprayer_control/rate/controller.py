@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from sprayer_control.common.params import merged, ParamSpec
-from sprayer_control.rate.application import flow_lpm, speed_for_kmh
+from sprayer_control.rate.application import flow_lpm
 from sprayer_control.rate.nozzles import nozzle_type, NOZZLES
 from sprayer_control.rate.sections import BoomLayout
 
@@ -184,7 +184,3 @@ class RateController:
         if target.window == 'too_fast':
             return f'speed too high for {name} at {rate:g} l/ha: at most {hi:.1f} km/h'
         return f'speed too low for {name} at {rate:g} l/ha: at least {lo:.1f} km/h'
-
-    def speed_for_flow_kmh(self, rate_lha, flow_lpm_, states):
-        """The speed [km/h] at which ``flow_lpm_`` lays ``rate_lha`` with ``states``."""
-        return speed_for_kmh(rate_lha, flow_lpm_, self.layout.active_width_m(states))

@@ -65,6 +65,11 @@ RATE_LOOP_PARAMS = FLOW_CONTROLLER_PARAMS + RATE_PARAMS + INPUT_PARAMS
 RATE_RULES = SignalRules('target rate', 'l/ha', lo=0.0, hi=1e5, max_skew_s=math.inf)
 
 
+def flow_config(config):
+    """The flow law's share of a rate-loop parameter dict (its FLOW_CONTROLLER_PARAMS)."""
+    return {spec.name: config[spec.name] for spec in FLOW_CONTROLLER_PARAMS}
+
+
 def speed_rules(config, name='ground speed'):
     """The :class:`SignalRules` of a speed [m/s] (reversing is negative)."""
     top = config['max_speed_kmh'] / KMH_PER_MS
@@ -126,16 +131,15 @@ class RateSupervisor(Reconfigurable):
 
     config: values by :data:`RATE_LOOP_PARAMS` name; start_ns: when the loop starts [ns];
     flow: the :class:`FlowSupervisor` to drive (by default one built from ``config``: the
-    GPC); prescription: a map with ``rate_at(x_m, y_m)`` and ``rates_along(x_m, y_m,
-    heading_rad, speed_m_s, dt_s, n)`` (None: the target rate is the parameter or the last
-    rate/target); plan: what is known ahead, an object with ``speeds_kmh(times_s)`` and
-    ``sections(times_s)``, each returning None when unknown (None: nothing is).
+    GPC); prescription: a map with ``rate_at(x_m, y_m)`` and ``rates_on_path(points)``
+    (None: the target rate is the parameter or the last rate/target); plan: what is known
+    ahead, an object with ``speeds_kmh(times_s)`` and ``sections(times_s)``, each returning
+    None when unknown (None: nothing is).
     """
 
     def __init__(self, config=None, start_ns=0, flow=None, prescription=None, plan=None):
         config = merged(RATE_LOOP_PARAMS, dict(config or {}))
-        self.flow = flow if flow is not None else FlowSupervisor(
-            {k: config[k] for k in (s.name for s in FLOW_CONTROLLER_PARAMS)}, start_ns)
+        self.flow = flow if flow is not None else FlowSupervisor(flow_config(config), start_ns)
         self.rate = RateController(config)
         self._config = config
         count = self.rate.layout.count
@@ -177,8 +181,7 @@ class RateSupervisor(Reconfigurable):
         """Validate ``config``: (the merged config, the flow supervisor's parts)."""
         config = merged(RATE_LOOP_PARAMS, dict(config))
         RateController(config)
-        return config, FlowSupervisor.prepare(
-            {k: config[k] for k in (s.name for s in FLOW_CONTROLLER_PARAMS)})
+        return config, FlowSupervisor.prepare(flow_config(config))
 
     def apply(self, parts):
         """Switch to prepared parts from the next instant."""
@@ -268,26 +271,20 @@ class RateSupervisor(Reconfigurable):
         n = self.flow.config['n2']
         ts = self.flow.config['sample_time_s']
         times = t_ns * 1e-9 + ts * np.arange(1, n + 1)
-        known = False
-        speeds = rates = states = None
+        speeds = states = rates = None
         if self.plan is not None:
             speeds = self.plan.speeds_kmh(times)
             states = self.plan.sections(times)
-            known = speeds is not None or states is not None
+        planned = speeds is not None or states is not None
+        speeds = np.full(n, speed_kmh) if speeds is None else np.asarray(speeds, dtype=float)
         if self.prescription is not None and self.pose is not None:
+            # Ahead on the path: the heading held, at the planned (else the present) speeds.
             x, y, heading = self.pose
-            mean_kmh = speed_kmh if speeds is None else None
-            if mean_kmh is not None:
-                rates = self.prescription.rates_along(x, y, heading, speed_kmh / KMH_PER_MS,
-                                                      ts, n)
-            else:
-                dist = np.cumsum(np.asarray(speeds, dtype=float) / KMH_PER_MS * ts)
-                pts = [(x + d * math.cos(heading), y + d * math.sin(heading)) for d in dist]
-                rates = self.prescription.rates_on_path(pts)
-            known = True
-        if not known:
+            dist = np.cumsum(speeds / KMH_PER_MS * ts)
+            rates = self.prescription.rates_on_path(
+                np.column_stack((x + dist * math.cos(heading), y + dist * math.sin(heading))))
+        elif not planned:
             return None
-        speeds = [speed_kmh] * n if speeds is None else list(speeds)
         states = [self.states] * n if states is None else list(states)
         rates = [rate] * n if rates is None else list(rates)
         return self.rate.future_flows(rates, speeds, states)
@@ -306,11 +303,7 @@ class RateSupervisor(Reconfigurable):
         rate = self.rate_now()
         target = self.rate.target(rate, speed_kmh, self.states,
                                   pressure.value if pressure is not None else None, flow)
-        future = None
-        if target.flow_lpm is not None:
-            future = self.future(t_ns, speed_kmh, rate)
-            if future is not None:
-                future = np.maximum(future, 0.0)
+        future = None if target.flow_lpm is None else self.future(t_ns, speed_kmh, rate)
         setpoint = target.flow_lpm
         if setpoint is not None and self._was_off:
             self._resume_until_ns = t_ns + int(self._config['resume_hold_s'] * 1e9)

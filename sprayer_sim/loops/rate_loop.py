@@ -19,14 +19,13 @@ import numpy as np
 
 from sprayer_control.common.health import OK
 from sprayer_control.common.params import merged
-from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.flow.model import LOOP_DELAY
 from sprayer_control.flow.supervisor import FlowSupervisor
 from sprayer_control.rate.application import flow_lpm
 from sprayer_control.rate.as_applied import AsAppliedRecord
 from sprayer_control.rate.baseline_pi import BaselineFlowController
 from sprayer_control.rate.prescription import PrescriptionMap
-from sprayer_control.rate.supervisor import RATE_LOOP_PARAMS, RateSupervisor
+from sprayer_control.rate.supervisor import flow_config, RATE_LOOP_PARAMS, RateSupervisor
 from sprayer_sim.plants.sprayer import linearised_model, load_sprayer, SprayerPlant
 from sprayer_sim.scenarios.field_pass import standard_pass
 from sprayer_sim.scenarios.schedule import to_ns
@@ -82,8 +81,8 @@ def make_supervisor(config, controller, start_ns=0, prescription=None, plan=None
     config = merged(RATE_LOOP_PARAMS, dict(config, preview=controller == 'gpc_preview'))
     flow = None
     if controller == 'baseline_pi':
-        flow_config = {k: config[k] for k in (s.name for s in FLOW_CONTROLLER_PARAMS)}
-        flow = FlowSupervisor(controller=BaselineFlowController(flow_config), start_ns=start_ns)
+        flow = FlowSupervisor(controller=BaselineFlowController(flow_config(config)),
+                              start_ns=start_ns)
     return RateSupervisor(config, start_ns, flow=flow, prescription=prescription, plan=plan)
 
 
