@@ -148,19 +148,24 @@ def run_field_pass(sprayer='seed_rig', controller='gpc_preview', seed=0, rate_lh
     rows, alarms = [], []
     duty, last_alarm, next_health = 0.0, None, 1.0
     n = int(to_ns(fp.duration_s if duration_s is None else duration_s) // ts_ns)
+    # The pose and the map's rate where the last interval started.
+    pose_before = fp.pose(0.0)
+    rate_before = prescription.rate_at(*pose_before[:2])
     for k in range(1, n + 1):
         t_ns = k * ts_ns
         t = t_ns * 1e-9
-        x0, y0, h0 = fp.pose(t - ts)
         v_mid = float(fp.speed_ms(t - ts / 2.0))
         sample = plant.step(duty)
-        record.add(t - ts, x0, y0, h0, v_mid, ts, sample.section_flow_lpm,
-                   prescription.rate_at(x0, y0), sample.section_states)
+        record.add(t - ts, *pose_before, v_mid, ts, sample.section_flow_lpm, rate_before,
+                   sample.section_states)
+        pose = fp.pose(t)
+        rate_here = prescription.rate_at(*pose[:2])
+        pose_before, rate_before = pose, rate_here
         states = fp.states_at(t)
         plant.command_sections(states, t)
         sup.on_sections(t_ns, t_ns, states)
         sup.on_speed(t_ns, t_ns, float(fp.speed_ms(t)))
-        sup.on_pose(t_ns, t_ns, *fp.pose(t))
+        sup.on_pose(t_ns, t_ns, *pose)
         step = sup.control(t_ns)
         sup.on_flow(t_ns, t_ns, sample.meter_lpm)
         sup.on_pressure(t_ns, t_ns, sample.boom_pressure_bar)
@@ -173,7 +178,6 @@ def run_field_pass(sprayer='seed_rig', controller='gpc_preview', seed=0, rate_lh
                 alarms.append({'t_s': round(t, 3), 'level': health.level,
                                'message': health.message})
             last_alarm = key if health.level > OK else None
-        rate_here = prescription.rate_at(*fp.pose(t)[:2])
         speed_kmh = float(fp.speed_kmh(t))
         width_cmd = spec.layout.active_width_m(states)
         width_act = spec.layout.active_width_m(sample.section_states)
