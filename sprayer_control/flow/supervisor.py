@@ -30,9 +30,6 @@ def measurement_rules(config):
                        max_skew_s=config['max_stamp_skew_s'], timeout_s=timeout)
 
 
-#: The health message while the valve holds for want of a setpoint.
-NO_SETPOINT_MESSAGE = 'holding the valve: no flow setpoint yet'
-
 #: A setpoint is a flow: finite and >= 0 [l/min] (the controller clamps it to its maximum).
 SETPOINT_RULES = SignalRules('flow setpoint', 'l/min', lo=0.0, max_skew_s=math.inf)
 
@@ -156,7 +153,7 @@ class FlowSupervisor(Reconfigurable):
         elif w.modes.get('hold_no_measurement'):
             level, message = WARN, 'holding the valve: no flow measurement yet'
         elif w.modes.get('hold_no_setpoint'):
-            level, message = WARN, NO_SETPOINT_MESSAGE
+            level, message = WARN, 'holding the valve: no flow setpoint yet'
         elif w.statuses.get('over_budget') or self.over_budget > self._reported_over_budget:
             level = WARN
             message = (f'steps over the {self._budget_s * 1e3:.3g} ms budget: the solver '
