@@ -59,10 +59,11 @@ def test_an_obstacle_splits_a_pass_and_the_detour_goes_round():
     field = Polygon([(0, 0), (100, 0), (100, 80), (0, 80)],
                     [[(45, 35), (55, 35), (55, 45), (45, 45)]])
     pieces = plan_field(field, 10.0)
-    # Inner area 10-90 x 10-70 m less the pond grown by 10 m (35-65 x 25-55): the passes at
-    # y = 35 and 45 are cut in two.
+    # Inner area 10-90 x 10-70 m; the boom's centre keeps 5 m off the pond (40-60 at
+    # y = 35 and 45, its round buffer): the passes there are cut in two, 30 m each, and
+    # drive into the pond's lap (sprayed already, the sections close over it).
     cut = [p for p in pieces if p.kind == 'pass' and 30 < p.points[0, 1] < 50]
-    assert len(cut) == 4 and all(math.isclose(p.length_m, 25.0) for p in cut)
+    assert len(cut) == 4 and all(math.isclose(p.length_m, 30.0) for p in cut)
     assert field.difference(covered(pieces, 10.0)).area < 0.01 * field.area
     pond = Polygon(field.interiors[0])
     for p in pieces:

@@ -60,6 +60,26 @@ def spray_latencies_s(spec, rate_lha, speed_kmh):
     return spec.section_open_latency_s + refill_s, spec.section_close_latency_s
 
 
+def set_modes(core, drive, t_s, period_s, sections):
+    """The overrides of the step at ``t_s`` [s] on ``core`` (a SectionControl), section by
+    section, each looked ahead by the switch its valve would make next (closing if it is
+    open, opening if not: a section whose open is pending keeps the opening latency, so a
+    switch is not cancelled by the next step looking a shorter latency ahead).
+    ``sections`` 'manual': the operator, on where the boom will be over a spraying piece;
+    'auto': off where the master switch is off over all of the period that step decides
+    (``period_s`` from the look-ahead), else automatic. Like the sections' own rule the
+    error is on the sprayed side: the valves close within v · period_s after a master-off
+    piece begins and open within v · period_s before it ends."""
+    for i, actual in enumerate(core.actual):
+        ahead = t_s + core.lookahead_s[not actual]
+        if sections == 'manual':
+            mode = 'on' if drive.spray_at(ahead) else 'off'
+        else:
+            off = drive.master_off_at(ahead) and drive.master_off_at(ahead + period_s)
+            mode = 'off' if off else 'auto'
+        core.set_override(i, mode)
+
+
 def ideal_coverage(boundary, sprayer='seed_rig', speed_kmh=12.0, rate_lha=200.0,
                    resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT,
                    angle_rad=None, step_s=IDEAL_STEP_S):
@@ -76,12 +96,10 @@ def ideal_coverage(boundary, sprayer='seed_rig', speed_kmh=12.0, rate_lha=200.0,
     coverage = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
     core = SectionControl(layout, coverage, overlap_pct,
                           *spray_latencies_s(spec, rate_lha, speed_kmh), step_s)
-    lat = core.lookahead_s
     for k in range(1, int(drive.duration_s / step_s) + 1):
         t = k * step_s
         x, y, h = drive.pose(t)
-        ahead = lat[False] if any(core.commanded) else lat[True]
-        core.set_override(None, 'off' if drive.transit_at(t + ahead) else 'auto')
+        set_modes(core, drive, t, step_s, 'auto')
         core.step(t, x, y, h, drive.v_m_s, lambda taus, t=t: drive.poses(t + taus).T)
     return coverage
 
@@ -117,11 +135,7 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
 
     def decide(t):
         x, y, h = drive.pose(t)
-        ahead = lat[False] if any(core.commanded) else lat[True]
-        if sections == 'manual':
-            core.set_override(None, 'on' if drive.spray_at(t + ahead) else 'off')
-        else:
-            core.set_override(None, 'off' if drive.transit_at(t + ahead) else 'auto')
+        set_modes(core, drive, t, spec.sample_time_s, sections)
         states = core.step(t, x, y, h, v)
         if section_plan:
             sup.plan = core.plan(t, x, y, h, v, horizon_s)

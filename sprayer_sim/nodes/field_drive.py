@@ -87,7 +87,7 @@ class FieldDriveNode(Node):
             # ahead of the transit and on an opening one ahead of its end: the valves have
             # switched when the boom gets there.
             ahead = self._period_s + self._latency[self.master_on is False]
-            on = not d.transit_at(t + ahead)
+            on = not d.master_off_at(t + ahead)
             if on != self.master_on:
                 self.master_on = on
                 self._override_pub.publish(msg_defs.section_override_msg(

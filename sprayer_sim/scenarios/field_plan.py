@@ -54,16 +54,30 @@ DEMO_PRESCRIPTION = os.path.join(os.path.dirname(__file__), 'fields',
 CURVE_STEP_M = 0.5
 
 
+#: Pieces on which the master switch is off whatever the sections would do: the transits
+#: (across ground not sprayed yet), the laps' corner loops and the detours round an
+#: obstacle (the legs' extensions and the passes already cover what they sweep; a loop's or a
+#: detour's boom swings over ground the passes spray later, which no rule on the coverage
+#: so far can know).
+MASTER_OFF_KINDS = ('transit', 'corner', 'detour')
+
+
 @dataclass(frozen=True)
 class Piece:
     """A piece of the path: ``points`` (m, 2) [m] in driving order; ``spray``: the
-    operator sprays along it; ``kind``: 'headland', 'pass', 'turn', 'detour', 'extension'
-    or 'transit' (from one lap to the next and to the first pass: across the field, the
-    master switch off whatever the sections would do)."""
+    operator sprays along it; ``kind``: 'headland', 'pass', 'turn' (a U-turn between
+    passes), 'corner' (a lap's corner loop), 'detour', 'extension' or 'transit' (from one
+    lap to the next and to the first pass); the master switch is off on
+    :data:`MASTER_OFF_KINDS`."""
 
     points: np.ndarray
     spray: bool
     kind: str
+
+    @property
+    def master(self):
+        """False where the master switch is off (:data:`MASTER_OFF_KINDS`)."""
+        return self.kind not in MASTER_OFF_KINDS
 
     @property
     def length_m(self):
@@ -101,22 +115,44 @@ def _half_circle(a, b, heading):
     return centre + r * np.column_stack((np.cos(ang), np.sin(ang)))
 
 
+def _reach(turn_rad, half_m):
+    """How far a leg runs on past its corner [m] so its boom, ``half_m`` either side, reaches
+    the corner of the band it sprays: ``half_m`` at a right angle, ``half_m · tan(δ/2)``
+    where the lap turns by δ > 90° towards the band (an acute corner of the field: its tip
+    lies that far past the track's corner), capped at four half widths; ``half_m`` where it
+    turns away from the band."""
+    if turn_rad <= 0.0:
+        return half_m
+    return half_m * min(max(1.0, math.tan(turn_rad / 2.0)), 4.0)
+
+
 def _ring_lap(ring, half_m, counter_clockwise):
-    """The legs of a lap on ``ring`` (a closed LineString) extended by ``half_m`` at both
-    ends, with corner loops between them: a list of :class:`Piece`."""
+    """The legs of a lap on ``ring`` (a closed LineString), each extended at both ends to
+    reach the band's corners (:func:`_reach`), with corner loops between them: a list of
+    :class:`Piece`. The band lies on the left (``counter_clockwise``: the field's ring;
+    else an obstacle's)."""
     coords = np.asarray(ring.coords)[:-1]
     if shapely.LinearRing(coords).is_ccw != counter_clockwise:
         coords = coords[::-1]
-    coords = np.vstack((coords, coords[:1]))
+    d = np.diff(np.vstack((coords, coords[:1])), axis=0)
+    keep = np.hypot(d[:, 0], d[:, 1]) >= 1e-6
+    coords, d = coords[keep], d[keep]
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    # The left turn at each vertex (from the leg ending there to the one starting there).
+    turn = np.array([math.remainder(heading[i] - heading[i - 1], math.tau)
+                     for i in range(len(heading))])
     pieces, last = [], None
-    for a, b in zip(coords[:-1], coords[1:]):
-        length = float(np.hypot(*(b - a)))
-        if length < 1e-6:
-            continue
-        u = (b - a) / length
-        start, end = a - half_m * u, b + half_m * u
+    n = len(coords)
+    for i in range(n):
+        a, b = coords[i], coords[(i + 1) % n]
+        u = d[i] / np.hypot(*d[i])
+        start = a - _reach(turn[i], half_m) * u
+        end = b + _reach(turn[(i + 1) % n], half_m) * u
         if last is not None:
-            pieces.append(Piece(_bezier(last[0], last[1], start, u), False, 'turn'))
+            # The loop's last half width straight onto the leg, as at a transit's end.
+            lead = start - half_m * u
+            pieces.append(Piece(_bezier(last[0], last[1], lead, u), False, 'corner'))
+            pieces.append(Piece(_line(lead, start), False, 'corner'))
         pieces.append(Piece(_line(start, a), True, 'extension'))
         pieces.append(Piece(_line(a, b), True, 'headland'))
         pieces.append(Piece(_line(b, end), True, 'extension'))
@@ -158,6 +194,54 @@ def _detour(inner, a, b):
     return None
 
 
+def _cuts(area, y):
+    """The intervals (x0, x1), x0 < x1, of the line at ``y`` inside ``area`` (a polygon in
+    the passes' frame), sorted [m]."""
+    x0, _, x1, _ = area.bounds
+    cut = LineString([(x0 - 1.0, y), (x1 + 1.0, y)]).intersection(area)
+    segs = [g for g in getattr(cut, 'geoms', [cut]) if g.geom_type == 'LineString'
+            and g.length > 1e-6]
+    return sorted(tuple(sorted(c[0] for c in g.coords)) for g in segs)
+
+
+def _merged(intervals):
+    """Overlapping intervals (x0, x1) merged, sorted."""
+    out = []
+    for x0, x1 in sorted(intervals):
+        if out and x0 <= out[-1][1] + 1e-9:
+            out[-1] = (out[-1][0], max(out[-1][1], x1))
+        else:
+            out.append((x0, x1))
+    return out
+
+
+def _pass_reach(inner, outer, track, y, half, step_m=0.25):
+    """The pieces of the pass on the line at ``y`` (the passes' frame) [m]: (start, pass
+    start, pass end, end) each, sorted. A pass runs wherever any part of its boom, ``half``
+    either side, is over ``outer`` (the area the passes cover): where the area's edge is
+    slanted to the pass (a point row) the boom's trailing side reaches it after the centre,
+    and a turn begun at the centre's crossing would leave it a triangle unsprayed; and the
+    last pass keeps its width from the one before, its outer side over the headland (moved
+    in to stay inside, it would overlap the one before by a strip no section can close
+    exactly). The centre stays in ``track`` (the field less half a width from its edge and
+    round each obstacle): a piece ends at an obstacle's keep-out. The pass proper is where
+    the centre is over ``inner``; the rest is its extension."""
+    n = max(1, int(math.ceil(2.0 * half / step_m)))
+    reach = _merged([c for o in (np.arange(n) + 0.5) / n * 2.0 * half - half
+                     for c in _cuts(outer, y + o)])
+    core = _cuts(inner, y)
+    pieces = []
+    for r0, r1 in reach:
+        for t0, t1 in _cuts(track, y):
+            lo, hi = max(r0, t0), min(r1, t1)
+            if hi - lo <= 1e-6:
+                continue
+            on = [(max(lo, c0), min(hi, c1)) for c0, c1 in core if min(hi, c1) > max(lo, c0)]
+            a, b = (on[0][0], on[-1][1]) if on else ((lo + hi) / 2.0,) * 2
+            pieces.append((lo, a, b, hi))
+    return pieces
+
+
 def plan_field(boundary, width_m, angle_rad=None):
     """The path over ``boundary`` (a shapely Polygon, holes: obstacles) [m] for a boom of
     ``width_m`` [m], passes at ``angle_rad`` (None: :func:`pass_angle`): a list of
@@ -173,19 +257,23 @@ def plan_field(boundary, width_m, angle_rad=None):
                             'transit'))
         pieces += lap
     angle = pass_angle(boundary) if angle_rad is None else float(angle_rad)
-    inner = _largest(boundary.buffer(-width_m, join_style='mitre'))
+    # The passes' centre lines run over the boundary inset by a width, less half a width
+    # round each obstacle (the boom clears it; the band between is the obstacle's lap,
+    # sprayed already, where the sections close over it).
+    outer = _largest(shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre'))
+    keep_out = shapely.union_all([shapely.Polygon(h).buffer(half) for h in boundary.interiors])
+    inner = _largest(outer.difference(keep_out))
     # Plan along x in a frame turned by -angle, then turn back.
     origin = (0.0, 0.0)
-    local = affinity.rotate(inner, -angle, origin=origin, use_radians=True)
-    xmin, ymin, xmax, ymax = local.bounds
+    turn = (lambda g: affinity.rotate(g, -angle, origin=origin, use_radians=True))
+    local, local_outer = turn(inner), turn(outer)
+    local_track = turn(track.difference(keep_out))
+    _, ymin, _, ymax = local_outer.bounds
     lines, y = [], ymin + half
     while y - half < ymax - 1e-6:
-        y = min(y, ymax - half)
-        cut = LineString([(xmin - 1.0, y), (xmax + 1.0, y)]).intersection(local)
-        segs = [g for g in getattr(cut, 'geoms', [cut]) if g.geom_type == 'LineString'
-                and g.length > 1e-6]
+        segs = _pass_reach(local, local_outer, local_track, y, half)
         if segs:
-            lines.append((y, sorted(tuple(sorted(c[0] for c in g.coords)) for g in segs)))
+            lines.append((y, segs))
         y += width_m
     c, s = math.cos(angle), math.sin(angle)
 
@@ -197,22 +285,28 @@ def plan_field(boundary, width_m, angle_rad=None):
     for k, (y, segs) in enumerate(lines):
         forward = k % 2 == 0
         segs = segs if forward else [tuple(reversed(g)) for g in reversed(segs)]
-        passes.append([(back([(a, y), (b, y)])) for a, b in segs])
+        passes.append([back([(x, y) for x in g]) for g in segs])
     prev = pieces[-1]
     first = passes[0][0]
-    pieces.append(Piece(_bezier(prev.points[-1], _unit(prev), first[0],
-                                _unit_pts(first)), False, 'transit'))
+    # The transit's last half width straight along the first pass: the sections' look-ahead
+    # on the arc of the last turn rate would place the first opening a period late.
+    u = _unit_pts(first[1:3])
+    lead = first[0] - half * u
+    pieces.append(Piece(_bezier(prev.points[-1], _unit(prev), lead, u), False, 'transit'))
+    pieces.append(Piece(_line(lead, first[0]), False, 'transit'))
     for k, segs in enumerate(passes):
         for j, seg in enumerate(segs):
             if j:
-                way = _detour(inner, segs[j - 1][1], seg[0])
+                way = _detour(inner, segs[j - 1][-1], seg[0])
                 if way is None:
-                    way = _line(segs[j - 1][1], seg[0])
+                    way = _line(segs[j - 1][-1], seg[0])
                 pieces.append(Piece(way, False, 'detour'))
-            pieces.append(Piece(seg, True, 'pass'))
+            pieces.append(Piece(seg[0:2], True, 'extension'))
+            pieces.append(Piece(seg[1:3], True, 'pass'))
+            pieces.append(Piece(seg[2:4], True, 'extension'))
         if k + 1 < len(passes):
-            end, nxt = segs[-1][1], passes[k + 1][0][0]
-            u = _unit_pts(segs[-1])
+            end, nxt = segs[-1][-1], passes[k + 1][0][0]
+            u = _unit_pts(segs[-1][1:3])
             # The later of the two ends along the direction of travel.
             reach = max(0.0, float(np.dot(nxt - end, u)))
             turn_at = end + reach * u
@@ -257,20 +351,20 @@ class FieldDrive:
                  name='field'):
         if not speed_kmh > 0.0:
             raise ValueError(f'the speed must be > 0 km/h, got {speed_kmh}')
-        pts, spray, transit = [pieces[0].points[:1]], [], []
+        pts, spray, master_off = [pieces[0].points[:1]], [], []
         for p in pieces:
             d = np.hypot(*np.diff(p.points, axis=0).T)
             keep = np.concatenate(([False], d > 1e-9))[1:]
             pts.append(p.points[1:][keep])
             spray += [p.spray] * int(np.sum(keep))
-            transit += [p.kind == 'transit'] * int(np.sum(keep))
+            master_off += [not p.master] * int(np.sum(keep))
         xy = np.vstack(pts)
         seg = np.diff(xy, axis=0)
         self._s = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
         heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
         self._xy, self._heading = xy, np.concatenate((heading, heading[-1:]))
         self._spray = np.array(spray + [False], dtype=bool)
-        self._transit = np.array(transit + [False], dtype=bool)
+        self._master_off = np.array(master_off + [False], dtype=bool)
         self.speed = float(speed_kmh)
         self.v_m_s = self.speed / KMH_PER_MS
         self.length_m = float(self._s[-1])
@@ -314,9 +408,10 @@ class FieldDrive:
         """True where the operator sprays at ``t_s`` (the piece under the boom's centre)."""
         return bool(self._spray[self._index(t_s)])
 
-    def transit_at(self, t_s):
-        """True on a transit at ``t_s``: the master switch is off."""
-        return bool(self._transit[self._index(t_s)])
+    def master_off_at(self, t_s):
+        """True where the master switch is off at ``t_s`` (a transit, a corner loop, a
+        detour: :data:`MASTER_OFF_KINDS`)."""
+        return bool(self._master_off[self._index(t_s)])
 
     def states_at(self, t_s):
         """The operator's states commanded at ``t_s``: all on where the boom will be over
