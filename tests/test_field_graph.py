@@ -183,7 +183,8 @@ def test_sections_close_over_the_headland_and_passes_already_sprayed(field_run):
     line (:func:`_strips_ahead`) lie 0.75 m inside the strips of the headland legs and
     passes driven before it (within the field) is commanded closed, and one 0.75 m clear of
     them and inside the field open: the headland at the passes' ends and the last pass,
-    which overlaps the one before. A pass after the transit sprays only from where the boom
+    and the obstacle's lap the passes run into. A pass after the transit sprays only from
+    where the boom
     is when its valves have opened: the master switch back on (sections/override), the
     next control instant, the opening latency and the lines' refill, and the pose a tick
     old; before that, the headland's strip and the pass's leave a gap the last pass's
@@ -199,12 +200,15 @@ def test_sections_close_over_the_headland_and_passes_already_sprayed(field_run):
                 if msg_defs.section_overrides(m, layout.count)[None] == 'auto'], default=0.0)
     first_spray_m = (on_s + 2.0 * ts + lat['section_open_latency_s']) * v
     starts_m = np.concatenate(([0.0], ends_s[:-1] * v))
+    # The passes and their extensions (on past the headland's edge until the whole boom
+    # has left it), after the last transit.
+    first = max(j for j, p in enumerate(pieces) if p.kind == 'transit')
     sprayed_before = {}
     over, clear = [], []
     for t_ns, states, stretches in _strips_ahead(field_run, layout, ts):
         t_pose = (t_ns * 1e-9 - ts) + ahead_s
         k = int(np.searchsorted(ends_s, t_pose))
-        if k >= len(pieces) or pieces[k].kind != 'pass':
+        if k >= len(pieces) or k <= first or pieces[k].kind not in ('pass', 'extension'):
             continue
         if k not in sprayed_before:
             driven = [p if starts_m[j] >= first_spray_m or p.kind != 'pass' else
@@ -212,7 +216,8 @@ def test_sections_close_over_the_headland_and_passes_already_sprayed(field_run):
                           shapely.LineString(p.points), first_spray_m - starts_m[j],
                           p.length_m).coords))
                       for j, p in enumerate(pieces[:k])]
-            done = pass_strips(driven, layout.width_m, kinds={'headland', 'pass'})
+            done = pass_strips(driven, layout.width_m,
+                               kinds={'headland', 'pass', 'extension'})
             sprayed = done.intersection(FIELD)
             sprayed_before[k] = (sprayed.buffer(-0.75),
                                  FIELD.buffer(-0.75).difference(sprayed.buffer(0.75)))
@@ -227,31 +232,42 @@ def test_sections_close_over_the_headland_and_passes_already_sprayed(field_run):
     assert all(clear)
 
 
-def test_the_master_switch_is_off_across_the_transit(field_run):
-    """field_drive switches every section off on sections/override for the transit from
-    the headland lap to the first pass (the plan's 'transit' piece) and back to automatic
-    after it: every section is commanded closed while the boom, a valve latency on, is on
-    it (give or take a control period), and the first pass opens again."""
+def test_the_master_switch_is_off_across_the_transit_and_the_corner_loops(field_run):
+    """field_drive switches every section off on sections/override for each stretch of
+    master-off pieces (the headland lap's corner loops and the transit to the first pass:
+    the plan's MASTER_OFF_KINDS) and back to automatic after it: every section is commanded
+    closed while the boom, a valve latency on, is on one (give or take a control period),
+    and the first pass opens again."""
     spec = load_sprayer('seed_rig')
     v, ts = SPEED_KMH / 3.6, spec.sample_time_s
     pieces = plan_field(FIELD, spec.layout.width_m)
     ends_s = np.cumsum([p.length_m for p in pieces]) / v
-    kinds = [p.kind for p in pieces]
+    starts_s = np.concatenate(([0.0], ends_s[:-1]))
+    # The stretches of consecutive master-off pieces [s].
+    spans = []
+    for j, p in enumerate(pieces):
+        if not p.master:
+            if spans and abs(spans[-1][1] - starts_s[j]) < 1e-9:
+                spans[-1][1] = ends_s[j]
+            else:
+                spans.append([starts_s[j], ends_s[j]])
+    # Three corner loops on a four-sided field, then the transit.
+    assert len(spans) == 4 and pieces[-1].master
     modes = [msg_defs.section_overrides(m, spec.layout.count)[None]
              for _, m in field_run.messages[msg_defs.SECTION_OVERRIDE.name]]
-    assert modes == ['auto', 'off', 'auto'] and kinds.count('transit') == 1
-    k = kinds.index('transit')
-    on_transit, first_pass = [], []
+    assert modes == ['auto'] + ['off', 'auto'] * len(spans)
+    first = [j for j, p in enumerate(pieces) if p.kind == 'pass'][0]
+    off, first_pass = [], []
     for t_ns, msg in field_run.messages[msg_defs.SECTION_STATES.name]:
         # Where the boom is when a command issued now has switched the valves.
         t = t_ns * 1e-9 + spec.section_close_latency_s
         states = msg_defs.section_states(msg, spec.layout.count)
-        if ends_s[k - 1] + ts < t < ends_s[k] - ts:
-            on_transit.append(states)
-        elif ends_s[k] + ts < t < ends_s[k + 1] - 2.0:
+        if any(t0 + ts < t < t1 - ts for t0, t1 in spans):
+            off.append(states)
+        elif ends_s[first - 1] + ts < t < ends_s[first] - 2.0:
             first_pass.append(states)
-    assert len(on_transit) >= 3 and len(first_pass) >= 3
-    assert not any(any(s) for s in on_transit)
+    assert len(off) >= 3 * len(spans) and len(first_pass) >= 3
+    assert not any(any(s) for s in off)
     assert all(all(s) for s in first_pass)
 
 

@@ -1,0 +1,121 @@
+"""Where the plan leaves overlap and skip to the sections: the master switch off on the
+corner loops and the detours, the passes on until the whole boom has left the inner area,
+the last pass at its width, the acute corners reached, the passes through an obstacle's lap,
+and the sections back on at the first pass's start."""
+
+import math
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from sprayer_sim.loops.field_run import ideal_coverage
+from sprayer_sim.scenarios.field_plan import MASTER_OFF_KINDS, pass_strips, plan_field
+
+#: A small field with a point row: the east side slanted to the passes along x.
+SMALL = Polygon([(0, 0), (50, 0), (62, 30), (0, 30)])
+#: A field with a pond turned by about 10 degrees to the passes.
+POND = Polygon([(0, 0), (120, 0), (120, 90), (0, 90)],
+               [[(50, 40), (62, 38), (64, 50), (52, 52)]])
+STRAIGHTS = ('headland', 'pass', 'extension')
+
+
+def test_the_master_switch_is_off_where_the_straights_already_cover_the_ground():
+    """The corner loops, the detours round the pond and the transits are master-off, and
+    they need not spray: the boom's strips along the straights alone (headland legs, passes
+    and their extensions) cover the field but for slivers (under 0.05 % of it)."""
+    pieces = plan_field(POND, 10.0)
+    kinds = {p.kind for p in pieces}
+    assert {'corner', 'detour', 'transit', 'turn'} <= kinds
+    for p in pieces:
+        assert p.master == (p.kind not in MASTER_OFF_KINDS)
+        assert p.master != (p.kind in ('corner', 'detour', 'transit'))
+    uncovered = POND.difference(pass_strips(pieces, 10.0, STRAIGHTS)).area
+    assert uncovered < 5e-4 * POND.area
+
+
+def test_each_pass_runs_on_until_its_whole_boom_has_left_the_inner_area():
+    """At the point row the inner area's east edge (the side inset by 7 m) runs at
+    x = 42.46 + 0.4 y, by hand: a pass along y whose boom spans y ± 3.5 m leaves it only
+    when its upper side does, 1.4 m after its centre; the strips of the passes and their
+    extensions cover the whole inner area (before: a triangle 3.5 m by 1.4 m at each pass
+    the U-turn came into from the earlier end)."""
+    pieces = plan_field(SMALL, 7.0)
+    inner = SMALL.buffer(-7.0, join_style='mitre')
+    left = inner.difference(pass_strips(pieces, 7.0, ('pass', 'extension'))).area
+    assert left < 1e-4 * inner.area
+    ends = []
+    for j, p in enumerate(pieces[:-1]):
+        if p.kind == 'pass' and p.points[-1, 0] > p.points[0, 0]:
+            y = p.points[0, 1]
+            assert p.points[-1, 0] == pytest.approx(42.46 + 0.4 * y, abs=0.01)
+            after = pieces[j + 1]
+            assert after.kind == 'extension'
+            ends.append((y, after.points[-1, 0]))
+    # The passes eastward at y = 10.5 and 24.5 (the inner area ends at y = 23).
+    assert [y for y, _ in ends] == [10.5]
+    y, x = ends[0]
+    assert x == pytest.approx(42.46 + 0.4 * (y + 3.5), abs=0.15)
+
+
+def test_the_last_pass_keeps_its_width_from_the_one_before():
+    """An inner area 26 m across for a 12 m boom (100 m x 50 m, inset 12 m): passes at
+    y = 18, 30 and 42, the last one's outer side over the headland (sprayed already, where
+    its sections close); moved in to y = 32 it would overlap the pass before by 10 m, two
+    and a half of its sections' widths."""
+    rect = Polygon([(0, 0), (100, 0), (100, 50), (0, 50)])
+    pieces = plan_field(rect, 12.0)
+    first = max(j for j, p in enumerate(pieces) if p.kind == 'transit')
+    ys = sorted({round(float(p.points[0, 1]), 6) for p in pieces[first + 1:]
+                 if p.kind in ('pass', 'extension')})
+    assert ys == [18.0, 30.0, 42.0]
+
+
+def test_a_leg_reaches_the_tip_of_an_acute_corner():
+    """The field's north-east corner is acute (68.2 degrees, between the slanted east side
+    and the north one): a leg of the headland lap, its boom 3.5 m either side of the track
+    (the boundary inset 3.5 m), reaches the corner's tip 3.5 / tan(68.2 / 2) = 5.17 m past
+    the track's corner; at the right angles and the obtuse corner, half the width."""
+    pieces = plan_field(SMALL, 7.0)
+    lap = pieces[:[p.kind for p in pieces].index('transit')]
+    theta = math.atan2(30.0, 12.0)
+    reach = 3.5 / math.tan(theta / 2.0)
+    assert reach == pytest.approx(5.17, abs=0.01)
+    lengths = sorted(round(p.length_m, 2) for p in lap if p.kind == 'extension')
+    assert lengths == [3.5] * 6 + [round(reach, 2)] * 2
+    # The leg's boom line at the extension's end passes through the tip (62, 30).
+    for p in lap:
+        if p.kind == 'extension' and p.length_m > 4.0:
+            end, u = p.points[-1], (p.points[-1] - p.points[0]) / p.length_m
+            tip = np.array([62.0, 30.0])
+            assert abs(float(np.dot(tip - end, u))) < 0.01 or \
+                abs(float(np.dot(tip - p.points[0], u))) < 0.01
+
+
+def test_the_first_pass_is_sprayed_from_its_start():
+    """The ideal section control (the drive's own path, 0.02 s steps) on the small field:
+    the first pass (after the transit, master-off) is sprayed from its first cell on, across
+    the whole boom (before, each step looked ahead by the shorter latency once a section was
+    commanded open and switched it off again while its open was pending: the first metre
+    and a half unsprayed)."""
+    pieces = plan_field(SMALL, 7.0)
+    first = next(p for p in pieces if p.kind == 'pass')
+    x0, y = first.points[0]
+    cov = ideal_coverage(SMALL, 'seed_rig', 12.0, 200.0)
+    g = cov.grid
+    xs = x0 + np.arange(0.25, 3.0, 0.5)
+    ys = y + np.arange(-3.25, 3.5, 0.5)
+    px, py = np.meshgrid(xs, ys)
+    assert cov.covered(px, py).all()
+    assert g.resolution_m == 0.5
+
+
+def test_the_ideal_on_a_field_with_a_turned_pond():
+    """field_24m (24 m boom, six 4 m sections) on a 1.08 ha field with a pond turned to the
+    passes: the ideal section control (0.05 s steps) overlaps under 1.2 % and skips under
+    0.3 % of the field (before: 1.88 % and 1.41 %, the corner loops round the pond and the
+    detours sweeping ground the passes spray later, the passes cut 24 m off the pond ending
+    in triangles against its lap)."""
+    s = ideal_coverage(POND, 'field_24m', 12.0, 200.0, step_s=0.05).summary()
+    assert s['overlap_pct'] < 1.2
+    assert s['skip_pct'] < 0.3
