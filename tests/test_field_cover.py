@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from shapely.geometry import Polygon
 
-from sprayer_sim.loops.field_run import ideal_coverage
+from sprayer_sim.demos.field_cover import breakdown, places
+from sprayer_sim.loops.field_run import ideal_coverage, section_coverage
 from sprayer_sim.scenarios.field_plan import MASTER_OFF_KINDS, pass_strips, plan_field
 
 #: A small field with a point row: the east side slanted to the passes along x.
@@ -119,3 +120,26 @@ def test_the_ideal_on_a_field_with_a_turned_pond():
     s = ideal_coverage(POND, 'field_24m', 12.0, 200.0, step_s=0.05).summary()
     assert s['overlap_pct'] < 1.2
     assert s['skip_pct'] < 0.3
+
+
+def test_the_places_of_the_breakdown_by_hand():
+    """On the pond field for a 10 m boom: a cell 5 m in from the middle of the south side
+    is headland along the passes, 15 m in pass ends, 45 m in between passes; 10 m from a
+    corner a corner, 15 m off the pond the obstacle; and the places' shares sum to the
+    totals."""
+    cov = section_coverage(POND, 'seed_rig', 'auto')
+    lab = places(POND, cov.grid, 10.0, 0.0)
+    row = (lambda y: cov.grid.cells(np.array(0.0), np.array(y))[0])
+    col = (lambda x: cov.grid.cells(np.array(x), np.array(0.0))[1])
+    assert lab[row(5.2), col(30.2)] == 'headland, along'
+    assert lab[row(15.2), col(30.2)] == 'pass ends, along'
+    assert lab[row(45.2), col(30.2)] == 'between passes'
+    assert lab[row(45.2), col(5.2)] == 'headland, square'
+    assert lab[row(7.2), col(7.2)] == 'corners'
+    assert lab[row(45.2), col(80.2)] == 'obstacle'
+    out = breakdown(POND, cov, 7.0, 0.0)
+    summary = cov.summary()
+    assert out['overlap_pct'] == pytest.approx(summary['overlap_pct'], rel=1e-9)
+    assert out['skip_pct'] == pytest.approx(summary['skip_pct'], rel=1e-9)
+    for key in ('overlap_pct', 'skip_pct'):
+        assert sum(v[key] for v in out['by_place'].values()) == pytest.approx(out[key])

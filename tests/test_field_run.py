@@ -10,7 +10,8 @@ from shapely.geometry import Polygon
 
 from sprayer_control.field.geodesy import LocalFrame
 from sprayer_sim.demos import field_run as cli
-from sprayer_sim.loops.field_run import ideal_coverage, run_field, spray_latencies_s
+from sprayer_sim.loops.field_run import (ideal_coverage, run_field, section_coverage,
+                                         spray_latencies_s)
 from sprayer_sim.plants.sprayer import load_sprayer
 
 #: A small field with a point-row edge (the east side slanted to the passes along x).
@@ -44,9 +45,18 @@ def test_automatic_sections_overlap_less_than_the_operator(runs):
     assert auto['section_switches'] > manual['section_switches']
 
 
+def test_the_sections_coverage_without_the_plant_is_the_runs(runs):
+    """section_coverage (the core's valve model on the sprayer's control instants, no
+    plant) paints the very cells run_field does, in both modes."""
+    for mode, run in runs.items():
+        alone = section_coverage(SMALL, 'seed_rig', mode, 12.0, RATE_LHA)
+        assert np.array_equal(alone.counts, run.coverage.counts), mode
+
+
 def test_the_ideal_is_the_floor_of_the_automatic_sections(runs):
     """The ideal section control (the drive's own path, here 0.05 s steps) on the same field,
-    plan and sections overlaps and skips no more than the automatic one; the automatic
+    plan and sections overlaps no more than the automatic one, and skips at most a little
+    more (the automatic sections' period puts each switch on the sprayed side); the automatic
     sections' open is looked ahead by the valve's latency plus the line's refill (10 ml per
     nozzle at 2 l/min: 0.3 s)."""
     ideal = ideal_coverage(SMALL, 'seed_rig', 12.0, RATE_LHA, step_s=0.05).summary()

@@ -80,28 +80,46 @@ def set_modes(core, drive, t_s, period_s, sections):
         core.set_override(i, mode)
 
 
-def ideal_coverage(boundary, sprayer='seed_rig', speed_kmh=12.0, rate_lha=200.0,
-                   resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT,
-                   angle_rad=None, step_s=IDEAL_STEP_S):
-    """The coverage of the same field, plan and sections with the ideal section control:
-    the same rule and latencies, but each section's strip ahead read on the drive's own
-    future path (perfect foresight, turns included) and decided every ``step_s`` (a switch
-    lands within ``step_s`` of travel of where the rule puts it). Its overlap and skip are
-    the floor of these sections on this plan. Returns the
+def section_coverage(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0,
+                     rate_lha=200.0, resolution_m=FIELD_RESOLUTION_M,
+                     overlap_pct=FIELD_OVERLAP_PCT, angle_rad=None, step_s=None,
+                     foresight=False):
+    """The coverage the sections paint on the field's plan, without the plant: what
+    :func:`run_field` paints (the coverage is the section core's valve model, whatever the
+    rate loop does), at the sprayer's control instants when ``step_s`` is None; or every
+    ``step_s`` [s], with ``foresight`` each section's strip ahead read on the drive's own
+    future path (:func:`ideal_coverage`). Returns the
     :class:`~sprayer_control.rate.coverage.CoverageMap`."""
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
     layout = spec.layout
     drive = FieldDrive(plan_field(boundary, layout.width_m, angle_rad), speed_kmh,
                        layout.count)
     coverage = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
+    period = spec.sample_time_s if step_s is None else float(step_s)
     core = SectionControl(layout, coverage, overlap_pct,
-                          *spray_latencies_s(spec, rate_lha, speed_kmh), step_s)
-    for k in range(1, int(drive.duration_s / step_s) + 1):
-        t = k * step_s
+                          *spray_latencies_s(spec, rate_lha, speed_kmh), period)
+    n = (pass_instants(spec, drive) if step_s is None else int(drive.duration_s / period))
+    for k in range(1, n + 1):
+        t = k * period
         x, y, h = drive.pose(t)
-        set_modes(core, drive, t, step_s, 'auto')
-        core.step(t, x, y, h, drive.v_m_s, lambda taus, t=t: drive.poses(t + taus).T)
+        set_modes(core, drive, t, period, sections)
+        core.step(t, x, y, h, drive.v_m_s,
+                  (lambda taus, t=t: drive.poses(t + taus).T) if foresight else None)
     return coverage
+
+
+def ideal_coverage(boundary, sprayer='seed_rig', speed_kmh=12.0, rate_lha=200.0,
+                   resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT,
+                   angle_rad=None, step_s=IDEAL_STEP_S):
+    """The coverage of the same field, plan and sections with the ideal section control:
+    the same rule and latencies, but each section's strip ahead read on the drive's own
+    future path (perfect foresight, turns included) and decided every ``step_s`` (a switch
+    lands within ``step_s`` of travel of where the rule puts it). Its overlap is the floor
+    of these sections on this plan; its skip is the rule's own (the automatic sections'
+    control period puts each switch on the sprayed side, so they can skip less). Returns
+    the :class:`~sprayer_control.rate.coverage.CoverageMap`."""
+    return section_coverage(boundary, sprayer, 'auto', speed_kmh, rate_lha, resolution_m,
+                            overlap_pct, angle_rad, step_s, foresight=True)
 
 
 def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, seed=0,
