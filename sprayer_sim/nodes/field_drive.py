@@ -8,9 +8,11 @@ driven at ``speed_kmh`` (:class:`~sprayer_sim.scenarios.field_plan.FieldDrive`).
 heading and forward speed, from ``map_frame_id`` to ``vehicle_frame_id``), stamped now; at
 the end of the path it stands (speed 0). With ``master_switch`` it is also the operator's
 master switch: on ``sections/override`` every section off while the boom will be on a
-transit across the field and automatic elsewhere, sent at the start and on each change,
-for the step after (one ``sample_time_s`` ahead, plus the section valves' closing latency
-for off and the opening latency for on). The section controller switches the sections
+master-off piece (a transit across the field, a headland lap's corner loop, a detour round
+an obstacle: ``MASTER_OFF_KINDS``) and automatic elsewhere, sent at the start and on each
+change, for the step after (one ``sample_time_s`` ahead, plus the section valves' closing
+latency for off and the opening latency for on, off when all of that step's period lies
+on the piece). The section controller switches the sections
 from the pose; nothing here decides them otherwise.
 """
 
@@ -35,7 +37,8 @@ FIELD_DRIVE_PARAMS = (
     ParamSpec('speed_kmh', 12.0, 'Driving speed throughout, turns included [km/h].', lo=0.1,
               hi=60.0, read_only=True),
     ParamSpec('master_switch', True, 'Switch every section off on sections/override across '
-              'the transits (automatic elsewhere).', read_only=True),
+              'the transits, the corner loops and the detours (automatic elsewhere).',
+              read_only=True),
     ParamSpec('map_frame_id', 'map', 'The odometry\'s header.frame_id: the field\'s local '
               'frame.', read_only=True),
     ParamSpec('vehicle_frame_id', 'base_link', 'The odometry\'s child_frame_id: the vehicle '
@@ -83,11 +86,13 @@ class FieldDriveNode(Node):
         self._t_s = t
         d = self.drive
         if self._master:
-            # For the section controller's next step (a period on), off a closing latency
-            # ahead of the transit and on an opening one ahead of its end: the valves have
-            # switched when the boom gets there.
-            ahead = self._period_s + self._latency[self.master_on is False]
-            on = not d.master_off_at(t + ahead)
+            # For the section controller's next step (a period on), which decides the
+            # valves from a latency on for a period: off when all of that period is on a
+            # master-off piece (a transit, a corner loop, a detour), as the ROS-free field
+            # run's set_modes: the valves close within a period's travel after the piece
+            # begins and open within one before it ends (the sprayed side).
+            ahead = t + self._period_s + self._latency[self.master_on is False]
+            on = not (d.master_off_at(ahead) and d.master_off_at(ahead + self._period_s))
             if on != self.master_on:
                 self.master_on = on
                 self._override_pub.publish(msg_defs.section_override_msg(
