@@ -1,9 +1,16 @@
 """docs/field-run.md: the goals' sentences checked against the page's tables."""
 
+import math
 import os
 import re
 
+import numpy as np
 import pytest
+import shapely
+
+from sprayer_control.rate.farm_files import read_boundary
+from sprayer_sim.plants.sprayer import load_sprayer
+from sprayer_sim.scenarios.field_plan import DEMO_FIELD, pass_angle
 
 from tests.doc_tables import pipe_table
 
@@ -33,10 +40,9 @@ def test_the_tables_hold_every_run(page):
         no = rows[(sprayer, 'auto', 'no')]
         for key in ('overlap %', 'skip %', 'ideal overlap %', 'ideal skip %', 'switches'):
             assert auto[key] == no[key]
-        # The ideal is the floor of the automatic sections.
+        # The ideal is the floor of the automatic sections' overlap.
         for r in (auto, check[sprayer]):
             assert r['ideal overlap %'] <= r['overlap %']
-            assert r['ideal skip %'] <= r['skip %'] + 0.01
 
 
 def _meets(r):
@@ -46,16 +52,18 @@ def _meets(r):
 def test_the_goals_sentences(page):
     text, rows, check = page
     demo = {s: rows[(s, 'auto', 'yes')] for s in SPRAYERS}
-    assert {s: (_meets(demo[s]), _meets(check[s])) for s in SPRAYERS} == {
-        'seed_rig': (True, True), 'field_24m': (False, False)}
-    assert 'met on seed_rig\n  on both fields, not on field_24m on either' in text
-    ideal = [(r['ideal overlap %'], r['ideal skip %'])
-             for r in (demo['field_24m'], check['field_24m'])]
-    assert not any(o <= 2.0 and s <= 0.5 for o, s in ideal)
-    m = re.search(r'nor does field_24m\'s ideal meet it \(skip\s+([\d.]+) % and ([\d.]+) %, '
-                  r'overlap ([\d.]+) % on the demo field\)', text)
-    assert m and (float(m[1]), float(m[2]), float(m[3])) == (
-        round(ideal[0][1], 2), round(ideal[1][1], 2), round(ideal[0][0], 2))
+    assert all(_meets(demo[s]) and _meets(check[s]) for s in SPRAYERS)
+    assert 'met on both\n  sprayers on both fields' in text
+    m = re.search(r'\(field_24m: ([\d.]+) % and ([\d.]+) % on the demo field, ([\d.]+) % and\s+'
+                  r'([\d.]+) % on the check field\)', text)
+    assert m and tuple(float(v) for v in m.groups()) == (
+        demo['field_24m']['overlap %'], demo['field_24m']['skip %'],
+        check['field_24m']['overlap %'], check['field_24m']['skip %'])
+    # The ideal skips more than the automatic sections on the demo field, beyond the goal.
+    isk = demo['field_24m']['ideal skip %']
+    assert isk > 0.5 and isk > demo['field_24m']['skip %']
+    assert f"field_24m's ideal skips {isk} % of the demo field, more than" in ' '.join(
+        text.split())
     less = {s: 100.0 * (1.0 - demo[s]['overlap %'] / rows[(s, 'manual', 'yes')]['overlap %'])
             for s in SPRAYERS}
     less_check = {s: 100.0 * (1.0 - check[s]['overlap %'] / check[s]['manual overlap %'])
@@ -71,16 +79,17 @@ def test_the_goals_sentences(page):
                   text)
     assert m and (float(m[1]), float(m[2])) == (round(gain['seed_rig'], 1),
                                                 round(gain['field_24m'], 1))
-    assert "field_24m's ideal already overlaps 3.09 % of the demo field" in text
-    # Automatic sections: fewer points within ±10 % than manual, switching 3 to 6 times as
+    # Automatic sections: fewer points within ±10 % than manual, switching 2.5 to 4 times as
     # often.
-    assert 'switch\nthree to six times as often as the manual ones, and land fewer points' in text
+    assert 'switch\ntwo and a half to four times as often as the manual ones, and land fewer ' \
+        'points' in text
     for s in SPRAYERS:
         auto, manual = rows[(s, 'auto', 'yes')], rows[(s, 'manual', 'yes')]
         assert auto['within ±10 %'] < manual['within ±10 %']
-        assert 3.0 <= auto['switches'] / manual['switches'] <= 6.5
-    # The operator's whole-boom switches skip less at the point rows on field_24m.
-    assert 'the operator\'s whole-boom switches skip less there' in text
+        assert 2.5 <= auto['switches'] / manual['switches'] <= 4.05
+    # The operator's whole-boom switches skip less at the corners, the point rows and the
+    # pond on field_24m.
+    assert 'The operator\'s whole-boom switches skip less there' in text
     assert rows[('field_24m', 'manual', 'yes')]['skip %'] < demo['field_24m']['skip %']
     assert check['field_24m']['manual skip %'] < check['field_24m']['skip %']
 
@@ -94,3 +103,57 @@ def test_the_plans_gain_on_the_seed_rigs_cv(page):
     assert (float(m[2]), float(m[3])) == (yes['dose CV %'], no['dose CV %'])
     assert yes['within ±10 %'] > no['within ±10 %']
     assert yes['dose CV %'] < no['dose CV %']
+
+
+def _side_triangles_m2(boundary, width_m, section_m):
+    """s L |cos θ| / 8 over the sides of the inner area (the boundary inset by a width,
+    mitred) but the one the first pass lies against, and over the sides of each obstacle's
+    lap (grown by a width, mitred): the skip (and the overlap) the 50 % rule leaves in the
+    triangles where a section crosses them [m²]."""
+    angle = pass_angle(boundary)
+    inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
+    rings = [inner.exterior] + [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
+                                for h in boundary.interiors]
+    # The passes' frame: the first pass lies against the inner area's lowest side.
+    c, s = math.cos(-angle), math.sin(-angle)
+    low = min(x * s + y * c for x, y in inner.exterior.coords)
+    total = 0.0
+    for k, ring in enumerate(rings):
+        pts = np.asarray(ring.coords)
+        for p, q in zip(pts[:-1], pts[1:]):
+            if k == 0 and max(abs(v[0] * s + v[1] * c - low) for v in (p, q)) < 1e-6:
+                continue
+            d = q - p
+            theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
+            total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
+    return total
+
+
+def test_the_triangles_4_m_sections_cannot_avoid(page):
+    text = page[0]
+    field = read_boundary(DEMO_FIELD).polygon
+    spec = load_sprayer('field_24m')
+    section_m = spec.layout.section_width_m(0)
+    assert (spec.layout.width_m, section_m) == (24.0, 4.0)
+    tri = _side_triangles_m2(field, 24.0, section_m)
+    m = re.search(r'that is (\d+) m² each of skip and\s+overlap, ([\d.]+) % of the field', text)
+    assert m and (int(m[1]), float(m[2])) == (round(tri), round(100.0 * tri / field.area, 2))
+    # The ideal's skip is that floor, to a tenth of it.
+    ideal = page[1][('field_24m', 'auto', 'yes')]['ideal skip %']
+    assert ideal == pytest.approx(100.0 * tri / field.area, rel=0.1)
+
+
+def test_the_places_sum_to_the_tables(page):
+    text, rows, _ = page
+    places = pipe_table(text, 'Where the overlap and skip lie')
+    for column, row in (('field_24m auto', ('field_24m', 'auto', 'yes')),
+                        ('seed_rig auto', ('seed_rig', 'auto', 'yes')),
+                        ('field_24m manual', ('field_24m', 'manual', 'yes'))):
+        cells = [r[column] for r in places]
+        for j, key in enumerate(('overlap %', 'skip %')):
+            total = sum(c[j] for c in cells)
+            assert total == pytest.approx(rows[row][key], abs=0.006), (column, key)
+    ideal = [r['field_24m ideal'] for r in places]
+    for j, key in enumerate(('ideal overlap %', 'ideal skip %')):
+        total = sum(c[j] for c in ideal)
+        assert total == pytest.approx(rows[('field_24m', 'auto', 'yes')][key], abs=0.006)
