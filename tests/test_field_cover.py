@@ -143,3 +143,20 @@ def test_the_places_of_the_breakdown_by_hand():
     assert out['skip_pct'] == pytest.approx(summary['skip_pct'], rel=1e-9)
     for key in ('overlap_pct', 'skip_pct'):
         assert sum(v[key] for v in out['by_place'].values()) == pytest.approx(out[key])
+
+
+def test_a_field_too_narrow_for_passes_and_a_pass_whose_centre_misses_the_inner_area():
+    """A field 40 m across for a 24 m boom has no inner area: its headland lap alone covers
+    it. On a field with an arm (the inner area narrower than the boom's reach at a concave
+    corner) a pass whose centre line misses the inner area while its boom is over it is
+    driven as extensions, and the U-turn after it turns along the pass (every point of the
+    plan finite)."""
+    narrow = Polygon([(0, 0), (100, 0), (100, 40), (0, 40)])
+    pieces = plan_field(narrow, 24.0)
+    assert {p.kind for p in pieces} <= {'headland', 'extension', 'corner'}
+    assert narrow.difference(pass_strips(pieces, 24.0, STRAIGHTS)).area < 1e-6
+    arm = Polygon([(68.72, 75.21), (-35.77, 58.07), (-81.16, 129.32), (-92.56, 79.83),
+                   (50.50, -50.86)])
+    pieces = plan_field(arm, 7.0)
+    assert all(np.isfinite(p.points).all() for p in pieces)
+    assert any(p.kind == 'turn' for p in pieces)

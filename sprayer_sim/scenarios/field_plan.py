@@ -8,25 +8,31 @@ counter-clockwise [rad] (REP 103).
 **The plan** (:func:`plan_field`, boom width w):
 
 * *Headland laps*: the boundary's ring inset by w/2 (mitred corners) and each obstacle's ring
-  grown by w/2, each leg driven straight and extended by w/2 at both ends so the corners are
-  reached; between legs a corner loop (a cubic Bézier curve from the end of one leg to the
-  start of the next, tangent to both).
-* *Passes*: lines w apart along the direction of the boundary's longest side, over the inner
-  area (the boundary inset by w, the obstacles grown by w), the first w/2 inside its edge and
-  the last one no further out (it overlaps the one before). A line the obstacle cuts is
-  driven in pieces, going round the obstacle along the inner area's ring between them.
+  grown by w/2, each leg driven straight and run on past both its corners until its boom
+  reaches the corner of the band it sprays (:func:`_reach`: w/2 at a right angle, further
+  at an acute corner of the field); between legs a corner loop (a cubic Bézier curve from
+  the end of one leg, tangent to both, its last w/2 straight onto the next leg).
+* *Passes*: lines w apart along the direction of the boundary's longest side, the first
+  w/2 inside the inner area (the boundary inset by w) and the last one at its width too
+  (its outer side over the headland). A pass runs wherever any part of its boom is over the
+  inner area (:func:`_pass_reach`: at a point row on past the centre's crossing until its
+  trailing side has left it); its centre keeps w/2 off each obstacle, so it runs into the
+  obstacle's lap and is cut there, going round the obstacle on that keep-out between its
+  pieces.
 * *Turns*: between passes a U-turn, straight on to the later of the two ends, a half circle
   of half the distance between the passes, back to the next pass's start.
 
 From the boundary's lap to each obstacle's and from the last lap to the first pass the
-vehicle *transits* (a cubic as at the corners), across ground not sprayed yet: the master
-switch is off there, automatic sections or not.
+vehicle *transits* (a cubic as at the corners, its last w/2 straight along the pass),
+across ground not sprayed yet. The master switch is off (:data:`MASTER_OFF_KINDS`) on the
+transits, the corner loops and the detours, automatic sections or not: the straights
+already cover what those sweep.
 
 Every piece carries ``spray``: True on the headland legs, the passes and their straight
-extensions, False on the turns, the detours and the transits: an operator who switches the
-whole boom off at the turns only (``manual`` sections) sprays the corners' and the point
-rows' extensions twice or outside; the automatic sections decide by themselves
-(:class:`~sprayer_control.rate.section_control.SectionControl`).
+extensions, False on the turns, the corner loops, the detours and the transits: an operator
+who switches the whole boom off at the turns only (``manual`` sections) sprays the corners'
+and the point rows' extensions twice or outside; the automatic sections decide by
+themselves (:class:`~sprayer_control.rate.section_control.SectionControl`).
 
 :class:`FieldDrive` drives the path at a constant speed, turns included, and answers what a
 :class:`~sprayer_sim.scenarios.field_pass.FieldPass` answers (pose, speed, the planned
@@ -286,11 +292,14 @@ def plan_field(boundary, width_m, angle_rad=None):
         forward = k % 2 == 0
         segs = segs if forward else [tuple(reversed(g)) for g in reversed(segs)]
         passes.append([back([(x, y) for x in g]) for g in segs])
+    if not passes:
+        # A field narrower than two widths: its laps cover it.
+        return [p for p in pieces if len(p.points) >= 2 and p.length_m > 1e-9]
     prev = pieces[-1]
     first = passes[0][0]
     # The transit's last half width straight along the first pass: the sections' look-ahead
     # on the arc of the last turn rate would place the first opening a period late.
-    u = _unit_pts(first[1:3])
+    u = _unit_pts(first)
     lead = first[0] - half * u
     pieces.append(Piece(_bezier(prev.points[-1], _unit(prev), lead, u), False, 'transit'))
     pieces.append(Piece(_line(lead, first[0]), False, 'transit'))
@@ -306,7 +315,7 @@ def plan_field(boundary, width_m, angle_rad=None):
             pieces.append(Piece(seg[2:4], True, 'extension'))
         if k + 1 < len(passes):
             end, nxt = segs[-1][-1], passes[k + 1][0][0]
-            u = _unit_pts(segs[-1][1:3])
+            u = _unit_pts(segs[-1])
             # The later of the two ends along the direction of travel.
             reach = max(0.0, float(np.dot(nxt - end, u)))
             turn_at = end + reach * u
