@@ -53,8 +53,8 @@ def test_each_pass_runs_on_until_its_whole_boom_has_left_the_inner_area():
             after = pieces[j + 1]
             assert after.kind == 'extension'
             ends.append((y, after.points[-1, 0]))
-    # The passes eastward at y = 10.5 and 24.5 (the inner area ends at y = 23).
-    assert [y for y, _ in ends] == [10.5]
+    # From the longest side (the north one) down: y = 19.5 west, 12.5 east, 5.5 west.
+    assert [y for y, _ in ends] == [12.5]
     y, x = ends[0]
     assert x == pytest.approx(42.46 + 0.4 * (y + 3.5), abs=0.15)
 
@@ -101,14 +101,15 @@ def test_the_first_pass_is_sprayed_from_its_start():
     and a half unsprayed)."""
     pieces = plan_field(SMALL, 7.0)
     first = next(p for p in pieces if p.kind == 'pass')
-    x0, y = first.points[0]
+    start = first.points[0]
+    u = (first.points[-1] - start) / first.length_m
     cov = ideal_coverage(SMALL, 'seed_rig', 12.0, 200.0)
-    g = cov.grid
-    xs = x0 + np.arange(0.25, 3.0, 0.5)
-    ys = y + np.arange(-3.25, 3.5, 0.5)
-    px, py = np.meshgrid(xs, ys)
+    # The first 3 m of the pass across the boom, every half cell (0.5 m cells).
+    along, across = np.meshgrid(np.arange(0.25, 3.0, 0.25), np.arange(-3.25, 3.5, 0.25))
+    px = start[0] + along * u[0] - across * u[1]
+    py = start[1] + along * u[1] + across * u[0]
+    assert cov.grid.resolution_m == 0.5
     assert cov.covered(px, py).all()
-    assert g.resolution_m == 0.5
 
 
 def test_the_ideal_on_a_field_with_a_turned_pond():
@@ -160,3 +161,15 @@ def test_a_field_too_narrow_for_passes_and_a_pass_whose_centre_misses_the_inner_
     pieces = plan_field(arm, 7.0)
     assert all(np.isfinite(p.points).all() for p in pieces)
     assert any(p.kind == 'turn' for p in pieces)
+
+
+def test_the_first_pass_lies_against_the_longest_side():
+    """A trapezoid 47 m across whose longest side (120 m) is its north one: the passes along
+    it start against it, at y = 47 - 10 - 5 = 32, then 22 and 12 (the last over the south
+    headland by 3 m); started from the south side they would end 3 m over the north lap,
+    all along the longest side."""
+    field = Polygon([(0, 0), (80, 0), (100, 47), (-20, 47)])
+    pieces = plan_field(field, 10.0)
+    first = max(j for j, p in enumerate(pieces) if p.kind == 'transit')
+    ys = [round(float(p.points[0, 1]), 6) for p in pieces[first + 1:] if p.kind == 'pass']
+    assert ys[0] == pytest.approx(32.0) and sorted(set(ys)) == pytest.approx([12.0, 22.0, 32.0])

@@ -107,25 +107,26 @@ def test_the_plans_gain_on_the_seed_rigs_cv(page):
 
 def _side_triangles_m2(boundary, width_m, section_m):
     """s L |cos θ| / 8 over the sides of the inner area (the boundary inset by a width,
-    mitred) but the one the first pass lies against, and over the sides of each obstacle's
-    lap (grown by a width, mitred): the skip (and the overlap) the 50 % rule leaves in the
-    triangles where a section crosses them [m²]."""
+    mitred) but the one the first pass lies against (the longest side's, a width in), and
+    over the sides of each obstacle's lap (grown by a width, mitred): the skip (and the
+    overlap) the 50 % rule leaves in the triangles where a section crosses them [m²]."""
     angle = pass_angle(boundary)
+    coords = np.asarray(boundary.exterior.coords)
+    k = int(np.argmax(np.hypot(*np.diff(coords, axis=0).T)))
+    longest = shapely.LineString(coords[k:k + 2])
     inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
     rings = [inner.exterior] + [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
                                 for h in boundary.interiors]
-    # The passes' frame: the first pass lies against the inner area's lowest side.
-    c, s = math.cos(-angle), math.sin(-angle)
-    low = min(x * s + y * c for x, y in inner.exterior.coords)
     total = 0.0
-    for k, ring in enumerate(rings):
+    for j, ring in enumerate(rings):
         pts = np.asarray(ring.coords)
         for p, q in zip(pts[:-1], pts[1:]):
-            if k == 0 and max(abs(v[0] * s + v[1] * c - low) for v in (p, q)) < 1e-6:
-                continue
             d = q - p
             theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
-            total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
+            first = (j == 0 and abs(math.sin(theta)) < 1e-9 and abs(
+                longest.distance(shapely.Point((p + q) / 2.0)) - width_m) < 1e-6)
+            if not first:
+                total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
     return total
 
 

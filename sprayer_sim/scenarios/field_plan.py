@@ -13,7 +13,8 @@ counter-clockwise [rad] (REP 103).
   at an acute corner of the field); between legs a corner loop (a cubic Bézier curve from
   the end of one leg, tangent to both, its last w/2 straight onto the next leg).
 * *Passes*: lines w apart along the direction of the boundary's longest side, the first
-  w/2 inside the inner area (the boundary inset by w) and the last one at its width too
+  w/2 inside the inner area (the boundary inset by w) on that side, flush with its lap, and
+  the last one at its width too
   (its outer side over the headland). A pass runs wherever any part of its boom is over the
   inner area (:func:`_pass_reach`: at a point row on past the centre's crossing until its
   trailing side has left it); its centre keeps w/2 off each obstacle, so it runs into the
@@ -174,6 +175,18 @@ def pass_angle(boundary):
     return math.atan2(d[i, 1], d[i, 0]) % math.pi
 
 
+def _above(boundary, angle_rad):
+    """True when the boundary's longest side lies above the field seen along
+    ``angle_rad`` (its left, turned by -angle: at the top)."""
+    coords = np.asarray(boundary.exterior.coords)
+    d = np.diff(coords, axis=0)
+    i = int(np.argmax(np.hypot(d[:, 0], d[:, 1])))
+    mid = (coords[i] + coords[i + 1]) / 2.0
+    c = np.asarray(boundary.centroid.coords)[0]
+    # The side's offset to the left of the passes' direction from the centroid.
+    return float(-math.sin(angle_rad) * (mid - c)[0] + math.cos(angle_rad) * (mid - c)[1]) > 0.0
+
+
 def _largest(geom):
     if geom.geom_type == 'MultiPolygon':
         return max(geom.geoms, key=lambda g: g.area)
@@ -263,6 +276,10 @@ def plan_field(boundary, width_m, angle_rad=None):
                             'transit'))
         pieces += lap
     angle = pass_angle(boundary) if angle_rad is None else float(angle_rad)
+    if angle_rad is None and _above(boundary, angle):
+        # The first pass lies against the longest side (flush with its lap), the last one,
+        # which overlaps the headland by what is left over, on the far side.
+        angle += math.pi
     # The passes' centre lines run over the boundary inset by a width, less half a width
     # round each obstacle (the boom clears it; the band between is the obstacle's lap,
     # sprayed already, where the sections close over it).
