@@ -216,14 +216,16 @@ RATE_MANUAL = Topic(
 #: The entries of :data:`CONSOLE_COUNTERS`, in order.
 COUNTER_JOINTS = ('tank_volume', 'volume_applied', 'area_sprayed', 'area_left')
 CONSOLE_COUNTERS = Topic(
-    'console/counters', JointState, SENSOR_QOS, 'm^3; m^2', 'every second (rate_controller)',
+    'console/counters', JointState, SENSOR_QOS, 'm^3; m^2',
+    'every diagnostics_period_s (rate_controller; 1 s)',
     'position[i]',
     'The machine\'s counters: tank_volume [m^3] (NaN before the first tank/fill), '
     'volume_applied [m^3] and area_sprayed [m^2] since the start, area_left [m^2] the tank '
     'sprays at the current target rate (NaN before a fill or at 0). header.stamp is when '
     'they were taken.', joints=COUNTER_JOINTS)
 DIAGNOSTICS = Topic(
-    '/diagnostics', DiagnosticArray, DIAGNOSTICS_QOS, '-', '1 Hz per node', 'status[]',
+    '/diagnostics', DiagnosticArray, DIAGNOSTICS_QOS, '-',
+    'every diagnostics_period_s per node (1 Hz)', 'status[]',
     'Health of each node: level OK / WARN / ERROR / STALE and key-values (solver, '
     'iterations, saturation, step compute time).')
 CLOCK = Topic(

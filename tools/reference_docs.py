@@ -15,7 +15,7 @@ import sys
 
 import msg_defs
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
-from sprayer_control.common.params import defaults, format_value, markdown_table
+from sprayer_control.common.params import defaults, format_value, markdown_table, node_params
 from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.nodes.boom_controller import BoomControllerNode
 from sprayer_control.nodes.flow_controller import FlowControllerNode
@@ -33,8 +33,8 @@ from sprayer_sim.scenarios.schedule import SEED_FLOW_DURATION_S, SEED_FLOW_SETPO
 from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
 
 PACKAGE = 'sprayer_control'
-#: Node executable -> (node name, its parameter specs).
-NODES = {
+#: Node executable -> (node name, its parameter specs: its own, then those every node has).
+NODES = {exe: (node, node_params(specs)) for exe, (node, specs) in {
     'flow_controller': ('flow_controller', FlowControllerNode.declared_params()),
     'flow_plant': ('flow_plant', FLOW_PLANT_PARAMS),
     'rate_controller': ('rate_controller', RateControllerNode.declared_params()),
@@ -48,7 +48,7 @@ NODES = {
     'full_boom_controller': ('full_boom_controller', FullBoomControllerNode.declared_params()),
     'full_boom_plant': ('full_boom_plant', FULL_BOOM_PLANT_PARAMS),
     'sim_clock': ('sim_clock', SIM_CLOCK_PARAMS),
-}
+}.items()}
 
 
 def executables():

@@ -149,6 +149,48 @@ def markdown_table(specs):
     return '\n'.join(lines)
 
 
+#: Parameters every node of the package declares beside its own
+#: (:func:`sprayer_control.ros.parameters.declare_specs` adds them).
+DIAGNOSTICS_PERIOD = ParamSpec(
+    'diagnostics_period_s', 1.0, 'Period of the node\'s status on /diagnostics [s] (on the '
+    'node\'s clock: simulated time under use_sim_time).', lo=1e-3, hi=3600.0, read_only=True)
+NODE_PARAMS = (DIAGNOSTICS_PERIOD,)
+#: REP 105 with several robots in one graph: the prefix robot_state_publisher calls
+#: ``frame_prefix``. Declared by every node with a frame id parameter (:func:`frame_names`).
+FRAME_PREFIX = ParamSpec(
+    'frame_prefix', '', 'Put before every frame id the node publishes or expects (each of its '
+    '*frame_id(s) parameters), as robot_state_publisher\'s frame_prefix: left/ makes '
+    'base_link left/base_link; empty: the frame ids as given.', read_only=True)
+
+
+def frame_names(specs):
+    """The names of the frame id parameters among ``specs`` (``*frame_id``, ``*frame_ids``)."""
+    return tuple(s.name for s in specs if s.name.endswith(('frame_id', 'frame_ids')))
+
+
+def node_params(specs):
+    """Every parameter a node with ``specs`` declares: ``specs``, :data:`NODE_PARAMS` and,
+    when it has frame ids, :data:`FRAME_PREFIX`."""
+    return tuple(specs) + NODE_PARAMS + ((FRAME_PREFIX,) if frame_names(specs) else ())
+
+
+def prefixed(prefix, frame_id):
+    """``frame_id`` under ``frame_prefix`` ``prefix``: put before it, as robot_state_publisher
+    does (``left/`` and ``base_link`` make ``left/base_link``)."""
+    return prefix + frame_id
+
+
+def with_frame_prefix(values, prefix):
+    """``values`` ({name: value}) with each frame id (a string or a tuple of them) of the
+    frame id parameters among them :func:`prefixed` by ``prefix``."""
+    out = dict(values)
+    for name in frame_names(ParamSpec(n, '', '') for n in values):
+        value = values[name]
+        out[name] = prefixed(prefix, value) if isinstance(value, str) else tuple(
+            prefixed(prefix, f) for f in value)
+    return out
+
+
 #: Parameters every controller node has beside its controller's (see
 #: :mod:`sprayer_control.ros.controller_node`).
 LIFECYCLE_PARAMS = (

@@ -27,6 +27,7 @@ from sprayer_control.rate.section_control import SwitchPlan
 from sprayer_control.rate.supervisor import RATE_LOOP_PARAMS, RateSupervisor
 from sprayer_control.ros import inputs
 from sprayer_control.ros.controller_node import ControllerNode
+from sprayer_control.ros.parameters import diagnostics_period_s
 from sprayer_control.ros.runner import run
 
 
@@ -74,7 +75,7 @@ class RateControllerNode(ControllerNode):
             self.subscribe(msg_defs.VALVE_POSITION, self._on_position)
         self._speed_from_odometry = source == 'odometry'
         self._counters_pub = msg_defs.publisher(self, msg_defs.CONSOLE_COUNTERS)
-        self.create_timer(1.0, self._publish_counters)
+        self.create_timer(diagnostics_period_s(self), self._publish_counters)
 
     def _design(self):
         # The counters, bump and mode belong to the machine: a new design keeps them.

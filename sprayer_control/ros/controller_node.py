@@ -31,7 +31,7 @@ from sprayer_control.common.clock import ClockWatch
 from sprayer_control.common.health import Health, ThrottledWarning, WARN
 from sprayer_control.common.params import LIFECYCLE_PARAMS
 from sprayer_control.ros import diagnostics
-from sprayer_control.ros.parameters import declare_specs, ParamBinding
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s, ParamBinding
 
 #: Wall time without a control step before the node reports its clock on wall time [s].
 CLOCK_SILENCE_S = 2.0
@@ -86,9 +86,11 @@ class ControllerNode(LifecycleNode):
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
         self.create_timer(values['sample_time_s'], self._on_timer,
                           callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_timer(1.0, self._publish_diagnostics)
+        period_s = diagnostics_period_s(self)
+        self.create_timer(period_s, self._publish_diagnostics)
         self._wall = Clock(clock_type=ClockType.SYSTEM_TIME)
-        self.create_timer(1.0, self._watch_clock, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(period_s, self._watch_clock,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         # rclpy answers a ChangeState by id for a transition the current state does not have
         # with an RCLError out of the executor, which ends the node: checked here first.
         self._change_state = self._service_change_state.callback

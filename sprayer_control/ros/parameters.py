@@ -11,6 +11,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rcl_interfaces.msg import ParameterValue, SetParametersResult
 from rclpy.parameter import Parameter
 
+from sprayer_control.common.params import DIAGNOSTICS_PERIOD, FRAME_PREFIX, node_params, \
+    with_frame_prefix
+
 _TYPES = {
     'double': Parameter.Type.DOUBLE, 'integer': Parameter.Type.INTEGER,
     'bool': Parameter.Type.BOOL, 'string': Parameter.Type.STRING,
@@ -60,9 +63,12 @@ def _declare_empty_array(node, name, ptype, desc):
 
 
 def declare_specs(node, specs):
-    """Declare every spec on ``node``; return ``{name: value}`` with overrides applied."""
+    """Declare every spec on ``node`` and the parameters every node has
+    (:func:`~sprayer_control.common.params.node_params`: ``diagnostics_period_s``, and
+    ``frame_prefix`` beside frame ids); return ``{name: value}`` of ``specs`` with overrides
+    applied and the frame prefix put before each frame id."""
     values = {}
-    for spec in specs:
+    for spec in node_params(specs):
         ptype = _TYPES[spec.kind]
         desc = _descriptor(spec)
         if spec.kind.endswith('_array') and not spec.default:
@@ -76,7 +82,18 @@ def declare_specs(node, specs):
         node.get_logger().warning(
             f'unknown parameter(s) {unknown} ignored (a misspelling?); {node.get_name()} '
             f'declares: {", ".join(sorted(node._parameters))}')
-    return values
+    return with_frame_prefix({s.name: values[s.name] for s in specs}, frame_prefix(node))
+
+
+def frame_prefix(node):
+    """The node's ``frame_prefix`` ('' when it has no frame ids)."""
+    return node.get_parameter(FRAME_PREFIX.name).value if node.has_parameter(
+        FRAME_PREFIX.name) else ''
+
+
+def diagnostics_period_s(node):
+    """The node's ``diagnostics_period_s`` [s], declared by :func:`declare_specs`."""
+    return node.get_parameter(DIAGNOSTICS_PERIOD.name).value
 
 
 def undeclared_overrides(node):
@@ -105,8 +122,9 @@ class ParamBinding:
         node.add_post_set_parameters_callback(self._post_set)
 
     def _on_set(self, params):
-        changes = {p.name: _value(self._specs[p.name], p.value)
-                   for p in params if p.name in self._specs}
+        changes = with_frame_prefix({p.name: _value(self._specs[p.name], p.value)
+                                     for p in params if p.name in self._specs},
+                                    frame_prefix(self._node))
         if not changes:
             return SetParametersResult(successful=True)
         candidate = dict(self.values)

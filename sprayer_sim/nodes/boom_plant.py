@@ -17,7 +17,7 @@ import msg_defs
 from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import ERROR, Health, OK, ThrottledWarning, WARN
 from sprayer_control.ros import diagnostics, inputs
-from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.faults import actuator_command, FaultSchedule
 from sprayer_sim.loops.boom_loop import BoomPlantStepper
@@ -50,7 +50,7 @@ class BoomPlantNode(Node):
         self._true_pub = msg_defs.publisher(self, msg_defs.BOOM_TRUE_HEIGHT)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
         self.create_timer(values['sample_time_s'], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
 
     @property
     def rejected_messages(self):

@@ -21,7 +21,7 @@ import msg_defs
 from sprayer_control.common.health import Health, OK
 from sprayer_control.common.params import ParamSpec
 from sprayer_control.ros import diagnostics
-from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.plants.sprayer import load_sprayer
 from sprayer_sim.scenarios.field_plan import FieldDrive, plan_field
@@ -73,7 +73,7 @@ class FieldDriveNode(Node):
         self._override_pub = msg_defs.publisher(self, msg_defs.SECTION_OVERRIDE)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
         self.create_timer(spec.sample_time_s, self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
         self._t_s = 0.0
         self._frames = (values['map_frame_id'], values['vehicle_frame_id'])
 

@@ -15,7 +15,7 @@ from rclpy.node import Node
 import msg_defs
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.ros import diagnostics, inputs
-from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.faults import actuator_command, FaultSchedule
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS, faulty_reading, flow_rig_from_config
@@ -50,7 +50,7 @@ class FlowPlantNode(Node):
         self._true_pub = msg_defs.publisher(self, msg_defs.FLOW_TRUE)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
         self.create_timer(self._ts, self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
 
     @property
     def rejected_messages(self):

@@ -23,7 +23,7 @@ from rclpy.node import Node
 import msg_defs
 from sprayer_control.common.health import ERROR, Health, OK, ThrottledWarning, WARN
 from sprayer_control.ros import diagnostics
-from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.plants.full_boom_rig import FULL_BOOM_PLANT_PARAMS, full_boom_from_config
 from sprayer_sim.scenarios.schedule import to_ns
@@ -76,7 +76,7 @@ class FullBoomPlantNode(Node):
                            for i in range(self.plant.sensor_y_m.size)]
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
         self.create_timer(values['sample_time_s'], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
 
     def _on_command(self, msg):
         topic = msg_defs.FULL_BOOM_VALVE_COMMANDS

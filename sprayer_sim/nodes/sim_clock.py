@@ -16,8 +16,10 @@ for 0.
 At ``duration_s`` the clock stops; with ``exit_when_done`` it also shuts its context down,
 so the process exits 0 and a launch file can end on it.
 
-The clock holds t = 0 until every lock-step topic has a publisher, then waits
-``start_delay_s`` for discovery to settle. It runs on the steady clock itself.
+The clock holds t = 0 until every lock-step topic has a publisher (and the subscriptions
+``lockstep_subscribers`` asks for), then waits ``start_delay_s`` for discovery to settle:
+it sees the graph from its own DDS participant, and a producer in another process may find
+a consumer later. It runs on the steady clock itself.
 """
 
 import math
@@ -33,7 +35,7 @@ import msg_defs
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.common.params import ParamSpec
 from sprayer_control.ros import diagnostics
-from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.harness.lockstep import Barrier, Event, EventPlayer, LockstepSchedule, parse_pause
 from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
@@ -66,7 +68,9 @@ SIM_CLOCK_PARAMS = (
               'Wall time after which a tick still waiting is published again [s].',
               lo=1e-3, hi=3600.0, read_only=True),
     ParamSpec('start_delay_s', 0.5,
-              'Wall time to wait after every lock-step publisher is seen, before t > 0 [s].',
+              'Wall time to wait after every lock-step publisher (and lockstep_subscribers) '
+              'is seen, before t > 0 [s]: what the clock sees, a producer in another '
+              'process may find only later (DDS discovery is per participant).',
               lo=0.0, hi=3600.0, read_only=True),
     ParamSpec('events_time_s', (), 'Scenario event times [s].', read_only=True),
     ParamSpec('events_topic', (), 'Scenario event topics (std_msgs/Float64 setpoints).',
@@ -164,7 +168,7 @@ class SimClockNode(Node):
         # the pump only watches timeouts.
         self._pump = self.create_timer(0.002 if self._rtf > 0.0 else 0.02, self._on_pump,
                                        clock=steady)
-        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.create_timer(diagnostics_period_s(self), self._publish_diagnostics, clock=steady)
         self._publish_clock(0)
 
     def _publish_clock(self, t_ns):

@@ -23,7 +23,7 @@ from sprayer_control.common.conditioning import Conditioner, refusal_text, Signa
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.common.params import ParamSpec
 from sprayer_control.ros import diagnostics, inputs
-from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.plants.sprayer import load_sprayer, SprayerPlant
 from sprayer_sim.plants.valve_driver import ValveDriver
@@ -83,7 +83,7 @@ class SprayerPlantNode(Node):
                               if spec.valve_position_sensor else None)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
         self.create_timer(self._ts, self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
 
     def _on_command(self, msg):
         inputs.offer_joint(msg_defs.FLOW_VALVE_COMMAND, msg, 'effort',

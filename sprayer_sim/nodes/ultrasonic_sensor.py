@@ -20,7 +20,7 @@ import msg_defs
 from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.ros import diagnostics, inputs
-from sprayer_control.ros.parameters import declare_specs
+from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.faults import FaultSchedule
 from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
@@ -49,7 +49,7 @@ class UltrasonicSensorNode(Node):
         self._range_pub = msg_defs.publisher(self, msg_defs.BOOM_HEIGHT)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
         self.create_timer(values['period_s'], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
 
     def _on_truth(self, msg):
         inputs.offer_joint(msg_defs.BOOM_TRUE_HEIGHT, msg, 'position',
