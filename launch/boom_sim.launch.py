@@ -15,6 +15,7 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from sprayer_control.ros.launch_args import AUTO_PREFIX, FRAME_PREFIX_HELP, frame_prefix
 from sprayer_sim.frames import boom_transforms, file_values
 from sprayer_sim.harness.launch_actions import end_with_scenario, static_transform_publishers
 from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
@@ -45,15 +46,17 @@ def _nodes(context):
     clock = Node(package='sprayer_control', executable='sim_clock', name='sim_clock',
                  namespace=namespace, parameters=[sim_file], output='screen')
     frame_id = file_values(sim_file, 'ultrasonic_sensor', ULTRASONIC_PARAMS)['frame_id']
+    frames = {'frame_prefix': frame_prefix(context)}
     transforms = boom_transforms(file_values(sim_file, 'boom_plant', BOOM_PLANT_PARAMS),
-                                 frame_id)
+                                 frame_id, frames['frame_prefix'])
     return [
         Node(package='sprayer_control', executable='boom_plant', name='boom_plant',
              namespace=namespace, parameters=[sim_file], output='screen'),
         Node(package='sprayer_control', executable='ultrasonic_sensor', name='ultrasonic_sensor',
-             namespace=namespace, parameters=[sim_file], output='screen'),
+             namespace=namespace, parameters=[sim_file, frames], output='screen'),
         Node(package='sprayer_control', executable='boom_controller', name='boom_controller',
-             namespace=namespace, parameters=[boom_file, sim_file, *tuning], output='screen'),
+             namespace=namespace, parameters=[boom_file, sim_file, *tuning, frames],
+             output='screen'),
         clock,
         *static_transform_publishers(transforms, namespace),
         end_with_scenario(clock, context),
@@ -61,7 +64,7 @@ def _nodes(context):
 
 
 def generate_launch_description():
-    """Arguments: namespace, boom_file, boom_sim_file, boom_tuning_file."""
+    """Arguments: namespace, boom_file, boom_sim_file, boom_tuning_file, frame_prefix."""
     return LaunchDescription([
         DeclareLaunchArgument(
             'namespace', default_value='',
@@ -78,5 +81,7 @@ def generate_launch_description():
             'boom_tuning_file', default_value='',
             description='Extra boom_controller parameters loaded last, e.g. the gains '
                         'sprayer-tune-boom --out writes; empty: none.'),
+        DeclareLaunchArgument(
+            'frame_prefix', default_value=AUTO_PREFIX, description=FRAME_PREFIX_HELP),
         OpaqueFunction(function=_nodes),
     ])

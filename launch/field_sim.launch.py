@@ -21,10 +21,13 @@ from launch.event_handlers import OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from sprayer_control.ros.launch_args import AUTO_PREFIX, FRAME_PREFIX_HELP, frame_prefix
 from sprayer_sim.harness.field_graph import field_graph_params
 from sprayer_sim.harness.launch_actions import end_with_scenario
 
 PACKAGE = 'sprayer_control'
+#: The nodes with frame ids (a frame_prefix parameter).
+FRAME_NODES = ('field_drive', 'section_controller', 'rate_controller')
 #: The shipped sprayers (a YAML path works too).
 SPRAYERS = ('seed_rig', 'field_24m')
 
@@ -51,6 +54,8 @@ def _nodes(context):
     params = field_graph_params(field, LaunchConfiguration('sprayer').perform(context),
                                 speed, work_dir)
     params['sim_clock'].update(exit_when_done=True, real_time_factor=pace)
+    for name in FRAME_NODES:
+        params[name]['frame_prefix'] = frame_prefix(context)
     namespace = LaunchConfiguration('namespace')
     clock = Node(package='sprayer_control', executable='sim_clock', name='sim_clock',
                  namespace=namespace, parameters=[params['sim_clock']], output='screen')
@@ -72,7 +77,8 @@ def _nodes(context):
 
 
 def generate_launch_description():
-    """Arguments: namespace, field_file, sprayer, speed_kmh, real_time_factor."""
+    """Arguments: namespace, field_file, sprayer, speed_kmh, real_time_factor,
+    frame_prefix."""
     return LaunchDescription([
         DeclareLaunchArgument(
             'namespace', default_value='',
@@ -93,5 +99,7 @@ def generate_launch_description():
             'real_time_factor', default_value='0.0',
             description="sim_clock's pace: simulated seconds per wall second, 1.0 to watch "
                         'in real time; 0 as fast as the lock step allows.'),
+        DeclareLaunchArgument(
+            'frame_prefix', default_value=AUTO_PREFIX, description=FRAME_PREFIX_HELP),
         OpaqueFunction(function=_nodes),
     ])

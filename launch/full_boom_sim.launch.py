@@ -20,6 +20,7 @@ from launch_ros.substitutions import FindPackageShare
 
 from msg_defs import boom_sensor_namespace
 from sprayer_control.boom.full_supervisor import FULL_BOOM_SUPERVISOR_PARAMS
+from sprayer_control.ros.launch_args import AUTO_PREFIX, FRAME_PREFIX_HELP, frame_prefix
 from sprayer_sim.frames import file_values, full_boom_transforms
 from sprayer_sim.harness.launch_actions import end_with_scenario, static_transform_publishers
 from sprayer_sim.plants.full_boom_rig import FULL_BOOM_PLANT_PARAMS
@@ -57,28 +58,30 @@ def _nodes(context):
     ids = _sensors(file_values(controller_file, 'full_boom_controller',
                                FULL_BOOM_SUPERVISOR_PARAMS), plant)
     namespace = LaunchConfiguration('namespace')
+    frames = {'frame_prefix': frame_prefix(context)}
     clock = Node(package='sprayer_control', executable='sim_clock', name='sim_clock',
                  namespace=namespace, parameters=[sim_file], output='screen')
     sensors = [
         Node(package='sprayer_control', executable='ultrasonic_sensor', name='ultrasonic_sensor',
              namespace=[namespace, '/' + boom_sensor_namespace(i)],
-             parameters=[sim_file, {'seed': i, 'frame_id': frame_id}], output='screen')
+             parameters=[sim_file, {'seed': i, 'frame_id': frame_id}, frames], output='screen')
         for i, frame_id in enumerate(ids)]
     return [
         Node(package='sprayer_control', executable='full_boom_plant', name='full_boom_plant',
-             namespace=namespace, parameters=[sim_file], output='screen'),
+             namespace=namespace, parameters=[sim_file, frames], output='screen'),
         *sensors,
         Node(package='sprayer_control', executable='full_boom_controller',
              name='full_boom_controller', namespace=namespace,
-             parameters=[controller_file, sim_file], output='screen'),
+             parameters=[controller_file, sim_file, frames], output='screen'),
         clock,
-        *static_transform_publishers(full_boom_transforms(plant, ids), namespace),
+        *static_transform_publishers(
+            full_boom_transforms(plant, ids, frames['frame_prefix']), namespace),
         end_with_scenario(clock, context),
     ]
 
 
 def generate_launch_description():
-    """Arguments: namespace, full_boom_file, full_boom_sim_file."""
+    """Arguments: namespace, full_boom_file, full_boom_sim_file, frame_prefix."""
     return LaunchDescription([
         DeclareLaunchArgument(
             'namespace', default_value='',
@@ -91,5 +94,7 @@ def generate_launch_description():
             'full_boom_sim_file', default_value=_config('full_boom_sim.yaml'),
             description='full_boom_plant, ultrasonic_sensor and sim_clock parameters and '
                         'use_sim_time.'),
+        DeclareLaunchArgument(
+            'frame_prefix', default_value=AUTO_PREFIX, description=FRAME_PREFIX_HELP),
         OpaqueFunction(function=_nodes),
     ])

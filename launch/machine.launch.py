@@ -13,6 +13,8 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from sprayer_control.ros.launch_args import AUTO_PREFIX, FRAME_PREFIX_HELP, frame_prefix
+
 PACKAGE = 'sprayer_control'
 #: The flow controller's control laws (the node's `solver` parameter); '' keeps flow_file's.
 SOLVERS = ['', 'exact', 'pgs', 'gpad', 'psf_sat', 'psf_incremental', 'psf_output_mod']
@@ -45,12 +47,14 @@ def _nodes(context):
              parameters=[flow_file, time_source, *overrides], output='screen'),
         Node(package='sprayer_control', executable='boom_controller', name='boom_controller',
              namespace=LaunchConfiguration('namespace'),
-             parameters=[boom_file, *tuning, time_source], output='screen'),
+             parameters=[boom_file, *tuning, {'frame_prefix': frame_prefix(context)},
+                         time_source], output='screen'),
     ]
 
 
 def generate_launch_description():
-    """Arguments: namespace, flow_file, boom_file, use_sim_time, solver, boom_tuning_file."""
+    """Arguments: namespace, flow_file, boom_file, use_sim_time, solver, boom_tuning_file,
+    frame_prefix."""
     return LaunchDescription([
         DeclareLaunchArgument(
             'namespace', default_value='',
@@ -72,5 +76,7 @@ def generate_launch_description():
             'boom_tuning_file', default_value='',
             description='Extra boom_controller parameters loaded after boom_file, e.g. the '
                         'gains sprayer-tune-boom --out writes; empty: none.'),
+        DeclareLaunchArgument(
+            'frame_prefix', default_value=AUTO_PREFIX, description=FRAME_PREFIX_HELP),
         OpaqueFunction(function=_nodes),
     ])

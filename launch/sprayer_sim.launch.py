@@ -12,12 +12,14 @@ says more.
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, GroupAction, IncludeLaunchDescription
+from launch.actions import (DeclareLaunchArgument, GroupAction, IncludeLaunchDescription,
+                            OpaqueFunction)
 from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import PushROSNamespace, SetRemap
 from launch_ros.substitutions import FindPackageShare
 from msg_defs import CLOCK
+from sprayer_control.ros.launch_args import AUTO_PREFIX, FRAME_PREFIX_HELP, frame_prefix
 
 PACKAGE = 'sprayer_control'
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -26,7 +28,8 @@ SOLVERS = ['', 'exact', 'pgs', 'gpad', 'psf_sat', 'psf_incremental', 'psf_output
 #: Each loop: its launch file, its namespace under `namespace`, the arguments it is passed.
 LOOPS = (
     ('flow_sim.launch.py', 'flow_loop', ('flow_file', 'flow_sim_file', 'solver')),
-    ('boom_sim.launch.py', 'boom_loop', ('boom_file', 'boom_sim_file', 'boom_tuning_file')),
+    ('boom_sim.launch.py', 'boom_loop', ('boom_file', 'boom_sim_file', 'boom_tuning_file',
+                                         'frame_prefix')),
 )
 
 
@@ -35,10 +38,12 @@ def _config(name):
     return PathJoinSubstitution([FindPackageShare(PACKAGE), 'config', name])
 
 
-def _loop(launch_file, loop_namespace, arguments):
-    """One loop in `<namespace>/<loop_namespace>`, its /clock remapped into that namespace."""
+def _loop(launch_file, loop_namespace, arguments, prefix):
+    """One loop in `<namespace>/<loop_namespace>`, its /clock remapped into that namespace;
+    its frames under ``prefix`` (the sprayer's, not the loop's)."""
     passed = [('namespace', loop_namespace)]
-    passed += [(name, LaunchConfiguration(name)) for name in arguments]
+    passed += [(name, prefix if name == 'frame_prefix' else LaunchConfiguration(name))
+               for name in arguments]
     return GroupAction([
         PushROSNamespace(LaunchConfiguration('namespace')),
         SetRemap(src=CLOCK.name, dst=CLOCK.name.lstrip('/')),
@@ -50,7 +55,7 @@ def _loop(launch_file, loop_namespace, arguments):
 
 def generate_launch_description():
     """Arguments: namespace, flow_file, flow_sim_file, boom_file, boom_sim_file, solver,
-    boom_tuning_file."""
+    boom_tuning_file, frame_prefix."""
     return LaunchDescription([
         DeclareLaunchArgument(
             'namespace', default_value='',
@@ -76,5 +81,8 @@ def generate_launch_description():
             'boom_tuning_file', default_value='',
             description='Extra boom_controller parameters loaded last, e.g. the gains '
                         'sprayer-tune-boom --out writes; empty: none.'),
-        *[_loop(*loop) for loop in LOOPS],
+        DeclareLaunchArgument(
+            'frame_prefix', default_value=AUTO_PREFIX, description=FRAME_PREFIX_HELP),
+        OpaqueFunction(function=lambda context: [
+            _loop(*loop, frame_prefix(context)) for loop in LOOPS]),
     ])

@@ -19,7 +19,7 @@ import math
 
 import yaml
 
-from sprayer_control.common.params import from_file_value
+from sprayer_control.common.params import from_file_value, prefixed
 
 BASE_FRAME = 'base_link'
 BOOM_FRAME = 'boom'
@@ -45,34 +45,38 @@ class StaticTransform:
             '--frame-id', self.parent, '--child-frame-id', self.child]
 
 
-def boom_transforms(plant, sensor_frame_id):
+def boom_transforms(plant, sensor_frame_id, frame_prefix=''):
     """The single-wing boom: ``base_link`` -> ``boom`` (the wing pivot) -> the sensor.
 
     plant: ``boom_plant``'s parameters (``boom_offset_m``, ``pivot_y_m``, ``height0_m``,
-    ``sensor_lever_m``); sensor_frame_id: the ultrasonic sensor's ``frame_id``.
+    ``sensor_lever_m``); sensor_frame_id: the ultrasonic sensor's ``frame_id``;
+    frame_prefix: the nodes' ``frame_prefix``, put before every frame.
     """
+    base, boom, sensor = (prefixed(frame_prefix, f)
+                          for f in (BASE_FRAME, BOOM_FRAME, sensor_frame_id))
     return [
-        StaticTransform(BASE_FRAME, BOOM_FRAME,
+        StaticTransform(base, boom,
                         (-plant['boom_offset_m'], -plant['pivot_y_m'], plant['height0_m'])),
-        StaticTransform(BOOM_FRAME, sensor_frame_id, (0.0, -plant['sensor_lever_m'], 0.0),
-                        BEAM_DOWN_RPY),
+        StaticTransform(boom, sensor, (0.0, -plant['sensor_lever_m'], 0.0), BEAM_DOWN_RPY),
     ]
 
 
-def full_boom_transforms(plant, sensor_frame_ids):
+def full_boom_transforms(plant, sensor_frame_ids, frame_prefix=''):
     """The full boom: ``base_link`` -> ``boom`` (the middle of the nozzle line) -> each
     sensor, ``look_ahead_m`` ahead of the nozzle line at its ``sensor_y_m``.
 
     plant: ``full_boom_plant``'s parameters; sensor_frame_ids: one per sensor, in the
-    plant's order (the controller's ``sensor_frame_ids``). Raises ValueError when the
-    counts differ.
+    plant's order (the controller's ``sensor_frame_ids``); frame_prefix: the nodes'
+    ``frame_prefix``, put before every frame. Raises ValueError when the counts differ.
     """
     ys = tuple(plant['sensor_y_m'])
     if len(ys) != len(sensor_frame_ids):
         raise ValueError(f'{len(sensor_frame_ids)} sensor frame ids for the plant\'s '
                          f'{len(ys)} sensors')
-    return [StaticTransform(BASE_FRAME, BOOM_FRAME, (0.0, 0.0, plant['height0_m']))] + [
-        StaticTransform(BOOM_FRAME, frame_id, (plant['look_ahead_m'], -y, 0.0), BEAM_DOWN_RPY)
+    base, boom = prefixed(frame_prefix, BASE_FRAME), prefixed(frame_prefix, BOOM_FRAME)
+    return [StaticTransform(base, boom, (0.0, 0.0, plant['height0_m']))] + [
+        StaticTransform(boom, prefixed(frame_prefix, frame_id), (plant['look_ahead_m'], -y, 0.0),
+                        BEAM_DOWN_RPY)
         for frame_id, y in zip(sensor_frame_ids, ys)]
 
 

@@ -1,5 +1,6 @@
 """Several instances: two sprayers (two flow loops, two booms) side by side in one graph,
-under namespaces, on one lock-step clock; neither sees the other's data."""
+under namespaces, on one lock-step clock; neither sees the other's data, and each names its
+frames under its own frame_prefix (REP 105 with several robots)."""
 
 import numpy as np
 
@@ -24,10 +25,15 @@ def test_two_sprayers_side_by_side_see_only_their_own_data():
         nodes, recorders = {}, {}
         for ns in SPRAYERS:
             recorders[ns] = graph.record([msg_defs.FLOW_MEASURED, msg_defs.BOOM_TRUE_HEIGHT,
-                                          msg_defs.DIAGNOSTICS], namespace=ns)
+                                          msg_defs.BOOM_HEIGHT, msg_defs.DIAGNOSTICS],
+                                         namespace=ns)
             nodes[ns] = {cls: graph.add(cls, namespace=ns) for cls in (
-                FlowControllerNode, FlowPlantNode, BoomControllerNode, BoomPlantNode,
-                UltrasonicSensorNode)}
+                FlowControllerNode, FlowPlantNode, BoomPlantNode)}
+            # The nodes with frame ids, each sprayer's under its prefix (what the launch
+            # files' frame_prefix:=auto gives a namespace).
+            nodes[ns].update({cls: graph.add(cls, namespace=ns,
+                                             params={'frame_prefix': f'{ns}/'})
+                              for cls in (BoomControllerNode, UltrasonicSensorNode)})
         events = [(0.0, f'{ns}/{msg_defs.FLOW_SETPOINT.name}', flow / msg_defs.LPM_PER_M3S)
                   for ns, (flow, _) in SPRAYERS.items()] + \
             [(0.0, f'{ns}/{msg_defs.BOOM_HEIGHT_SETPOINT.name}', height)
@@ -62,6 +68,12 @@ def test_two_sprayers_side_by_side_see_only_their_own_data():
                      recorders[ns].messages[msg_defs.DIAGNOSTICS.name] for s in m.status}
             assert (msg_defs.FLOW_CONTROLLER_DIAGNOSTIC.status_name(f'/{ns}/flow_controller'),
                     f'{ns}/{msg_defs.FLOW_CONTROLLER_DIAGNOSTIC.hardware_id}') in names
+            # Each sensor's Range frame under its sprayer's prefix, which is the frame its
+            # controller took its heights from (it reached its height on them, above).
+            frames = {m.header.frame_id for _, m in
+                      recorders[ns].messages[msg_defs.BOOM_HEIGHT.name]}
+            assert frames == {f'{ns}/boom_height_sensor'}
+            assert boom_node.supervisor.heights.rules.sources == (f'{ns}/boom_height_sensor',)
         left, right = (nodes[ns][FlowControllerNode].supervisor.last.step.flow_lpm
                        for ns in SPRAYERS)
         assert left < right               # 15 and 25 l/min asked: different flows by 6 s

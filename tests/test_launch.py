@@ -24,17 +24,19 @@ LAUNCH_FILES = {
 }
 #: Each launch file's arguments: the namespace, one per parameter file, the tuning choices of
 #: its controllers; use_sim_time only where the time source is a choice (not in the sims,
-#: whose sim_clock is the time source).
+#: whose sim_clock is the time source); frame_prefix where a node has frame ids.
 ARGUMENTS = {
     'flow_sim.launch.py': {'namespace', 'flow_file', 'flow_sim_file', 'solver'},
-    'boom_sim.launch.py': {'namespace', 'boom_file', 'boom_sim_file', 'boom_tuning_file'},
+    'boom_sim.launch.py': {'namespace', 'boom_file', 'boom_sim_file', 'boom_tuning_file',
+                           'frame_prefix'},
     'sprayer_sim.launch.py': {'namespace', 'flow_file', 'flow_sim_file', 'boom_file',
-                              'boom_sim_file', 'solver', 'boom_tuning_file'},
+                              'boom_sim_file', 'solver', 'boom_tuning_file', 'frame_prefix'},
     'machine.launch.py': {'namespace', 'flow_file', 'boom_file', 'use_sim_time', 'solver',
-                          'boom_tuning_file'},
-    'full_boom_sim.launch.py': {'namespace', 'full_boom_file', 'full_boom_sim_file'},
+                          'boom_tuning_file', 'frame_prefix'},
+    'full_boom_sim.launch.py': {'namespace', 'full_boom_file', 'full_boom_sim_file',
+                                'frame_prefix'},
     'field_sim.launch.py': {'namespace', 'field_file', 'sprayer', 'speed_kmh',
-                            'real_time_factor'},
+                            'real_time_factor', 'frame_prefix'},
 }
 #: The launch files whose node parameters are computed (from the field and the sprayer), not
 #: read from config files.
@@ -279,8 +281,9 @@ def test_boom_tuning_file_is_loaded_after_the_boom_files(installed_share, tmp_pa
                           {'boom_tuning_file': str(tuning)})
     config = installed_share / 'config'
     controller = next(params for exe, _, params, _ in nodes if exe == 'boom_controller')
-    assert controller == [str(config / 'boom.yaml'), str(config / 'boom_sim.yaml'),
-                          str(tuning)]
+    assert controller[:3] == [str(config / 'boom.yaml'), str(config / 'boom_sim.yaml'),
+                              str(tuning)]
+    assert [_param(p, 'frame_prefix') for p in controller[3:]] == ['']     # no namespace
 
 
 def test_machine_runs_the_controllers_on_the_time_asked(installed_share):
@@ -310,7 +313,34 @@ def test_sprayer_sim_runs_each_loop_in_its_namespace_on_its_own_clock(installed_
         # Every node of a loop, its clock included, takes /clock from <loop namespace>/clock.
         assert remaps == [(clock, clock.lstrip('/'))], name
         loop = name.split('/')[-2].split('_')[0]
-        assert all(f'/config/{loop}' in p for p in params), (name, params)
+        configs = [p for p in params if '/config/' in p]
+        assert configs and all(f'/config/{loop}' in p for p in configs), (name, params)
+        # The boom's frames under the sprayer's prefix (auto: its namespace), not the loop's.
+        framed = exe in ('ultrasonic_sensor', 'boom_controller')
+        assert [_param(p, 'frame_prefix') for p in params if p not in configs] == (
+            [f'{namespace}/' if namespace else ''] if framed else []), name
+
+
+@pytest.mark.parametrize('arguments, prefix', [
+    ({}, ''), ({'namespace': 'left'}, 'left/'), ({'namespace': 'fleet/right'}, 'fleet/right/'),
+    ({'namespace': 'left', 'frame_prefix': ''}, ''),
+    ({'namespace': 'left', 'frame_prefix': 'sprayer_2/'}, 'sprayer_2/')])
+def test_frame_prefix_defaults_to_the_namespace(installed_share, arguments, prefix):
+    """Every node with frame ids gets frame_prefix, 'auto' (the default) the namespace and
+    a slash; the others get none (they would warn of an unknown parameter)."""
+    framed = {'boom_sim.launch.py': {'ultrasonic_sensor', 'boom_controller'},
+              'full_boom_sim.launch.py': {'ultrasonic_sensor', 'full_boom_controller',
+                                          'full_boom_plant'},
+              'machine.launch.py': {'boom_controller'},
+              'field_sim.launch.py': {'field_drive', 'section_controller', 'rate_controller'}}
+    for name, expected in framed.items():
+        nodes = _node_actions(installed_share / 'launch' / name, dict(arguments))
+        got = {}
+        for exe, _, params, _ in nodes:
+            values = [_param(p, 'frame_prefix') for p in params]
+            got.setdefault(exe, set()).update(v for v in values if v is not None)
+        assert {exe for exe, v in got.items() if v} == expected, name
+        assert all(v == {prefix} for exe, v in got.items() if exe in expected), (name, got)
 
 
 def test_field_sim_gives_each_node_the_field_graphs_parameters(installed_share, tmp_path):
@@ -336,6 +366,8 @@ def test_field_sim_gives_each_node_the_field_graphs_parameters(installed_share, 
     assert _param(by_exe['sim_clock'][1][0], 'real_time_factor') == 1.0
     assert _param(by_exe['sim_clock'][1][0], 'use_sim_time') is False
     assert _param(by_exe['rate_controller'][1][0], 'use_sim_time') is True
+    for exe in ('field_drive', 'section_controller', 'rate_controller'):
+        assert _param(by_exe[exe][1][0], 'frame_prefix') == 'left/'
     with pytest.raises(RuntimeError, match='field_file'):
         _node_actions(path, {'field_file': str(tmp_path / 'missing.geojson')})
     with pytest.raises(RuntimeError, match='speed_kmh'):
@@ -480,6 +512,26 @@ def test_the_full_boom_sensors_are_where_the_plant_simulates_them(repo):
         assert beam == pytest.approx([0.0, 0.0, -1.0])
     with pytest.raises(ValueError, match='2 sensor frame ids'):
         full_boom_transforms(plant, ids[:2])
+
+
+def test_the_transforms_name_their_frames_under_the_prefix(repo):
+    """Under frame_prefix, every frame of /tf_static is the prefixed one the nodes publish
+    or expect, at the same place as without it."""
+    from sprayer_control.boom.full_supervisor import FULL_BOOM_SUPERVISOR_PARAMS
+    from sprayer_sim.frames import boom_transforms, file_values, full_boom_transforms
+    from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
+    from sprayer_sim.plants.full_boom_rig import FULL_BOOM_PLANT_PARAMS
+    boom = file_values(repo / 'config' / 'boom_sim.yaml', 'boom_plant', BOOM_PLANT_PARAMS)
+    full = file_values(repo / 'config' / 'full_boom_sim.yaml', 'full_boom_plant',
+                       FULL_BOOM_PLANT_PARAMS)
+    ids = file_values(repo / 'config' / 'full_boom.yaml', 'full_boom_controller',
+                      FULL_BOOM_SUPERVISOR_PARAMS)['sensor_frame_ids']
+    for make in (lambda p: boom_transforms(boom, 'boom_height_sensor', p),
+                 lambda p: full_boom_transforms(full, ids, p)):
+        plain, prefixed = make(''), make('left/')
+        assert [('left/' + t.parent, 'left/' + t.child, t.xyz_m, t.rpy_rad) for t in plain] \
+            == [(t.parent, t.child, t.xyz_m, t.rpy_rad) for t in prefixed]
+        assert prefixed[0].parent == 'left/base_link'
 
 
 def test_the_frames_read_the_parameters_the_nodes_declare(tmp_path):

@@ -26,13 +26,14 @@ def tf2_installed():
 def static_transform_publishers(transforms, namespace):
     """One tf2_ros ``static_transform_publisher`` Node per
     :class:`~sprayer_sim.frames.StaticTransform` (they publish on the global
-    ``/tf_static``), named ``static_tf_<child frame>`` in ``namespace``; none when tf2_ros
-    is not installed."""
+    ``/tf_static``), named ``static_tf_<child frame>`` (a ``/`` of its prefix as ``_``) in
+    ``namespace``; none when tf2_ros is not installed."""
     if not tf2_installed():
         return []
     from launch_ros.actions import Node
     return [Node(package=TF2_PACKAGE, executable=TF2_STATIC_PUBLISHER,
-                 name=f'static_tf_{t.child}', namespace=namespace, arguments=t.arguments(),
+                 name='static_tf_' + t.child.replace('/', '_'), namespace=namespace,
+                 arguments=t.arguments(),
                  output='screen') for t in transforms]
 
 
