@@ -17,7 +17,9 @@ from sprayer_control.common.params import merged
 from sprayer_control.field.geodesy import LocalFrame
 from sprayer_control.rate.section_control import (pose_at, SECTION_CONTROL_PARAMS,
                                                   SectionControl)
-from sprayer_sim.harness.field_graph import CONSUMERS, field_graph_params, run_field_graph
+from sprayer_sim.harness.field_graph import (CONSUMERS, DDS_ANNOUNCEMENT_PERIOD_S,
+                                             DISCOVERY_DELAY_S, field_graph_params,
+                                             run_field_graph)
 from sprayer_sim.loops.field_run import spray_latencies_s
 from sprayer_sim.nodes.field_drive import field_drive
 from sprayer_sim.plants.sprayer import load_sprayer
@@ -300,3 +302,13 @@ def test_the_clock_waits_for_every_node_that_reads_a_lockstep_topic(field_run):
     params = field_run.params['sim_clock']
     assert dict(zip(params['lockstep_topics'], params['lockstep_subscribers'])) == {
         t: readers.get(t, 0) for t in params['lockstep_topics']} == CONSUMERS
+
+
+def test_the_launched_clock_waits_a_discovery_round_after_it_sees_the_graph(field_run):
+    """Separate processes (field_sim.launch.py): what the clock sees of the graph a
+    producer may not have found yet (discovery is per participant); the clock waits, once
+    it sees every consumer, longer than a participant's announcement period, so a producer
+    that missed a consumer's first announcements has matched it at t > 0 (in one process
+    the harness checks the matches themselves and does not wait)."""
+    start_delay_s = field_run.params['sim_clock']['start_delay_s']
+    assert start_delay_s == DISCOVERY_DELAY_S > DDS_ANNOUNCEMENT_PERIOD_S

@@ -38,6 +38,15 @@ CONSUMERS = {msg_defs.FLOW_MEASURED.name: 1,          # rate_controller
              msg_defs.FLOW_VALVE_COMMAND.name: 1,     # sprayer_plant
              msg_defs.VEHICLE_ODOMETRY.name: 2,       # section_controller, rate_controller
              msg_defs.SECTION_STATES.name: 2}         # rate_controller, sprayer_plant
+#: Wall time the clock waits, once it sees every lock-step publisher and CONSUMERS, before
+#: t > 0 [s] (``start_delay_s``; the in-process run waits for its own match check instead).
+#: The clock sees the graph from its own DDS participant; a producer in another process
+#: finds a consumer on its own, and one that missed the consumer's first announcements
+#: (Fast DDS: 5 in 0.5 s) finds it at the next one, 3 s later (the participant announcement
+#: period): field_drive matched the two controllers 0.9 s of wall time after the clock
+#: started, and the controllers ran the first 14 s of simulated time without a pose.
+DDS_ANNOUNCEMENT_PERIOD_S = 3.0
+DISCOVERY_DELAY_S = DDS_ANNOUNCEMENT_PERIOD_S + 0.5
 
 
 def _ros_value(value):
@@ -89,7 +98,8 @@ def field_graph_params(field_file='demo', sprayer='seed_rig', speed_kmh=12.0, wo
                           'initial_flow_lpm': rate_lha * speed_kmh * spec.layout.width_m
                           / 600.0},
         'sim_clock': {'use_sim_time': False, 'step_s': ts, 'duration_s': float(span),
-                      'start_delay_s': 0.1, 'lockstep_topics': [t.name for t in lockstep],
+                      'start_delay_s': DISCOVERY_DELAY_S,
+                      'lockstep_topics': [t.name for t in lockstep],
                       'lockstep_periods_s': [ts] * len(lockstep),
                       'lockstep_subscribers': [float(CONSUMERS[t.name]) for t in lockstep]},
     }
