@@ -152,8 +152,9 @@ def markdown_table(specs):
 #: Parameters every node of the package declares beside its own
 #: (:func:`sprayer_control.ros.parameters.declare_specs` adds them).
 DIAGNOSTICS_PERIOD = ParamSpec(
-    'diagnostics_period_s', 1.0, 'Period of the node\'s status on /diagnostics [s] (on the '
-    'node\'s clock: simulated time under use_sim_time).', lo=1e-3, hi=3600.0, read_only=True)
+    'diagnostics_period_s', 1.0, 'Period of the node\'s status on /diagnostics [s], on its '
+    'clock (simulated time under use_sim_time; sim_clock\'s is the steady clock).', lo=1e-3,
+    hi=3600.0, read_only=True)
 NODE_PARAMS = (DIAGNOSTICS_PERIOD,)
 #: REP 105 with several robots in one graph: the prefix robot_state_publisher calls
 #: ``frame_prefix``. Declared by every node with a frame id parameter (:func:`frame_names`).
