@@ -450,7 +450,7 @@ def test_the_node_reads_frames_and_any_number_of_sections_and_counts_refusals():
         diag = graph.record([msg_defs.DIAGNOSTICS])
         ctrl = graph.add(RateControllerNode, sim_time=False,
                          params={'section_nozzles': (1.0,) * 60, 'speed_source': 'odometry',
-                                 'prescription_file': ''})
+                                 'prescription_file': '', 'diagnostics_period_s': 0.1})
         inj = graph.add(_Injector, sim_time=False)
         graph.spin_until(lambda: ctrl.count_publishers(msg_defs.VEHICLE_ODOMETRY.name) > 0 and
                          ctrl.count_publishers(msg_defs.SECTION_STATES.name) > 0, 10.0)

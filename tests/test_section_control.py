@@ -274,7 +274,8 @@ def test_the_node_publishes_section_states_and_the_plan(tmp_path):
         rec = graph.record([msg_defs.SECTION_STATES, msg_defs.SECTION_PLAN,
                             msg_defs.DIAGNOSTICS])
         node = graph.add(SectionControllerNode, sim_time=False,
-                         params={'boundary_file': str(boundary), 'sample_time_s': T})
+                         params={'boundary_file': str(boundary), 'sample_time_s': T,
+                                 'diagnostics_period_s': 0.1})
         inj = graph.add(_Injector, sim_time=False)
         graph.spin_until(lambda: node.count_publishers(msg_defs.VEHICLE_ODOMETRY.name) > 0,
                          10.0)

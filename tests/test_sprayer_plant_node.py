@@ -50,7 +50,8 @@ def test_section_states_stamped_before_the_newest_are_refused_and_counted():
     not switch the valves: refused as out of order, counted on /diagnostics; a wrong
     number of entries is refused too; a newer stamp switches again."""
     with SimGraph() as graph:
-        node = graph.add(SprayerPlantNode, sim_time=False, params={'sprayer': 'seed_rig'})
+        node = graph.add(SprayerPlantNode, sim_time=False,
+                         params={'sprayer': 'seed_rig', 'diagnostics_period_s': 0.1})
         src = graph.add(_Sections, sim_time=False)
         rec = graph.record([msg_defs.DIAGNOSTICS])
         commanded = []
@@ -86,7 +87,7 @@ def test_section_states_stamped_before_the_newest_are_refused_and_counted():
         status = msg_defs.SPRAYER_PLANT_DIAGNOSTIC.status_name('/sprayer_plant')
 
         def reported():
-            # The newest status, once it counts every refusal made (it is sent every 1 s).
+            # The newest status, once it counts every refusal made (sent every 0.1 s).
             for _, msg in rec.messages[msg_defs.DIAGNOSTICS.name][::-1]:
                 for st in msg.status:
                     if st.name == status:
