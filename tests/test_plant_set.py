@@ -8,8 +8,8 @@ from scipy.optimize import least_squares
 from scipy.stats import chi2
 
 from sprayer_control.commissioning.identification import (
-    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_set)
-from sprayer_sim.demos.plant_set_demo import random_plant, record, sweep
+    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_set, Structure)
+from sprayer_sim.demos.plant_set_demo import random_plant, record, sweep, truth_inside
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
@@ -92,4 +92,36 @@ def test_the_estimate_of_an_integrating_plant_is_the_minimum_the_truth_leads_to(
     assert np.all(np.abs(np.roots(fit.c)) < 1.0)
     x = np.concatenate([fit.a[1:], fit.beta, fit.c[1:], fit.zi])
     e = _residuals(x, y, u - fit.duty0, structure)
-    assert float(e @ e) <= 1.001 * 2.0 * from_truth.cost
+    assert e.size * np.log(float(e @ e) / (2.0 * from_truth.cost)) < 2.0
+
+
+def test_a_known_integrator_s_estimate_is_the_minimum_the_truth_leads_to():
+    """Plant 66 of seed 3 (the integrator and two poles, white meter noise) identified with
+    its root at z = 1 known: on the differenced record C = A' (1 - z^-1) has its root on
+    the circle. From the ARX, instrumental and Hannan-Rissanen starts alone the search
+    stopped 368 from the truth in squared Mahalanobis distance (the 95 % radius 9.5), at a
+    likelihood ratio of 76.6 over the minimum a search from the truth reaches; started
+    also from the output-error fit of the integrated record (C tied to A' (1 - z^-1)) it
+    ends within 2 of that minimum, the truth inside the set's 95 % ellipsoid."""
+    rng = np.random.default_rng(3)
+    for _ in range(66):
+        plant, structure = random_plant(rng)
+        data, _ = record(plant, rng)
+    assert abs(sum(plant.a)) < 1e-9
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    inside, dist = truth_inside(ident, plant)
+    assert inside and dist < 5.0
+    n = int(round(ESTIMATION_SHARE * data.flow_lpm.size))
+    dy = np.diff(np.asarray(data.flow_lpm[:n], float))
+    u = np.asarray(data.duty_pct[1:n], float)
+    inner = Structure(s.na - 1, s.nb, s.nk, s.nc)
+    fit = fit_structure(dy, u, inner, differenced=True)
+    x = np.concatenate([fit.a[1:], fit.beta, fit.c[1:], fit.zi])
+    e = _residuals(x, dy, u - fit.duty0, inner)
+    a_inner = np.polydiv(np.asarray(plant.a), [1.0, -1.0])[0]
+    c0 = np.convolve(a_inner, [1.0, -0.999])
+    x0 = np.concatenate([a_inner[1:], np.asarray(plant.b)[1:], c0[1:], np.zeros(inner.nc)])
+    from_truth = least_squares(lambda z: _residuals(_invertible(z, inner), dy, u - fit.duty0,
+                                                    inner), x0, method='lm')
+    assert e.size * np.log(float(e @ e) / (2.0 * from_truth.cost)) < 2.0

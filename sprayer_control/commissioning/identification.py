@@ -615,7 +615,82 @@ def _lm(y, u, s, x0, invertible):
     return x, cost if np.isfinite(cost) else np.inf, x is not raw
 
 
-def _prediction_error_search(y, u, s, theta):
+#: The real roots of A' tried by :func:`_differenced_start`, each combination of na' of
+#: them (84 for na' = 3).
+DIFFERENCED_START_POLES = (0.2, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98)
+#: C of the differenced start: A' (1 - z^-1) with its roots pulled this far inside the
+#: unit circle (the search starts from a predictor that runs).
+DIFFERENCED_START_PULL = 0.999
+
+
+def _tied_c(a):
+    """C = A' (1 - z^-1) of white meter noise on the differenced record, from z^0."""
+    return np.convolve(a, [1.0, -1.0])
+
+
+def _differenced_start(y, u, s):
+    """A starting point [a'1.., beta.., c1.., zi = 0] of the prediction-error fit of the
+    differenced record (y, u: the record's differenced flow and its inputs) of an
+    integrating plant, or None when C cannot hold A' (1 - z^-1) (nc < na + 1).
+
+    White meter noise e on an integrating plant differences to A' dy = z^-nk beta u +
+    A' (1 - z^-1) e: C has its root on the circle, which no estimate of the other starts
+    holds (the long ARX of Hannan-Rissanen cannot invert it), and from them the search
+    stopped far from the truth: on integrating plants of plant_set_demo
+    (seed 3's plants 22, 48, 54, 86; 40 records each) the truth was inside the 95 %
+    ellipsoid in 28-78 % of the records (with this start 92-98 %). Here C is tied to
+    A' (1 - z^-1), the output-error
+    model of the integrated record: for each combination of real roots of A' from
+    :data:`DIFFERENCED_START_POLES` the one-step errors are linear in beta and in the
+    initial state, fitted by least squares; from the lowest cost Levenberg-Marquardt runs
+    over [a', beta, zi] with C kept tied; the start is that estimate, C pulled inside by
+    :data:`DIFFERENCED_START_PULL`."""
+    na, nb, nc = s.na, s.nb, s.nc
+    if nc < na + 1:
+        return None
+    k0 = _start(s)
+    rows = np.arange(k0, y.size)
+    lagged = np.column_stack([u[rows - s.nk - j] for j in range(nb)])
+    # 1/C's free responses (its initial state) span the sequences that follow C's
+    # recursion from sample nc on, as do its responses to impulses at samples 0..nc-1.
+    impulses = np.eye(rows.size, nc)
+    best = None
+    for roots in itertools.combinations_with_replacement(DIFFERENCED_START_POLES, na):
+        a = np.real(np.poly(roots)) if na else np.ones(1)
+        c = np.zeros(nc + 1)
+        c[:na + 2] = _tied_c(a)
+        # The target, the inputs and the initial states' free responses in one filtering.
+        z = lfilter([1.0], c, np.column_stack([lfilter(a, [1.0], y)[k0:], lagged, impulses]),
+                    axis=0)
+        sol = np.linalg.lstsq(z[:, 1:], z[:, 0], rcond=None)[0]
+        r = z[:, 0] - z[:, 1:] @ sol
+        if best is None or float(r @ r) < best[0]:
+            best = (float(r @ r), a, sol[:nb])
+
+    def full(x):
+        c = np.zeros(nc + 1)
+        c[:na + 2] = _tied_c(np.concatenate([[1.0], x[:na]]))
+        return np.concatenate([x[:na + nb], c[1:], x[na + nb:]])
+
+    def jacobian(x):
+        # d c_j / d a'_i = 1 for j = i, -1 for j = i + 1 (c = a' (1 - z^-1)).
+        j = _jacobian(full(x), y, u, s)
+        k = na + nb
+        cols = [j[:, i] + j[:, k + i] - (j[:, k + i + 1] if i + 1 < nc else 0.0)
+                for i in range(na)]
+        return np.column_stack(cols + [j[:, na:k], j[:, k + nc:]])
+    x0 = np.concatenate([best[1][1:], best[2], np.zeros(nc)])
+    with np.errstate(all='ignore'):
+        x = full(least_squares(lambda x: _residuals(full(x), y, u, s), x0, jac=jacobian,
+                               method='lm', x_scale='jac', ftol=FIT_TOLERANCE,
+                               xtol=FIT_TOLERANCE, max_nfev=MAX_EVALUATIONS).x)
+    c = np.concatenate([[1.0], x[na + nb:s.parameters]])
+    x[na + nb:s.parameters] = (c * DIFFERENCED_START_PULL ** np.arange(nc + 1))[1:]
+    x[s.parameters:] = 0.0
+    return x if np.all(np.isfinite(x)) else None
+
+
+def _prediction_error_search(y, u, s, theta, differenced=False):
     """The ARMAX estimate [a1.., beta.., c1.., zi..] of lowest one-step cost with C
     invertible, from :func:`_starts`. From each start the search runs free; when it ends
     with a root of C outside the circle (which a finite record rewards, see
@@ -634,7 +709,11 @@ def _prediction_error_search(y, u, s, theta):
             if crossed:
                 found.append(_lm(y, u, s, x0, invertible=True)[1::-1])
         return min(found, key=lambda f: f[0])
-    best = search(_starts(theta, y, u, s))
+    starts = _starts(theta, y, u, s)
+    if differenced:
+        x0 = _differenced_start(y, u, s)
+        starts += [] if x0 is None else [x0]
+    best = search(starts)
     slow = s.na and np.max(np.abs(np.roots(np.concatenate([[1.0], best[1][:s.na]]))))
     if slow >= SLOW_POLE:
         # A slow pole: where the cost has its local minima (see _hannan_rissanen).
@@ -645,12 +724,15 @@ def _prediction_error_search(y, u, s, theta):
     return best[1]
 
 
-def fit_structure(y, u, s):
-    """The :class:`Fit` of structure ``s`` to the record (y, u: arrays of shape (n,))."""
+def fit_structure(y, u, s, differenced=False):
+    """The :class:`Fit` of structure ``s`` to the record (y, u: arrays of shape (n,));
+    ``differenced``: y is an integrating plant's differenced flow (the search is also
+    started from :func:`_differenced_start`)."""
     if s.integrator:
         if s.na < 1:
             raise ValueError(f'{s.label()}: an integrator needs na >= 1')
-        inner = fit_structure(np.diff(y), u[1:], Structure(s.na - 1, s.nb, s.nk, s.nc))
+        inner = fit_structure(np.diff(y), u[1:], Structure(s.na - 1, s.nb, s.nk, s.nc),
+                              differenced=True)
         if s.output_error:
             raise ValueError(f'{s.label()}: a known integrator and output error together '
                              'are not supported')
@@ -692,7 +774,7 @@ def fit_structure(y, u, s):
         cov = sigma2 * np.linalg.pinv(cov_rows.T @ cov_rows)[:theta.size, :theta.size]
         zi = np.zeros(0)
     else:
-        x = _prediction_error_search(y, u, s, theta)
+        x = _prediction_error_search(y, u, s, theta, differenced)
         # An invertible predictor: C's roots inside the unit circle (same noise spectrum).
         x[s.na + s.nb:s.parameters] = _stable(_split(x, s)[2])[1:]
         resid = _residuals(x, y, u, s)
