@@ -178,9 +178,8 @@ def test_the_documented_ten_records_are_what_the_page_says(repo):
 def test_the_set_retunes_to_the_shortest_horizon_that_holds_it(tmp_path):
     """Seed 3 of the seed rig's ten records: the rules' design (N2 14) misses the set's
     gain margin and no λ or T at N2 14 meets the limits on every point of it. The retuning
-    takes the shortest horizon that does, N2 16 (before, N2 went by x1.5 to 21: a slower
-    loop, 1.22-1.28 times the exact linearisation's IAE), and its steps are within issue
-    23's 1.2 of the exact linearisation's design by the same rules."""
+    takes the shortest horizon that does, N2 16, and its steps are within issue 23's 1.2
+    of the exact linearisation's design by the same rules."""
     run = commission_sprayer('seed_rig', 15.0, str(tmp_path / 'seed3.csv'),
                              noise_std_lpm=0.1, seed=3)
     ident, made = run.identification, run.commissioning

@@ -7,29 +7,58 @@ import pytest
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
+from sprayer_control.commissioning.design_rules import check_design, design_for
 from sprayer_control.commissioning.identification import (
     _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_set, Structure)
 from sprayer_sim.demos.plant_set_demo import random_plant, record, sweep, truth_inside
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
-    """The first 23 random plants of seed 3 (docs/commissioning.md has 100). With the
-    identified model alone 2 written designs miss their limits on the plant, with the set
-    1 (phase margin 28.1°): an integrating plant whose record rules its truth out (24.0
-    from the estimate in squared Mahalanobis distance, the 95 % radius 7.8; the truth's
-    best cost over the estimate's a likelihood ratio of 23.0). The truth lies inside the
-    set's 95 % ellipsoid for 19 of the 22 identified, 8 of the 9 integrating (before the
-    search scored the predictor that runs and started from Hannan-Rissanen estimates: 17
-    of 23, 6 of 10). The set refuses 3 plants whose own design meets its limits (1
-    before), all integrating; one record is not identified (its integrator's estimate
-    outside the circle)."""
+    """The first 23 random plants of seed 3 (docs/commissioning.md has 100), each
+    identified in its own structure, an integrating plant's with its root at z = 1 known:
+    no design written misses its limits on the plant, from the identified model alone or
+    with the set; the truth lies inside the set's 95 % ellipsoid for 21 of the 23, all 10
+    integrating ones. The set refuses 2 plants whose own design meets its limits, both
+    integrating."""
     out = sweep(23, seed=3)
-    assert out['identified'] == 22
-    assert (out['missed_model'], out['missed_set']) == (2, 1)
-    assert out['missed_set_how'] == ['phase margin 28.1° below 30°']
-    assert out['truth_inside_set'] == 19
-    assert (out['identified_integrating'], out['truth_inside_set_integrating']) == (9, 8)
-    assert out['refused_good_set'] == out['refused_good_set_integrating'] == 3
+    assert out['identified'] == 23
+    assert (out['written_model'], out['missed_model']) == (23, 0)
+    assert (out['written_set'], out['missed_set']) == (21, 0)
+    assert out['truth_inside_set'] == 21
+    assert (out['identified_integrating'], out['truth_inside_set_integrating']) == (10, 10)
+    assert out['refused_good_set'] == out['refused_good_set_integrating'] == 2
+
+
+def test_a_record_that_rules_its_truth_out_is_chance_not_the_search():
+    """Plant 17 of seed 3 (an integrator and a pole, white meter noise) identified with a
+    free pole: the truth is 24.0 from the estimate in squared Mahalanobis distance (the
+    95 % radius 7.8). The estimate is the record's lowest minimum: a search started at
+    the truth ends at a higher cost. With the integrator known the truth is inside the set and the design
+    written meets its limits on the plant."""
+    rng = np.random.default_rng(3)
+    for _ in range(17):
+        plant, structure = random_plant(rng)
+        data, noise = record(plant, rng)
+    free = identify(data, structures=[structure])
+    inside, dist = truth_inside(free, plant)
+    assert not inside and dist == pytest.approx(24.0, abs=0.05)
+    n = int(round(ESTIMATION_SHARE * data.flow_lpm.size))
+    y, u = np.asarray(data.flow_lpm[:n], float), np.asarray(data.duty_pct[:n], float)
+    fit = fit_structure(y, u, structure)
+    x = np.concatenate([fit.a[1:], fit.beta, fit.c[1:], fit.zi])
+    e = _residuals(x, y, u - fit.duty0, structure)
+    truth = plant.with_delay(1)
+    c0 = np.asarray(truth.a) * 0.999 ** np.arange(len(truth.a))
+    x0 = np.concatenate([truth.a[1:], truth.b[1:], c0[1:], np.zeros(structure.nc)])
+    from_truth = least_squares(lambda z: _residuals(_invertible(z, structure), y,
+                                                    u - fit.duty0, structure), x0, method='lm')
+    assert float(e @ e) < 2.0 * from_truth.cost
+    known = identify(data, structures=[Structure(structure.na, structure.nb, structure.nk,
+                                                 structure.nc, integrator=True)])
+    assert truth_inside(known, plant)[0]
+    made = design_for(known.model, known.noise_std_lpm, plant_set=plant_set(known))
+    assert made.check.passed
+    assert check_design(made.design, truth, noise).passed
 
 
 def test_the_set_is_the_stable_part_of_the_scaled_ellipsoid_of_the_estimate():

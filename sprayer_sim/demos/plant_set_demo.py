@@ -3,9 +3,12 @@
 ``python -m sprayer_sim.demos.plant_set_demo --plants 100`` draws plants like issue 23's
 (1-2 poles in (0.3, 0.95), 1-2 B coefficients, 0-3 samples of delay, the plunger's
 integrator 40 % of the time), records each for 400-900 samples at 10-20 dB SNR, identifies
-it in its own structure and designs from the estimate with and without the plant set. It
+it in its own structure (an integrating plant with its root at z = 1 known, as
+``sprayer-identify --integrator``) and designs from the estimate with and without the plant set. It
 counts the written designs that miss their limits on the true plant, and the plants refused
-whose own design (the rules on the true plant) meets its limits.
+whose own design (the rules on the true plant) meets its limits. ``--level`` and
+``--draws`` set the plant set's confidence and its number of random points;
+``--free-integrator`` identifies the integrating plants with a free pole instead.
 """
 
 import argparse
@@ -18,7 +21,7 @@ from scipy.stats import chi2
 from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.experiment import ExperimentData
 from sprayer_control.commissioning.identification import (
-    identify, plant_set, PLANT_SET_LEVEL, Structure)
+    identify, plant_set, PLANT_SET_DRAWS, PLANT_SET_LEVEL, Structure)
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos.identify_demo import closed_loop_test
 
@@ -71,13 +74,17 @@ def truth_inside(ident, plant, level=PLANT_SET_LEVEL):
     return bool(dist <= chi2.ppf(level, p)), dist
 
 
-def sweep(plants, seed=3, limits=CheckLimits()):
+def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, draws=PLANT_SET_DRAWS,
+          known_integrator=True):
     """Counts over ``plants`` random plants (seeded): identified, written and missed (the
     written design out of its limits on the true plant) with the identified model alone
-    and with the plant set; refused by the set, and of those the plants whose own design
-    meets its limits; the integrating plants among the missed and wrongly refused, and
-    the limits each design written with the set misses on its plant; the coverage: of the
-    identified (stable, integrating) plants, those inside the set's 95 % ellipsoid."""
+    and with the plant set (:func:`plant_set` at ``level`` with ``draws`` random points);
+    refused by the set, and of those the plants whose own design meets its limits; the
+    integrating plants among the missed and wrongly refused, and the limits each design
+    written with the set misses on its plant; the coverage: of the identified (stable,
+    integrating) plants, those inside the set's ``level`` ellipsoid.
+    ``known_integrator``: an integrating plant is identified with its root at z = 1 in the
+    structure (:attr:`Structure.integrator`), else with a free pole."""
     rng = np.random.default_rng(seed)
     out = {'plants': plants, 'identified': 0, 'identified_integrating': 0,
            'truth_inside_set': 0, 'truth_inside_set_integrating': 0,
@@ -88,18 +95,21 @@ def sweep(plants, seed=3, limits=CheckLimits()):
     for _ in range(plants):
         plant, structure = random_plant(rng)
         data, noise = record(plant, rng)
+        integrating = bool(abs(sum(plant.a)) < 1e-9)
+        if known_integrator and integrating:
+            structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
+                                  integrator=True)
         try:
             ident = identify(data, structures=[structure])
         except ValueError:
             continue                     # nothing to design from: nothing written
         out['identified'] += 1
-        integrating = bool(abs(sum(plant.a)) < 1e-9)
-        inside = truth_inside(ident, plant)[0]
+        inside = truth_inside(ident, plant, level)[0]
         out['identified_integrating'] += integrating
         out['truth_inside_set'] += inside
         out['truth_inside_set_integrating'] += int(inside and integrating)
         truth = plant.with_delay(1)
-        for key, points in (('model', ()), ('set', plant_set(ident))):
+        for key, points in (('model', ()), ('set', plant_set(ident, level, draws))):
             made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
                               plant_set=points)
             if made.check.passed:
@@ -122,8 +132,17 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--plants', type=int, default=100)
     p.add_argument('--seed', type=int, default=3)
+    p.add_argument('--level', type=float, default=PLANT_SET_LEVEL,
+                   help=f'the plant set\'s confidence level (default {PLANT_SET_LEVEL:g})')
+    p.add_argument('--draws', type=int, default=PLANT_SET_DRAWS,
+                   help=f'random points of the set (default {PLANT_SET_DRAWS})')
+    p.add_argument('--free-integrator', action='store_true',
+                   help='identify the integrating plants with a free pole, not the root at '
+                        'z = 1 known')
     args = p.parse_args(argv)
-    print(json.dumps(sweep(args.plants, args.seed), indent=1, ensure_ascii=False))
+    print(json.dumps(sweep(args.plants, args.seed, level=args.level, draws=args.draws,
+                           known_integrator=not args.free_integrator),
+                     indent=1, ensure_ascii=False))
     return 0
 
 
