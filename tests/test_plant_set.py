@@ -29,12 +29,12 @@ def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
     assert out['refused_good_set'] == out['refused_good_set_integrating'] == 2
 
 
-def test_a_record_that_rules_its_truth_out_is_chance_not_the_search():
+def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
     """Plant 17 of seed 3 (an integrator and a pole, white meter noise) identified with a
     free pole: the truth is 24.0 from the estimate in squared Mahalanobis distance (the
     95 % radius 7.8). The estimate is the record's lowest minimum: a search started at
-    the truth ends at a higher cost. With the integrator known the truth is inside the set and the design
-    written meets its limits on the plant."""
+    the truth ends at a higher cost. With the integrator known the truth is inside the
+    set and the design written meets its limits on the plant."""
     rng = np.random.default_rng(3)
     for _ in range(17):
         plant, structure = random_plant(rng)
