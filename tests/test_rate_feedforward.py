@@ -6,11 +6,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from sprayer_control.rate.application import flow_lpm
 from sprayer_control.rate.circuit import flow_split, operating_position
 from sprayer_control.rate.feedforward import (FeedforwardFlowController, ValveFeedforward,
                                               ValveMap, valve_map_of)
 from sprayer_sim.loops.rate_loop import make_supervisor, run_field_pass, sprayer_config
 from sprayer_sim.plants.sprayer import load_sprayer
+from sprayer_sim.scenarios.field_pass import FieldPass
 
 
 @pytest.mark.parametrize('sprayer', ['seed_rig', 'field_24m'])
@@ -166,3 +168,40 @@ def test_the_sections_are_known_from_when_they_were_commanded():
         sup.control(k * ts)
     assert sup.commanded_at(2 * ts) == off
     assert sup.commanded_at(3 * ts) == on
+
+
+@pytest.mark.parametrize('off_s', [1.2, 2.0])
+def test_a_boom_reopened_before_the_meter_settles_is_no_error_of_the_map(off_s):
+    # The whole boom off for 1.2 s or 2 s (a headland turn) at 12 km/h: the meter (1 s lag)
+    # still shows the flow decaying when the sections reopen. The flow is known all along
+    # (none while closed), so the feedforward finds no error of the map: the dose after the
+    # reopening is on target as the ideal's (the valve limited only by its travel) is. Had
+    # the meter been taken at rest at its reading, the GPC would correct the rest of its
+    # decay as an error and lay 20 % short for seconds (85 % and 93 % within ±10 %).
+    on, off = (True,) * 4, (False,) * 4
+    fp = FieldPass(((0.0, 12.0), (30.0, 12.0)), ((12.0, off), (12.0 + off_s, on)), on)
+    f = run_field_pass('seed_rig', 'gpc_preview', scenario=fp, initial_speed_kmh=12.0,
+                       ideal=True).figures
+    assert f['ideal_within_10_pct'] >= 99.0
+    assert f['within_10_pct'] >= 99.5
+
+
+def test_with_every_section_closed_the_valve_is_set_for_the_planned_opening():
+    # One section of four sprays from 8 s (the valve moves to its position), every section
+    # closes at 12 s and all four open at 14 s, the schedule known ahead (the plan). While
+    # closed nothing flows, so the valve can move freely: at the opening it stands where
+    # the whole boom passes 200 l/ha at 12 km/h (the circuit's own operating position,
+    # second method), and the dose lands as the ideal with the known future's does. A valve
+    # held where the one section left it travels for a second after the opening (94 %).
+    spec = load_sprayer('seed_rig')
+    on, off, one = (True,) * 4, (False,) * 4, (True, False, False, False)
+    fp = FieldPass(((0.0, 12.0), (30.0, 12.0)), ((8.0, one), (12.0, off), (14.0, on)), on)
+    r = run_field_pass(spec, 'gpc_preview', scenario=fp, initial_speed_kmh=12.0, ideal=True)
+    x_on = operating_position(spec, flow_lpm(200.0, 12.0, spec.layout.width_m), on)
+    # The valves open a latency and the line's refill ahead of the schedule (13.5 s).
+    opened = int(np.flatnonzero((r.trace.t_s > 12.0) & (r.trace.open_sections == 4))[0])
+    assert 13.0 < r.trace.t_s[opened] < 14.0
+    assert r.trace.valve_position[opened] == pytest.approx(x_on, abs=0.02)
+    f = r.figures
+    assert f['within_10_pct'] >= 98.0
+    assert f['within_10_pct'] >= f['ideal_preview_within_10_pct'] - 0.5

@@ -164,21 +164,26 @@ class RateController:
             flow, limit = cap, 'gate'
         return flow, limit
 
-    def future_flows(self, rates_lha, speeds_kmh, states_ahead):
+    def future_flows(self, rates_lha, speeds_kmh, states_ahead, lead=False):
         """Setpoints ahead [l/min] from what is known of the next samples: rates [l/ha],
         speeds [km/h] and section states, one of each per sample (same length); a sample
         where regulation will be off (sections off, too slow) takes the last setpoint
         before it: the valve will hold there, so the law must not aim at 0 and leave the
-        valve closed for when the sections open again. None when the first is off."""
+        valve closed for when the sections open again. None when the first is off; with
+        ``lead``, the samples before the first that is on take its setpoint (the valve set
+        ahead for it), None when none is."""
         out, last = [], None
         for rate, speed, states in zip(rates_lha, speeds_kmh, states_ahead):
             value = self.target(rate, speed, states).flow_lpm
             value = last if value is None else value
-            if value is None:
+            if value is None and not lead:
                 return None
             out.append(value)
             last = value
-        return np.asarray(out, dtype=float) if out else None
+        if lead and out and last is not None:
+            first = next(v for v in out if v is not None)
+            out = [first if v is None else v for v in out]
+        return np.asarray(out, dtype=float) if out and last is not None else None
 
     def window_message(self, target):
         """The operator's sentence when ``target`` is outside the nozzles' window, else None:

@@ -219,6 +219,9 @@ class FeedforwardFlowController(FlowController):
         #: The target position of the last step (0-1).
         self.target = None
         self._duty = 0.0
+        #: Does the meter's model follow the flow (regulating, or every section closed
+        #: since it last did)?
+        self._tracking = False
 
     def set_context(self, needs_lpm, nozzles, position=None, nozzles_now=None):
         """The needs at the next instants k+1 ... k+H [l/min] and the open nozzles then
@@ -251,9 +254,16 @@ class FeedforwardFlowController(FlowController):
         then, with the nozzles open over it; ``nozzles_next`` opens from then."""
         now = nozzles_next if self._nozzles_now is None else self._nozzles_now
         flow = self.feedforward.map.flow
-        self._predicted.append((flow(start, now) - self.correction_lpm,
-                                flow(self.position, now) - self.correction_lpm))
+        # With every section closed nothing flows, whatever the map's error.
+        error = self.correction_lpm if now > 0 else 0.0
+        self._predicted.append((flow(start, now) - error, flow(self.position, now) - error))
         self._nozzles_now = nozzles_next
+
+    def _closed_until_ahead(self, nozzles_next):
+        """Every section closed from now to the next instant (the context's), and some open
+        at an instant ahead."""
+        return (nozzles_next <= 0 and self._nozzles_now == 0 and self._nozzles is not None
+                and bool(np.any(self._nozzles > 0)))
 
     def step(self, setpoint_lpm, flow_lpm, stale=False, future_lpm=None):
         """One instant: the feedforward's duty with the GPC's correction (see
@@ -299,15 +309,28 @@ class FeedforwardFlowController(FlowController):
             if setpoint_lpm is None:
                 self.gpc.hold(deviation, 0.0)
                 duty = 0.0
-                step = FlowStep(0.0, 'hold_no_setpoint', None, flow_lpm)
-                if flow_lpm is not None:
+                if self._closed_until_ahead(nozzles_next):
+                    # Every section closed, some open ahead: nothing flows, so the valve is
+                    # set now for the flow they will need, not after they have opened.
+                    self.target = self.feedforward.target(self._needs + self.correction_lpm,
+                                                          self._nozzles)
+                    duty = self.feedforward.duty(self.target, self.position)
+                step = FlowStep(duty, 'hold_no_setpoint', None, flow_lpm)
+                closed = nozzles_next <= 0 and self._nozzles_now == 0
+                self._tracking = self._tracking and closed
+                if flow_lpm is not None and not self._tracking:
                     # Not regulating: the meter is taken at rest at its reading, so that
                     # regulation resumes from what it shows, not from what the map assumed
                     # of states the loop may not have known (before the first section
-                    # message every section is taken open).
+                    # message every section is taken open). But every section closed
+                    # after regulation is a flow known, none, from a flow known: the
+                    # meter's model runs on (its lag decaying to 0), so that a boom
+                    # reopened before the meter has settled (a headland turn) is not read
+                    # as the map's error.
                     self._predicted.clear()
                     self._predicted.append((float(flow_lpm), float(flow_lpm)))
             else:
+                self._tracking = True
                 result = self.gpc.step(0.0, deviation)
                 self.correction_lpm += self.slope * result.u
                 needs = self._needs + self.correction_lpm

@@ -510,11 +510,12 @@ class RateSupervisor(Reconfigurable):
         ahead = self.needs_ahead(t_ns, speed_kmh, rate, self.flow.config['n2'])
         return None if ahead is None else self.clock.readings(ahead[0])
 
-    def needs_ahead(self, t_ns, speed_kmh, rate, n, latency_s=0.0):
+    def needs_ahead(self, t_ns, speed_kmh, rate, n, latency_s=0.0, lead=False):
         """(the flows the nozzles need at the next ``n`` instants [l/min], shape (n,), the
         section states then) when anything ahead is known and preview is on, else None;
         ``latency_s``: the states are those commanded that long before each instant (the
-        section valves' own, for the flows the valve must deliver)."""
+        section valves' own, for the flows the valve must deliver); ``lead``: the instants
+        before the first that sprays take its flow (:meth:`RateController.future_flows`)."""
         if not self._config['preview'] or speed_kmh is None:
             return None
         ts = self.flow.config['sample_time_s']
@@ -549,7 +550,7 @@ class RateSupervisor(Reconfigurable):
         elif not planned:
             return None
         rates = [rate] * n if rates is None else list(rates)
-        flows = self.rate.future_flows(rates, speeds, states)
+        flows = self.rate.future_flows(rates, speeds, states, lead)
         return None if flows is None else (flows, states)
 
     def commanded_at(self, t_ns):
@@ -573,8 +574,11 @@ class RateSupervisor(Reconfigurable):
         ts = self.flow.config['sample_time_s']
         n = max(self.flow.config['n2'],
                 int(math.ceil(0.5 * c['valve_full_travel_s'] / ts)) + 2)
-        ahead = None if target.flow_lpm is None else self.needs_ahead(
-            t_ns, speed_kmh, rate, n, c['section_latency_s'])
+        # With every section closed (nothing to regulate) the needs ahead still set the
+        # valve for the sections that open next.
+        closed = target.off == 'sections'
+        ahead = None if target.flow_lpm is None and not closed else self.needs_ahead(
+            t_ns, speed_kmh, rate, n, c['section_latency_s'], lead=closed)
         layout = self.rate.layout
         if ahead is None:
             now = self.commanded_at(t_ns - int(c['section_latency_s'] * 1e9))
