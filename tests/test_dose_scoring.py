@@ -3,6 +3,7 @@ booked with the section states that held during it, and the rate one regulating 
 commanded under a zone's edge (the open width's area-weighted target). Hand-computed."""
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -245,3 +246,24 @@ def test_an_open_section_that_passes_nothing_lays_a_dry_strip():
     assert rec.within_pct(10.0) == pytest.approx(50.0)
     assert len(rec.add(1.0, 2.0, 0.0, 0.0, 2.0, 1.0, [0.0, 2.4], 100.0,
                        [False, True])) == 1
+
+
+def test_a_line_full_from_the_intervals_first_sub_step_is_booked_all_of_it():
+    # East at 2 m/s over [0.3, 0.6] s, no plan: the left section's line is refilling at
+    # 0.3 s and full from the first sub-step, its fill time on the plant's sub-step clock
+    # a rounding before 0.3 s; both sections pass 2.4 l/min (100 l/ha on 2 m at 7.2 km/h)
+    # over the whole interval, 0.024 l. Each strip is 0.3 s * 2 m/s * 2 m = 1.2 m² at
+    # 100 l/ha. Taken for not filled, the left strip was booked nothing and its 0.012 l went
+    # on the right one (200 l/ha): at every reopening whose refill ends on a control
+    # instant (10 ml per nozzle at 2 l/min is 0.3 s, the seed rig's sample time).
+    fp = FieldPass(((0.0, 7.2), (10.0, 7.2)), (), (True, True))
+    rec = AsAppliedRecord(TWO)
+    book_interval(rec, fp, 0.3, 0.6, Sample((True, True), (0.0, 2.4)),
+                  Sample((True, True), (2.4, 2.4)), (None, None), 0.01, 100.0, 0.024,
+                  (True, False), (math.nextafter(0.3, 0.0), 0.1), None, (0.012, 0.012))
+    left, right = rec.strips
+    for strip in (left, right):
+        assert strip.t_s == pytest.approx(0.3)
+        assert strip.area_m2 == pytest.approx(1.2)
+        assert strip.applied_lha == pytest.approx(100.0)
+    assert rec.volume_l() == pytest.approx(0.024)

@@ -332,7 +332,11 @@ def book_interval(record, fp, t0_s, t1_s, before, after, pending, substep_s, tar
             if not (refilling[i] or opened):
                 continue
             start = cuts[i] if opened else t0_s
-            end = filled_s[i] if filled_s[i] is not None and filled_s[i] >= start else math.inf
+            # Filled at the interval's start is filled within it: the plant's sub-step
+            # clock may put that instant a rounding before the sample's (the line refilling
+            # at t0 and full from its first sub-step).
+            filled = filled_s[i] is not None and filled_s[i] >= start - 1e-6 * substep_s
+            end = max(filled_s[i], start) if filled else math.inf
             if end > start:
                 dry[i] = (start, min(end, t1_s))
     plan_cuts = ([t for t, _ in plan.section_events if t0_s < t < t1_s]
