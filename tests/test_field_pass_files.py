@@ -110,9 +110,10 @@ def test_a_commissioned_design_runs_and_its_own_design_round_trips(tmp_path, cap
                                                                    standard_figures):
     same = commissioned_file(tmp_path / 'same.yaml')
     assert run_json(capsys, '--params', str(same)) == standard_figures
+    # Another design is the one that runs (with the feedforward carrying the valve, λ moves
+    # the GPC's correction only: the figures differ in the third decimal).
     other = commissioned_file(tmp_path / 'other.yaml', **{'lambda': 5.0})
-    assert run_json(capsys, '--params', str(other))['within_5_pct'] != \
-        standard_figures['within_5_pct']
+    assert run_json(capsys, '--params', str(other)) != standard_figures
 
 
 @pytest.mark.parametrize('text, reason', [
