@@ -9,6 +9,8 @@ import pytest
 from shapely.geometry import Polygon
 
 from sprayer_control.field.geodesy import LocalFrame
+from sprayer_control.rate.application import flow_lpm
+from sprayer_control.rate.circuit import operating_position
 from sprayer_sim.demos import field_run as cli
 from sprayer_sim.loops.field_run import ideal_coverage, run_field, spray_latencies_s
 from sprayer_sim.plants.sprayer import load_sprayer
@@ -20,7 +22,7 @@ RATE_LHA = 200.0
 
 @pytest.fixture(scope='module')
 def runs():
-    return {mode: run_field(SMALL, 'seed_rig', mode, 12.0, rate_lha=RATE_LHA)
+    return {mode: run_field(SMALL, 'seed_rig', mode, 12.0, rate_lha=RATE_LHA, ideal=True)
             for mode in ('auto', 'manual')}
 
 
@@ -59,6 +61,31 @@ def test_the_ideal_is_the_floor_of_the_automatic_sections(runs):
         (spec.section_open_latency_s + 0.01 / (2.0 / 60.0), spec.section_close_latency_s))
 
 
+def test_the_dose_ideal_runs_the_same_sections_on_the_same_plant(runs):
+    """The whole field's dose ideal (the standard pass's, ``sprayer_sim/loops/ideal.py``)
+    replays the run's section commands on the same plant: its section states are the run's
+    at every instant. With the operator's whole-boom switches at one speed and one rate the
+    need never changes while the boom sprays, so the causal ideal's valve stands where the
+    circuit has the whole boom pass 200 l/ha at 12 km/h (second method: the circuit's own
+    operating position) whenever it sprays, and every strip is on target."""
+    spec = load_sprayer('seed_rig')
+    on = (True,) * spec.layout.count
+    x_on = operating_position(spec, flow_lpm(RATE_LHA, 12.0, spec.layout.width_m), on)
+    for mode, run in runs.items():
+        for name, ideal in run.result.ideal.items():
+            assert np.array_equal(ideal.section_states, run.result.section_states), mode
+            assert run.figures[f'{name}_within_10_pct'] == ideal.record.within_pct(10.0)
+        f = run.figures
+        assert f['gap_10_pts'] == pytest.approx(f['ideal_preview_within_10_pct']
+                                                - f['within_10_pct'])
+    causal = runs['manual'].result.ideal['ideal']
+    spraying = causal.trace.open_sections == spec.layout.count
+    assert causal.trace.valve_position[spraying] == pytest.approx(x_on, abs=1e-9)
+    f = runs['manual'].figures
+    assert f['ideal_within_10_pct'] == 100.0 and f['ideal_dose_cv_pct'] < 0.01
+    assert f['ideal_preview_within_10_pct'] == 100.0
+
+
 def _write_wgs84(path, polygon, frame):
     ring = [list(frame.to_wgs84(x, y)) for x, y in polygon.exterior.coords]
     with open(path, 'w', encoding='utf-8') as f:
@@ -84,7 +111,8 @@ def test_cli_reads_local_and_wgs84_and_writes_the_files(tmp_path, capsys):
     assert out['wgs84']['area_ha'] == pytest.approx(out['local']['area_ha'], rel=0.01)
     assert out['local']['saved_l'] == 0.0 and out['local']['prescription'] is False
     for key in ('area_ha', 'overlap_pct', 'skip_pct', 'volume_l', 'within_10_pct',
-                'dose_cv_pct', 'saved_l'):
+                'dose_cv_pct', 'saved_l', 'ideal_within_10_pct', 'ideal_dose_cv_pct',
+                'ideal_preview_within_10_pct', 'ideal_preview_dose_cv_pct', 'gap_10_pts'):
         assert key in out['local']
     names = set(os.listdir(tmp_path / 'out'))
     assert {'coverage.png', 'dose.png', 'as_applied.geojson', 'as_applied.shp',

@@ -17,7 +17,11 @@ raster), outside_pct, volume_l (what the nozzles passed), within_10_pct and dose
 saved_l, the volume saved against the same field with manual sections (the operator
 switching the whole boom off at the turns only; the manual run is made too), and the ideal
 section control's ideal_overlap_pct, ideal_skip_pct and ideal_outside_pct (the same sections
-with perfect foresight and timing: their floor on this plan, ``ideal_coverage``).
+with perfect foresight and timing: their floor on this plan, ``ideal_coverage``). The dose
+ideal of the run beside its within_10_pct and dose_cv_pct, as ``sprayer-field-pass`` reports
+it: ideal_within_5_pct, ideal_within_10_pct, ideal_dose_cv_pct (a valve limited only by its
+travel rate, causal), the same with ideal_preview_ (the known future), and gap_10_pts (the
+known-future ideal minus the controller), on the same drive, section commands and plant.
 ``--no-section-plan``: the rate controller without the planned switches ahead;
 ``--overlap-pct``: the section control's setting (default 50). ``--out DIR``
 writes coverage.png, dose.png and the as-applied record as as_applied.geojson (WGS 84),
@@ -145,13 +149,15 @@ def main(argv=None):
                   prescription=prescription, rate_lha=args.rate_lha,
                   section_plan=not args.no_section_plan, resolution_m=args.resolution_m,
                   overlap_pct=args.overlap_pct)
-    run = run_field(boundary, sections=args.sections, **kwargs)
+    run = run_field(boundary, sections=args.sections, ideal=True, **kwargs)
     figures = dict(run.figures)
     if args.sections == 'auto':
         manual = run_field(boundary, sections='manual', **kwargs)
         figures['saved_l'] = manual.figures['volume_l'] - figures['volume_l']
         figures['manual_overlap_pct'] = manual.figures['overlap_pct']
         figures['manual_skip_pct'] = manual.figures['skip_pct']
+        figures['manual_within_10_pct'] = manual.figures['within_10_pct']
+        figures['manual_dose_cv_pct'] = manual.figures['dose_cv_pct']
         ideal = ideal_coverage(boundary, kwargs['sprayer'], kwargs['speed_kmh'],
                                kwargs['rate_lha'], kwargs['resolution_m'],
                                args.overlap_pct).summary()

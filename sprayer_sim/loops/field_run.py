@@ -23,11 +23,13 @@ from sprayer_control.rate.application import flow_lpm
 
 from sprayer_control.rate.coverage import CoverageMap
 from sprayer_control.rate.section_control import SectionControl
-from sprayer_sim.loops.rate_loop import (control_step, drive_pass, make_supervisor,
-                                         pass_instants, PASS_NOISE_STD_LPM, PassNeed,
-                                         sprayer_config, start_plant)
+from sprayer_sim.loops.ideal import ideal_passes
+from sprayer_sim.loops.rate_loop import (control_step, drive_pass, ideal_figures,
+                                         make_supervisor, pass_instants, PASS_NOISE_STD_LPM,
+                                         PassNeed, sprayer_config, start_plant)
 from sprayer_sim.plants.sprayer import load_sprayer, SprayerSpec
 from sprayer_sim.scenarios.field_plan import FieldDrive, plan_field
+from sprayer_sim.scenarios.schedule import to_ns
 
 #: Section modes of a field run.
 SECTION_MODES = ('auto', 'manual')
@@ -89,13 +91,17 @@ def ideal_coverage(boundary, sprayer='seed_rig', speed_kmh=12.0, rate_lha=200.0,
 def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, seed=0,
               prescription=None, rate_lha=200.0, controller='gpc_preview', section_plan=True,
               resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT,
-              noise_std_lpm=PASS_NOISE_STD_LPM, angle_rad=None):
+              noise_std_lpm=PASS_NOISE_STD_LPM, angle_rad=None, ideal=False):
     """Spray the field ``boundary`` (a shapely Polygon in the local frame, holes:
     obstacles) [m] with ``sprayer`` (a shipped name, a YAML path or a SprayerSpec) at
     ``speed_kmh`` throughout, ``sections`` 'auto' or 'manual', the ``controller`` (a
     rate-loop controller name) at ``rate_lha`` or the ``prescription`` (a PrescriptionMap
     in the same frame); ``section_plan``: the planned switches in the preview; ``seed``: the
-    flowmeter noise's. Returns the :class:`FieldRun`."""
+    flowmeter noise's; ``ideal``: also drive the same plant with the dose ideal
+    (:func:`~sprayer_sim.loops.ideal.ideal_passes`: the valve limited only by its travel
+    rate, causal and with the known future) through the same drive and the same section
+    commands, its figures beside the controller's (:func:`~sprayer_sim.loops.rate_loop.
+    ideal_figures`). Returns the :class:`FieldRun`."""
     if sections not in SECTION_MODES:
         raise ValueError(f'sections must be one of {SECTION_MODES}, got {sections!r}')
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
@@ -114,6 +120,7 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     # Far enough for the GPC's horizon after the valves' latency.
     horizon_s = (config['n2'] + 1) * spec.sample_time_s + max(lat.values())
     v = drive.v_m_s
+    commands = []
 
     def decide(t):
         x, y, h = drive.pose(t)
@@ -125,14 +132,21 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
         states = core.step(t, x, y, h, v)
         if section_plan:
             sup.plan = core.plan(t, x, y, h, v, horizon_s)
+        commands.append(states)
         return states
 
     def control(t_ns, states, sample):
         step = control_step(sup, t_ns, states, v, drive.pose(t_ns * 1e-9), sample)
         return step.duty_pct, step.target.flow_lpm
 
-    result = drive_pass(spec, drive, plant, need, control, pass_instants(spec, drive),
-                        controller, sections=decide)
+    n = pass_instants(spec, drive)
+    result = drive_pass(spec, drive, plant, need, control, n, controller, sections=decide)
+    if ideal:
+        ts_ns = to_ns(spec.sample_time_s)
+        # The commands replayed at the instants they were issued at (the k-th at k Ts).
+        result.ideal = ideal_passes(
+            spec, drive, need, n, rate_lha, speed_kmh,
+            lambda t: commands[int(round(to_ns(t) / ts_ns)) - 1])
     summary = coverage.summary()
     rec = result.record
     figures = {
@@ -147,4 +161,5 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
         'section_switches': int(np.sum(np.any(np.diff(result.section_states, axis=0),
                                               axis=1))),
     }
+    figures.update(ideal_figures(result))
     return FieldRun(figures, result, coverage, drive)

@@ -134,11 +134,14 @@ def preview_targets(spec, need, states):
     return x, w
 
 
-def ideal_passes(spec, fp, need, n, rate_lha, initial_speed_kmh):
+def ideal_passes(spec, fp, need, n, rate_lha, initial_speed_kmh, sections=None):
     """The ideal's two passes of ``fp`` over ``n`` control instants from the start of
     :func:`~sprayer_sim.loops.rate_loop.start_plant`: {'ideal': causal, 'ideal_preview':
     the known future}, each a :class:`~sprayer_sim.loops.rate_loop.PassResult` with its
-    recovery table (figures left to the caller)."""
+    recovery table (figures left to the caller). ``sections(t_s)``: the section commands
+    at each instant, as :func:`~sprayer_sim.loops.rate_loop.drive_pass` takes them (None:
+    the pass's own schedule, led by the latencies); a whole field replays the commands its
+    section control issued."""
     travel = spec.valve_travel_rad
 
     plant = start_plant(spec, fp, rate_lha, initial_speed_kmh)
@@ -152,7 +155,7 @@ def ideal_passes(spec, fp, need, n, rate_lha, initial_speed_kmh):
         q = float(need.flows_lpm([t_ns * 1e-9], [states])[0])
         return drive.duty(theta, position_for(spec, q, states) * travel), q
 
-    first = drive_pass(spec, fp, plant, need, causal, n, 'ideal')
+    first = drive_pass(spec, fp, plant, need, causal, n, 'ideal', sections)
     x_star, weights = preview_targets(spec, need, [tuple(s) for s in first.section_states])
     plant = start_plant(spec, fp, rate_lha, initial_speed_kmh)
     path, _ = planned_path(x_star, weights, plant.valve_position,
@@ -166,7 +169,7 @@ def ideal_passes(spec, fp, need, n, rate_lha, initial_speed_kmh):
         target = path[min(k, n - 1)] * travel                  # p_(k+1), 0-based
         return drive.duty(sample.valve_angle_rad, target), float(setpoints[k - 1])
 
-    second = drive_pass(spec, fp, plant, need, preview, n, 'ideal_preview')
+    second = drive_pass(spec, fp, plant, need, preview, n, 'ideal_preview', sections)
     for r in (first, second):
         r.recovery = recovery_table(r.trace, fp.events)
     return {'ideal': first, 'ideal_preview': second}
