@@ -105,14 +105,15 @@ def test_cli_reads_local_and_wgs84_and_writes_the_files(tmp_path, capsys):
     for name, path in (('local', local), ('wgs84', wgs)):
         args = ['--field', str(path), '--sections', 'manual', '--json']
         if name == 'local':
-            args += ['--out', str(tmp_path / 'out')]
+            args += ['--out', str(tmp_path / 'out'), '--plan-ideal']
         assert cli.main(args) == 0
         out[name] = json.loads(capsys.readouterr().out)
     assert out['wgs84']['area_ha'] == pytest.approx(out['local']['area_ha'], rel=0.01)
     assert out['local']['saved_l'] == 0.0 and out['local']['prescription'] is False
     for key in ('area_ha', 'overlap_pct', 'skip_pct', 'volume_l', 'within_10_pct',
                 'dose_cv_pct', 'saved_l', 'ideal_within_10_pct', 'ideal_dose_cv_pct',
-                'ideal_preview_within_10_pct', 'ideal_preview_dose_cv_pct', 'gap_10_pts'):
+                'ideal_preview_within_10_pct', 'ideal_preview_dose_cv_pct', 'gap_10_pts',
+                'ideal_plan_within_10_pct', 'ideal_no_plan_within_10_pct'):
         assert key in out['local']
     names = set(os.listdir(tmp_path / 'out'))
     assert {'coverage.png', 'dose.png', 'as_applied.geojson', 'as_applied.shp',

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from sprayer_control.rate.application import flow_lpm
-from sprayer_sim.loops.ideal import map_slope, planned_path
-from sprayer_sim.loops.rate_loop import run_field_pass
+from sprayer_sim.loops.ideal import horizon_pass, map_slope, planned_path
+from sprayer_sim.loops.rate_loop import pass_instants, pass_setup, run_field_pass
 from sprayer_sim.plants.sprayer import flow_split, load_sprayer, operating_position
 from sprayer_sim.scenarios.field_pass import FieldPass
 
@@ -122,6 +122,33 @@ def test_the_known_future_ideal_is_the_best_ramp_and_halves_the_error(passes):
     assert r.record.dose_error_m2() == pytest.approx(hand, rel=1e-6)
     # About half the causal ideal's (the continuum's 1/2; 0.51 here).
     assert r.record.dose_error_m2() < 0.55 * passes['ideal'].record.dose_error_m2()
+
+
+def test_the_horizon_ideal_is_the_known_future_or_the_causal_one_by_what_it_knows():
+    # The fourth section closes at 12 s (the valve must close a little for the other three
+    # on the seed rig's inline valves). Re-planned at every instant over its horizon
+    # (23.3 s of travel and one: longer than the move), the ideal that knows the switches
+    # ahead lands on the whole pass's known-future path (the move centred on the switch),
+    # and the one that learns a switch only when it takes effect on the causal ideal's (the
+    # move from the switch): two other methods, the same positions at every instant.
+    on = (True,) * 4
+    fp = FieldPass(((0.0, V_KMH), (24.0, V_KMH)), ((12.0, (True, True, True, False)),), on)
+    spec, fp, need = pass_setup(SPEC, scenario=fp)
+    n = pass_instants(spec, fp)
+    peers = {c: run_field_pass(SPEC, c, scenario=fp, initial_speed_kmh=V_KMH)
+             for c in ('ideal', 'ideal_preview')}
+    states = peers['ideal'].section_states
+    moved = {}
+    for known, peer in ((None, 'ideal_preview'), (0, 'ideal')):
+        r = horizon_pass(spec, fp, need, n, 200.0, V_KMH, None, states, known)
+        assert r.trace.valve_position == pytest.approx(peers[peer].trace.valve_position,
+                                                       abs=1e-9), peer
+        assert r.record.dose_error_m2() == pytest.approx(
+            peers[peer].record.dose_error_m2(), rel=1e-9)
+        moved[peer] = int(np.flatnonzero(np.diff(r.trace.valve_position) < -1e-6)[0])
+    switch = int(np.flatnonzero(np.diff(r.trace.open_sections))[0])
+    # The known future moves over the interval that ends at the switch, the causal one after.
+    assert moved['ideal_preview'] <= switch < moved['ideal']
 
 
 def test_every_pass_reports_the_ideal_next_to_the_controller():

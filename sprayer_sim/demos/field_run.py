@@ -21,7 +21,10 @@ with perfect foresight and timing: their floor on this plan, ``ideal_coverage``)
 ideal of the run beside its within_10_pct and dose_cv_pct, as ``sprayer-field-pass`` reports
 it: ideal_within_5_pct, ideal_within_10_pct, ideal_dose_cv_pct (a valve limited only by its
 travel rate, causal), the same with ideal_preview_ (the known future), and gap_10_pts (the
-known-future ideal minus the controller), on the same drive, section commands and plant.
+known-future ideal minus the controller), on the same drive, section commands and plant;
+``--plan-ideal`` adds the ideal re-planned over its horizon that knows every planned switch
+(ideal_plan_within_10_pct, ...) and the one that knows each switch from its command only
+(ideal_no_plan_...): what the planned switches can add at best.
 ``--no-section-plan``: the rate controller without the planned switches ahead;
 ``--overlap-pct``: the section control's setting (default 50). ``--out DIR``
 writes coverage.png, dose.png and the as-applied record as as_applied.geojson (WGS 84),
@@ -124,6 +127,9 @@ def main(argv=None):
                    help='the rate where no prescription says [l/ha]')
     p.add_argument('--no-section-plan', action='store_true',
                    help='the rate controller without the planned switches ahead')
+    p.add_argument('--plan-ideal', action='store_true',
+                   help='also the ideal re-planned over its horizon with and without the '
+                   'planned switches (ideal_plan_*, ideal_no_plan_*; slower)')
     p.add_argument('--overlap-pct', type=float, default=FIELD_OVERLAP_PCT,
                    help='the section control\'s overlap setting [%%]')
     p.add_argument('--resolution-m', type=float, default=FIELD_RESOLUTION_M,
@@ -149,7 +155,8 @@ def main(argv=None):
                   prescription=prescription, rate_lha=args.rate_lha,
                   section_plan=not args.no_section_plan, resolution_m=args.resolution_m,
                   overlap_pct=args.overlap_pct)
-    run = run_field(boundary, sections=args.sections, ideal=True, **kwargs)
+    run = run_field(boundary, sections=args.sections, ideal=True,
+                    plan_ideal=args.plan_ideal, **kwargs)
     figures = dict(run.figures)
     if args.sections == 'auto':
         manual = run_field(boundary, sections='manual', **kwargs)

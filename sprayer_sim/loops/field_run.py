@@ -17,13 +17,15 @@ schedule the supervisor's preview reads,
 :meth:`~sprayer_control.rate.supervisor.RateSupervisor.needs_ahead`).
 """
 
+import math
+
 import numpy as np
 
 from sprayer_control.rate.application import flow_lpm
 
 from sprayer_control.rate.coverage import CoverageMap
 from sprayer_control.rate.section_control import SectionControl
-from sprayer_sim.loops.ideal import ideal_passes
+from sprayer_sim.loops.ideal import horizon_pass, ideal_passes
 from sprayer_sim.loops.rate_loop import (control_step, drive_pass, ideal_figures,
                                          make_supervisor, pass_instants, PASS_NOISE_STD_LPM,
                                          PassNeed, sprayer_config, start_plant)
@@ -91,7 +93,8 @@ def ideal_coverage(boundary, sprayer='seed_rig', speed_kmh=12.0, rate_lha=200.0,
 def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, seed=0,
               prescription=None, rate_lha=200.0, controller='gpc_preview', section_plan=True,
               resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT,
-              noise_std_lpm=PASS_NOISE_STD_LPM, angle_rad=None, ideal=False):
+              noise_std_lpm=PASS_NOISE_STD_LPM, angle_rad=None, ideal=False,
+              plan_ideal=False):
     """Spray the field ``boundary`` (a shapely Polygon in the local frame, holes:
     obstacles) [m] with ``sprayer`` (a shipped name, a YAML path or a SprayerSpec) at
     ``speed_kmh`` throughout, ``sections`` 'auto' or 'manual', the ``controller`` (a
@@ -101,7 +104,10 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     (:func:`~sprayer_sim.loops.ideal.ideal_passes`: the valve limited only by its travel
     rate, causal and with the known future) through the same drive and the same section
     commands, its figures beside the controller's (:func:`~sprayer_sim.loops.rate_loop.
-    ideal_figures`). Returns the :class:`FieldRun`."""
+    ideal_figures`); ``plan_ideal``: also the ideal re-planned at every instant over its
+    horizon (:func:`~sprayer_sim.loops.ideal.horizon_pass`) with every planned switch known
+    ('ideal_plan') and with each switch known from its command only ('ideal_no_plan'): what
+    the planned switches can add to the dose at best. Returns the :class:`FieldRun`."""
     if sections not in SECTION_MODES:
         raise ValueError(f'sections must be one of {SECTION_MODES}, got {sections!r}')
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
@@ -144,9 +150,17 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     if ideal:
         ts_ns = to_ns(spec.sample_time_s)
         # The commands replayed at the instants they were issued at (the k-th at k Ts).
-        result.ideal = ideal_passes(
-            spec, drive, need, n, rate_lha, speed_kmh,
-            lambda t: commands[int(round(to_ns(t) / ts_ns)) - 1])
+        replay = lambda t: commands[int(round(to_ns(t) / ts_ns)) - 1]  # noqa: E731
+        result.ideal = ideal_passes(spec, drive, need, n, rate_lha, speed_kmh, replay)
+        if plan_ideal:
+            # A command reaches the valves a latency later: known that many instants ahead.
+            known = int(math.floor(min(spec.section_open_latency_s,
+                                       spec.section_close_latency_s)
+                                   / spec.sample_time_s + 1e-9))
+            for name, ahead in (('ideal_plan', None), ('ideal_no_plan', known)):
+                result.ideal[name] = horizon_pass(spec, drive, need, n, rate_lha, speed_kmh,
+                                                  replay, result.section_states, ahead,
+                                                  name=name)
     summary = coverage.summary()
     rec = result.record
     figures = {

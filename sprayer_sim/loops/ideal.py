@@ -110,13 +110,13 @@ def planned_path(x_star, weights, p0, step):
     return res.x[:n], float(res.fun)
 
 
-def preview_targets(spec, need, states):
-    """(x*_k, w_k) of :func:`planned_path` for the pass: ``states`` the sections actually
-    open at each instant t_k = k Ts, k = 1..n (a list). An instant with no section open, or
-    nothing to lay, costs nothing (a weight 1e-9 of the largest, its target the next one
-    that counts, so the path rests there)."""
+def raw_targets(spec, need, instants, states):
+    """(x*_k, w_k) at the control ``instants`` k (t_k = k Ts, an array) with the section
+    ``states`` actually open then (a list): the position for the need of the interval
+    ending at t_k (its middle) and the static map's slope there over the rate; NaN and 0
+    where no section is open or there is nothing to lay."""
     ts = spec.sample_time_s
-    t_mid = ts * (np.arange(1, len(states) + 1) - 0.5)
+    t_mid = ts * (np.asarray(instants, dtype=float) - 0.5)
     flows = need.flows_lpm(t_mid, states)
     rates = need.rates_lha(t_mid, states)
     x = np.full(len(states), np.nan)
@@ -125,13 +125,83 @@ def preview_targets(spec, need, states):
         if any(s) and r > 0.0:
             x[k] = position_for(spec, q, s)
             w[k] = map_slope(spec, x[k], s) / r
+    return x, w
+
+
+def filled_targets(x, w):
+    """``x``, ``w`` of :func:`raw_targets` with the instants that lay nothing costing
+    nothing (a weight 1e-9 of the largest, the target the next one that counts, after the
+    last the last, so the path rests there); None when none counts."""
     counted = np.flatnonzero(np.isfinite(x))
     if not counted.size:
-        return np.zeros(len(states)), np.ones(len(states))
-    nxt = np.minimum(np.searchsorted(counted, np.arange(len(states))), counted.size - 1)
-    x = np.where(np.isfinite(x), x, x[counted[nxt]])
-    w = np.maximum(w, 1e-9 * w.max())
-    return x, w
+        return None
+    nxt = np.minimum(np.searchsorted(counted, np.arange(x.size)), counted.size - 1)
+    return np.where(np.isfinite(x), x, x[counted[nxt]]), np.maximum(w, 1e-9 * w.max())
+
+
+def preview_targets(spec, need, states):
+    """(x*_k, w_k) of :func:`planned_path` for the pass: ``states`` the sections actually
+    open at each instant t_k = k Ts, k = 1..n (a list); :func:`filled_targets` of
+    :func:`raw_targets` (none counting: 0 everywhere at weight 1)."""
+    filled = filled_targets(*raw_targets(spec, need, np.arange(1, len(states) + 1), states))
+    return filled if filled is not None else (np.zeros(len(states)), np.ones(len(states)))
+
+
+def horizon_pass(spec, fp, need, n, rate_lha, initial_speed_kmh, sections, states,
+                 known=None, horizon=None, name='ideal_horizon'):
+    """The ideal that knows the future over a horizon, re-planned at every instant: at t_k
+    the valve's path over the next ``horizon`` instants (default its full travel's time and
+    one) by :func:`planned_path` from where it stands, the first step driven. It knows the
+    speeds and the prescription over the horizon and the section states ``states`` (the
+    plant's at each instant 1..n, shape (n, sections), as ``sections`` commands them) only
+    ``known`` instants ahead, held beyond (None: the whole horizon, every planned switch
+    known). With ``known`` the instants a command takes to reach the valves it knows what
+    a rate loop without the planned switches knows (each switch from its command); with
+    None, what the planned switches add. Returns the
+    :class:`~sprayer_sim.loops.rate_loop.PassResult`."""
+    travel, ts = spec.valve_travel_rad, spec.sample_time_s
+    step = ts / spec.valve_full_travel_s
+    if horizon is None:
+        horizon = int(math.ceil(spec.valve_full_travel_s / ts)) + 1
+    states = [tuple(bool(v) for v in s) for s in states]
+    truth = raw_targets(spec, need, np.arange(1, n + 1), states)
+    cache = {}
+
+    def targets(k):
+        """x*, w at the instants k..k+horizon (clipped to n) as known at t_k."""
+        j = np.arange(k, min(k + horizon, n) + 1)
+        x, w = truth[0][j - 1].copy(), truth[1][j - 1].copy()
+        if known is not None:
+            held = states[min(k + known, n) - 1]
+            later = [i for i, jj in enumerate(j) if jj > k + known and states[jj - 1] != held]
+            missing = [int(j[i]) for i in later if (int(j[i]), held) not in cache]
+            if missing:
+                xs, ws = raw_targets(spec, need, missing, [held] * len(missing))
+                cache.update({(jj, held): (xv, wv) for jj, xv, wv in zip(missing, xs, ws)})
+            for i in later:
+                x[i], w[i] = cache[(int(j[i]), held)]
+        return filled_targets(x, w)
+
+    plant = start_plant(spec, fp, rate_lha, initial_speed_kmh)
+    drive = PlungerDrive(spec)
+
+    def control(t_ns, commanded, sample):
+        k = int(round(t_ns * 1e-9 / ts))
+        theta = sample.valve_angle_rad
+        ahead = targets(k) if k < n else None
+        if ahead is None:
+            return drive.duty(theta, theta), None
+        x, w = ahead
+        p = theta / travel
+        if np.ptp(x) < 1e-12:
+            target = x[0]            # one target over the horizon: straight there
+        else:
+            target = planned_path(x, w, p, step)[0][1]
+        return drive.duty(theta, target * travel), None
+
+    result = drive_pass(spec, fp, plant, need, control, n, name, sections)
+    result.recovery = recovery_table(result.trace, fp.events)
+    return result
 
 
 def ideal_passes(spec, fp, need, n, rate_lha, initial_speed_kmh, sections=None):
