@@ -205,3 +205,36 @@ def test_with_every_section_closed_the_valve_is_set_for_the_planned_opening():
     f = r.figures
     assert f['within_10_pct'] >= 98.0
     assert f['within_10_pct'] >= f['ideal_preview_within_10_pct'] - 0.5
+
+
+def test_a_command_issued_at_this_instant_is_the_plans_to_tell():
+    # A section command reaches the loop at its next instant (inputs stamped before the
+    # instant); the planned switches, handed over now, hold the command issued at this
+    # one. The seed rig's valves switch one sample (0.3 s) after their command, so the
+    # flow needed at the next instant is for the sections commanded now: the plan's,
+    # not those the loop was last told.
+    spec = load_sprayer('seed_rig')
+    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
+    ts_s = spec.sample_time_s
+    ts = int(round(ts_s * 1e9))
+    on, three = (True,) * 4, (True, True, True, False)
+
+    class Plan:
+        """The commands: every section until 3 Ts, the first three from then."""
+
+        def speeds_kmh(self, times_s):
+            return None
+
+        def sections(self, times_s):
+            return [on if t < 3 * ts_s - 1e-6 else three for t in times_s]
+
+    sup.plan = Plan()
+    for k in (1, 2, 3):
+        sup.on_sections(k * ts, k * ts, on if k < 3 else three)
+        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
+        sup.control(k * ts)
+    assert sup.commanded_at(3 * ts) == on          # what the loop has been told
+    flows, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 4, spec.section_open_latency_s)
+    assert list(states) == [three] * 4
+    # 200 l/ha at 8 km/h over the three sections' 5 m (10 of 14 nozzles at 0.5 m).
+    assert flows == pytest.approx(np.full(4, flow_lpm(200.0, 8.0, 10 * 0.5)))

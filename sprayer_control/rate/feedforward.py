@@ -259,10 +259,10 @@ class FeedforwardFlowController(FlowController):
         self._predicted.append((flow(start, now) - error, flow(self.position, now) - error))
         self._nozzles_now = nozzles_next
 
-    def _closed_until_ahead(self, nozzles_next):
+    def _closed_until_ahead(self):
         """Every section closed from now to the next instant (the context's), and some open
         at an instant ahead."""
-        return (nozzles_next <= 0 and self._nozzles_now == 0 and self._nozzles is not None
+        return (self._nozzles_now == 0 and self._nozzles is not None
                 and bool(np.any(self._nozzles > 0)))
 
     def step(self, setpoint_lpm, flow_lpm, stale=False, future_lpm=None):
@@ -309,15 +309,14 @@ class FeedforwardFlowController(FlowController):
             if setpoint_lpm is None:
                 self.gpc.hold(deviation, 0.0)
                 duty = 0.0
-                if self._closed_until_ahead(nozzles_next):
+                if self._closed_until_ahead():
                     # Every section closed, some open ahead: nothing flows, so the valve is
                     # set now for the flow they will need, not after they have opened.
                     self.target = self.feedforward.target(self._needs + self.correction_lpm,
                                                           self._nozzles)
                     duty = self.feedforward.duty(self.target, self.position)
                 step = FlowStep(duty, 'hold_no_setpoint', None, flow_lpm)
-                closed = nozzles_next <= 0 and self._nozzles_now == 0
-                self._tracking = self._tracking and closed
+                self._tracking = self._tracking and self._nozzles_now == 0
                 if flow_lpm is not None and not self._tracking:
                     # Not regulating: the meter is taken at rest at its reading, so that
                     # regulation resumes from what it shows, not from what the map assumed

@@ -529,9 +529,12 @@ class RateSupervisor(Reconfigurable):
                          else times)
             states = self.plan.sections(commanded)
             if states is not None and latency_s > 0.0:
-                # Instants whose switch was commanded already: the states commanded then.
+                # Instants whose command this loop has received: the states commanded then.
+                # A command issued since (this instant's, which reaches the loop at the
+                # next) is the plan's to tell.
+                told_s = self._commanded[-1][0] * 1e-9 if self._commanded else -math.inf
                 states = [self.commanded_at(int(round((t - latency_s) * 1e9)))
-                          if t - latency_s <= t_ns * 1e-9 else s
+                          if t - latency_s <= told_s + 1e-6 else s
                           for t, s in zip(times, states)]
         planned = speeds is not None or states is not None
         speeds = np.full(n, speed_kmh) if speeds is None else np.asarray(speeds, dtype=float)
