@@ -316,13 +316,16 @@ class FeedforwardFlowController(FlowController):
                                                           self._nozzles)
                     duty = self.feedforward.duty(self.target, self.position)
                 step = FlowStep(duty, 'hold_no_setpoint', None, flow_lpm)
-                self._tracking = self._tracking and self._nozzles_now == 0
+                # Closed, or closing (commanded closed, the valves still open for their
+                # latency, the valve held): the flow stays known.
+                self._tracking = self._tracking and (self._nozzles_now == 0
+                                                     or nozzles_next <= 0)
                 if flow_lpm is not None and not self._tracking:
                     # Not regulating: the meter is taken at rest at its reading, so that
                     # regulation resumes from what it shows, not from what the map assumed
                     # of states the loop may not have known (before the first section
-                    # message every section is taken open). But every section closed
-                    # after regulation is a flow known, none, from a flow known: the
+                    # message every section is taken open). But every section closing or
+                    # closed after regulation is a flow known, none, from a flow known: the
                     # meter's model runs on (its lag decaying to 0), so that a boom
                     # reopened before the meter has settled (a headland turn) is not read
                     # as the map's error.
