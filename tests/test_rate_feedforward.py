@@ -170,9 +170,11 @@ def test_the_sections_are_known_from_when_they_were_commanded():
     assert sup.commanded_at(3 * ts) == on
 
 
-@pytest.mark.parametrize('sprayer, off_s', [('seed_rig', 1.2), ('seed_rig', 2.0),
-                                            ('field_24m', 2.0)])
-def test_a_boom_reopened_before_the_meter_settles_is_no_error_of_the_map(sprayer, off_s):
+@pytest.mark.parametrize('sprayer, off_s, use_plan', [
+    ('seed_rig', 1.2, True), ('seed_rig', 2.0, True), ('field_24m', 2.0, True),
+    ('field_24m', 2.0, False)])
+def test_a_boom_reopened_before_the_meter_settles_is_no_error_of_the_map(
+        sprayer, off_s, use_plan):
     # The whole boom off for 1.2 s or 2 s (a headland turn) at 12 km/h: the meter (1 s lag)
     # still shows the flow decaying when the sections reopen. The flow is known all along
     # (none while closed, the valve held while the valves close: field_24m's take 0.6 s,
@@ -180,12 +182,13 @@ def test_a_boom_reopened_before_the_meter_settles_is_no_error_of_the_map(sprayer
     # error of the map: the dose after the reopening is on target as the ideal's (the
     # valve limited only by its travel) is. Had the meter been taken at rest at its
     # reading, the GPC would correct the rest of its decay as an error and lay up to 20 %
-    # short for seconds (85 % and 93 % within ±10 % on the seed rig, 90 % on field_24m).
+    # short for seconds (85 % and 93 % within ±10 % on the seed rig, 90 % on field_24m,
+    # with the schedule known ahead or, closing, only from the commands issued).
     spec = load_sprayer(sprayer)
     on, off = (True,) * spec.layout.count, (False,) * spec.layout.count
     fp = FieldPass(((0.0, 12.0), (30.0, 12.0)), ((12.0, off), (12.0 + off_s, on)), on)
     f = run_field_pass(spec, 'gpc_preview', scenario=fp, initial_speed_kmh=12.0,
-                       ideal=True).figures
+                       ideal=True, use_plan=use_plan).figures
     assert f['ideal_within_10_pct'] >= 99.0
     assert f['within_10_pct'] >= 99.5
 

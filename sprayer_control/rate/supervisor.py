@@ -587,6 +587,13 @@ class RateSupervisor(Reconfigurable):
             now = self.commanded_at(t_ns - int(c['section_latency_s'] * 1e9))
             needs = np.full(n, target.flow_lpm if target.flow_lpm is not None else 0.0)
             nozzles = np.full(n, layout.open_nozzles(now))
+            if closed:
+                # Commanded closed, the valves still open for their latency: they close a
+                # latency after the command, not never.
+                step_ns = int(round(ts * 1e9))
+                nozzles = np.array([layout.open_nozzles(self.commanded_at(
+                    t_ns + j * step_ns - int(c['section_latency_s'] * 1e9)))
+                    for j in range(1, n + 1)])
         else:
             needs = ahead[0]
             nozzles = np.array([layout.open_nozzles(s) for s in ahead[1]])
