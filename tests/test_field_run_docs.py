@@ -74,7 +74,8 @@ def test_the_goals_sentences(page):
     assert "field_24m's ideal already overlaps 3.09 % of the demo field" in text
     # Automatic sections: fewer points within ±10 % than manual, switching 3 to 6 times as
     # often.
-    assert 'switch\nthree to six times as often as the manual ones, and land fewer points' in text
+    assert re.search(r'switch three to six times as\s+often as the manual ones, and land '
+                     r'fewer points', text)
     for s in SPRAYERS:
         auto, manual = rows[(s, 'auto', 'yes')], rows[(s, 'manual', 'yes')]
         assert auto['within ±10 %'] < manual['within ±10 %']
@@ -88,9 +89,70 @@ def test_the_goals_sentences(page):
 def test_the_plans_gain_on_the_seed_rigs_cv(page):
     text, rows, _ = page
     yes, no = rows[('seed_rig', 'auto', 'yes')], rows[('seed_rig', 'auto', 'no')]
-    m = re.search(r'lands ([\d.]+) points more within ±10 % and a dose CV of ([\d.]+) % '
-                  r'against ([\d.]+) % without\s+it', text)
+    m = re.search(r'lands\s+([\d.]+)\s+points\s+more\s+within\s+±10\s+%\s+and\s+a\s+dose\s+CV\s+'
+                  r'of\s+([\d.]+)\s+%\s+against\s+([\d.]+)\s+%\s+without\s+it', text)
     assert m and float(m[1]) == round(yes['within ±10 %'] - no['within ±10 %'], 1)
     assert (float(m[2]), float(m[3])) == (yes['dose CV %'], no['dose CV %'])
     assert yes['within ±10 %'] > no['within ±10 %']
     assert yes['dose CV %'] < no['dose CV %']
+
+
+@pytest.fixture(scope='module')
+def dose(page):
+    rows = pipe_table(page[0], 'The dose against its ideal')
+    return {(r['sprayer'], r['sections'], r['plan']): r for r in rows}
+
+
+def _numbers(pattern, text):
+    m = re.search(pattern, text)
+    assert m, pattern
+    return tuple(float(g) for g in m.groups())
+
+
+def test_the_dose_sentences_are_the_dose_table(page, dose):
+    text, rows, _ = page
+    assert len(dose) == 6
+    for key, r in dose.items():
+        # The same runs as the first table, and the gap is the known future's minus the
+        # controller's.
+        assert r['within ±10 %'] == rows[key]['within ±10 %']
+        assert r['known-future ideal ±10 %'] == rows[key]['dose ideal ±10 %']
+        assert r['dose CV %'] == rows[key]['dose CV %']
+        assert r['known-future ideal CV %'] == rows[key]['dose ideal CV %']
+        assert r['gap'] == pytest.approx(r['known-future ideal ±10 %'] - r['within ±10 %'],
+                                         abs=0.011)
+        if key[1] == 'auto':
+            # The sections do not depend on the rate controller: one ideal for both rows.
+            other = dose[(key[0], 'auto', 'no' if key[2] == 'yes' else 'yes')]
+            for col in ('causal ideal ±10 %', 'known-future ideal ±10 %'):
+                assert r[col] == other[col]
+    # The goal is above the physical limit: the ideal's own gain from the planned switches
+    # is under 3 points on both sprayers.
+    gain = {s: dose[(s, 'auto', 'yes')]['ideal, switches planned ±10 %']
+            - dose[(s, 'auto', 'yes')]['ideal, switches from their command ±10 %']
+            for s in SPRAYERS}
+    said = _numbers(r'lands ([\d.]+) points\s+more within ±10 % with every planned switch '
+                    r'known than with each switch known only from\s+its command on seed_rig, '
+                    r'([\d.]+) on field_24m', text)
+    assert said == (round(gain['seed_rig'], 2), round(gain['field_24m'], 2))
+    assert all(0.0 <= g < 3.0 for g in gain.values())
+    # Automatic against manual: the gap, the ideal's part and the controller's.
+    said = _numbers(r'fewer points within ±10 % \(([\d.]+) against ([\d.]+) on\s+seed_rig, '
+                    r'([\d.]+) against ([\d.]+) on field_24m\); so does the known-future '
+                    r'ideal on the same\s+switches \(([\d.]+) against ([\d.]+), ([\d.]+) '
+                    r'against ([\d.]+)\)', text)
+    got = []
+    for col in ('within ±10 %', 'known-future ideal ±10 %'):
+        for s in SPRAYERS:
+            got += [dose[(s, 'auto', 'yes')][col], dose[(s, 'manual', 'yes')][col]]
+    assert said == (got[0], got[1], got[2], got[3], got[4], got[5], got[6], got[7])
+    assert got[4] < got[5] and got[6] < got[7]
+    said = _numbers(r"The ideal's own gap is\s+([\d.]+) points on seed_rig \(the controller's "
+                    r"([\d.]+)\) and ([\d.]+) on field_24m \(the\s+controller's ([\d.]+)\)",
+                    text)
+    gaps = [(dose[(s, 'manual', 'yes')][c] - dose[(s, 'auto', 'yes')][c])
+            for s in SPRAYERS for c in ('known-future ideal ±10 %', 'within ±10 %')]
+    assert said == pytest.approx(gaps, abs=0.011)
+    said = _numbers(r'What the controller adds to it \(([-\d.]+) points on seed_rig, '
+                    r'([-\d.]+) on\s+field_24m\)', text)
+    assert said == pytest.approx((gaps[1] - gaps[0], gaps[3] - gaps[2]), abs=0.011)
