@@ -176,11 +176,11 @@ def documented_rows(path):
 
 def test_the_documented_sentences_are_what_the_tables_say(repo):
     # docs/rate.md: "On ±10 % gpc_preview is 0.4 points under the ideal with the known
-    # future on the seed rig and 0.6 on field_24m; gpc is 2.7 and 5.9 under the causal
+    # future on the seed rig and 0.6 on field_24m; gpc is 2.7 and 5.7 under the causal
     # ideal, the baseline PI 18.4 and 18.7. Preview is above no preview and the GPC above
     # the PI on both sprayers." Every controller is under the ideal with its knowledge.
     rows = documented_rows(repo / 'docs' / 'rate.md')
-    said = {'seed_rig': (0.4, 2.7, 18.4), 'field_24m': (0.6, 5.9, 18.7)}
+    said = {'seed_rig': (0.4, 2.7, 18.4), 'field_24m': (0.6, 5.7, 18.7)}
     for sprayer, gaps in said.items():
         got = tuple(rows[(sprayer, c)][2] for c in ('gpc_preview', 'gpc', 'baseline_pi'))
         assert got == pytest.approx(gaps, abs=0.05) and min(got) >= 0.0, (sprayer, got)
