@@ -99,32 +99,32 @@ def test_the_sensitivity_sentences(page, sensitivity):
 
     def peer(key, controller):
         return sensitivity[key[0], key[1], controller]
-    assert min(r['w5'] for _, r in gp) == 91.2
-    assert max(r['cv'] for _, r in gp) == 4.6
-    assert max(abs(r['vol']) for _, r in gp) == 0.44
+    assert min(r['w5'] for _, r in gp) == 91.1
+    assert max(r['cv'] for _, r in gp) == 4.8
+    assert max(abs(r['vol']) for _, r in gp) == 0.50
     assert max(peer(k, 'ideal_preview')['w10'] - r['w10'] for k, r in gp) == pytest.approx(2.5)
-    assert min(r['w10'] - peer(k, 'baseline_pi')['w10'] for k, r in gp) == pytest.approx(18.9)
+    assert min(r['w10'] - peer(k, 'baseline_pi')['w10'] for k, r in gp) == pytest.approx(19.2)
     assert min(r['w10'] for k, r in gp if k[1] == 'seed_rig') == 95.6
     assert max(r['w10'] for k, r in gp if k[1] == 'field_24m') < 95.0
     assert max(peer(k, 'ideal_preview')['w10'] for k, _ in gp if k[1] == 'field_24m') == 92.8
-    assert ('within ±5 % at least\n  91.2 % (the seed rig with the valve at half speed), a '
-            'dose CV of at most 4.6 %, a volume\n  error of at most 0.44 %, at most 2.5 points '
-            'under `ideal_preview` on ±10 % and at least\n  18.9 above `baseline_pi`; within '
+    assert ('within ±5 % at least\n  91.1 % (field_24m with the valve at half speed), a '
+            'dose CV of at most 4.8 %, a volume\n  error of at most 0.50 %, at most 2.5 points '
+            'under `ideal_preview` on ±10 % and at least\n  19.2 above `baseline_pi`; within '
             '±10 % at least 95.6 % on every seed_rig row, on no\n  field_24m row, where '
             '`ideal_preview` itself is at most 92.8 %') in page
-    assert sensitivity['valve_x0.5', 'seed_rig', 'gpc_preview']['w5'] == 91.2
+    assert sensitivity['valve_x0.5', 'field_24m', 'gpc_preview']['w5'] == 91.1
 
 
 def test_preview_and_the_gpc_never_lose_on_any_seed_of_any_row(page, sensitivity):
     margins = {c: [r for k, r in sensitivity.items() if k[2] == c]
                for c in ('gpc_preview', 'gpc')}
     assert (min(r['d5'] for r in margins['gpc_preview']),
-            min(r['d10'] for r in margins['gpc_preview'])) == (8.4, 2.7)
+            min(r['d10'] for r in margins['gpc_preview'])) == (8.1, 3.4)
     assert (min(r['d5'] for r in margins['gpc']), min(r['d10'] for r in margins['gpc'])) == \
-        (20.2, 11.2)
-    assert ('On no seed of any row does preview lose to no preview (by at least 8.4 points '
-            'on ±5 %\n  and 2.7 on ±10 %) or the GPC to the baseline PI (by at least 20.2 and '
-            '11.2).') in page
+        (17.3, 10.0)
+    assert ('On no seed of any row does preview lose to no preview (by at least 8.1 points '
+            'on ±5 %\n  and 3.4 on ±10 %) or the GPC to the baseline PI (by at least 17.3 and '
+            '10.0).') in page
 
 
 def test_the_refill_volume_moves_the_controller_little(page, sensitivity):
@@ -132,6 +132,6 @@ def test_the_refill_volume_moves_the_controller_little(page, sensitivity):
         base = sensitivity['shipped', sprayer, 'gpc_preview']
         for variant in ('refill_5ml', 'refill_20ml'):
             moved = sensitivity[variant, sprayer, 'gpc_preview']
-            assert abs(moved['w5'] - base['w5']) <= 0.3 + 1e-9
-            assert abs(moved['w10'] - base['w10']) <= 0.3 + 1e-9
-    assert 'The refill volume moves `gpc_preview` by at most 0.3 points' in page
+            assert abs(moved['w5'] - base['w5']) <= 0.2 + 1e-9
+            assert abs(moved['w10'] - base['w10']) <= 0.2 + 1e-9
+    assert 'The refill volume moves `gpc_preview` by at most 0.2 points' in page
