@@ -510,11 +510,12 @@ class RateSupervisor(Reconfigurable):
         ahead = self.needs_ahead(t_ns, speed_kmh, rate, self.flow.config['n2'])
         return None if ahead is None else self.clock.readings(ahead[0])
 
-    def needs_ahead(self, t_ns, speed_kmh, rate, n, latency_s=0.0):
+    def needs_ahead(self, t_ns, speed_kmh, rate, n, latency_s=0.0, lead=False):
         """(the flows the nozzles need at the next ``n`` instants [l/min], shape (n,), the
         section states then) when anything ahead is known and preview is on, else None;
         ``latency_s``: the states are those commanded that long before each instant (the
-        section valves' own, for the flows the valve must deliver)."""
+        section valves' own, for the flows the valve must deliver); ``lead``: the instants
+        before the first that sprays take its flow (:meth:`RateController.future_flows`)."""
         if not self._config['preview'] or speed_kmh is None:
             return None
         ts = self.flow.config['sample_time_s']
@@ -528,9 +529,12 @@ class RateSupervisor(Reconfigurable):
                          else times)
             states = self.plan.sections(commanded)
             if states is not None and latency_s > 0.0:
-                # Instants whose switch was commanded already: the states commanded then.
+                # Instants whose command this loop has received: the states commanded then.
+                # A command issued since (this instant's, which reaches the loop at the
+                # next) is the plan's to tell.
+                told_s = self._commanded[-1][0] * 1e-9 if self._commanded else -math.inf
                 states = [self.commanded_at(int(round((t - latency_s) * 1e9)))
-                          if t - latency_s <= t_ns * 1e-9 else s
+                          if t - latency_s <= told_s + 1e-6 else s
                           for t, s in zip(times, states)]
         planned = speeds is not None or states is not None
         speeds = np.full(n, speed_kmh) if speeds is None else np.asarray(speeds, dtype=float)
@@ -549,7 +553,7 @@ class RateSupervisor(Reconfigurable):
         elif not planned:
             return None
         rates = [rate] * n if rates is None else list(rates)
-        flows = self.rate.future_flows(rates, speeds, states)
+        flows = self.rate.future_flows(rates, speeds, states, lead)
         return None if flows is None else (flows, states)
 
     def commanded_at(self, t_ns):
@@ -573,13 +577,23 @@ class RateSupervisor(Reconfigurable):
         ts = self.flow.config['sample_time_s']
         n = max(self.flow.config['n2'],
                 int(math.ceil(0.5 * c['valve_full_travel_s'] / ts)) + 2)
-        ahead = None if target.flow_lpm is None else self.needs_ahead(
-            t_ns, speed_kmh, rate, n, c['section_latency_s'])
+        # With every section closed (nothing to regulate) the needs ahead still set the
+        # valve for the sections that open next.
+        closed = target.off == 'sections'
+        ahead = None if target.flow_lpm is None and not closed else self.needs_ahead(
+            t_ns, speed_kmh, rate, n, c['section_latency_s'], lead=closed)
         layout = self.rate.layout
         if ahead is None:
             now = self.commanded_at(t_ns - int(c['section_latency_s'] * 1e9))
             needs = np.full(n, target.flow_lpm if target.flow_lpm is not None else 0.0)
             nozzles = np.full(n, layout.open_nozzles(now))
+            if closed:
+                # Commanded closed, the valves still open for their latency: they close a
+                # latency after the command, not never.
+                step_ns = int(round(ts * 1e9))
+                nozzles = np.array([layout.open_nozzles(self.commanded_at(
+                    t_ns + j * step_ns - int(c['section_latency_s'] * 1e9)))
+                    for j in range(1, n + 1)])
         else:
             needs = ahead[0]
             nozzles = np.array([layout.open_nozzles(s) for s in ahead[1]])
