@@ -22,12 +22,18 @@
     roll_gain_scale: 0.05
     # Slow band of the lift: within ± this of the target the lift's measured deviation counts band_gain of itself [m] (the chassis already follows the ground; 0: a linear lift).
     lift_band_m: 0.05
+    # Time constant of the first-order low-pass on the ground's part of the lift's deviation (its cylinder's own share is not filtered) [s] (0: none; the chassis already follows the short waves, which a lift can only amplify above its crossover).
+    lift_ground_filter_s: 0.0
+    # The lift's ground filter drops the ground's fast part (what its low-pass removes) only within ± this; beyond it, every further metre passes at once (a ridge, a riser) [m].
+    lift_ground_band_m: 1.0
     # Slow band of the roll, as lift_band_m, in metres of the roll mode at the tip [m] (the wings take a small tilt).
     roll_band_m: 0.15
     # Share of a deviation within its slow band that the lift and roll loops see [-] (1: no band).
     band_gain: 0.02
     # What the loops regulate the boom to: sensors (the ground at the sensors) or width (the least-squares fit of the boom's shapes over the whole width to the ground interpolated between the sensors by a natural cubic spline; with every sensor valid, else sensors).
     ground_fit: 'sensors'
+    # With ground_fit width: the share of the fit's weight on the outermost sensors (half each; the rest spread over the width) [-] (0: the width alone, which leaves the tips the farthest off).
+    width_fit_end_share: 0.0
     # The roll loop's measurement: heights (the tips' tilt and the wings' fold, banded) or imu (the centre frame's roll from its IMU against the ground's cross slope, the chassis IMU's roll filtered; the heights' one while an IMU is silent).
     roll_sensing: 'heights'
     # An IMU reading older than this is not used [s].

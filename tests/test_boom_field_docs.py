@@ -119,9 +119,9 @@ def rmsd(tables, variant, terrain, v, name):
 
 def test_courses_goal_table_is_the_tables_and_its_reading(courses):
     """The goal table is computed from the four printed tables; 'met with five sensors at
-    both speeds' (30 % and 20 %; 79 % and 76 % below passive_roll; with the IMUs 29 % and
-    20 %), three sensors 4-9 % above per_wing, every variant 40 % below passive_roll, no
-    contact in any row."""
+    both speeds' (25 % and 17 %; 78 % and 76 % below passive_roll; with the IMUs 20 % and
+    14 %, short at 26 km/h), three sensors 4-9 % above per_wing, every variant 40 % below
+    passive_roll, no contact in any row."""
     text, tables = courses
     goal = pipe_table(text, 'controllers are 0 in every row')
     assert len(goal) == 8
@@ -139,15 +139,16 @@ def test_courses_goal_table_is_the_tables_and_its_reading(courses):
             met.append((variant, v))
         if variant[0] == 'three':
             assert -9 <= g['full below per_wing %'] <= -4
-    assert met == [(('five', r), v) for r in ('heights', 'imu') for v in (15.0, 26.0)]
+    assert met == [(('five', 'heights'), 15.0), (('five', 'heights'), 26.0),
+                   (('five', 'imu'), 15.0)]
     pct = {(g['roll sensing'], g['km/h']): (g['full below per_wing %'],
                                             g['full below passive_roll %'])
            for g in goal if g['sensors'] == 'five'}
-    assert pct == {('heights', 15.0): (31, 79), ('heights', 26.0): (22, 77),
-                   ('imu', 15.0): (27, 78), ('imu', 26.0): (19, 76)}
+    assert pct == {('heights', 15.0): (25, 78), ('heights', 26.0): (17, 76),
+                   ('imu', 15.0): (20, 76), ('imu', 26.0): (14, 74)}
     assert all(r['contact_runs'] == 0 for t in tables.values() for r in t)
     assert '**The goal is met with five sensors at both speeds**' in text
-    assert "31 % and 22 % below\n  `per_wing`" in text and "IMUs' roll 27 % and 19 %" in text
+    assert "25 % and 17 % below\n  `per_wing`" in text and "IMUs' roll 20 % and 14 %" in text
     # 'Before the width fit and the field tuning (...) it was 20 % and 11 %'
     before = [round(100 * (1 - one(variants(text), terrain='undulating', kmh=v)['before'] /
                            rmsd(tables, ('five', 'heights'), 'undulating', v, 'per_wing')))
@@ -163,16 +164,16 @@ def test_courses_reading_sentences(courses):
         assert rmsd(t, ('three', 'imu'), 'side_slope', v, 'full') == imu
         assert rmsd(t, ('three', 'heights'), 'side_slope', v, 'full') == heights
     # 'on the undulating course it changes full's RMSD by at most 3 mm either way; with
-    # five sensors the IMUs raise it by 0.4-1.2 mm'
+    # five sensors the IMUs raise it by 0.8-1.6 mm'
     for v in (8.0, 15.0, 26.0):
         assert abs(rmsd(t, ('three', 'imu'), 'undulating', v, 'full') -
                    rmsd(t, ('three', 'heights'), 'undulating', v, 'full')) <= 0.003 + 1e-9
         d = rmsd(t, ('five', 'imu'), 'undulating', v, 'full') - \
             rmsd(t, ('five', 'heights'), 'undulating', v, 'full')
-        assert 0.0004 - 1e-9 <= d <= 0.0012 + 1e-9
+        assert 0.0008 - 1e-9 <= d <= 0.0016 + 1e-9
     # the terraces: five sensors below per_wing, three within 1.2 mm above it
-    for v, (five, wing) in {8.0: (0.0280, 0.0428), 15.0: (0.0286, 0.0414),
-                            26.0: (0.0460, 0.0548)}.items():
+    for v, (five, wing) in {8.0: (0.0347, 0.0428), 15.0: (0.0348, 0.0414),
+                            26.0: (0.0414, 0.0548)}.items():
         assert rmsd(t, ('five', 'heights'), 'terraces', v, 'full') == five
         assert rmsd(t, ('five', 'heights'), 'terraces', v, 'per_wing') == wing
         d = rmsd(t, ('three', 'heights'), 'terraces', v, 'full') - \
@@ -202,26 +203,36 @@ def variants(text):
 
 def test_courses_tuned_sentences(courses):
     """The field PSO's column is the five-sensor table's; it is below the hand-set gains
-    (either fit) everywhere in the table; its tips worse than per_wing's (the figures
-    quoted); the coupled PSO's table: worse than the hand-set at both speeds, at 26 km/h
+    with the width fit but on the terraces at 26 km/h, below the fit at the sensors but on
+    the terraces at 8 and 15 km/h; its tips below per_wing's at 15 and 26 km/h (the
+    figures quoted); the coupled PSO's table: worse than the hand-set at both speeds, at 26 km/h
     worse than per_wing, the field PSO below both; five sensors better than three on the
     undulating course and the terraces."""
     text, t = courses
     rows = variants(text)
     assert len(rows) == 9
     for r in rows:
+        where = (r['terrain'], r['kmh'])
         assert r['field_pso'] == rmsd(t, ('five', 'heights'), r['terrain'], r['kmh'], 'full')
-        if r['terrain'] == 'side_slope':
-            assert 0.0 <= r['hand_width'] - r['before'] <= 0.0002 + 1e-9
-        elif (r['terrain'], r['kmh']) == ('terraces', 26.0):
-            assert (r['hand_width'], r['before']) == (0.0520, 0.0463)
+        if where == ('terraces', 26.0):
+            assert r['field_pso'] - r['hand_width'] == pytest.approx(0.0002, abs=1e-9)
         else:
-            assert r['hand_width'] < r['before']
-        assert r['field_pso'] < r['hand_width'] and r['field_pso'] <= r['before']
+            assert r['field_pso'] < r['hand_width']
+        if where in (('terraces', 8.0), ('terraces', 15.0)):
+            assert r['field_pso'] > r['before'] and r['hand_width'] > r['before']
+        elif r['terrain'] == 'side_slope':
+            assert r['field_pso'] < r['before']
+            assert abs(r['hand_width'] - r['before']) <= 0.0001 + 1e-9
+        else:
+            assert r['field_pso'] < r['before'] and r['hand_width'] < r['before']
+    assert [(r['field_pso'], r['before']) for r in rows if r['terrain'] == 'terraces'][:2] \
+        == [(0.0347, 0.0317), (0.0348, 0.0335)]
     tips = {(n, v): one(t['five', 'heights'], terrain='undulating', kmh=v, controller=n)['tip']
-            for n in ('full', 'per_wing') for v in (15.0, 26.0)}
-    assert tips == {('full', 15.0): 0.0343, ('full', 26.0): 0.0411,
-                    ('per_wing', 15.0): 0.0325, ('per_wing', 26.0): 0.0362}
+            for n in ('full', 'per_wing') for v in (8.0, 15.0, 26.0)}
+    assert {k: v for k, v in tips.items() if k[1] != 8.0} == {
+        ('full', 15.0): 0.0258, ('full', 26.0): 0.0328,
+        ('per_wing', 15.0): 0.0325, ('per_wing', 26.0): 0.0362}
+    assert tips['full', 8.0] - tips['per_wing', 8.0] == pytest.approx(0.0001, abs=1e-9)
     table = pipe_table(text, 'with that tuning in place of')
     assert 'The coupled PSO\'s tuning is worse on the field than the hand-set gains' in text
     for r in table:
@@ -243,24 +254,28 @@ def test_courses_tuned_sentences(courses):
 
 def test_courses_five_sensor_settings_sentences(courses):
     """The printed settings sweep: a faster roll worse, a slower better, the hand-set row
-    better still, the width fit's best; its last row FIVE_HAND_SET's, and its figures the
-    variants table's; 'the goal's 15 % would need 0.0269 m'; the floors quoted."""
+    better still, the width fit's best; its last row FIVE_HAND_SET's (the tips' share and
+    the lift's filter: 1.4 and 1.0 mm worse than the width fit alone, its tips better), and
+    its figures the variants table's; 'the goal's 15 % would need 0.0269 m'; the floors
+    quoted."""
     import ast
     import re
     from sprayer_sim.loops.boom_field import FIVE_HAND_SET
     text, t = courses
     rows = [(ast.literal_eval(m[1]), float(m[2]), float(m[3]), float(m[4])) for m in
             re.finditer(r'^    (\{[^\n]*\}) (15|26)\.0 ([\d.]+) ([\d.]+)$', text, re.M)]
-    assert len(rows) == 10
+    assert len(rows) == 12
     by = {(tuple(sorted(c.items())), v): (r, tip) for c, v, r, tip in rows}
     cfgs = list(dict.fromkeys(tuple(sorted(c.items())) for c, _, _, _ in rows))
     assert dict(cfgs[-1]) == FIVE_HAND_SET
     table = variants(text)
-    for v in (15.0, 26.0):
-        first, fast_roll, slow_roll, hand, width = (by[c, v][0] for c in cfgs)
+    for v, cost in ((15.0, 0.0014), (26.0, 0.0010)):
+        first, fast_roll, slow_roll, hand, width, shipped = (by[c, v][0] for c in cfgs)
         assert fast_roll > first > slow_roll > hand > width
-        assert (hand, width) == tuple(one(table, terrain='undulating', kmh=v)[k]
-                                      for k in ('before', 'hand_width'))
+        assert shipped - width == pytest.approx(cost, abs=1e-9)
+        assert by[cfgs[-1], v][1] < by[cfgs[-2], v][1]
+        assert (hand, shipped) == tuple(one(table, terrain='undulating', kmh=v)[k]
+                                        for k in ('before', 'hand_width'))
     wing = rmsd(t, ('five', 'heights'), 'undulating', 26.0, 'per_wing')
     assert f'{0.85 * wing:.4f}' == '0.0269' and 'needs 0.0269 m' in text
     floors = re.findall(r'^    (15|26) km/h: every nozzle ([\d.]+) m, through the sensors '
@@ -283,8 +298,8 @@ ROBUST_COMMAND = 'sprayer-boom-field --table --terrains undulating --speeds 15,2
 def test_courses_assumptions_moved(courses):
     """The table under 'When the assumptions move' is its five printed runs; the flows
     halved or 20 % off move full by at most 0.2 mm and per_wing not at all, and the goal
-    holds at every flow scale; at 10 mm of noise 30 % and 21 %, at 20 mm 25 % and 17 %, the
-    goal held; from 5 to 20 mm full rises by 1.9 and 1.6 mm, per_wing by at most 0.1 mm."""
+    holds at every flow scale; at 10 mm of noise 25 % and 17 %, at 20 mm 23 % and 16 %, the
+    goal held; from 5 to 20 mm full rises by 0.7 and 0.5 mm, per_wing by at most 0.1 mm."""
     text, t = courses
     table = pipe_table(text, 'noise doubled and quadrupled')
     changes = ('--flow-scale 0.5', '--flow-scale 0.8', '--flow-scale 1.2',
@@ -309,10 +324,10 @@ def test_courses_assumptions_moved(courses):
             assert abs(full - base[v, 'full']) <= 0.0002 + 1e-9 and wing == base[v, 'per_wing']
             assert full <= 0.85 * wing
     pct = {(r['change'].strip('`'), r['km/h']): r['full below per_wing %'] for r in table}
-    assert [pct['--sensor-noise-m 0.01', v] for v in (15.0, 26.0)] == [30, 21]
-    assert [pct['--sensor-noise-m 0.02', v] for v in (15.0, 26.0)] == [25, 17]
+    assert [pct['--sensor-noise-m 0.01', v] for v in (15.0, 26.0)] == [25, 17]
+    assert [pct['--sensor-noise-m 0.02', v] for v in (15.0, 26.0)] == [23, 16]
     assert all(r['full below per_wing %'] >= 15 for r in table)
-    for v, rise in ((15.0, 0.0019), (26.0, 0.0016)):
+    for v, rise in ((15.0, 0.0007), (26.0, 0.0005)):
         noisy = runs['--sensor-noise-m 0.02']
         assert one(noisy, kmh=v, controller='full')['rmsd'] - base[v, 'full'] == \
             pytest.approx(rise, abs=1e-9)
@@ -321,10 +336,12 @@ def test_courses_assumptions_moved(courses):
 
 
 def test_courses_tuning_off_the_long_waves(courses, table):
-    """'On the random field the field PSO's gains are 1-4 mm worse than the hand-set ones,
-    and 4-13 mm worse than per_wing's'; 'on the ridge every five-sensor variant touches at
-    26 km/h (the field PSO's down to -0.111 m), where the three-sensor full stays off the
-    ground'; at 8 km/h none touches."""
+    """'On the random field the field PSO's gains are at per_wing's 0.022 and 0.025 m at 8
+    and 15 km/h and 4 mm above its 0.028 m at 26 km/h, at or below the hand-set ones with
+    the width fit, and 1-5 mm below the fit at the sensors without the lift's ground
+    filter'; 'on the ridge every five-sensor variant touches at 26 km/h (the field PSO's
+    down to -0.096 m), where the three-sensor full stays off the ground'; at 8 and 15 km/h
+    none touches."""
     text, _ = courses
     block = next(lines for lines in fenced_blocks(text)
                  if lines and 'RMSD m / lowest nozzle m' in '\n'.join(lines))
@@ -334,13 +351,98 @@ def test_courses_tuning_off_the_long_waves(courses, table):
         terrain, v, *cells = line.replace('/', ' ').split()
         rows[terrain, float(v)] = [(float(a), float(b)) for a, b in zip(cells[::2], cells[1::2])]
     assert len(rows) == 6
-    for v in (8.0, 15.0, 26.0):
+    for v, above in ((8.0, 0.0), (15.0, 0.0), (26.0, 0.004)):
         before, width, pso = rows['random', v]
-        assert 0.001 - 1e-9 <= pso[0] - max(before[0], width[0])
-        assert pso[0] - min(before[0], width[0]) <= 0.004 + 1e-9
-        d = pso[0] - one(table, terrain='random', kmh=v, controller='per_wing')['rmsd']
-        assert 0.004 - 1e-9 <= d <= 0.013 + 1e-9
-    assert all(x[1] < 0 for x in rows['ridge', 26.0]) and rows['ridge', 26.0][2][1] == -0.111
+        assert pso[0] <= width[0] and 0.001 - 1e-9 <= before[0] - pso[0] <= 0.005 + 1e-9
+        wing = one(table, terrain='random', kmh=v, controller='per_wing')['rmsd']
+        assert pso[0] - wing == pytest.approx(above, abs=1e-9)
+    assert all(x[1] < 0 for x in rows['ridge', 26.0]) and rows['ridge', 26.0][2][1] == -0.096
     assert all(x[1] > 0 for x in rows['ridge', 8.0] + rows['ridge', 15.0])
     for v in (8.0, 26.0):
         assert one(table, terrain='ridge', kmh=v, controller='full')['contacts'] == 0
+
+
+def test_controller_lift_filter_sentences(repo):
+    """boom-field-controller.md's spectrum of the lift: without the filter the centre's
+    deviation at 1-2 Hz is above per_wing's and below 1 Hz below it; with the filter it is
+    per_wing's in every band (within 0.3 mm) and the lift barely moves at 1-2 Hz; the
+    figures quoted."""
+    import re
+    text = (repo / 'docs' / 'boom-field-controller.md').read_text()
+    rows = {}
+    for m in re.finditer(r'^(per_wing|full, no lift filter|full) +centre ([\d. ]+?)  +lift '
+                         r'cylinder ([\d. ]+?)  +RMSD ([\d.]+) m$', text, re.M):
+        rows[m[1]] = ([float(x) for x in m[2].split()], [float(x) for x in m[3].split()],
+                      float(m[4]))
+    assert set(rows) == {'per_wing', 'full, no lift filter', 'full'}
+    wing, raw, full = rows['per_wing'], rows['full, no lift filter'], rows['full']
+    assert raw[0][2] > wing[0][2] and all(raw[0][k] < wing[0][k] for k in (0, 1))
+    assert all(abs(a - b) <= 0.3 for a, b in zip(full[0], wing[0]))
+    assert full[1][2] <= 0.05 * raw[1][2] and wing[1] == [0.0] * 4
+    assert (raw[1][2], raw[0][2], wing[0][2]) == (6.9, 13.3, 8.5)
+    assert (raw[0][:2], wing[0][:2]) == ([5.3, 4.8], [7.4, 5.5])
+    assert (full[1][2], full[2], wing[2]) == (0.3, 0.0248, 0.0252) and full[2] < raw[2]
+    assert 'the RMSD 0.0248 m against 0.0252 m' in text
+
+
+def test_courses_per_nozzle_sentences(courses):
+    """The RMS deviation per nozzle: with five sensors the middles 12-27 mm, the pivot
+    10.7 mm, the tips 16.4 and 12.2 mm against per_wing's 20.2 and 20.1 mm."""
+    import re
+    text, _ = courses
+    rows = {m[1]: [float(x) for x in m[2].split()] for m in re.finditer(
+        r'^  (per_wing  three|full      three|full      five ) +([\d. ]+)$', text, re.M)}
+    five, wing = rows['full      five '], rows['per_wing  three']
+    middles = five[1:4] + five[8:11]           # y -9.8 to -5.8 m and 4.2 to 8.2 m
+    assert (round(min(middles)), round(max(middles))) == (12, 27) and five[7] == 10.7
+    assert (five[0], five[-1], wing[0], wing[-1]) == (16.4, 12.2, 20.2, 20.1)
+    assert 'a fifth of its weight on the tips (16.4 mm at -11.8 m, 12.2 mm' in text
+
+
+def test_courses_five_sensors_on_the_random_field_at_the_courses_target(courses):
+    """'On the random field full is 0.6 mm below per_wing at 8 km/h and 0.5 and 1.9 mm above
+    it at 15 and 26 km/h'; its tips worse than per_wing's; every controller touches the
+    ridge at 0.7 m."""
+    text, _ = courses
+    rows = command_table(text, 'sprayer-boom-field --table --terrains random,ridge --runs 3 '
+                         '--target-m 0.7 --sensors five', COURSES)
+    for v, d in ((8.0, -0.0006), (15.0, 0.0005), (26.0, 0.0019)):
+        full = one(rows, terrain='random', kmh=v, controller='full')
+        wing = one(rows, terrain='random', kmh=v, controller='per_wing')
+        assert full['rmsd'] - wing['rmsd'] == pytest.approx(d, abs=1e-9)
+        assert full['tip'] > wing['tip']
+    assert all(r['contact_runs'] == 3 for r in rows_where(rows, terrain='ridge'))
+    assert 'is 0.6 mm below `per_wing` at 8 km/h and 0.5 and 1.9 mm above' in text
+
+
+def test_tuning_three_sensor_layout_not_adopted(repo, table, courses):
+    """boom-field-tuning.md's three-sensor tuning: below per_wing on the undulating course
+    at every speed (the figures quoted) and on the terraces, its tips below per_wing's;
+    1.3 mm above the defaults on the random field at 26 km/h; touching the ridge at 15 and
+    26 km/h where the defaults (boom-field-runs.md's table) do not."""
+    text = (repo / 'docs' / 'boom-field-tuning.md').read_text()
+    tuned = command_table(text, 'sprayer-boom-field --table --terrains undulating,terraces,'
+                          'side_slope,random --runs 3 --target-m 0.7 --controller-params '
+                          'three.yaml', COURSES)
+    defaults = command_table(text, 'sprayer-boom-field --table --terrains random --runs 3 '
+                             '--target-m 0.7', COURSES)
+    ridge = command_table(text, 'sprayer-boom-field --table --controller-params three.yaml',
+                          TABLE)
+    for terrain in ('undulating', 'terraces'):
+        for v in (8.0, 15.0, 26.0):
+            full = one(tuned, terrain=terrain, kmh=v, controller='full')
+            wing = one(tuned, terrain=terrain, kmh=v, controller='per_wing')
+            assert full['rmsd'] < wing['rmsd'] and full['tip'] < wing['tip']
+            assert wing['rmsd'] == rmsd(courses[1], ('three', 'heights'), terrain, v,
+                                        'per_wing')
+    assert [one(tuned, terrain='undulating', kmh=v, controller=n)['rmsd']
+            for n in ('full', 'per_wing') for v in (8.0, 15.0, 26.0)] == \
+        [0.0299, 0.0288, 0.0311, 0.0310, 0.0305, 0.0315]
+    d = one(tuned, terrain='random', kmh=26.0, controller='full')['rmsd'] - \
+        one(defaults, terrain='random', kmh=26.0, controller='full')['rmsd']
+    assert d == pytest.approx(0.0013, abs=1e-9)
+    touched = [v for v in (8, 15, 26)
+               if one(ridge, terrain='ridge', kmh=v, controller='full')['contacts'] > 0]
+    assert touched == [15, 26]
+    assert all(one(table, terrain='ridge', kmh=v, controller='full')['contacts'] == 0
+               for v in (8, 15, 26))

@@ -186,6 +186,14 @@ FULL_BOOM_PARAMS = (
     ParamSpec('lift_band_m', 0.05, 'Slow band of the lift: within ± this of the target '
               'the lift\'s measured deviation counts band_gain of itself [m] (the '
               'chassis already follows the ground; 0: a linear lift).', lo=0.0, hi=1.0),
+    ParamSpec('lift_ground_filter_s', 0.0, 'Time constant of the first-order low-pass '
+              'on the ground\'s part of the lift\'s deviation (its cylinder\'s own share '
+              'is not filtered) [s] (0: none; the chassis already follows the short '
+              'waves, which a lift can only amplify above its crossover).', lo=0.0,
+              hi=60.0),
+    ParamSpec('lift_ground_band_m', 1.0, 'The lift\'s ground filter drops the ground\'s '
+              'fast part (what its low-pass removes) only within ± this; beyond it, every '
+              'further metre passes at once (a ridge, a riser) [m].', lo=0.0, hi=10.0),
     ParamSpec('roll_band_m', 0.15, 'Slow band of the roll, as lift_band_m, in metres of '
               'the roll mode at the tip [m] (the wings take a small tilt).', lo=0.0, hi=2.0),
     ParamSpec('band_gain', 0.02, 'Share of a deviation within its slow band that the lift '
@@ -195,6 +203,10 @@ FULL_BOOM_PARAMS = (
               'over the whole width to the ground interpolated between the sensors by a '
               'natural cubic spline; with every sensor valid, else sensors).',
               choices=GROUND_FITS, read_only=True),
+    ParamSpec('width_fit_end_share', 0.0, 'With ground_fit width: the share of the fit\'s '
+              'weight on the outermost sensors (half each; the rest spread over the width) '
+              '[-] (0: the width alone, which leaves the tips the farthest off).', lo=0.0,
+              hi=0.9, read_only=True),
     ParamSpec('roll_sensing', 'heights', 'The roll loop\'s measurement: heights (the '
               'tips\' tilt and the wings\' fold, banded) or imu (the centre frame\'s roll '
               'from its IMU against the ground\'s cross slope, the chassis IMU\'s roll '
@@ -288,10 +300,13 @@ class ModeDecomposition:
     """
 
     def __init__(self, sensor_y_m, centre_width_m=4.0, wing_length_m=10.0,
-                 reference_lever_m=7.0, ground_fit='sensors'):
+                 reference_lever_m=7.0, ground_fit='sensors', end_share=0.0):
         if ground_fit not in GROUND_FITS:
             raise ValueError(f'ground_fit must be one of {GROUND_FITS}, got {ground_fit!r}')
+        if not 0.0 <= end_share < 1.0:
+            raise ValueError(f'end_share must be in [0, 1), got {end_share!r}')
         self.ground_fit = ground_fit
+        self.end_share = float(end_share)
         self._shape = (centre_width_m / 2.0, reference_lever_m)
         y = np.asarray(sensor_y_m, float).ravel()
         self.half_width_m = centre_width_m / 2.0 + wing_length_m
@@ -332,7 +347,12 @@ class ModeDecomposition:
         are interpolated across their span by a natural cubic spline (the interpolant of
         least curvature: ground smooth between the sensors), the four modes fitted to it by
         least squares on a grid of :data:`WIDTH_FIT_STEP_M`, and S gives that fit's
-        heights at the sensors. Otherwise the identity (the ground at the sensors)."""
+        heights at the sensors. Otherwise the identity (the ground at the sensors).
+        ``end_share`` of the fit's weight is put on the span's two ends (the outermost
+        sensors, half each), the rest spread evenly over the grid: straight wings fitted
+        over the width alone leave their tips the farthest off (on the undulating course
+        about twice the width's RMS, with the ground known at every nozzle), and the tips
+        are where the boom first reaches the ground."""
         valid = np.asarray(valid, bool)
         y = self.sensor_y_m
         n = y.size
@@ -348,7 +368,10 @@ class ModeDecomposition:
             unit = np.zeros(n)
             unit[order == j] = 1.0
             basis[:, j] = interpolate.CubicSpline(y[order], unit, bc_type='natural')(grid)
-        return self.effect @ linalg.pinv(self.shapes(grid)) @ basis
+        weight = np.full(grid.size, (1.0 - self.end_share) / grid.size)
+        weight[[0, -1]] += 0.5 * self.end_share
+        root = np.sqrt(weight)[:, None]
+        return self.effect @ linalg.pinv(root * self.shapes(grid)) @ (root * basis)
 
     def _smoother(self, valid):
         """:meth:`width_smoother` of a validity mask, computed once per mask."""
@@ -568,6 +591,7 @@ class FullBoomController(Reconfigurable):
         # Readings offered, not yet stamped before a control instant (the timing rule).
         self._imu_pending = {body: [] for body in IMU_BODIES}
         self._slope = None                  # (stamp_ns, filtered chassis roll rad)
+        self._lift_ground = None            # the lift's low-passed ground part [m]
         self.last = None
 
     @property
@@ -582,7 +606,7 @@ class FullBoomController(Reconfigurable):
         c = merged(FULL_BOOM_PARAMS, dict(config))
         decomposition = ModeDecomposition(c['sensor_y_m'], c['centre_width_m'],
                                           c['wing_length_m'], c['reference_lever_m'],
-                                          c['ground_fit'])
+                                          c['ground_fit'], c['width_fit_end_share'])
         loops = tuple(BoomController.prepare(lc) for lc in loop_configs(c))
         cylinder_rules(c)
         rules = SignalRules('height reading', 'm', lo=c['height_min_m'], hi=c['height_max_m'],
@@ -769,9 +793,10 @@ class FullBoomController(Reconfigurable):
             fed[2:] = dec.modes(heights - target + q, valid, cylinder_modes)[2:]
         if not (q or math.isnan(lift)) and self._lift_settled_s < LIFT_SETTLE_S:
             self._lift_settled_s += self.loops[0].tuning.sample_time_s
+        fed[0] = self._lift_filtered(fed[0], cylinder_modes[0], target)
         for k, band in ((0, c['lift_band_m']), (1, c['roll_band_m'])):
-            if not math.isnan(modes[k]) and (k or self._lift_settled_s >= LIFT_SETTLE_S):
-                fed[k] = banded(modes[k], band, c['band_gain'])
+            if not math.isnan(fed[k]) and (k or self._lift_settled_s >= LIFT_SETTLE_S):
+                fed[k] = banded(fed[k], band, c['band_gain'])
         imu_roll = self.imu_roll_mode(t_ns)
         if imu_roll is not None:            # the IMUs' roll, linear: no band
             modes[1] = fed[1] = imu_roll
@@ -820,6 +845,32 @@ class FullBoomController(Reconfigurable):
         self.last = FullBoomStep(np.array([s.voltage_v for s in steps]), tuple(steps), modes,
                                  valid, tuple(self._override))
         return self.last
+
+    def _lift_filtered(self, lift_m, cylinder_m, target_m):
+        """The lift's deviation [m] with its ground's part low-passed (first order,
+        ``lift_ground_filter_s``; 0: as measured), what the low-pass takes away dropped
+        within ±``lift_ground_band_m`` only. The deviation is ``m + g`` (``e = m + D g``):
+        the lift cylinder's own share ``m`` (``cylinder_m``, from its position: exact) and
+        the ground's ``g`` (the ground under the boom, the mount's heave, the sensors'
+        noise). Only ``g`` is filtered, so the loop's own path is not delayed and its
+        margins are the linear loop's; the filter keeps the lift from answering the short
+        waves the chassis already follows, which it can only amplify above its
+        crossover. ``g`` is filtered as a height over the target, so a target change
+        passes at once. NaN (the lift not observed) restarts the filter."""
+        c = self.config
+        if math.isnan(lift_m):
+            self._lift_ground = None
+            return lift_m
+        if c['lift_ground_filter_s'] <= 0.0:
+            return lift_m
+        ground = lift_m - cylinder_m + target_m
+        if self._lift_ground is None:
+            self._lift_ground = ground
+        else:
+            a = math.exp(-self.loops[0].tuning.sample_time_s / c['lift_ground_filter_s'])
+            self._lift_ground = a * self._lift_ground + (1.0 - a) * ground
+        band = c['lift_ground_band_m']
+        return lift_m - min(max(ground - self._lift_ground, -band), band)
 
     def _override_expired(self, k, t_ns):
         """Whether loop ``k``'s command has lasted ``override_timeout_s`` at ``t_ns``

@@ -156,12 +156,15 @@ def tune(args, controller_params, terrains):
     speeds = args.speeds or TUNE_SPEEDS_KMH
     cost = FieldCost(terrains, speeds, tuple(range(args.seed, args.seed + args.runs)),
                      args.target_m, args.sensors, args.roll_sensing, args.flow_scale,
-                     args.duration_s, args.sensor_noise_m)
+                     args.duration_s, args.sensor_noise_m, relative=args.relative,
+                     settings={k: v for k, v in (controller_params or {}).items()
+                               if k not in TUNED})
     pso = PsoSettings(particles=args.particles, iterations=args.iterations)
     start = {k: v for k, v in (controller_params or {}).items() if k in TUNED}
     result = tune_field(cost, pso, args.pso_seed, start=start)
     params = ' '.join(f'{k} {v:.5g}' for k, v in result.params.items())
-    print(f'field cost (mean RMSD m + {1:g} per crossing with contact) on '
+    what = 'mean RMSD / per_wing\'s' if args.relative else 'mean RMSD m'
+    print(f'field cost ({what} + {1:g} per crossing with contact) on '
           f'{",".join(terrains)} '
           f'at {",".join(f"{v:g}" for v in speeds)} km/h, seeds {list(cost.seeds)}: '
           f'start {result.start_cost:.5f} -> {result.cost:.5f}   {params}')
@@ -250,6 +253,9 @@ def main(argv=None):
                         '--seed onwards (--runs), '
                         '+1 per crossing with ground contact; write the YAML here '
                         '(docs/boom-field-tuning.md)')
+    p.add_argument('--relative', action='store_true',
+                   help='--tune\'s cost: each crossing\'s RMSD relative to per_wing\'s '
+                        'on it (every course weighs alike)')
     p.add_argument('--particles', type=int, default=FIELD_PSO.particles,
                    help=f'--tune\'s swarm (default {FIELD_PSO.particles})')
     p.add_argument('--iterations', type=int, default=FIELD_PSO.iterations,

@@ -323,6 +323,15 @@ def wing_limit_config(limits=BoomHydraulics()):
             w.speed_down_m_s, 'stroke_min_m': w.stroke_min_m, 'stroke_max_m': w.stroke_max_m}
 
 
+#: The five-sensor layout's low-pass on the ground's part of the lift's deviation [s]
+#: (FullBoomController's lift_ground_filter_s; docs/boom-field-controller.md): on the
+#: random field the chassis already follows the ground under the boom, and a linear lift
+#: answering it amplified the roughness at 1-2 Hz.
+LIFT_GROUND_FILTER_S = 3.0
+#: The five-sensor layout's share of the width fit's weight on the tip sensors
+#: (FullBoomController's width_fit_end_share; docs/boom-field-courses.md): the width alone
+#: left the tips worse than per_wing's on the undulating course.
+WIDTH_FIT_END_SHARE = 0.2
 #: The five-sensor layout's settings chosen by hand on the undulating course (seeds 0-2, 15
 #: and 26 km/h: docs/boom-field-courses.md): the wings' gains 2.5 times, the roll's 0.02
 #: (0.4 times the default: five sensors tell the roll from the wings' folds only by the
@@ -330,15 +339,16 @@ def wing_limit_config(limits=BoomHydraulics()):
 #: the ground interpolated between the sensors (``ground_fit`` 'width'). The field
 #: tuning starts from them (:data:`TUNING_STARTS`).
 FIVE_HAND_SET = {'wing_gain_scale': 2.5, 'roll_gain_scale': 0.02, 'lift_band_m': 0.0,
-                 'ground_fit': 'width'}
+                 'ground_fit': 'width', 'width_fit_end_share': WIDTH_FIT_END_SHARE,
+                 'lift_ground_filter_s': LIFT_GROUND_FILTER_S}
 #: The five-sensor gains the field PSO found (docs/boom-field-tuning.md#the-field-cost):
-#: ``sprayer-boom-field --tune five.yaml --terrains undulating,terraces,random --sensors
-#: five --target-m 0.7 --seed 10 --particles 16 --iterations 10`` (seed 10 of the
-#: undulating course and the random field, and the terraces, at 15 and 26 km/h), from
-#: FIVE_HAND_SET.
-FIVE_FIELD_TUNED = {'kp': 0.5943327234559691, 'ki': 0.9865590169137192, 'kd': 0.22309048993140612,
-                    'roll_gain_scale': 0.013735596375658235,
-                    'wing_gain_scale': 1.311319836783538}
+#: ``sprayer-boom-field --tune five.yaml --relative --terrains undulating,terraces,random
+#: --sensors five --target-m 0.7 --seed 10 --particles 16 --iterations 10`` (seed 10 of
+#: the undulating course and the random field, and the terraces, at 15 and 26 km/h, each
+#: crossing's RMSD relative to per_wing's), from FIVE_HAND_SET.
+FIVE_FIELD_TUNED = {'kp': 0.598667271448791, 'ki': 0.9890602759582198,
+                    'kd': 0.23772635811132653, 'roll_gain_scale': 0.017249792819921228,
+                    'wing_gain_scale': 1.2464907486207804}
 #: The sensor layouts [m] and the full controller's settings for each: 'three' (both tips
 #: and the centre, the default) and 'five' (one more at each wing's middle, 6 m out;
 #: FIVE_HAND_SET with the field PSO's gains).

@@ -69,8 +69,13 @@ class FieldCost:
     set over them), ``roll_sensing``, the target ``target_m``, the hydraulics' flows times
     ``flow_scale``, ``duration_s`` per crossing (None: the course's length at the speed);
     ``gain_margin`` the factor on every outer gain the linear model must be stable at as
-    well (1: stability only). ``evaluations`` counts the gain sets scored, ``unstable``
-    those refused by the model."""
+    well (1: stability only); ``relative``: each crossing's RMSD divided by ``per_wing``'s
+    on the same crossing (:meth:`baseline`), so every course weighs alike (on the
+    terraces' RMSD, twice the random field's, the absolute mean trades the random field
+    away) and the cost reads as the fraction of today's loop's RMSD. ``evaluations``
+    counts the gain sets scored, ``unstable`` those refused by the model. ``settings``:
+    the full controller's settings over the layout's, under the gain set (e.g. those of a
+    ``--controller-params`` YAML)."""
 
     terrains: tuple = ('undulating',)
     speeds_kmh: tuple = (15.0, 26.0)
@@ -82,15 +87,19 @@ class FieldCost:
     duration_s: float = None
     sensor_noise_m: float = SENSOR_NOISE_M
     gain_margin: float = GAIN_MARGIN
+    relative: bool = False
+    settings: dict = None
     evaluations: int = 0
     unstable: int = 0
     _crossings: list = field(default=None, repr=False)
     _model: object = field(default=None, repr=False)
+    _baseline: list = field(default=None, repr=False)
 
     def linear_stable(self, params):
         """Whether the coupled linear model's closed loop is stable under ``params`` (over
         the layout's settings) with its outer gains as set and times ``gain_margin``."""
-        c = merged(FULL_BOOM_PARAMS, dict(SENSOR_LAYOUTS[self.layout][1], **params))
+        c = merged(FULL_BOOM_PARAMS, dict(SENSOR_LAYOUTS[self.layout][1],
+                                          **(self.settings or {}), **params))
         if self._model is None:
             self._model = CoupledEvaluator(CoupledBoomModel(
                 sensor_y_m=SENSOR_LAYOUTS[self.layout][0], ground_fit=c['ground_fit']),
@@ -124,9 +133,23 @@ class FieldCost:
         return [run_crossing(surface, v, 'full', d, seed, self.target_m, crossing=crossing,
                              terrain=terrain, limits=limits,
                              roll_sensing=self.roll_sensing, layout=self.layout,
-                             controller_config=params, sensor_noise_m=self.sensor_noise_m,
+                             controller_config=dict(self.settings or {}, **params),
+                             sensor_noise_m=self.sensor_noise_m,
                              dose=False)
                 for terrain, surface, v, seed, d, crossing in self.crossings()]
+
+    def baseline(self):
+        """Each crossing's RMSD under ``per_wing`` [m] (the cost's divisors with
+        ``relative``), computed once."""
+        if self._baseline is None:
+            limits = BoomHydraulics().flows_scaled(self.flow_scale)
+            self._baseline = [
+                run_crossing(surface, v, 'per_wing', d, seed, self.target_m,
+                             crossing=crossing, terrain=terrain, limits=limits,
+                             layout=self.layout, sensor_noise_m=self.sensor_noise_m,
+                             dose=False).scores.rmsd_m
+                for terrain, surface, v, seed, d, crossing in self.crossings()]
+        return self._baseline
 
     def __call__(self, params):
         """The cost [m] of ``params`` (inf where the controller refuses them or a height
@@ -140,11 +163,12 @@ class FieldCost:
         except (ValueError, FloatingPointError):
             return math.inf
         cost = 0.0
-        for r in runs:
+        scales = self.baseline() if self.relative else [1.0] * len(runs)
+        for r, scale in zip(runs, scales):
             s = r.scores
             if not math.isfinite(s.rmsd_m):
                 return math.inf
-            cost += s.rmsd_m + CONTACT_PENALTY_M * (s.ground_contacts > 0)
+            cost += s.rmsd_m / scale + CONTACT_PENALTY_M * (s.ground_contacts > 0)
         return cost / len(runs)
 
 
