@@ -446,3 +446,30 @@ def test_tuning_three_sensor_layout_not_adopted(repo, table, courses):
     assert touched == [15, 26]
     assert all(one(table, terrain='ridge', kmh=v, controller='full')['contacts'] == 0
                for v in (8, 15, 26))
+
+
+def test_tuning_three_sensor_relative_not_adopted(repo, table, courses):
+    """The relative three-sensor tuning: below per_wing on the undulating course and below
+    the defaults on both courses at 15 and 26 km/h, within 1 mm of per_wing on the random
+    field; touching the ridge at every speed, per_wing not at 8 and 15 km/h."""
+    text = (repo / 'docs' / 'boom-field-tuning.md').read_text()
+    tuned = command_table(text, 'sprayer-boom-field --table --terrains undulating,random '
+                          '--speeds 15,26 --runs 3 --target-m 0.7 --controller-params '
+                          'three_rel.yaml', COURSES)
+    defaults = command_table(text, 'sprayer-boom-field --table --terrains random --runs 3 '
+                             '--target-m 0.7', COURSES)
+    ridge = command_table(text, 'sprayer-boom-field --table --terrains ridge '
+                          '--controller-params three_rel.yaml', TABLE)
+    for v, pct in ((15.0, 7), (26.0, 1)):
+        full = one(tuned, terrain='undulating', kmh=v, controller='full')['rmsd']
+        wing = one(tuned, terrain='undulating', kmh=v, controller='per_wing')['rmsd']
+        assert round(100 * (1 - full / wing)) == pct
+        assert full < rmsd(courses[1], ('three', 'heights'), 'undulating', v, 'full')
+        rand = one(tuned, terrain='random', kmh=v, controller='full')['rmsd']
+        assert rand < one(defaults, terrain='random', kmh=v, controller='full')['rmsd']
+        assert 0.0 < rand - one(tuned, terrain='random', kmh=v,
+                                controller='per_wing')['rmsd'] <= 0.001 + 1e-9
+    for v in (8, 15, 26):
+        assert one(ridge, terrain='ridge', kmh=v, controller='full')['contacts'] > 0
+    assert [v for v in (8, 15, 26)
+            if one(ridge, terrain='ridge', kmh=v, controller='per_wing')['contacts'] > 0] == [26]
