@@ -135,3 +135,18 @@ def test_relative_field_cost_is_the_ratio_to_per_wing():
                             dose=False).scores.rmsd_m
     assert relative(gains) == pytest.approx(absolute(gains) / per_wing, rel=1e-12)
     assert math.isfinite(per_wing) and per_wing > 0.0
+
+
+def test_field_cost_settings_under_the_gain_set():
+    """FieldCost's ``settings`` (--tune's --controller-params) are the controller's under
+    the gain set: the cost is run_crossing's RMSD with both."""
+    cost = FieldCost(('random',), (15.0,), (10,), 0.7, 'five', duration_s=2.0,
+                     settings={'lift_ground_filter_s': 0.0})
+    gains = dict(kp=0.37, ki=0.25, kd=0.101, roll_gain_scale=0.02, wing_gain_scale=2.5)
+    surface = field_surface('random', 10)
+    want = run_crossing(surface, 15.0, 'full', 2.0, 10, 0.7, layout='five',
+                        controller_config=dict(gains, lift_ground_filter_s=0.0),
+                        dose=False).scores.rmsd_m
+    assert cost(gains) == pytest.approx(want, rel=1e-12)
+    assert FieldCost(('random',), (15.0,), (10,), 0.7, 'five', duration_s=2.0)(gains) != \
+        pytest.approx(want, rel=1e-6)

@@ -245,7 +245,8 @@ def main(argv=None):
                    help=f'the height sensors\' white noise [m] (default {SENSOR_NOISE_M:g})')
     p.add_argument('--controller-params', metavar='YAML',
                    help='the full controller\'s settings from a parameter YAML (e.g. '
-                        '--tune\'s) over the --sensors layout\'s')
+                        '--tune\'s) over the --sensors layout\'s (with --tune: its gains '
+                        'the start, the rest the settings tuned under)')
     p.add_argument('--tune', metavar='YAML',
                    help='tune the full controller (kp, ki, kd, roll_gain_scale, '
                         'wing_gain_scale) by PSO on the field cost: the mean RMSD of the '
