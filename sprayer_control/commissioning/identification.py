@@ -32,14 +32,14 @@ Library decision (Apache-2.0 project; evaluated Dec 2026):
   delay, but it is LGPL-3.0-or-later and brings casadi 3.8.2 (LGPL-3.0, 277 MB installed)
   and sympy (80 MB) for what is here a hundred lines of numpy/scipy; it gives no parameter
   covariance and no held-out structure selection, which we would write anyway.
-Hence plain least squares and scipy.optimize.least_squares.
+Hence plain least squares and MINPACK's Levenberg-Marquardt (scipy.optimize.leastsq).
 """
 
 from dataclasses import dataclass, field
 import itertools
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import leastsq
 from scipy.signal import lfilter, lfiltic
 from scipy.stats import chi2, norm
 
@@ -306,13 +306,31 @@ def _arx_regressors(y, u, s):
     return np.column_stack(cols), y[rows]
 
 
+def _fir(b, x):
+    """``lfilter(b, [1.0], x)`` of a 1-D ``x``, computed as lfilter computes it (the first
+    x.size samples of the convolution, the same floats) without its argument handling,
+    which costs several times the convolution of these records' length (a fit evaluates
+    this thousands of times)."""
+    return np.convolve(b, x)[:x.size]
+
+
+def _levenberg_marquardt(residuals, x0, jacobian):
+    """MINPACK's lmder from ``x0`` (``residuals(x)``, ``jacobian(x)``: shapes (m,) and (m,
+    x.size)) with the tolerances above: least_squares(method='lm', x_scale='jac') calls the
+    same routine with the same arguments, and adds its wrappers' cost to every evaluation.
+    full_output: a search that spends its budget ends where it got, without a warning."""
+    return leastsq(residuals, np.asarray(x0, float), Dfun=jacobian, full_output=True,
+                   ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE, gtol=1e-8,
+                   maxfev=MAX_EVALUATIONS)[0]
+
+
 def _equation_error(theta, y, u, s):
     """w(k) = A y(k) - z^-nk beta u(k) for k >= the start (no initial condition needed)."""
     a = np.concatenate([[1.0], theta[:s.na]])
     beta = theta[s.na:s.na + s.nb]
     num = np.concatenate([np.zeros(s.nk), beta])
     k0 = _start(s)
-    return (lfilter(a, [1.0], y) - lfilter(num, [1.0], u))[k0:]
+    return (_fir(a, y) - _fir(num, u))[k0:]
 
 
 def _split(x, s):
@@ -516,9 +534,7 @@ def _fit_output_error(y, u, s, theta, duty0):
     x0 = np.concatenate([_stable(np.concatenate([[1.0], start[:na]]))[1:], start[na:],
                          np.zeros(na)])
     with np.errstate(all='ignore'):
-        x = least_squares(residuals, x0, jac=jacobian, method='lm', x_scale='jac',
-                          ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE,
-                          max_nfev=MAX_EVALUATIONS).x
+        x = _levenberg_marquardt(residuals, x0, jacobian)
     x[:na] = _stable(np.concatenate([[1.0], x[:na]]))[1:]
     resid = residuals(x)
     sigma2 = float(resid @ resid) / max(resid.size - x.size, 1)
@@ -571,9 +587,7 @@ def _fit_box_jenkins(y, u, s, theta, duty0):
         return np.column_stack([j[:, :q.parameters] @ derivative(x), j[:, q.parameters:]])
     x0 = np.concatenate([oe.a[1:], oe.beta, np.zeros(s.nc + s.nd), np.zeros(q.nc)])
     with np.errstate(all='ignore'):
-        x = least_squares(residuals, x0, jac=jacobian, method='lm', x_scale='jac',
-                          ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE,
-                          max_nfev=MAX_EVALUATIONS).x
+        x = _levenberg_marquardt(residuals, x0, jacobian)
     k = s.na + s.nb
     x[k:k + s.nc] = _stable(np.concatenate([[1.0], x[k:k + s.nc]]))[1:]
     resid = residuals(x)
@@ -606,9 +620,7 @@ def _lm(y, u, s, x0, invertible):
         fresh = np.array_equal(x, last.get('x'))
         return _jacobian(score(x), y, u, s, last['e'] if fresh else None)
     with np.errstate(all='ignore'):
-        raw = least_squares(residuals, x0, jac=jacobian, method='lm', x_scale='jac',
-                            ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE,
-                            max_nfev=MAX_EVALUATIONS).x
+        raw = _levenberg_marquardt(residuals, x0, jacobian)
         x = _invertible(raw, s)
         e = _residuals(x, y, u, s)
     cost = float(e @ e)
@@ -721,9 +733,9 @@ def simulate(fit, u, y, start):
     n = y.size - start
     if not is_simulable(fit.a, n):
         return np.full(n, np.nan)
-    forced = lfilter([1.0], fit.a, lfilter(fit.numerator, [1.0], u - fit.duty0)[start:])
+    forced = lfilter([1.0], fit.a, _fir(fit.numerator, u - fit.duty0)[start:])
     na = fit.structure.na
-    offset = lfilter([1.0], fit.a, lfilter(fit.numerator, [1.0], np.ones(y.size))[start:])
+    offset = lfilter([1.0], fit.a, _fir(fit.numerator, np.ones(y.size))[start:])
     free = np.column_stack([lfilter([1.0], fit.a, np.zeros(n),
                                     zi=lfiltic([1.0], fit.a, np.eye(na)[j]))[0]
                             for j in range(na)] + [offset])
