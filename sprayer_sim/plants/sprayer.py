@@ -361,6 +361,7 @@ class SprayerPlant:
         if not (math.isfinite(position0) and 0.0 <= position0 <= 1.0):
             raise ValueError(f'position0 must be in [0, 1], got {position0}')
         self.spec = spec
+        self._last_split = None           # (spec, (x, states, pump flow), its FlowSplit)
         self.meter = Flowmeter(spec.meter_min_lpm, spec.meter_max_lpm, spec.meter_below_range,
                                noise_std_lpm, seed)
         self._position_rng = np.random.default_rng([int(seed), 1])
@@ -453,7 +454,13 @@ class SprayerPlant:
     # -- the algebraic split ------------------------------------------------------------
 
     def _split(self, x, states):
-        return flow_split(self.spec, x, states, self.pump_flow_lpm)
+        # A sub-step starts where the one before ended: flow_split is a function of the
+        # spec, the position, the sections and the pump flow alone, so the last one is kept.
+        key = (x, states, self.pump_flow_lpm)
+        if self._last_split is None or self._last_split[0] is not self.spec or \
+                self._last_split[1] != key:
+            self._last_split = (self.spec, key, flow_split(self.spec, *key))
+        return self._last_split[2]
 
     # -- inputs -------------------------------------------------------------------------
 
