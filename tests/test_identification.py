@@ -427,6 +427,33 @@ def test_a_million_rows_are_refused_at_once():
                          np.ones(MAX_ROWS + 1), 'bag')
 
 
+@pytest.mark.parametrize('structure', [Structure(2, 2, 3, 1), Structure(2, 2, 3, 2, nd=1),
+                                       Structure(2, 2, 3, 2, output_error=True)])
+def test_the_fits_shortcuts_compute_what_the_library_computes(monkeypatch, structure):
+    """The prediction-error fit filters its FIR parts with np.convolve and calls MINPACK's
+    lmder through leastsq: lfilter(b, [1], x) and least_squares(method='lm',
+    x_scale='jac') with the same tolerances give the same estimate (ARMAX, Box-Jenkins
+    and output error on a noisy record)."""
+    from scipy.optimize import least_squares
+    import sprayer_control.commissioning.identification as identification
+    data = open_loop(PLANT, 400, noise_std=0.5, seed=4)
+    u = data.duty_pct - np.mean(data.duty_pct)
+    fast = identification.fit_structure(data.flow_lpm, u, structure)
+
+    def library(residuals, x0, jacobian):
+        return least_squares(residuals, x0, jac=jacobian, method='lm', x_scale='jac',
+                             ftol=identification.FIT_TOLERANCE,
+                             xtol=identification.FIT_TOLERANCE,
+                             max_nfev=identification.MAX_EVALUATIONS).x
+    monkeypatch.setattr(identification, '_levenberg_marquardt', library)
+    monkeypatch.setattr(identification, '_fir', lambda b, x: lfilter(b, [1.0], x))
+    slow = identification.fit_structure(data.flow_lpm, u, structure)
+    for name in ('a', 'beta', 'c', 'cov', 'zi'):
+        np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=1e-9,
+                                   atol=1e-12, err_msg=name)
+    assert fast.sigma2 == pytest.approx(slow.sigma2, rel=1e-12)
+
+
 def test_the_progress_counts_every_structure_fitted():
     grid = small_grid(nc=0)
     seen = []

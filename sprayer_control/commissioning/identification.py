@@ -359,17 +359,26 @@ def _shifted(v, lag, k0):
     return out
 
 
-def _jacobian(x, y, u, s, e=None):
+def _lags(y, u, s):
+    """The columns of :func:`_jacobian` that do not depend on the estimate, y(k - i) for
+    i = 1..na and -u(k - nk - j) for j = 0..nb-1 from the start: a list of arrays of shape
+    (n - start,)."""
+    rows = np.arange(_start(s), y.size)
+    return ([y[rows - i] for i in range(1, s.na + 1)]
+            + [-u[rows - s.nk - j] for j in range(s.nb)])
+
+
+def _jacobian(x, y, u, s, e=None, lags=None):
     """d e / d x (shape (n - start, parameters + nc)): the regressors of w filtered by 1/C
     from rest, and the free responses of 1/C to its initial state. ``e``: the residuals at
-    ``x`` when already computed."""
+    ``x`` when already computed; ``lags``: :func:`_lags` of the record, when a search
+    evaluates the Jacobian many times on it."""
     c = _split(x, s)[2]
     e = _residuals(x, y, u, s) if e is None else e
     k0 = _start(s)
-    rows = np.arange(k0, y.size)
-    cols = [y[rows - i] for i in range(1, s.na + 1)]
-    cols += [-u[rows - s.nk - j] for j in range(s.nb)]
-    cols += [-_shifted(np.concatenate([np.zeros(k0), e]), i, k0) for i in range(1, s.nc + 1)]
+    cols = list(_lags(y, u, s) if lags is None else lags)
+    padded = np.concatenate([np.zeros(k0), e])
+    cols += [-_shifted(padded, i, k0) for i in range(1, s.nc + 1)]
     jac = lfilter([1.0], c, np.column_stack(cols), axis=0)
     free = lfilter([1.0], c, np.zeros((e.size, s.nc)), axis=0, zi=np.eye(s.nc))[0]
     return np.column_stack([jac, free])
@@ -521,8 +530,10 @@ def _fit_output_error(y, u, s, theta, duty0):
     def residuals(x):
         return _residuals(full(x), y, u, s)
 
+    lags = _lags(y, u, s)
+
     def jacobian(x):
-        j = _jacobian(full(x), y, u, s)
+        j = _jacobian(full(x), y, u, s, lags=lags)
         return np.column_stack([j[:, :na] + j[:, na + nb:2 * na + nb], j[:, na:na + nb],
                                 j[:, 2 * na + nb:]])
     start = theta
@@ -582,8 +593,10 @@ def _fit_box_jenkins(y, u, s, theta, duty0):
     def residuals(x):
         return _residuals(full(x), y, u, q)
 
+    lags = _lags(y, u, q)
+
     def jacobian(x):
-        j = _jacobian(full(x), y, u, q)
+        j = _jacobian(full(x), y, u, q, lags=lags)
         return np.column_stack([j[:, :q.parameters] @ derivative(x), j[:, q.parameters:]])
     x0 = np.concatenate([oe.a[1:], oe.beta, np.zeros(s.nc + s.nd), np.zeros(q.nc)])
     with np.errstate(all='ignore'):
@@ -608,7 +621,7 @@ def _lm(y, u, s, x0, invertible):
     C's roots reflected inside the circle at every step (:func:`_invertible`). Returns
     (x with C reflected inside, the cost of that predictor, whether the search ended with
     a root of C outside the circle)."""
-    last = {}
+    last, lags = {}, _lags(y, u, s)
     score = (lambda x: _invertible(x, s)) if invertible else (lambda x: x)
 
     def residuals(x):
@@ -618,7 +631,7 @@ def _lm(y, u, s, x0, invertible):
     def jacobian(x):
         # Levenberg-Marquardt asks for the Jacobian where it has just evaluated e.
         fresh = np.array_equal(x, last.get('x'))
-        return _jacobian(score(x), y, u, s, last['e'] if fresh else None)
+        return _jacobian(score(x), y, u, s, last['e'] if fresh else None, lags)
     with np.errstate(all='ignore'):
         raw = _levenberg_marquardt(residuals, x0, jacobian)
         x = _invertible(raw, s)
