@@ -416,7 +416,9 @@ def test_a_million_rows_are_refused_at_once():
         u = 10.0 * prbs(n, 3)
         with open(path, 'w') as f:
             f.write('t_s,duty_pct,flow_lpm\n')
-            np.savetxt(f, np.column_stack([t, u, 15.0 + 0.01 * u]), fmt='%.6f', delimiter=',')
+            # What np.savetxt(fmt='%.6f') writes, in half its time.
+            rows = zip(t.tolist(), u.tolist(), (15.0 + 0.01 * u).tolist())
+            f.writelines('%.6f,%.6f,%.6f\n' % row for row in rows)
         start = time.monotonic()
         code, out, err = _cli_process(path)
         elapsed = time.monotonic() - start
