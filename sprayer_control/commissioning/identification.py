@@ -379,9 +379,12 @@ def _jacobian(x, y, u, s, e=None, lags=None):
     cols = list(_lags(y, u, s) if lags is None else lags)
     padded = np.concatenate([np.zeros(k0), e])
     cols += [-_shifted(padded, i, k0) for i in range(1, s.nc + 1)]
-    jac = lfilter([1.0], c, np.column_stack(cols), axis=0)
-    free = lfilter([1.0], c, np.zeros((e.size, s.nc)), axis=0, zi=np.eye(s.nc))[0]
-    return np.column_stack([jac, free])
+    # One filter for both parts (nc >= 1): 1/C from rest on the regressors, from each unit
+    # state on zeros (the same floats as two calls, zeros and their signs included).
+    zi = np.zeros((s.nc, len(cols) + s.nc))
+    zi[:, len(cols):] = np.eye(s.nc)
+    return lfilter([1.0], c, np.column_stack(cols + [np.zeros((e.size, s.nc))]), axis=0,
+                   zi=zi)[0]
 
 
 def _stable(c):
