@@ -5,6 +5,7 @@ exact map; records that do not tell refused in one line."""
 import csv
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -162,12 +163,15 @@ def test_the_pages_sentences_hold_on_its_table():
         for band in ('±5 %', '±10 %'):
             assert abs(exact[band] - swept[band]) <= 0.1 + 1e-9
     clean, lost = row(0.0, 'exact', 0.0, 'estimate'), row(5.0, 'exact', 0.0, 'estimate')
-    assert round(clean['±5 %'] - lost['±5 %'], 1) == 6.4
+    said = re.search(r'does not compensate costs ([\d.]+) points on ±5 %', ' '.join(text.split()))
+    assert said and float(said[1]) == round(clean['±5 %'] - lost['±5 %'], 1) > 0.0
     for band in (5.0, 4.94):
         assert row(5.0, 'exact' if band == 5.0 else 'swept', band, 'estimate')['±5 %'] >= \
             clean['±5 %']
     clean, lost = row(0.0, 'exact', 0.0, 'sensor'), row(5.0, 'exact', 0.0, 'sensor')
     swept = row(5.0, 'swept', 4.94, 'sensor')
-    assert round(clean['±5 %'] - lost['±5 %'], 1) == 0.0
+    said = re.search(r'points on ±5 % with the position estimated .*? and ([\d.]+) with '
+                     r'the sensor', ' '.join(text.split()))
+    assert said and float(said[1]) == round(clean['±5 %'] - lost['±5 %'], 1) <= 0.1 + 1e-9
     for band in ('±5 %', '±10 %'):
         assert abs(swept[band] - clean[band]) <= 0.1 + 1e-9

@@ -709,9 +709,7 @@ def _differenced_start(y, u, s):
         return np.column_stack(cols + [j[:, na:k], j[:, k + nc:]])
     x0 = np.concatenate([best[1][1:], best[2], np.zeros(nc)])
     with np.errstate(all='ignore'):
-        x = full(least_squares(lambda x: _residuals(full(x), y, u, s), x0, jac=jacobian,
-                               method='lm', x_scale='jac', ftol=FIT_TOLERANCE,
-                               xtol=FIT_TOLERANCE, max_nfev=MAX_EVALUATIONS).x)
+        x = full(_levenberg_marquardt(lambda x: _residuals(full(x), y, u, s), x0, jacobian))
     c = np.concatenate([[1.0], x[na + nb:s.parameters]])
     x[na + nb:s.parameters] = (c * DIFFERENCED_START_PULL ** np.arange(nc + 1))[1:]
     x[s.parameters:] = 0.0
