@@ -60,6 +60,31 @@ def test_the_lift_filters_the_ground_not_its_own_cylinder():
         ctrl.target_m > 1.0
 
 
+def test_the_lift_filter_switched_off_and_on_starts_from_the_ground_then():
+    """On for 1 s over ground 5 cm up, off for 1 s while the ground comes back, on again:
+    the first deviation after it is on again is the one measured (the filter starts from
+    the ground then), not 5 cm of a ground it last saw long ago."""
+    ctrl = FullBoomController({'sensor_y_m': FIVE, 'lift_band_m': 0.0,
+                               'lift_ground_filter_s': 1.0})
+    on, off = (FullBoomController.prepare(dict(ctrl.config, lift_ground_filter_s=v))
+               for v in (1.0, 0.0))
+    out = []
+    for k in range(1, 301):
+        if k in (101, 201):
+            ctrl.apply(off if k == 101 else on)
+        t = k * 10 * MS
+        g = 0.05 if k <= 100 else 0.0
+        for i in range(len(FIVE)):
+            ctrl.on_echoes(i, t - 5 * MS, t - 5 * MS, 1.0 + g)
+        ctrl.on_cylinders(t - 5 * MS, t - 5 * MS, [0.0, 0.0, 0.0, 0.0])
+        step = ctrl.control(t)
+        out.append(step.steps[0].height_m - step.steps[0].setpoint_m)
+    out = np.array(out)
+    # Off, the deviation is as measured; on again, the same at once and after.
+    assert out[150] == pytest.approx(out[199], abs=1e-12)
+    np.testing.assert_allclose(out[201:], out[199], atol=1e-12)
+
+
 def test_the_lift_filter_band_passes_a_large_fast_ground():
     """With ``lift_ground_band_m`` the filter drops the ground's fast part only within
     the band: a 0.3 m step reaches the lift at once less the 2 cm band, then the rest by

@@ -429,6 +429,23 @@ def test_a_million_rows_are_refused_at_once():
                          np.ones(MAX_ROWS + 1), 'bag')
 
 
+def test_the_fit_refuses_more_unknowns_than_residuals_as_the_library_does():
+    """leastsq raises a TypeError where least_squares(method='lm') raises a ValueError,
+    which the callers catch: the fit raises the library's ValueError."""
+    from scipy.optimize import least_squares
+    from sprayer_control.commissioning import identification
+
+    def residuals(x):
+        return np.array([x[0] - 1.0])
+
+    def jacobian(x):
+        return np.array([[1.0, 0.0]])
+    with pytest.raises(ValueError):
+        least_squares(residuals, [0.0, 0.0], jac=jacobian, method='lm')
+    with pytest.raises(ValueError, match='must not exceed'):
+        identification._levenberg_marquardt(residuals, [0.0, 0.0], jacobian)
+
+
 @pytest.mark.parametrize('structure', [Structure(2, 2, 3, 1), Structure(2, 2, 3, 2, nd=1),
                                        Structure(2, 2, 3, 2, output_error=True)])
 def test_the_fits_shortcuts_compute_what_the_library_computes(monkeypatch, structure):

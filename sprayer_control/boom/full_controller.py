@@ -862,6 +862,9 @@ class FullBoomController(Reconfigurable):
             self._lift_ground = None
             return lift_m
         if c['lift_ground_filter_s'] <= 0.0:
+            # Switched off: switched on again, it starts from the ground then, not from
+            # the ground it last saw.
+            self._lift_ground = None
             return lift_m
         ground = lift_m - cylinder_m + target_m
         if self._lift_ground is None:

@@ -318,10 +318,14 @@ def _levenberg_marquardt(residuals, x0, jacobian):
     """MINPACK's lmder from ``x0`` (``residuals(x)``, ``jacobian(x)``: shapes (m,) and (m,
     x.size)) with the tolerances above: least_squares(method='lm', x_scale='jac') calls the
     same routine with the same arguments, and adds its wrappers' cost to every evaluation.
-    full_output: a search that spends its budget ends where it got, without a warning."""
-    return leastsq(residuals, np.asarray(x0, float), Dfun=jacobian, full_output=True,
-                   ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE, gtol=1e-8,
-                   maxfev=MAX_EVALUATIONS)[0]
+    full_output: a search that spends its budget ends where it got, without a warning.
+    Fewer residuals than unknowns is a ValueError, as least_squares raises it."""
+    try:
+        return leastsq(residuals, np.asarray(x0, float), Dfun=jacobian, full_output=True,
+                       ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE, gtol=1e-8,
+                       maxfev=MAX_EVALUATIONS)[0]
+    except TypeError as exc:            # leastsq's "Improper input"
+        raise ValueError(str(exc)) from exc
 
 
 def _equation_error(theta, y, u, s):
