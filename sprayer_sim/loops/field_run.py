@@ -79,8 +79,7 @@ def set_modes(core, drive, t_s, period_s, sections):
         if sections == 'manual':
             mode = 'on' if drive.spray_at(ahead) else 'off'
         else:
-            off = drive.master_off_at(ahead) and drive.master_off_at(ahead + period_s)
-            mode = 'off' if off else 'auto'
+            mode = 'off' if drive.master_off_over(ahead, period_s) else 'auto'
         core.set_override(i, mode)
 
 

@@ -92,7 +92,7 @@ class FieldDriveNode(Node):
             # run's set_modes: the valves close within a period's travel after the piece
             # begins and open within one before it ends (the sprayed side).
             ahead = t + self._period_s + self._latency[self.master_on is False]
-            on = not (d.master_off_at(ahead) and d.master_off_at(ahead + self._period_s))
+            on = not d.master_off_over(ahead, self._period_s)
             if on != self.master_on:
                 self.master_on = on
                 self._override_pub.publish(msg_defs.section_override_msg(

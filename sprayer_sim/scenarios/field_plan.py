@@ -439,6 +439,14 @@ class FieldDrive:
         detour: :data:`MASTER_OFF_KINDS`)."""
         return bool(self._master_off[self._index(t_s)])
 
+    def master_off_over(self, t_s, period_s):
+        """True where the master switch is off over all of a section step's period from
+        ``t_s`` [s] (``period_s``): the rule of the ROS-free field run and of the
+        field_drive node, which keeps the error on the sprayed side (the valves close
+        within a period's travel after a master-off piece begins, open within one before
+        it ends)."""
+        return self.master_off_at(t_s) and self.master_off_at(t_s + period_s)
+
     def states_at(self, t_s):
         """The operator's states commanded at ``t_s``: all on where the boom will be over
         a spraying piece ``lookahead_s`` later."""
