@@ -2,6 +2,7 @@
 
 import os
 from pathlib import Path
+import weakref
 
 import pytest
 
@@ -63,3 +64,46 @@ def standard_pass():
             runs[sprayer, controller] = result, samples, supervisor
         return runs[sprayer, controller]
     return run
+
+
+# A node the garbage collector finalises after its context's shutdown, never destroyed, can
+# make Fast DDS spin for ever destroying the participant (seen once: the whole suite hung).
+# Every node the tests make is watched; one finalised that way fails the test that is running.
+_FINALISED_UNDESTROYED = []
+
+
+def _watch_node_destruction():
+    from rclpy.node import Node
+    init, destroy = Node.__init__, Node.destroy_node
+
+    def watched_init(self, *args, **kwargs):
+        self._watch = watch = {'destroyed': False, 'name': args[0] if args else
+                               kwargs.get('node_name'), 'cls': type(self).__name__}
+        context = kwargs.get('context')
+        if context is None:
+            from rclpy.utilities import get_default_context
+            context = get_default_context()
+
+        def finalised(context=context, watch=watch):
+            if not watch['destroyed'] and not context.ok():
+                _FINALISED_UNDESTROYED.append(f"{watch['cls']} '{watch['name']}'")
+        weakref.finalize(self, finalised)
+        init(self, *args, **kwargs)
+
+    def watched_destroy(self):
+        self._watch['destroyed'] = True
+        return destroy(self)
+    Node.__init__, Node.destroy_node = watched_init, watched_destroy
+
+
+_watch_node_destruction()
+
+
+@pytest.fixture(autouse=True)
+def _no_node_left_to_the_collector():
+    yield
+    if _FINALISED_UNDESTROYED:
+        left = ', '.join(_FINALISED_UNDESTROYED)
+        _FINALISED_UNDESTROYED.clear()
+        pytest.fail(f'nodes finalised by the garbage collector after their context shut down, '
+                    f'never destroyed (by this test or one before it): {left}')

@@ -11,6 +11,7 @@ import msg_defs
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.boom.supervisor import BoomSupervisor
 from sprayer_control.common.conditioning import refusal_text
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import inputs
 from sprayer_control.ros.controller_node import ControllerNode
 from sprayer_control.ros.runner import run
@@ -25,6 +26,7 @@ class BoomControllerNode(ControllerNode):
     DIAGNOSTIC = msg_defs.BOOM_CONTROLLER_DIAGNOSTIC
     COMMAND = msg_defs.BOOM_VALVE_COMMAND
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self.subscribe(msg_defs.BOOM_HEIGHT, self._on_height)

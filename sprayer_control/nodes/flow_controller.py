@@ -13,6 +13,7 @@ rejected with the reason and the running controller is left as it was.
 import msg_defs
 from sprayer_control.common.conditioning import refusal_text
 from sprayer_control.flow.supervisor import FLOW_SUPERVISOR_PARAMS, FlowSupervisor
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import inputs
 from sprayer_control.ros.controller_node import ControllerNode
 from sprayer_control.ros.runner import run
@@ -27,6 +28,7 @@ class FlowControllerNode(ControllerNode):
     DIAGNOSTIC = msg_defs.FLOW_CONTROLLER_DIAGNOSTIC
     COMMAND = msg_defs.FLOW_VALVE_COMMAND
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self.subscribe(msg_defs.FLOW_MEASURED, self._on_measurement)

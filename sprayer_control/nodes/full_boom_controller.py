@@ -16,6 +16,7 @@ import msg_defs
 from sprayer_control.boom.full_controller import LOOPS, roll_of_quaternion
 from sprayer_control.boom.full_supervisor import FULL_BOOM_SUPERVISOR_PARAMS, FullBoomSupervisor
 from sprayer_control.common.conditioning import REASONS, refusal_text
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros.controller_node import ControllerNode
 from sprayer_control.ros.runner import run
 
@@ -32,6 +33,7 @@ class FullBoomControllerNode(ControllerNode):
     DIAGNOSTIC = msg_defs.FULL_BOOM_CONTROLLER_DIAGNOSTIC
     COMMAND = msg_defs.FULL_BOOM_VALVE_COMMANDS
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         count = len(self._binding.values['sensor_y_m'])

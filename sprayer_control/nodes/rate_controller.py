@@ -25,6 +25,7 @@ from sprayer_control.common.conditioning import refusal_text
 from sprayer_control.rate.console import M2_PER_HA
 from sprayer_control.rate.section_control import SwitchPlan
 from sprayer_control.rate.supervisor import RATE_LOOP_PARAMS, RateSupervisor
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import inputs
 from sprayer_control.ros.controller_node import ControllerNode
 from sprayer_control.ros.parameters import diagnostics_period_s
@@ -46,6 +47,7 @@ class RateControllerNode(ControllerNode):
     DIAGNOSTIC = msg_defs.RATE_CONTROLLER_DIAGNOSTIC
     COMMAND = msg_defs.FLOW_VALVE_COMMAND
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         values = self._binding.values

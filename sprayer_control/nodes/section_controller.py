@@ -14,6 +14,7 @@ Deactivated or shut down, it commands every section closed once. The policy is t
 import msg_defs
 from sprayer_control.common.conditioning import refusal_text
 from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS, SectionSupervisor
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros.controller_node import ControllerNode
 from sprayer_control.ros.runner import run
 
@@ -34,6 +35,7 @@ class SectionControllerNode(ControllerNode):
     DIAGNOSTIC = msg_defs.SECTION_CONTROLLER_DIAGNOSTIC
     COMMAND = msg_defs.SECTION_STATES
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self.subscribe(msg_defs.VEHICLE_ODOMETRY, self._on_odometry)

@@ -30,6 +30,7 @@ import msg_defs
 from sprayer_control.common.clock import ClockWatch
 from sprayer_control.common.health import Health, ThrottledWarning, WARN
 from sprayer_control.common.params import LIFECYCLE_PARAMS
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s, ParamBinding
 
@@ -57,6 +58,7 @@ class ControllerNode(LifecycleNode):
         """Every parameter the node declares: its controller's and the lifecycle's."""
         return tuple(cls.SPECS) + LIFECYCLE_PARAMS
 
+    @destroy_on_failed_start
     def __init__(self, name, **kwargs):
         super().__init__(name, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())
@@ -99,6 +101,17 @@ class ControllerNode(LifecycleNode):
             self._design()           # a bad parameter stops the start-up, with the reason
             self.trigger_configure()
             self.trigger_activate()
+
+    def destroy_node(self):
+        """Destroy the node and its lifecycle state machine.
+
+        rclpy's LifecycleNode (Jazzy) leaves its state machine, which holds the node's
+        handle, to the garbage collector: the node stays in the graph after
+        ``destroy_node`` and is finalised whenever the collector runs, most often after the
+        context's shutdown, where Fast DDS can hang for ever destroying the participant."""
+        super().destroy_node()
+        if hasattr(self, '_state_machine'):          # not when LifecycleNode's start failed
+            self._state_machine.destroy_when_not_in_use()
 
     # --- lifecycle ---------------------------------------------------------------------
 

@@ -21,6 +21,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_sim.harness.bag import BagWriter, parameter_file, PARAMETERS_KEY, stamp_of, START_KEY
 
 _domain_counter = itertools.count()
@@ -39,6 +40,7 @@ class Recorder(Node):
     gets every message, logged at that stamp, on the topic's fully qualified name.
     """
 
+    @destroy_on_failed_start
     def __init__(self, topics, name='recorder', bag=None, **kwargs):
         super().__init__(name, **kwargs)
         self.messages = {}

@@ -16,6 +16,7 @@ from rclpy.node import Node
 import msg_defs
 from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import ERROR, Health, OK, ThrottledWarning, WARN
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
@@ -29,6 +30,7 @@ class BoomPlantNode(Node):
 
     NODE_NAME = 'boom_plant'
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())

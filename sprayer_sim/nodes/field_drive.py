@@ -22,6 +22,7 @@ from rclpy.node import Node
 import msg_defs
 from sprayer_control.common.health import Health, OK
 from sprayer_control.common.params import ParamSpec
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
@@ -62,6 +63,7 @@ class FieldDriveNode(Node):
 
     NODE_NAME = 'field_drive'
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         values = declare_specs(self, FIELD_DRIVE_PARAMS)

@@ -17,6 +17,7 @@ import msg_defs
 from sprayer_control.common.health import Health, OK
 from sprayer_control.common.params import ParamSpec
 from sprayer_control.rate.prescription import PrescriptionMap
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
@@ -44,6 +45,7 @@ class FieldPassNode(Node):
 
     NODE_NAME = 'field_pass'
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         values = declare_specs(self, FIELD_PASS_PARAMS)

@@ -22,6 +22,7 @@ from rclpy.node import Node
 
 import msg_defs
 from sprayer_control.common.health import ERROR, Health, OK, ThrottledWarning, WARN
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
@@ -39,6 +40,7 @@ class FullBoomPlantNode(Node):
 
     NODE_NAME = 'full_boom_plant'
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())

@@ -34,6 +34,7 @@ from std_msgs.msg import Float64
 import msg_defs
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.common.params import ParamSpec
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
@@ -97,6 +98,7 @@ class SimClockNode(Node):
 
     NODE_NAME = 'sim_clock'
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())

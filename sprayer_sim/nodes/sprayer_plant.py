@@ -22,6 +22,7 @@ import msg_defs
 from sprayer_control.common.conditioning import Conditioner, refusal_text, SignalRules
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
 from sprayer_control.common.params import ParamSpec
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
@@ -50,6 +51,7 @@ class SprayerPlantNode(Node):
 
     NODE_NAME = 'sprayer_plant'
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         self._warn = ThrottledWarning(self.get_logger())

@@ -19,6 +19,7 @@ from sensor_msgs.msg import Range
 import msg_defs
 from sprayer_control.common.conditioning import Conditioner, SignalRules
 from sprayer_control.common.health import Health, OK, ThrottledWarning, WARN
+from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics, inputs
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
@@ -32,6 +33,7 @@ class UltrasonicSensorNode(Node):
 
     NODE_NAME = 'ultrasonic_sensor'
 
+    @destroy_on_failed_start
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
         values = declare_specs(self, ULTRASONIC_PARAMS)
