@@ -129,8 +129,8 @@
     lockstep_timeout_s: 2.0
     # Wall time after which a tick still waiting is published again [s].
     republish_s: 0.1
-    # Wall time to wait after every lock-step publisher (and lockstep_subscribers) is seen, before t > 0 [s]: what the clock sees, a producer in another process may find only later (DDS discovery is per participant).
-    start_delay_s: 0.1
+    # Wall time to wait after every lock-step publisher (and lockstep_subscribers) is seen, before t > 0 [s]: what the clock sees, a producer in another process may find only later (DDS discovery is per participant; a missed announcement comes again 3 s later). Not waited in an in-process harness.
+    start_delay_s: 3.5
     # Scenario event times [s].
     events_time_s: [1.0]
     # Scenario event topics (std_msgs/Float64 setpoints).

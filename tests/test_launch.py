@@ -104,6 +104,48 @@ def _documented_arguments(repo):
     return documented
 
 
+def _documented_defaults(repo, argument):
+    """docs/launch.md: {launch file: the default column of ``argument``'s row}."""
+    defaults, current = {}, None
+    for line in (repo / 'docs' / 'launch.md').read_text().splitlines():
+        heading = re.match(r'###\s+`([\w.]+\.launch\.py)`', line)
+        if heading:
+            current = heading.group(1)
+        elif line.startswith('#'):
+            current = None
+        elif current is not None:
+            row = re.match(rf'\|\s*`{argument}`\s*\|\s*([^|]*?)\s*\|', line)
+            if row:
+                defaults[current] = row.group(1)
+    return defaults
+
+
+def _declared_default(tree, argument):
+    """The default_value of ``argument``'s DeclareLaunchArgument: a literal, or a name the
+    launch file imports from sprayer_control.ros.launch_args."""
+    from sprayer_control.ros import launch_args
+    (call,) = [c for c in _calls(tree, 'DeclareLaunchArgument') if c.args[0].value == argument]
+    value = _keywords(call)['default_value']
+    if isinstance(value, ast.Name) and hasattr(launch_args, value.id):
+        return getattr(launch_args, value.id)
+    return _literal(tree, value)
+
+
+def test_frame_prefix_follows_the_namespace_in_the_simulations_and_not_on_the_machine(repo):
+    """The simulations' frame_prefix defaults to 'auto' (their nodes stamp the frames the
+    launch gives them); machine.launch.py's to '', robot_state_publisher's default: there
+    the frames are the drivers', which a namespace does not rename. docs/launch.md says
+    the same."""
+    from sprayer_control.ros.launch_args import AUTO_PREFIX
+    documented = _documented_defaults(repo, 'frame_prefix')
+    names = sorted(n for n in LAUNCH_FILES if 'frame_prefix' in ARGUMENTS[n])
+    assert set(documented) == set(names)
+    for name in names:
+        default = _declared_default(_tree(repo, name), 'frame_prefix')
+        assert default == ('' if name == 'machine.launch.py' else AUTO_PREFIX), name
+        assert documented[name] == (f'`{default}`' if default else 'empty'), name
+
+
 def test_the_launch_folder_holds_the_launch_files(repo):
     assert {p.name for p in (repo / 'launch').iterdir() if p.suffix == '.py'} == set(
         LAUNCH_FILES)
@@ -326,12 +368,12 @@ def test_sprayer_sim_runs_each_loop_in_its_namespace_on_its_own_clock(installed_
     ({'namespace': 'left', 'frame_prefix': ''}, ''),
     ({'namespace': 'left', 'frame_prefix': 'sprayer_2/'}, 'sprayer_2/')])
 def test_frame_prefix_defaults_to_the_namespace(installed_share, arguments, prefix):
-    """Every node with frame ids gets frame_prefix, 'auto' (the default) the namespace and
-    a slash; the others get none (they would warn of an unknown parameter)."""
+    """In the simulations, every node with frame ids gets frame_prefix, 'auto' (the default)
+    the namespace and a slash; the others get none (they would warn of an unknown
+    parameter). (machine.launch.py: test_the_machine_prefixes_no_frame_unless_asked.)"""
     framed = {'boom_sim.launch.py': {'ultrasonic_sensor', 'boom_controller'},
               'full_boom_sim.launch.py': {'ultrasonic_sensor', 'full_boom_controller',
                                           'full_boom_plant'},
-              'machine.launch.py': {'boom_controller'},
               'field_sim.launch.py': {'field_drive', 'section_controller', 'rate_controller'}}
     for name, expected in framed.items():
         nodes = _node_actions(installed_share / 'launch' / name, dict(arguments))
@@ -341,6 +383,20 @@ def test_frame_prefix_defaults_to_the_namespace(installed_share, arguments, pref
             got.setdefault(exe, set()).update(v for v in values if v is not None)
         assert {exe for exe, v in got.items() if v} == expected, name
         assert all(v == {prefix} for exe, v in got.items() if exe in expected), (name, got)
+
+
+@pytest.mark.parametrize('arguments, prefix', [
+    ({}, ''), ({'namespace': 'left'}, ''),
+    ({'namespace': 'left', 'frame_prefix': 'auto'}, 'left/'),
+    ({'namespace': 'left', 'frame_prefix': 'sprayer_2/'}, 'sprayer_2/')])
+def test_the_machine_prefixes_no_frame_unless_asked(installed_share, arguments, prefix):
+    """machine.launch.py: boom_controller gets frame_prefix '' by default, under a namespace
+    too (it expects the frames the drivers stamp), the namespace with 'auto'; the flow
+    controller, without frame ids, none."""
+    nodes = _node_actions(installed_share / 'launch' / 'machine.launch.py', dict(arguments))
+    got = {exe: [v for v in (_param(p, 'frame_prefix') for p in params) if v is not None]
+           for exe, _, params, _ in nodes}
+    assert got == {'flow_controller': [], 'boom_controller': [prefix]}
 
 
 def test_field_sim_gives_each_node_the_field_graphs_parameters(installed_share, tmp_path):
@@ -398,6 +454,35 @@ def test_a_simulation_launch_ends_with_its_clock(repo, name):
     sim = yaml.safe_load((repo / 'config' / SIM_LAUNCHES[name]).read_text())
     params = sim['/**/sim_clock']['ros__parameters']
     assert params['exit_when_done'] is True and params['duration_s'] > 0
+
+
+def test_every_launched_clock_waits_a_discovery_round_after_it_sees_the_graph(repo):
+    """Launched, each node is a process of its own and DDS discovery is per process: the
+    clock of every multi-process graph (the sim files of flow_sim, boom_sim and
+    full_boom_sim, which sprayer_sim.launch.py includes; field_sim's field_graph_params; a
+    clock started by ``ros2 run`` with its default) waits, once it sees the graph, longer
+    than Fast DDS's participant announcement period (3 s): a producer that missed a
+    consumer's first announcements has found it at the next one before t > 0."""
+    import tempfile
+    import yaml
+    from sprayer_control.common.params import defaults
+    from sprayer_sim.harness.field_graph import field_graph_params
+    from sprayer_sim.nodes.sim_clock import (DDS_ANNOUNCEMENT_PERIOD_S, DISCOVERY_DELAY_S,
+                                             SIM_CLOCK_PARAMS)
+    assert DDS_ANNOUNCEMENT_PERIOD_S == 3.0
+    delays = {}
+    for name, sim_file in SIM_LAUNCHES.items():
+        sim = yaml.safe_load((repo / 'config' / sim_file).read_text())
+        delays[name] = sim['/**/sim_clock']['ros__parameters']['start_delay_s']
+    with tempfile.TemporaryDirectory() as tmp:
+        delays['field_sim.launch.py'] = \
+            field_graph_params('demo', 'seed_rig', 12.0, tmp)['sim_clock']['start_delay_s']
+    delays['ros2 run'] = defaults(SIM_CLOCK_PARAMS)['start_delay_s']
+    assert delays == dict.fromkeys(delays, DISCOVERY_DELAY_S)
+    assert DISCOVERY_DELAY_S > DDS_ANNOUNCEMENT_PERIOD_S
+    # Every simulation launch file that starts a clock is covered.
+    clocks = {name for name, (nodes, _) in LAUNCH_FILES.items() if 'sim_clock' in nodes}
+    assert clocks == set(delays) - {'ros2 run'}
 
 
 def test_the_field_simulation_starts_the_graph_the_tests_run_and_ends_with_its_clock(repo):

@@ -17,7 +17,7 @@ from sprayer_sim.faults import lockstep_pauses
 from sprayer_sim.harness.graph import SimGraph
 from sprayer_sim.loops.boom_loop import BoomTrace
 from sprayer_sim.nodes.boom_plant import BoomPlantNode
-from sprayer_sim.nodes.sim_clock import SimClockNode
+from sprayer_sim.nodes.sim_clock import DISCOVERY_DELAY_S, SimClockNode
 from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
 from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
 from sprayer_sim.sensors.ultrasonic import ULTRASONIC_PARAMS
@@ -44,7 +44,7 @@ def boom_clock_params(controller_cfg, plant_cfg, sensor_cfg, duration_s, setpoin
                             msg_defs.BOOM_HEIGHT.name, msg_defs.BOOM_VALVE_COMMAND.name],
         'lockstep_periods_s': [plant_cfg['sample_time_s'], plant_cfg['sample_time_s'],
                                sensor_cfg['period_s'], controller_cfg['sample_time_s']],
-        'start_delay_s': 0.1,
+        'start_delay_s': DISCOVERY_DELAY_S,
     }
     pauses = lockstep_pauses(plant_cfg['faults'], 'boom_plant', msg_defs.BOOM_CYLINDER.name) + \
         lockstep_pauses(sensor_cfg['faults'], 'ultrasonic_sensor', msg_defs.BOOM_HEIGHT.name)

@@ -26,6 +26,8 @@ import msg_defs
 from sprayer_sim.loops.field_run import FIELD_RESOLUTION_M, spray_latencies_s
 from sprayer_sim.loops.rate_loop import sprayer_config
 from sprayer_sim.nodes.field_drive import field_drive
+# (DDS_ANNOUNCEMENT_PERIOD_S for the tests that hold DISCOVERY_DELAY_S against it.)
+from sprayer_sim.nodes.sim_clock import DDS_ANNOUNCEMENT_PERIOD_S, DISCOVERY_DELAY_S  # noqa
 from sprayer_sim.plants.sprayer import load_sprayer
 
 #: The nodes of the graph, in the order they are started (the clock last).
@@ -33,20 +35,14 @@ FIELD_NODES = ('field_drive', 'section_controller', 'rate_controller', 'sprayer_
                'sim_clock')
 #: Per lock-step topic, the graph's nodes that read it (the sim clock aside): the clock
 #: starts once each is connected, so no controller begins without the pose or the
-#: sections it runs on (in separate processes discovery can take seconds).
+#: sections it runs on (in separate processes discovery can take seconds), and then waits
+#: DISCOVERY_DELAY_S (the in-process run waits for its own match check instead): without
+#: it, field_drive matched the two controllers 0.9 s of wall time after the clock started,
+#: and the controllers ran the first 14 s of simulated time without a pose.
 CONSUMERS = {msg_defs.FLOW_MEASURED.name: 1,          # rate_controller
              msg_defs.FLOW_VALVE_COMMAND.name: 1,     # sprayer_plant
              msg_defs.VEHICLE_ODOMETRY.name: 2,       # section_controller, rate_controller
              msg_defs.SECTION_STATES.name: 2}         # rate_controller, sprayer_plant
-#: Wall time the clock waits, once it sees every lock-step publisher and CONSUMERS, before
-#: t > 0 [s] (``start_delay_s``; the in-process run waits for its own match check instead).
-#: The clock sees the graph from its own DDS participant; a producer in another process
-#: finds a consumer on its own, and one that missed the consumer's first announcements
-#: (Fast DDS: 5 in 0.5 s) finds it at the next one, 3 s later (the participant announcement
-#: period): field_drive matched the two controllers 0.9 s of wall time after the clock
-#: started, and the controllers ran the first 14 s of simulated time without a pose.
-DDS_ANNOUNCEMENT_PERIOD_S = 3.0
-DISCOVERY_DELAY_S = DDS_ANNOUNCEMENT_PERIOD_S + 0.5
 
 
 def _ros_value(value):

@@ -16,7 +16,7 @@ from sprayer_sim.faults import lockstep_pauses
 from sprayer_sim.harness.graph import SimGraph
 from sprayer_sim.loops.flow_loop import trace_from_rows, trace_row
 from sprayer_sim.nodes.flow_plant import FlowPlantNode
-from sprayer_sim.nodes.sim_clock import SimClockNode
+from sprayer_sim.nodes.sim_clock import DISCOVERY_DELAY_S, SimClockNode
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
 from sprayer_sim.scenarios.schedule import SEED_FLOW_DURATION_S, SEED_FLOW_SETPOINT_LPM
 
@@ -48,7 +48,7 @@ def clock_params(controller_cfg, plant_cfg, setpoint_lpm, duration_s):
     params = {
         'step_s': min(ts_c, ts_p), 'duration_s': float(duration_s),
         'lockstep_topics': [msg_defs.FLOW_MEASURED.name, msg_defs.FLOW_VALVE_COMMAND.name],
-        'lockstep_periods_s': [ts_p, ts_c], 'start_delay_s': 0.1,
+        'lockstep_periods_s': [ts_p, ts_c], 'start_delay_s': DISCOVERY_DELAY_S,
         'events_time_s': [t for t, _ in events],
         'events_topic': [msg_defs.FLOW_SETPOINT.name] * len(events),
         'events_value': [v for _, v in events],

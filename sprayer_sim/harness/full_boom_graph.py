@@ -25,7 +25,7 @@ from sprayer_sim.faults import lockstep_pauses
 from sprayer_sim.harness.graph import SimGraph
 from sprayer_sim.loops.full_boom_loop import FullBoomTrace
 from sprayer_sim.nodes.full_boom_plant import FullBoomPlantNode
-from sprayer_sim.nodes.sim_clock import SimClockNode
+from sprayer_sim.nodes.sim_clock import DISCOVERY_DELAY_S, SimClockNode
 from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
 from sprayer_sim.plants.full_boom_rig import FULL_BOOM_PLANT_PARAMS
 from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
@@ -90,7 +90,8 @@ def full_boom_clock_params(controller_cfg, plant_cfg, sensor_cfgs, duration_s, t
         topics += [msg_defs.BOOM_FRAME_IMU.name, msg_defs.CHASSIS_IMU.name]
         periods += [plant_cfg['imu_period_s']] * 2
     params = {'step_s': plant_cfg['sample_time_s'], 'duration_s': float(duration_s),
-              'lockstep_topics': topics, 'lockstep_periods_s': periods, 'start_delay_s': 0.1}
+              'lockstep_topics': topics, 'lockstep_periods_s': periods,
+              'start_delay_s': DISCOVERY_DELAY_S}
     if pauses:       # (an empty list parameter would be untyped)
         params['lockstep_pauses'] = pauses
     events = sorted((targets or {}).items())

@@ -40,6 +40,15 @@ from sprayer_control.ros.runner import run
 from sprayer_sim.harness.lockstep import Barrier, Event, EventPlayer, LockstepSchedule, parse_pause
 from sprayer_sim.scenarios.schedule import NS_PER_S, to_ns
 
+#: Fast DDS's participant announcement period [s]: a participant that missed another's first
+#: announcements (5 in 0.5 s) finds it at the next one, this much later.
+DDS_ANNOUNCEMENT_PERIOD_S = 3.0
+#: The clock's ``start_delay_s`` wherever its graph is separate processes (the launch files,
+#: ``ros2 run``) [s]: longer than an announcement period, so a producer that missed a
+#: consumer's first announcements has matched it by t > 0. An in-process harness checks the
+#: matches themselves instead (``discovered``) and does not wait.
+DISCOVERY_DELAY_S = DDS_ANNOUNCEMENT_PERIOD_S + 0.5
+
 SIM_CLOCK_PARAMS = (
     ParamSpec('step_s', 0.01, 'Clock step [s]; every lock-step period is a multiple of it.',
               lo=1e-6, hi=60.0, read_only=True),
@@ -67,10 +76,11 @@ SIM_CLOCK_PARAMS = (
     ParamSpec('republish_s', 0.1,
               'Wall time after which a tick still waiting is published again [s].',
               lo=1e-3, hi=3600.0, read_only=True),
-    ParamSpec('start_delay_s', 0.5,
+    ParamSpec('start_delay_s', DISCOVERY_DELAY_S,
               'Wall time to wait after every lock-step publisher (and lockstep_subscribers) '
               'is seen, before t > 0 [s]: what the clock sees, a producer in another '
-              'process may find only later (DDS discovery is per participant).',
+              'process may find only later (DDS discovery is per participant; a missed '
+              'announcement comes again 3 s later). Not waited in an in-process harness.',
               lo=0.0, hi=3600.0, read_only=True),
     ParamSpec('events_time_s', (), 'Scenario event times [s].', read_only=True),
     ParamSpec('events_topic', (), 'Scenario event topics (std_msgs/Float64 setpoints).',
