@@ -13,7 +13,7 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from sprayer_control.ros.launch_args import AUTO_PREFIX, FRAME_PREFIX_HELP, frame_prefix
+from sprayer_control.ros.launch_args import frame_prefix, MACHINE_PREFIX, MACHINE_PREFIX_HELP
 
 PACKAGE = 'sprayer_control'
 #: The flow controller's control laws (the node's `solver` parameter); '' keeps flow_file's.
@@ -77,6 +77,6 @@ def generate_launch_description():
             description='Extra boom_controller parameters loaded after boom_file, e.g. the '
                         'gains sprayer-tune-boom --out writes; empty: none.'),
         DeclareLaunchArgument(
-            'frame_prefix', default_value=AUTO_PREFIX, description=FRAME_PREFIX_HELP),
+            'frame_prefix', default_value=MACHINE_PREFIX, description=MACHINE_PREFIX_HELP),
         OpaqueFunction(function=_nodes),
     ])
