@@ -3,6 +3,7 @@ figures it takes from a watched run and the row it prints (the launches themselv
 launch_ros, which CI does not have)."""
 
 import math
+import re
 
 import pytest
 import shapely
@@ -59,3 +60,37 @@ def test_the_small_field_is_the_52_by_24_m_field_with_a_slanted_edge():
     assert field.is_valid and field.bounds == (0.0, 0.0, 52.0, 24.0)
     assert field.area == pytest.approx(960.0 + 144.0)
     assert set(field_launch.ROWS) == {'small', 'small_rtf4', 'demo'}
+
+
+def _numbers(text):
+    return [float(x) for x in re.findall(r'\d+(?:\.\d+)?', text)]
+
+
+def test_the_launch_pages_comparisons_hold_against_its_tables(repo):
+    """docs/launch.md: the demo field's launched runs (the table's field_24m row) came
+    within the overlap, skip and volume the sentence says of the in-process graph's table,
+    and ran the number of times slower it says than that table's wall time."""
+    text = (repo / 'docs' / 'launch.md').read_text()
+    row = next(line for line in text.splitlines()
+               if line.startswith('| `sprayer:=field_24m namespace:=left`'))
+    cells = row.split('|')
+    overlap, skip, volume = (_numbers(re.search(pattern, cells[3]).group(1)) for pattern in (
+        r'overlap ([\d. ]+)%', r'skip ([\d. ]+)%', r'counters ([\d. ]+) l'))
+    walls = _numbers(re.search(r'881\.4 s, ([\d. ]+) s', cells[2]).group(1))
+
+    def in_process(label):
+        line = next(line for line in text.splitlines() if line.startswith(f'| {label}'))
+        return _numbers(line.split('|')[2])
+    ref_overlap, ref_skip, _ = in_process('overlap, skip, sprayed outside')
+    (ref_volume,) = in_process('volume counted from the flowmeter')
+    (ref_wall,) = in_process('wall time')
+    within = re.search(r'came within ([\d.]+) points of overlap, ([\d.]+)\s+of skip and '
+                       r'([\d.]+) l of the same graph in one process',
+                       ' '.join(text.split()))
+    d_overlap, d_skip, d_volume = (float(x) for x in within.groups())
+    assert max(abs(v - ref_overlap) for v in overlap) <= d_overlap
+    assert max(abs(v - ref_skip) for v in skip) <= d_skip
+    assert max(abs(v - ref_volume) for v in volume) <= d_volume
+    slower = re.search(r'ran the demo field (\d+) to (\d+) times slower', ' '.join(text.split()))
+    lo, hi = (int(x) for x in slower.groups())
+    assert (round(min(walls) / ref_wall), round(max(walls) / ref_wall)) == (lo, hi)
