@@ -47,8 +47,13 @@ class NozzleCheck:
             return
         ratio = metered_lpm / expected
         outside = abs(ratio - 1.0) * 100.0 > self.band_pct
-        # A deviation that changes sign is another one: it starts again.
-        flipped = self._recent and (ratio > 1.0) != (self._recent[-1][1] > 1.0)
+        # A deviation that changes sign is another one: it starts again. So is one at another
+        # count of open nozzles: after a switch the meter and the boom's lines lag the
+        # nozzles for seconds (a valve's latency, a line refilling), and sections opening
+        # one after the other at a slanted headland would otherwise add their lags up to a
+        # deviation as long as the delay.
+        flipped = self._recent and ((ratio > 1.0) != (self._recent[-1][1] > 1.0)
+                                    or nozzles != self._nozzles)
         if not outside or flipped:
             self.reset()
         if not outside:
