@@ -143,7 +143,6 @@ def test_the_nozzle_check_by_hand():
     assert not check.active and check.message() is None
 
 
-
 def test_sections_opening_one_after_another_are_not_a_blocked_nozzle():
     """At a slanted headland the sections open one after the other, 3 s apart, and each time
     the meter lags the nozzles just opened (valve latency, a line refilling): below the band
@@ -157,6 +156,7 @@ def test_sections_opening_one_after_another_are_not_a_blocked_nozzle():
     for k in range(41, 41 + 35):                                 # then 10.2 s at 32 nozzles
         check.update(k * TS_NS, 0.7 * check.expected_lpm(3.0, 32), 3.0, 32)
     assert check.active and check.message().startswith('30 % less flow than 32 ISO 110-05')
+
 
 # --- rate bump and manual mode --------------------------------------------------------------
 
