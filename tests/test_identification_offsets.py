@@ -11,7 +11,7 @@ from sprayer_control.cli.identify import main as identify_main
 from sprayer_control.commissioning.design_rules import check_design, design_for
 from sprayer_control.commissioning.experiment import ExperimentData, write_csv
 from sprayer_control.commissioning.identification import alternatives, candidate_structures, \
-    identify, plant_set
+    identify, plant_ellipsoid
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos.identify_demo import closed_loop_test, prbs
 from sprayer_sim.loops.commissioning_loop import exact_model
@@ -41,7 +41,7 @@ def test_an_integrating_plant_is_identified_and_commissioned_with_its_integrator
             assert abs(sum(ident.model.a)) < 1e-12          # A(1) = 0: the root is 1
         # as sprayer-commission does: checked (and retuned) on the plants the record allows
         made = design_for(ident.model, ident.noise_std_lpm, alternatives=alternatives(ident),
-                          plant_set=plant_set(ident))
+                          ellipsoid=plant_ellipsoid(ident))
         assert made.check.passed, made.check.failures
         assert check_design(made.design, plant).passed          # and on the plant itself
         assert ident.duty0_pct == 0.0       # the plunger holds any flow at duty 0

@@ -9,7 +9,7 @@ from scipy.stats import chi2
 
 from sprayer_control.commissioning.design_rules import check_design, design_for
 from sprayer_control.commissioning.identification import (
-    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_set, Structure)
+    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_ellipsoid, plant_set, Structure)
 from sprayer_sim.demos.plant_set_demo import random_plant, record, sweep, truth_inside
 
 
@@ -37,7 +37,7 @@ def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
     set and the design written meets its limits on the plant."""
     rng = np.random.default_rng(3)
     for _ in range(17):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, noise = record(plant, rng)
     free = identify(data, structures=[structure])
     inside, dist = truth_inside(free, plant)
@@ -56,7 +56,7 @@ def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
     known = identify(data, structures=[Structure(structure.na, structure.nb, structure.nk,
                                                  structure.nc, integrator=True)])
     assert truth_inside(known, plant)[0]
-    made = design_for(known.model, known.noise_std_lpm, plant_set=plant_set(known))
+    made = design_for(known.model, known.noise_std_lpm, ellipsoid=plant_ellipsoid(known))
     assert made.check.passed
     assert check_design(made.design, truth, noise).passed
 
@@ -66,7 +66,7 @@ def test_the_set_is_the_stable_part_of_the_scaled_ellipsoid_of_the_estimate():
     (theta - theta_hat)^T (k Cov)^-1 (...) = chi2_p, its A stable or integrating; the points
     left out have a root outside the unit circle."""
     rng = np.random.default_rng(5)
-    plant, structure = random_plant(rng)
+    plant, structure, _ = random_plant(rng)
     data, _ = record(plant, rng)
     ident = identify(data, structures=[structure])
     assert ident.cov_scale >= 1.0
@@ -90,7 +90,7 @@ def test_the_covariance_scale_is_about_one_where_the_covariance_is_right():
     rng = np.random.default_rng(3)
     scales = {False: [], True: []}
     for _ in range(30):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, _ = record(plant, rng)
         try:
             ident = identify(data, structures=[structure])
@@ -108,7 +108,7 @@ def test_the_estimate_of_an_integrating_plant_is_the_minimum_the_truth_leads_to(
     and the reflection at the end left the estimate at 5498 against 4814, a1 0.96 off."""
     rng = np.random.default_rng(3)
     for _ in range(23):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, _ = record(plant, rng)
     assert abs(sum(plant.a)) < 1e-9
     n = int(round(ESTIMATION_SHARE * data.flow_lpm.size))
@@ -134,7 +134,7 @@ def test_a_known_integrator_s_estimate_is_the_minimum_the_truth_leads_to():
     ends within 2 of that minimum, the truth inside the set's 95 % ellipsoid."""
     rng = np.random.default_rng(3)
     for _ in range(66):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, _ = record(plant, rng)
     assert abs(sum(plant.a)) < 1e-9
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)

@@ -30,6 +30,7 @@ import math
 import numpy as np
 from scipy.signal import lfilter
 
+from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import LOOP_DELAY, SEED_FLOW_MODEL
 from sprayer_control.flow.psf import PsfStructure
@@ -63,11 +64,12 @@ class DesignRules:
     integrator_tol: a pole within this of z = 1 is an integrator; nu, delta, kappa: as the
     module docstring; t_grid: candidate T roots t1 in increasing order (0 for no filter);
     duty_noise_budget_pct: the duty std [%] that white flowmeter noise of the measured std
-    may cause; lambda_factors: the factors on λ tried, in order, until the design meets its
-    limits on every plant the record allows (both ways: a slower loop is not always the
-    safer one when the plant integrates); n2_factors: the largest of them bounds the
-    horizons (N2 up to that factor times the rules' own, and max_n2), each of which is
-    tried, shortest first, with those λ, λ scaled with that horizon's H1 energy.
+    may cause. The retuning when the design misses its limits on the plants the record
+    allows climbs over a grid of four axes, each in increasing order, from the rules' own
+    tuning: lambda_factors (on λ, both ways: a slower loop is not always the safer one when
+    the plant integrates), n2_factors (on N2, up to max_n2; λ scaled with that horizon's H1
+    energy), nu_values (Nu, at most the horizon) and retune_t_grid (t1, those at or above
+    the noise rule's); retune_steps: the most moves it makes.
     """
 
     settle_band_pct: float = 2.0
@@ -79,8 +81,11 @@ class DesignRules:
     kappa: float = SEED_KAPPA
     t_grid: tuple = (0.0, 0.5, 0.7, 0.8, 0.9)
     duty_noise_budget_pct: float = 5.0
-    lambda_factors: tuple = (1.0, 2.0, 0.5, 4.0, 0.25, 8.0, 16.0, 32.0, 64.0)
-    n2_factors: tuple = (1.0, 1.5, 2.0)
+    lambda_factors: tuple = (1.0 / 64, 1.0 / 16, 0.25, 0.5, 1.0, 2.0, 4.0, 16.0, 64.0, 256.0)
+    n2_factors: tuple = (1.0, 1.25, 1.5, 2.0, 3.0)
+    nu_values: tuple = (1, 2, 3)
+    retune_t_grid: tuple = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98)
+    retune_steps: int = 12
 
     def __post_init__(self):
         if not (math.isfinite(self.settle_band_pct) and 0.0 < self.settle_band_pct < 100.0):
@@ -96,6 +101,12 @@ class DesignRules:
         if not grid or any(not 0.0 <= t < 1.0 for t in grid) or list(grid) != sorted(grid):
             raise ValueError(f't_grid must be increasing values in [0, 1), got {self.t_grid}')
         object.__setattr__(self, 't_grid', grid)
+        for name in ('lambda_factors', 'n2_factors', 'nu_values', 'retune_t_grid'):
+            axis = tuple(getattr(self, name))
+            if not axis or list(axis) != sorted(set(axis)):
+                raise ValueError(f'{name} must be increasing, got {axis}')
+        if 1.0 not in self.lambda_factors or 1.0 not in self.n2_factors:
+            raise ValueError('lambda_factors and n2_factors must hold 1 (the rules\' own)')
 
 
 @dataclass(frozen=True)
@@ -300,53 +311,102 @@ def _with_t_filter(model, n2, nu, lam, noise_std_lpm, rules, limits):
     return chosen
 
 
-def _retunings(model, n2, nu, lam, noise_std_lpm, rules, limits, retune):
-    """(N2, λ factor, t1) to try in order: the rules' own (T by the noise budget), then,
-    when ``retune``, at each N2 from the rules' own to max(:attr:`DesignRules.n2_factors`)
-    times it (up to max_n2, one sample at a time) each of
-    :attr:`DesignRules.lambda_factors` with that t1 and the grid's larger ones (a slower
-    filter widens the robustness bound at high frequency)."""
-    tuning = _with_t_filter(model, n2, nu, lam, noise_std_lpm, rules, limits)[0]
-    own = -tuning.t[1] if len(tuning.t) > 1 else 0.0
-    yield n2, 1.0, own
-    if not retune:
-        return
-    # Every horizon from the rules' own up to the largest factor's, one sample at a time:
-    # the shortest that holds the set is the least detuned (seed 3 of the seed rig's
-    # records: N2 16 holds it, the 1.5 x step's 21 took 22-28 % more IAE).
-    longest = min(max(int(round(max(rules.n2_factors) * n2)), n2), rules.max_n2)
-    for longer in range(n2, longest + 1):
-        for factor in rules.lambda_factors:
-            for t1 in rules.t_grid:
-                if t1 >= own and (longer, factor, t1) != (n2, 1.0, own):
-                    yield longer, factor, t1
+#: Frequencies per part of the grid on which the retuning reads a candidate's margins with
+#: the model (the tuning it writes is checked on check_design's own grid).
+MARGIN_SEARCH_POINTS = 300
 
 
-def _worst_on_set(design, plant_set, noise_std_lpm, limits):
-    """(label, failures) of the first plant of ``plant_set`` (a list) the design misses its
-    limits on, None when it meets them on all. That plant is moved to the front of the
-    list: the next tuning tried is likely to miss on it as well, and is told so first."""
-    for i, (label, plant) in enumerate(plant_set):
-        check = check_design(design, plant, noise_std_lpm, limits)
-        if not check.passed:
-            plant_set.insert(0, plant_set.pop(i))
-            return label, check.failures
-    return None
+class _Retuning:
+    """The tunings the retuning climbs over (:class:`DesignRules`), each scored by the
+    radius r* of the largest ellipsoid of the set's shape on which it meets the limits over
+    the set's radius (> 1: it meets them on every plant of the set)."""
+
+    def __init__(self, model, n2, nu, own_t1, noise_std_lpm, rules, limits, ellipsoid,
+                 set_limits):
+        self.model, self.noise, self.rules = model, noise_std_lpm, rules
+        self.limits, self.ellipsoid, self.set_limits = limits, ellipsoid, set_limits
+        self.n2s = sorted({min(max(int(round(k * n2)), n2), rules.max_n2)
+                           for k in rules.n2_factors})
+        self.nus = sorted({min(v, n2) for v in rules.nu_values} | {nu})
+        self.t1s = sorted({t for t in rules.retune_t_grid if t >= own_t1} | {own_t1})
+        self.axes = (self.nus, self.n2s, list(rules.lambda_factors), self.t1s)
+        self.start = (self.nus.index(nu), self.n2s.index(n2),
+                      list(rules.lambda_factors).index(1.0), self.t1s.index(own_t1))
+        self.seen = {}
+
+    def tuning(self, index):
+        nu, n2, factor, t1 = (axis[i] for axis, i in zip(self.axes, index))
+        nu = min(nu, n2)
+        lam = factor * self.rules.kappa * self.rules.delta * _h1_energy(self.model, n2, nu)
+        return GpcTuning(n2=n2, nu=nu, lam=lam, delta=self.rules.delta,
+                         t=(1.0,) if t1 == 0.0 else (1.0, -t1))
+
+    def score(self, index):
+        """(score, tuning, design, set check): r* over the set's radius when the design
+        meets its limits on the model; when it does not, its smallest margin over its
+        limit, less 1 (in [-1, 0)); -2 when the loop with the model is unstable."""
+        if index not in self.seen:
+            tuning = self.tuning(index)
+            design = GpcDesign(self.model, tuning)
+            on_set = None
+            if not np.max(np.abs(design.closed_loop_poles())) < 1.0:
+                value = -2.0
+            else:
+                m = loop_margins(design, points=MARGIN_SEARCH_POINTS)
+                lim = self.limits
+                low = lim.min_gain_margin * m.gain_margin_low
+                ratio = min(m.gain_margin / lim.min_gain_margin,
+                            1.0 / low if low > 0 else math.inf,
+                            m.phase_margin_deg / lim.min_phase_margin_deg
+                            if math.isfinite(m.phase_margin_deg) else 0.0,
+                            m.modulus_margin / lim.min_modulus_margin)
+                if ratio < 1.0:
+                    value = ratio - 1.0
+                else:
+                    on_set = check_ellipsoid(design, self.ellipsoid, self.set_limits)
+                    value = on_set.radius / on_set.set_radius
+                    if value > 1.0 and not check_design(design, limits=lim).passed:
+                        value = 0.0
+            self.seen[index] = (value, tuning, design, on_set)
+        return self.seen[index]
+
+    def neighbours(self, index):
+        for k, axis in enumerate(self.axes):
+            for step in (-1, 1):
+                i = index[k] + step
+                if 0 <= i < len(axis):
+                    yield index[:k] + (i,) + index[k + 1:]
+
+    def climb(self):
+        """The first tuning of the climb (steepest ascent of the score from the rules'
+        own) that meets the limits on the set, else the best reached; and whether it
+        does."""
+        here = self.start
+        for _ in range(self.rules.retune_steps + 1):
+            if self.score(here)[0] > 1.0:
+                return self.score(here), True
+            step = max(self.neighbours(here), key=lambda i: self.score(i)[0])
+            if not self.score(step)[0] > self.score(here)[0]:
+                break
+            here = step
+        return self.score(here), False
 
 
 def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits(),
-               alternatives=(), plant_set=(), set_limits=None):
+               alternatives=(), ellipsoid=None, set_limits=None):
     """The :class:`Commissioning` of ``model`` (duty [%] to flow [l/min], delay as the
     flow controller's ``model_delay``) for white flowmeter noise of std ``noise_std_lpm``
     [l/min] (the identification's residual std). ``alternatives``: [(label, PolyModel)]
     the data fit as well (other structures, see
     :func:`~sprayer_control.commissioning.identification.alternatives`): the check fails
-    when the design's loop is unstable with any of them. ``plant_set``: [(label,
-    PolyModel)] the record allows (:func:`~sprayer_control.commissioning.identification.
-    plant_set`): the design must meet ``set_limits`` (default ``limits``) on every one of
-    them and ``limits`` on ``model``; when the rules' design does not, N2 by
-    :attr:`DesignRules.n2_factors`, λ by :attr:`DesignRules.lambda_factors` and T over the
-    grid's larger roots are tried until one does, and the check fails when none does."""
+    when the design's loop is unstable with any of them. ``ellipsoid``: the plants the
+    record allows (a :class:`~sprayer_control.commissioning.parameter_ellipsoid.
+    ParameterEllipsoid`, :func:`~sprayer_control.commissioning.identification.
+    plant_ellipsoid`): the design must meet ``set_limits`` (default ``limits``) on every one
+    of them (bounded over the whole ellipsoid, :func:`~sprayer_control.commissioning.
+    parameter_ellipsoid.check_ellipsoid`) and ``limits`` on ``model``; when the rules'
+    design does not, the retuning climbs over λ, N2, Nu and T (:class:`DesignRules`) until
+    one does, and the check fails when none it reaches does."""
     if not (math.isfinite(noise_std_lpm) and noise_std_lpm >= 0.0):
         raise ValueError(f'noise std must be >= 0 l/min, got {noise_std_lpm}')
     n2, n2_reason = horizons(model, rules)
@@ -357,36 +417,29 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
                f'Nu = {nu}, delta = {rules.delta:g} (seed 000)',
                f'lambda = {lam:.6g} = kappa {rules.kappa:.4f} x delta x mean diag(H1ᵀH1) '
                f'{energy:.6g} (seed 000\'s ratio)']
-    plant_set = list(plant_set)
     set_limits = limits if set_limits is None else set_limits
-    first = None
-    for n2_try, factor, t1 in _retunings(model, n2, nu, lam, noise_std_lpm, rules, limits,
-                                         bool(plant_set)):
-        t = (1.0,) if t1 == 0.0 else (1.0, -t1)
-        # λ scales with the H1 energy of the horizon it weighs against (the λ rule).
-        lam_n2 = lam if n2_try == n2 else rules.kappa * rules.delta * _h1_energy(
-            model, n2_try, nu)
-        tuning = GpcTuning(n2=n2_try, nu=nu, lam=factor * lam_n2, delta=rules.delta, t=t)
-        design = GpcDesign(model, tuning)
-        check = check_design(design, noise_std_lpm=noise_std_lpm, limits=limits)
-        set_failure = _worst_on_set(design, plant_set, noise_std_lpm, set_limits) \
-            if check.passed else ('the identified model', check.failures)
-        first = first or (tuning, design, check, set_failure)
-        if set_failure is None:
-            break
-    else:
-        # No tuning meets the limits on the set: the rules' own design, and why.
-        tuning, design, check, set_failure = first
-    if plant_set:
-        on_set = (f'stable with a gain margin of {set_limits.min_gain_margin:g}, a phase '
-                  f'margin of {set_limits.min_phase_margin_deg:g}° and a modulus margin of '
-                  f'{set_limits.min_modulus_margin:g} on all {len(plant_set)} plants the '
-                  'record allows')
-        if set_failure is None and tuning != first[0]:
-            reasons.append(f'retuned: N2 {tuning.n2}, lambda {tuning.lam:.6g}, T '
-                           f'{list(tuning.t)}: {on_set}')
-        elif set_failure is None:
-            reasons.append(on_set)
+    tuning, design, check = _with_t_filter(model, n2, nu, lam, noise_std_lpm, rules, limits)
+    set_failure = None
+    if ellipsoid is not None:
+        own_t1 = -tuning.t[1] if len(tuning.t) > 1 else 0.0
+        search = _Retuning(model, n2, nu, own_t1, noise_std_lpm, rules, limits, ellipsoid,
+                           set_limits)
+        (score, best, best_design, on_set), held = search.climb()
+        on_text = (f'a gain margin of {set_limits.min_gain_margin:g}, a phase margin of '
+                   f'{set_limits.min_phase_margin_deg:g}° and a modulus margin of '
+                   f'{set_limits.min_modulus_margin:g} on every plant of the '
+                   f'{100 * ellipsoid.level:g} % ellipsoid the record allows (bounded: '
+                   f'the nearest plant that reaches them is {score:.2f} of the way past its '
+                   f'edge)' if held else '')
+        if held and best != tuning:
+            tuning, design = best, best_design
+            check = check_design(design, noise_std_lpm=noise_std_lpm, limits=limits)
+            reasons.append(f'retuned: N2 {tuning.n2}, Nu {tuning.nu}, lambda '
+                           f'{tuning.lam:.6g}, T {list(tuning.t)}: {on_text}')
+        elif held:
+            reasons.append(on_text)
+        elif check.passed:
+            set_failure = (best, on_set, len(search.seen))
     t1 = -tuning.t[1] if len(tuning.t) > 1 else 0.0
     reasons.append(f'T = {list(tuning.t)}: flowmeter noise std {noise_std_lpm:.4g} l/min '
                    f'moves the duty by std {check.duty_noise_std_pct:.3g} % (budget '
@@ -399,17 +452,20 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
                         f'filter the meter or raise lambda')
     warnings += near_cancellations(model)
     failures = list(check.failures)
-    if set_failure is not None and check.passed:
-        label, missed = set_failure
-        failures.append(f'no lambda from x {min(rules.lambda_factors):g} to x '
-                        f'{max(rules.lambda_factors):g}, N2 up to x '
-                        f'{max(rules.n2_factors):g}, with T up to 1 - '
-                        f'{rules.t_grid[-1]:g} z^-1 meets the set\'s limits (gain margin '
-                        f'{set_limits.min_gain_margin:g}, phase margin '
+    if set_failure is not None:
+        best, on_set, tried = set_failure
+        reached = (f'; the best of them (N2 {best.n2}, Nu {best.nu}, lambda {best.lam:.6g}, '
+                   f'T {list(best.t)}): {on_set.failure()}' if on_set is not None else '')
+        failures.append(f'none of the {tried} tunings the retuning reached (lambda x '
+                        f'{min(rules.lambda_factors):g} to x {max(rules.lambda_factors):g}, '
+                        f'N2 up to x {max(rules.n2_factors):g}, Nu '
+                        f'{min(rules.nu_values)}-{max(rules.nu_values)}, T up to 1 - '
+                        f'{max(rules.retune_t_grid):g} z^-1) meets the set\'s limits (gain '
+                        f'margin {set_limits.min_gain_margin:g}, phase margin '
                         f'{set_limits.min_phase_margin_deg:g}°, modulus margin '
-                        f'{set_limits.min_modulus_margin:g}) on every plant the record '
-                        f'allows: with {label} {"; ".join(missed)}; record a longer or '
-                        f'richer test')
+                        f'{set_limits.min_modulus_margin:g}) on every plant of the '
+                        f'{100 * ellipsoid.level:g} % ellipsoid the record allows'
+                        f'{reached}; record a longer or richer test')
     for label, other in alternatives:
         rho = max(abs(p) for p in design.closed_loop_poles(other))
         if not rho < 1.0:

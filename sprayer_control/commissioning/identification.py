@@ -44,6 +44,7 @@ from scipy.signal import lfilter, lfiltic
 from scipy.stats import chi2, norm
 
 from sprayer_control.commissioning.experiment import ExperimentError
+from sprayer_control.commissioning.parameter_ellipsoid import ParameterEllipsoid
 from sprayer_control.flow.model import PolyModel
 
 #: Share of the record used for estimation; the rest validates.
@@ -1062,6 +1063,14 @@ def plant_set(ident, level=PLANT_SET_LEVEL, draws=PLANT_SET_DRAWS, seed=0):
         except ValueError:              # B all zeros: no plant
             continue
     return out
+
+
+def plant_ellipsoid(ident, level=PLANT_SET_LEVEL):
+    """The :class:`~sprayer_control.commissioning.parameter_ellipsoid.ParameterEllipsoid`
+    of the plants the record allows: the ``level`` confidence ellipsoid of the estimate
+    [a1.., beta..] whose boundary :func:`plant_set` samples (covariance
+    :attr:`Identification.cov` times :attr:`Identification.cov_scale`), all of it."""
+    return ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, level)
 
 
 #: A root of A this far outside the unit circle is unstable (an integrator put on the

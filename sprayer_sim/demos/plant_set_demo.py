@@ -21,44 +21,119 @@ from scipy.stats import chi2
 from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.experiment import ExperimentData
 from sprayer_control.commissioning.identification import (
-    identify, plant_set, PLANT_SET_DRAWS, PLANT_SET_LEVEL, Structure)
+    identify, plant_ellipsoid, PLANT_SET_LEVEL, Structure)
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos.identify_demo import closed_loop_test
 
 TS = 0.1
 
 
-def random_plant(rng):
-    """(plant, structure): a plant of 1-2 poles in (0.3, 0.95), 1-2 B coefficients, 0-3
-    samples of delay, with the plunger's integrator 40 % of the time, and its structure on
-    the record (nk: the sampling and the loop's sample added; C of A's order for white meter
-    noise)."""
-    na, nb, d = (int(v) for v in rng.integers([1, 1, 0], [3, 3, 4]))
+#: The plant mixes: issue 23's (na 1-3, nb 1-3, delay 0-4, C of degree 0-2, 10-40 dB,
+#: 500-2400 samples) and the narrower one of the first sweeps (1-2 poles, 1-2 B
+#: coefficients, 0-3 samples of delay, white meter noise, 10-20 dB, 400-900 samples, an
+#: integrating plant's P gain 0.3 / B(1) even where that loop is unstable and the duty's
+#: ±100 % bound holds it in a limit cycle).
+MIXES = {'issue': {'na': (1, 3), 'nb': (1, 3), 'delay': (0, 4), 'snr_db': (10.0, 40.0),
+                   'samples': (500, 2400), 'coloured': True, 'stable_gain': True},
+         'narrow': {'na': (1, 2), 'nb': (1, 2), 'delay': (0, 3), 'snr_db': (10.0, 20.0),
+                    'samples': (400, 900), 'coloured': False, 'stable_gain': False}}
+
+
+def random_plant(rng, mix='narrow'):
+    """(plant, structure): a plant of ``na`` poles in (0.3, 0.95), ``nb`` B coefficients,
+    ``delay`` samples of delay (ranges of :data:`MIXES`), with the plunger's integrator
+    40 % of the time, and its structure on the record (nk: the sampling and the loop's
+    sample added; C of A's order for white meter noise), and C: None for white meter noise;
+    in the issue's mix half of the plants have the equation noise ``C/A e`` instead, C of
+    degree 0-2 (roots in (-0.5, 0.8)), the structure's nc its degree."""
+    m = MIXES[mix]
+    ranges = np.array([m['na'], m['nb'], m['delay']])
+    na, nb, d = (int(v) for v in rng.integers(ranges[:, 0], ranges[:, 1] + 1))
     integrating = bool(rng.random() < 0.4)
     poles = rng.uniform(0.3, 0.95, na)
     a = np.poly(np.append(poles, 1.0) if integrating else poles)
     b = rng.uniform(0.2, 1.0, nb) * (0.05 if integrating else 0.5)
     plant = PolyModel(tuple(a), (0.0,) + tuple(b), d, TS)
-    return plant, Structure(na + integrating, nb, d + 2, na + integrating)
+    c = None
+    if m['coloured'] and rng.random() < 0.5:
+        c = tuple(np.atleast_1d(np.poly(rng.uniform(-0.5, 0.8, int(rng.integers(0, 3))))))
+    nc = na + integrating if c is None else len(c) - 1
+    return plant, Structure(na + integrating, nb, d + 2, nc), c
 
 
-def record(plant, rng):
-    """(ExperimentData, noise std): 400-900 samples at 10-20 dB SNR, a PRBS (held 2) in
-    open loop, or under a P controller for an integrating plant; the reading one sample
-    late, as the node's."""
-    n = int(rng.integers(400, 900))
-    if abs(sum(plant.a)) < 1e-9:
+def _closed_loop(plant, kp, dither, e, c):
+    """The reading (the plant's output one sample late, as the node's) of ``plant`` under
+    ``u = -kp reading + dither`` with the equation noise ``C e`` (``c`` None: no noise on
+    the equation), and u."""
+    n = dither.size
+    a, num = np.asarray(plant.a), np.asarray(plant.numerator)
+    c = np.ones(1) if c is None else np.asarray(c)
+    y, u = np.zeros(n + 1), np.zeros(n)
+    for k in range(n):
+        u[k] = -kp * (y[k - 1] if k else 0.0) + dither[k]
+        acc = 0.0
+        for i in range(1, min(a.size, k + 2)):
+            acc -= a[i] * y[k + 1 - i]
+        for i in range(min(num.size, k + 2)):
+            acc += num[i] * (u[k + 1 - i] if k + 1 - i < n else 0.0)
+        for i in range(min(c.size, k + 2)):
+            acc += c[i] * e[k + 1 - i]
+        y[k + 1] = acc
+    return np.concatenate([[0.0], y[:n - 1]]), u
+
+
+def stable_gain(plant):
+    """The P gain [% per l/min] of an integrating plant's record: 0.3 / B(1) when its loop
+    (the reading one sample late) is stable, else of its halvings (ten) the one whose loop
+    has the smallest largest pole: a long delay and slow poles take the loop across."""
+    a, num = np.asarray(plant.a), np.concatenate([[0.0], plant.numerator])
+
+    def radius(kp):
+        char = np.zeros(max(a.size, num.size))
+        char[:a.size] += a
+        char[:num.size] += kp * num
+        return float(np.max(np.abs(np.roots(np.trim_zeros(char, 'b')))))
+
+    kp = 0.3 / float(np.sum(plant.b))
+    return kp if radius(kp) < 1.0 else min((kp / 2.0 ** k for k in range(11)), key=radius)
+
+
+def record(plant, rng, mix='narrow', c=None):
+    """(ExperimentData, noise std): a record of the mix's length at its SNR, a PRBS (held 2)
+    in open loop, or under a P controller for an integrating plant; the reading one sample
+    late, as the node's. White meter noise, or with ``c`` the equation noise ``C/A e``
+    scaled to the SNR (its std in the record against that of the noise-free response);
+    the noise std returned is that of the meter noise, or of e."""
+    m = MIXES[mix]
+    n = int(rng.integers(*m['samples']))
+    integrating = abs(sum(plant.a)) < 1e-9
+    if integrating and c is None:
+        kp = stable_gain(plant) if m['stable_gain'] else 0.3 / float(np.sum(plant.b))
         data, clean = closed_loop_test(model=plant, noise_std_lpm=0.0, setpoint_lpm=0.0,
-                                       kp=0.3 / sum(plant.b), duration_s=n * TS,
+                                       kp=kp, duration_s=n * TS,
                                        seed=int(rng.integers(1 << 30)), dither_pct=10.0,
                                        hold=2)
         u = data.duty_pct
+    elif integrating:
+        dither = 10.0 * np.repeat(rng.integers(0, 2, n // 2 + 1) * 2.0 - 1.0, 2)[:n]
+        kp = stable_gain(plant)
+        clean, u_clean = _closed_loop(plant, kp, dither, np.zeros(n + 1), None)
+        e = rng.standard_normal(n + 1)
+        v, u_noise = _closed_loop(plant, kp, np.zeros(n), e, c)
+        scale = np.std(clean) / 10 ** (rng.uniform(*m['snr_db']) / 20.0) / np.std(v)
+        y, u = clean + scale * v, u_clean + scale * u_noise
+        return ExperimentData(np.arange(n) * TS, u, y, TS, 'random plant'), scale
     else:
         u = 10.0 * np.repeat(rng.integers(0, 2, n // 2 + 1) * 2.0 - 1.0, 2)[:n]
         clean = np.concatenate([[0.0], lfilter(plant.numerator, plant.a, u)[:-1]])
-    noise = np.std(clean) / 10 ** (rng.uniform(10.0, 20.0) / 20.0)
-    y = clean + noise * rng.standard_normal(n)
-    return ExperimentData(np.arange(n) * TS, u, y, TS, 'random plant'), noise
+    snr = 10 ** (rng.uniform(*m['snr_db']) / 20.0)
+    if c is None:
+        noise = np.std(clean) / snr
+        y = clean + noise * rng.standard_normal(n)
+        return ExperimentData(np.arange(n) * TS, u, y, TS, 'random plant'), noise
+    v = np.concatenate([[0.0], lfilter(c, plant.a, rng.standard_normal(n))[:-1]])
+    scale = np.std(clean) / snr / np.std(v)
+    return ExperimentData(np.arange(n) * TS, u, clean + scale * v, TS, 'random plant'), scale
 
 
 def truth_inside(ident, plant, level=PLANT_SET_LEVEL):
@@ -74,8 +149,8 @@ def truth_inside(ident, plant, level=PLANT_SET_LEVEL):
     return bool(dist <= chi2.ppf(level, p)), dist
 
 
-def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, draws=PLANT_SET_DRAWS,
-          known_integrator=True):
+def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_integrator=True,
+          mix='issue'):
     """Counts over ``plants`` random plants (seeded): identified, written and missed (the
     written design out of its limits on the true plant) with the identified model alone
     and with the plant set (:func:`plant_set` at ``level`` with ``draws`` random points);
@@ -93,8 +168,8 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, draws=PLA
            'missed_set_integrating': 0, 'refused_good_set_integrating': 0,
            'missed_set_how': []}
     for _ in range(plants):
-        plant, structure = random_plant(rng)
-        data, noise = record(plant, rng)
+        plant, structure, c = random_plant(rng, mix)
+        data, noise = record(plant, rng, mix, c)
         integrating = bool(abs(sum(plant.a)) < 1e-9)
         if known_integrator and integrating:
             structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
@@ -109,9 +184,9 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, draws=PLA
         out['truth_inside_set'] += inside
         out['truth_inside_set_integrating'] += int(inside and integrating)
         truth = plant.with_delay(1)
-        for key, points in (('model', ()), ('set', plant_set(ident, level, draws))):
+        for key, ellipsoid in (('model', None), ('set', plant_ellipsoid(ident, level))):
             made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
-                              plant_set=points)
+                              ellipsoid=ellipsoid)
             if made.check.passed:
                 out[f'written_{key}'] += 1
                 check = check_design(made.design, truth, noise, limits)
@@ -134,14 +209,14 @@ def main(argv=None):
     p.add_argument('--seed', type=int, default=3)
     p.add_argument('--level', type=float, default=PLANT_SET_LEVEL,
                    help=f'the plant set\'s confidence level (default {PLANT_SET_LEVEL:g})')
-    p.add_argument('--draws', type=int, default=PLANT_SET_DRAWS,
-                   help=f'random points of the set (default {PLANT_SET_DRAWS})')
+    p.add_argument('--mix', choices=sorted(MIXES), default='issue',
+                   help='the plant mix (default issue 23\'s)')
     p.add_argument('--free-integrator', action='store_true',
                    help='identify the integrating plants with a free pole, not the root at '
                         'z = 1 known')
     args = p.parse_args(argv)
-    print(json.dumps(sweep(args.plants, args.seed, level=args.level, draws=args.draws,
-                           known_integrator=not args.free_integrator),
+    print(json.dumps(sweep(args.plants, args.seed, level=args.level,
+                           known_integrator=not args.free_integrator, mix=args.mix),
                      indent=1, ensure_ascii=False))
     return 0
 

@@ -1,0 +1,82 @@
+"""The limits over a whole parameter ellipsoid, bounded (sprayer_control/commissioning/
+parameter_ellipsoid.py), against the margins of check_design plant by plant."""
+
+import numpy as np
+import pytest
+
+from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
+from sprayer_control.commissioning.identification import (
+    identify, plant_ellipsoid, plant_set, Structure)
+from sprayer_control.commissioning.parameter_ellipsoid import (
+    check_ellipsoid, ParameterEllipsoid)
+from sprayer_control.flow.gpc import GpcDesign, GpcTuning
+from sprayer_control.flow.model import PolyModel
+from sprayer_sim.demos.plant_set_demo import random_plant, record
+
+#: A second-order plant with a delay, and a covariance of [a1, a2, b1, b2] that a record
+#: of it might give.
+MODEL = PolyModel((1.0, -1.3, 0.4), (0.0, 0.05, 0.03), 2, 0.1)
+COV = np.diag([4e-3, 3e-3, 2e-5, 2e-5]) + 1e-3 * np.array(
+    [[0, -1, 0, 0], [-1, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]], float)
+
+
+def _x(ell, plant):
+    d = np.concatenate([plant.a[1:], plant.b[1:]]) - ell.theta
+    return np.linalg.lstsq(ell.axes, d, rcond=None)[0]
+
+
+def test_the_nearest_plant_is_on_the_limit_and_every_nearer_plant_meets_them():
+    """r* is where a limit is reached: the plant it names has that margin to 1e-6; 40
+    random plants nearer than r* meet every limit, plant by plant; the nearest plant
+    pushed 3 % further out in the same direction misses."""
+    made = design_for(MODEL, 0.05)
+    ell = ParameterEllipsoid.of(MODEL, COV, 0.95)
+    limits = CheckLimits()
+    bound = check_ellipsoid(made.design, ell, limits)
+    assert 0.0 < bound.radius < np.inf
+    at = check_design(made.design, bound.plant, limits=limits)
+    value = {'gain margin': min(at.gain_margin, 1.0 / max(at.gain_margin_low, 1e-300)),
+             'phase margin': at.phase_margin_deg,
+             'modulus margin': at.modulus_margin}[bound.limit]
+    target = {'gain margin': limits.min_gain_margin,
+              'phase margin': limits.min_phase_margin_deg,
+              'modulus margin': limits.min_modulus_margin}[bound.limit]
+    assert value == pytest.approx(target, rel=1e-6)
+    assert np.linalg.norm(_x(ell, bound.plant)) == pytest.approx(bound.radius, rel=1e-9)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        z = rng.standard_normal(ell.rank)
+        x = z / np.linalg.norm(z) * bound.radius * rng.uniform(0.0, 0.999) ** 0.25
+        assert check_design(made.design, ell.model(x), limits=limits).passed
+    beyond = ell.model(1.03 * _x(ell, bound.plant))
+    assert not check_design(made.design, beyond, limits=limits).passed
+
+
+def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it():
+    """Plant 63 of plant_set_demo's narrow mix, seed 3 (an integrator and two complex
+    poles), identified with its integrator known. The sampled check (2p + 8 points of the
+    95 % set) wrote N2 20, λ 7738.42, T 1 - 0.9 z^-1: it meets the limits on every sampled
+    point, yet a plant inside the set (0.87 of its radius in the bound's direction, taken
+    here at the set's edge) misses the gain margin. The bound retunes to a design that
+    meets the limits on that plant and on every sampled point."""
+    rng = np.random.default_rng(3)
+    for _ in range(64):
+        plant, structure, c = random_plant(rng)
+        data, _ = record(plant, rng, c=c)
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    sampled = GpcDesign(ident.model, GpcTuning(n2=20, nu=3, lam=7738.420532876316,
+                                               delta=15.0, t=(1.0, -0.9)))
+    points = plant_set(ident)
+    assert check_design(sampled).passed
+    assert all(check_design(sampled, p).passed for _, p in points)
+    ell = plant_ellipsoid(ident)
+    bound = check_ellipsoid(sampled, ell, CheckLimits())
+    assert bound.radius / ell.radius == pytest.approx(0.873, abs=0.005)
+    assert bound.limit == 'gain margin'
+    edge = ell.model(_x(ell, bound.plant) * ell.radius / bound.radius * 0.999)
+    assert not check_design(sampled, edge).passed
+    made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
+    assert made.check.passed
+    assert check_design(made.design, edge).passed
+    assert all(check_design(made.design, p).passed for _, p in points)
