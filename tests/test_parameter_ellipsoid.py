@@ -80,3 +80,26 @@ def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it()
     assert made.check.passed
     assert check_design(made.design, edge).passed
     assert all(check_design(made.design, p).passed for _, p in points)
+
+
+def test_the_cut_keeps_plants_with_a_root_near_minus_1_out_of_the_set():
+    """Plant 1 of the narrow mix, seed 3 (an integrator and two poles, recorded with a PRBS
+    held 2 samples: no power at Nyquist). Over the whole 95 % ellipsoid the rules' design
+    reaches its gain margin at Nyquist on a plant whose A(-1) is below 1 (a root near
+    z = -1); cut to A(-1) >= 1 the nearest plant meets the cut and lies further out."""
+    rng = np.random.default_rng(3)
+    for _ in range(2):
+        plant, structure, c = random_plant(rng)
+        data, _ = record(plant, rng, c=c)
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    design = design_for(ident.model, ident.noise_std_lpm).design
+    cov = ident.cov_scale * ident.cov
+    whole = check_ellipsoid(design, ParameterEllipsoid.of(ident.model, cov, 0.95, False),
+                            CheckLimits())
+    cut = check_ellipsoid(design, ParameterEllipsoid.of(ident.model, cov, 0.95),
+                          CheckLimits())
+    a_at = [float(np.polyval(np.asarray(b.plant.a)[::-1], -1.0)) for b in (whole, cut)]
+    assert whole.w_rad_s == pytest.approx(np.pi / 0.1, rel=1e-3)
+    assert a_at[0] < 1.0 <= a_at[1] + 1e-9
+    assert cut.radius > whole.radius

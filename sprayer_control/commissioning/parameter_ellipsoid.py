@@ -231,6 +231,12 @@ def _radii(num0, den0, dnum, dden, f, cut=None):
             extra = np.where((at_x0 < e) & (schur > 1e-12 * float(cv @ cv)),
                              (e - at_x0) ** 2 / schur, 0.0)
             full = full + extra
+            # and on the one equation of the rank-one case
+            q1 = q_r * u_r + q_i * u_i
+            at_x1 = -(gr * u_r + gi * u_i) * q1 / s
+            schur1 = float(cv @ cv) - q1 * q1 / s
+            rank1 = rank1 + np.where((at_x1 < e) & (schur1 > 1e-12 * float(cv @ cv)),
+                                     (e - at_x1) ** 2 / schur1, 0.0)
     singular = ~(det > 1e-12 * s * s)
     r2 = np.where(singular, rank1, full)
     r2 = np.where(np.isfinite(r2) & (r2 >= 0.0), r2, np.where(np.isnan(r2), np.inf, r2))
