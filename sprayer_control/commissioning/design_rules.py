@@ -319,34 +319,40 @@ MARGIN_SEARCH_POINTS = 300
 class _Retuning:
     """The tunings the retuning climbs over (:class:`DesignRules`), each scored by the
     radius r* of the largest ellipsoid of the set's shape on which it meets the limits over
-    the set's radius (> 1: it meets them on every plant of the set)."""
+    the set's radius (> 1: it meets them on every plant of the set). A climb on the rules'
+    grid first; where it stalls below 1, a second on a grid twice as fine around its end
+    (λ steps of √2 of the coarse ones, every N2, t1 every 0.01 up to 0.99)."""
 
     def __init__(self, model, n2, nu, own_t1, noise_std_lpm, rules, limits, ellipsoid,
                  set_limits):
         self.model, self.noise, self.rules = model, noise_std_lpm, rules
         self.limits, self.ellipsoid, self.set_limits = limits, ellipsoid, set_limits
-        self.n2s = sorted({min(max(int(round(k * n2)), n2), rules.max_n2)
-                           for k in rules.n2_factors})
-        self.nus = sorted({min(v, n2) for v in rules.nu_values} | {nu})
-        self.t1s = sorted({t for t in rules.retune_t_grid if t >= own_t1} | {own_t1})
-        self.axes = (self.nus, self.n2s, list(rules.lambda_factors), self.t1s)
-        self.start = (self.nus.index(nu), self.n2s.index(n2),
-                      list(rules.lambda_factors).index(1.0), self.t1s.index(own_t1))
+        n2s = sorted({min(max(int(round(k * n2)), n2), rules.max_n2)
+                      for k in rules.n2_factors})
+        nus = sorted({min(v, n2) for v in rules.nu_values} | {nu})
+        t1s = sorted({t for t in rules.retune_t_grid if t >= own_t1} | {own_t1})
+        self.coarse = (nus, n2s, list(rules.lambda_factors), t1s)
+        lams = sorted(set(rules.lambda_factors) | {math.sqrt(x * y) for x, y in zip(
+            rules.lambda_factors[:-1], rules.lambda_factors[1:])})
+        fine_t = np.round(np.arange(own_t1, 0.99 + 1e-9, 0.01), 2).tolist()
+        self.fine = (nus, list(range(n2s[0], n2s[-1] + 1)), lams,
+                     sorted(set(fine_t) | set(t1s)))
+        self.start = (nu, n2, 1.0, own_t1)
         self.seen = {}
 
-    def tuning(self, index):
-        nu, n2, factor, t1 = (axis[i] for axis, i in zip(self.axes, index))
+    def tuning(self, values):
+        nu, n2, factor, t1 = values
         nu = min(nu, n2)
         lam = factor * self.rules.kappa * self.rules.delta * _h1_energy(self.model, n2, nu)
         return GpcTuning(n2=n2, nu=nu, lam=lam, delta=self.rules.delta,
                          t=(1.0,) if t1 == 0.0 else (1.0, -t1))
 
-    def score(self, index):
+    def score(self, values):
         """(score, tuning, design, set check): r* over the set's radius when the design
         meets its limits on the model; when it does not, its smallest margin over its
         limit, less 1 (in [-1, 0)); -2 when the loop with the model is unstable."""
-        if index not in self.seen:
-            tuning = self.tuning(index)
+        if values not in self.seen:
+            tuning = self.tuning(values)
             design = GpcDesign(self.model, tuning)
             on_set = None
             if not np.max(np.abs(design.closed_loop_poles())) < 1.0:
@@ -367,29 +373,35 @@ class _Retuning:
                     value = on_set.radius / on_set.set_radius
                     if value > 1.0 and not check_design(design, limits=lim).passed:
                         value = 0.0
-            self.seen[index] = (value, tuning, design, on_set)
-        return self.seen[index]
+            self.seen[values] = (value, tuning, design, on_set)
+        return self.seen[values]
 
-    def neighbours(self, index):
-        for k, axis in enumerate(self.axes):
+    @staticmethod
+    def _neighbours(axes, values):
+        for k, axis in enumerate(axes):
+            i = min(range(len(axis)), key=lambda j: abs(axis[j] - values[k]))
             for step in (-1, 1):
-                i = index[k] + step
-                if 0 <= i < len(axis):
-                    yield index[:k] + (i,) + index[k + 1:]
+                if 0 <= i + step < len(axis) and axis[i + step] != values[k]:
+                    yield values[:k] + (axis[i + step],) + values[k + 1:]
 
-    def climb(self):
-        """The first tuning of the climb (steepest ascent of the score from the rules'
-        own) that meets the limits on the set, else the best reached; and whether it
-        does."""
-        here = self.start
+    def _climb(self, axes, here):
         for _ in range(self.rules.retune_steps + 1):
             if self.score(here)[0] > 1.0:
-                return self.score(here), True
-            step = max(self.neighbours(here), key=lambda i: self.score(i)[0])
+                return here, True
+            step = max(self._neighbours(axes, here), key=lambda v: self.score(v)[0])
             if not self.score(step)[0] > self.score(here)[0]:
                 break
             here = step
-        return self.score(here), False
+        return here, False
+
+    def climb(self):
+        """The first tuning of the climbs (steepest ascent of the score from the rules'
+        own) that meets the limits on the set, else the best reached; and whether it
+        does."""
+        here, held = self._climb(self.coarse, self.start)
+        if not held:
+            here, held = self._climb(self.fine, here)
+        return self.score(here), held
 
 
 def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits(),

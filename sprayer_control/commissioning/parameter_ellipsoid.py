@@ -28,21 +28,23 @@ stable at θ̂ and ``1 + L != 0`` everywhere on the set (``-1`` is in F) every p
 set has a stable loop (zero exclusion: the characteristic polynomial's constant term is 1,
 its roots move continuously with θ).
 
-The set is cut to ``A(z = -1) >= 1`` (:meth:`ParameterEllipsoid.cut`), a half-space in θ: every
-A whose roots lie in the right half of the z-plane meets it (``|1 + p| >= 1`` for each root
-p there), which a flow plant sampled at least four times per period of its fastest mode
-does. A record whose input has little power near Nyquist (a PRBS held 2 samples has none
-at π/Ts) leaves A(-1) loose, and the ellipsoid then reaches plants with a root near z = -1
-whose gain at Nyquist is many times the plant's: no physical valve, and no tuning meets a
-gain margin on them. With the cut the smallest ``||x||`` is that of the minimum-norm
-solution, or, when it is on the wrong side, of the three equations with the cut active
-(its Schur complement on the 2x2 solve). The estimate itself must meet the cut (else the
-set is not cut). Otherwise this is the whole ellipsoid, the plants with a root outside the
-unit circle included (the identification scores those -inf: the record does not allow
-them); a sampled set drops them, the bound does not, and is conservative by that much.
+The set is cut to half-spaces in θ that every stable sampled flow plant meets
+(:func:`plant_cuts`): ``A(z = -1) >= 1`` (each root of A in the right half of the z-plane)
+and ``A(1) >= 0`` (``A'(1) >= 0`` beside a known integrator). A record whose input has
+little power near Nyquist (a PRBS held 2 samples has none at π/Ts) leaves A(-1) loose, and
+the ellipsoid then reaches plants with a root near z = -1 whose gain at Nyquist is many
+times the plant's; a near-cancelling pole and zero at z = 1 leaves A(1) loose, and it
+reaches plants with a second root past 1. No tuning meets a gain margin on those, and
+neither is a flow plant. With the cuts the smallest ``||x||`` is that of the minimum-norm
+solution with each set of cuts active in turn (a bordered Gram solve), the smallest that
+meets the others. A cut the estimate itself does not meet is left out. Otherwise this is
+the whole ellipsoid, the plants with a root outside the unit circle included (the
+identification scores those -inf: the record does not allow them); a sampled set drops
+them, the bound does not, and is conservative by that much.
 """
 
 from dataclasses import dataclass
+import itertools
 import math
 
 import numpy as np
@@ -82,13 +84,13 @@ class ParameterEllipsoid:
     delay: int
     sample_time_s: float
     level: float
-    right_half: bool = False
+    cuts: tuple = ()
 
     @classmethod
-    def of(cls, model, cov, level, right_half=True):
+    def of(cls, model, cov, level, cut=True):
         """The ``level`` ellipsoid of ``model`` (a PolyModel, the estimate) with the
-        covariance ``cov`` of [a1.., b1..] (already scaled), cut to ``A(-1) >= 1`` when
-        ``right_half`` and the estimate meets it."""
+        covariance ``cov`` of [a1.., b1..] (already scaled); ``cut``: cut to the plants
+        that can be stable and sampled flow plants (:func:`plant_cuts`)."""
         cov = np.asarray(cov, float)
         values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
         keep = values > 1e-12 * max(float(np.max(values)), 1e-300)
@@ -98,20 +100,20 @@ class ParameterEllipsoid:
             raise ValueError(f'the covariance is {cov.shape[0]} x {cov.shape[0]} but the '
                              f'model has {theta.size} parameters')
         radius = float(np.sqrt(chi2.ppf(level, p))) if p else 0.0
+        axes = vectors[:, keep] * np.sqrt(values[keep])
         na = len(model.a) - 1
-        right_half = bool(right_half) and float(np.polyval(np.asarray(model.a)[::-1],
-                                                           -1.0)) >= 1.0
-        return cls(theta=theta, axes=vectors[:, keep] * np.sqrt(values[keep]),
-                   radius=radius, na=na, delay=model.delay,
+        return cls(theta=theta, axes=axes, radius=radius, na=na, delay=model.delay,
                    sample_time_s=model.sample_time_s, level=float(level),
-                   right_half=right_half)
+                   cuts=plant_cuts(theta, axes, na) if cut else ())
 
-    def cut(self):
-        """(c, e): the set's cut ``c x >= e`` in x (shape (p,), scalar), None when uncut."""
-        if not self.right_half:
-            return None
-        sign = (-1.0) ** np.arange(1, self.na + 1)
-        return sign @ self.axes[:self.na], -float(sign @ self.theta[:self.na])
+    def cut_in_x(self):
+        """(normals, offsets): the cuts as ``normals x >= offsets`` in x, shapes (J, p) and
+        (J,)."""
+        if not self.cuts:
+            return np.zeros((0, self.rank)), np.zeros(0)
+        normals = np.array([c for _, c, _ in self.cuts])
+        offsets = np.array([e for _, _, e in self.cuts])
+        return normals @ self.axes, offsets - normals @ self.theta
 
     @property
     def rank(self):
@@ -131,6 +133,37 @@ class ParameterEllipsoid:
         if np.linalg.norm(self.axes @ x - d) > 1e-9 * max(1.0, np.linalg.norm(d)):
             return math.inf
         return float(np.linalg.norm(x))
+
+
+#: The cuts' tolerance: the estimate meets a cut when it is at most this far on its wrong
+#: side (a known integrator's A(1) = 0 is within rounding of 0).
+CUT_TOL = 1e-9
+
+
+def plant_cuts(theta, axes, na):
+    """The half-spaces ``c θ >= e`` (tuples (name, c, e), c of shape (len(theta),)) the
+    plants of the set are cut to, each kept only when the estimate meets it:
+
+    * ``A(-1) >= 1``: every root of A in the right half of the z-plane meets it
+      (``|1 + p| >= 1`` for each such root p), as a flow plant sampled at least four
+      times per period of its fastest mode does;
+    * ``A(1) >= 0`` (a stable A has ``A(1) = Π(1 - p) > 0``), or, when the estimate's A has
+      a known integrator (A(1) = 0 and no direction of the set moves it),
+      ``A'(1) = -Σ i a_i >= 0`` for the rest of A: no second root at or past z = 1 on the
+      real axis, where B's zero near 1 would cancel it (the pair the record cannot
+      place)."""
+    theta, axes = np.asarray(theta, float), np.asarray(axes, float)
+    k = np.arange(1, na + 1)
+    pad = np.zeros(theta.size - na)
+    at_minus_1 = np.concatenate([(-1.0) ** k, pad])
+    at_1 = np.concatenate([np.ones(na), pad])
+    known = abs(1.0 + at_1 @ theta) <= CUT_TOL and np.all(np.abs(at_1 @ axes) <= CUT_TOL)
+    cuts = [('A(-1) >= 1', at_minus_1, 0.0)]
+    if known:
+        cuts.append(("A'(1) >= 0", np.concatenate([-k.astype(float), pad]), 0.0))
+    else:
+        cuts.append(('A(1) >= 0', at_1, -1.0))
+    return tuple((name, c, e) for name, c, e in cuts if c @ theta >= e - CUT_TOL)
 
 
 def limit_edge(limits):
@@ -197,49 +230,74 @@ def _responses(ell, psf, w):
     return num0, den0, dnum, dden
 
 
-def _radii(num0, den0, dnum, dden, f, cut=None):
-    """||x|| of the minimum-norm x with L = f (and ``c x >= e`` when ``cut`` is (c, e)):
-    shape (n, len(f)) (inf: no such x)."""
+def _with_cuts(r0, t, k, offsets):
+    """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
+    the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (...)), t = N x0 (..., J),
+    k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,); J <= 2. With the cuts S
+    active the solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``,
+    δ = e_S - t_S, and ``N x = t + k_·S k_SS⁻¹ δ``; the smallest that meets the other cuts
+    is the minimum (a convex problem: it is one of them)."""
+    j = offsets.size
+    tol = 1e-9 * (1.0 + np.abs(offsets))
+    best = np.where(np.all(t >= offsets - tol, axis=-1), r0, np.inf) if j else r0
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for i in range(j):
+            d = offsets[i] - t[..., i]
+            kii = k[..., i, i]
+            r2 = r0 + d * d / kii
+            ok = (kii > 0) & (d > 0)
+            for other in range(j):
+                if other != i:
+                    ok &= t[..., other] + k[..., other, i] * d / kii >= offsets[other] \
+                        - tol[other]
+            best = np.where(ok & (r2 < best), r2, best)
+        if j == 2:
+            d0, d1 = offsets[0] - t[..., 0], offsets[1] - t[..., 1]
+            k00, k01, k11 = k[..., 0, 0], k[..., 0, 1], k[..., 1, 1]
+            det = k00 * k11 - k01 * k01
+            r2 = r0 + (k11 * d0 * d0 - 2.0 * k01 * d0 * d1 + k00 * d1 * d1) / det
+            best = np.where((det > 0) & (r2 < best), r2, best)
+    return best
+
+
+def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
+    """||x|| of the minimum-norm x with L = f and ``normals x >= offsets`` (``cut``, at
+    most two): shape (n, len(f)) (inf: no such x)."""
+    normals, offsets = cut
+    if normals.shape[0] == 0:
+        normals = np.zeros((0, dnum.shape[-1]))
+    nn = normals @ normals.T
     g0 = num0[:, None] - f[None, :] * den0[:, None]                     # (n, k)
     h = dnum[:, None, :] - f[None, :, None] * dden[:, None, :]          # (n, k, p)
     hr, hi = h.real, h.imag
     a = np.einsum('nkp,nkp->nk', hr, hr)
     b = np.einsum('nkp,nkp->nk', hr, hi)
     c = np.einsum('nkp,nkp->nk', hi, hi)
-    det = a * c - b * b
     gr, gi = g0.real, g0.imag
+    qr, qi = hr @ normals.T, hi @ normals.T                             # (n, k, J)
+    det = a * c - b * b
+    s = a + c
     with np.errstate(divide='ignore', invalid='ignore'):
-        full = (c * gr * gr - 2.0 * b * gr * gi + a * gi * gi) / det
-        # M Mᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation's
-        # solution, if the other holds already.
-        s = a + c
+        # rhs = -g0; (RRᵀ)⁻¹ = [[c, -b], [-b, a]] / det.
+        wr, wi = -(c * gr - b * gi) / det, -(a * gi - b * gr) / det
+        r0 = -(gr * wr + gi * wi)
+        t = qr * wr[..., None] + qi * wi[..., None]
+        vr = (c[..., None] * qr - b[..., None] * qi) / det[..., None]
+        vi = (a[..., None] * qi - b[..., None] * qr) / det[..., None]
+        k = nn - (qr[..., :, None] * vr[..., None, :] + qi[..., :, None] * vi[..., None, :])
+        full = _with_cuts(r0, t, k, offsets)
+        # R Rᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation
+        # u_r Re + u_i Im, if the other holds already.
         u_r, u_i = np.sqrt(a / s), np.sign(b) * np.sqrt(c / s)
-        along = (gr * u_r + gi * u_i) ** 2 / s
+        rhs1 = -(gr * u_r + gi * u_i)
+        q1 = u_r[..., None] * qr + u_i[..., None] * qi
+        t1 = q1 * (rhs1 / s)[..., None]
+        k1 = nn - q1[..., :, None] * q1[..., None, :] / s[..., None, None]
+        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets)
         across = np.abs(gr * u_i - gi * u_r)
-        scale = np.abs(g0) + 1e-300
-        rank1 = np.where(across <= 1e-9 * scale, along, np.inf)
-        if cut is not None:
-            cv, e = cut
-            q_r, q_i = hr @ cv, hi @ cv                                  # M c
-            w_r = (c * gr - b * gi) / det                                # G^-1 rhs
-            w_i = (a * gi - b * gr) / det
-            v_r = (c * q_r - b * q_i) / det                              # G^-1 M c
-            v_i = (a * q_i - b * q_r) / det
-            # rhs = -g0: c x0 = -(q . w); with the cut active the Schur complement.
-            at_x0 = -(q_r * w_r + q_i * w_i)
-            schur = float(cv @ cv) - (q_r * v_r + q_i * v_i)
-            extra = np.where((at_x0 < e) & (schur > 1e-12 * float(cv @ cv)),
-                             (e - at_x0) ** 2 / schur, 0.0)
-            full = full + extra
-            # and on the one equation of the rank-one case
-            q1 = q_r * u_r + q_i * u_i
-            at_x1 = -(gr * u_r + gi * u_i) * q1 / s
-            schur1 = float(cv @ cv) - q1 * q1 / s
-            rank1 = rank1 + np.where((at_x1 < e) & (schur1 > 1e-12 * float(cv @ cv)),
-                                     (e - at_x1) ** 2 / schur1, 0.0)
-    singular = ~(det > 1e-12 * s * s)
-    r2 = np.where(singular, rank1, full)
-    r2 = np.where(np.isfinite(r2) & (r2 >= 0.0), r2, np.where(np.isnan(r2), np.inf, r2))
+    one = np.where(across <= 1e-9 * (np.abs(g0) + 1e-300), one, np.inf)
+    r2 = np.where(~(det > 1e-12 * s * s), one, full)
+    r2 = np.where(np.isnan(r2), np.inf, r2)
     return np.sqrt(np.maximum(r2, 0.0))
 
 
@@ -250,10 +308,16 @@ def _nearest(ell, psf, w, f):
     h = dnum[0] - f * dden[0]
     m, rhs = np.vstack([h.real, h.imag]), -np.array([g0.real, g0.imag])
     x = np.linalg.pinv(m) @ rhs
-    cut = ell.cut()
-    if cut is not None and cut[0] @ x < cut[1]:
-        x = np.linalg.pinv(np.vstack([m, cut[0]])) @ np.append(rhs, cut[1])
-    return x
+    normals, offsets = ell.cut_in_x()
+    best = None
+    for size in range(len(offsets) + 1):
+        for act in itertools.combinations(range(len(offsets)), size):
+            act = list(act)
+            y = np.linalg.pinv(np.vstack([m, normals[act]])) @ np.append(rhs, offsets[act])
+            if np.all(normals @ y >= offsets - 1e-9 * (1.0 + np.abs(offsets))) and (
+                    best is None or y @ y < best @ best):
+                best = y
+    return x if best is None else best
 
 
 def check_ellipsoid(design, ell, limits, points=GRID_POINTS):
@@ -265,7 +329,7 @@ def check_ellipsoid(design, ell, limits, points=GRID_POINTS):
     edge, which = limit_edge(limits)
     w = bound_grid(ell.sample_time_s, points)
     num0, den0, dnum, dden = _responses(ell, psf, w)
-    cut = ell.cut()
+    cut = ell.cut_in_x()
     r = _radii(num0, den0, dnum, dden, edge, cut)
     per_w = np.min(r, axis=1)
     if not np.any(np.isfinite(per_w)):
