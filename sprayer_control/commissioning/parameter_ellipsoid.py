@@ -230,13 +230,15 @@ def _responses(ell, psf, w):
     return num0, den0, dnum, dden
 
 
-def _with_cuts(r0, t, k, offsets):
+def _with_cuts(r0, t, k, offsets, nn):
     """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
     the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (...)), t = N x0 (..., J),
     k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,); J <= 2. With the cuts S
     active the solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``,
     δ = e_S - t_S, and ``N x = t + k_·S k_SS⁻¹ δ``; the smallest that meets the other cuts
-    is the minimum (a convex problem: it is one of them)."""
+    is the minimum (a convex problem: it is one of them). nn = N Nᵀ (J, J) scales the
+    test of a degenerate k (a cut the equations fix, as A(-1) at Nyquist: it is met by
+    every solution or by none, and is no active set)."""
     j = offsets.size
     tol = 1e-9 * (1.0 + np.abs(offsets))
     best = np.where(np.all(t >= offsets - tol, axis=-1), r0, np.inf) if j else r0
@@ -245,7 +247,7 @@ def _with_cuts(r0, t, k, offsets):
             d = offsets[i] - t[..., i]
             kii = k[..., i, i]
             r2 = r0 + d * d / kii
-            ok = (kii > 0) & (d > 0)
+            ok = (kii > 1e-9 * nn[i, i]) & (d > 0)
             for other in range(j):
                 if other != i:
                     ok &= t[..., other] + k[..., other, i] * d / kii >= offsets[other] \
@@ -256,7 +258,8 @@ def _with_cuts(r0, t, k, offsets):
             k00, k01, k11 = k[..., 0, 0], k[..., 0, 1], k[..., 1, 1]
             det = k00 * k11 - k01 * k01
             r2 = r0 + (k11 * d0 * d0 - 2.0 * k01 * d0 * d1 + k00 * d1 * d1) / det
-            best = np.where((det > 0) & (r2 < best), r2, best)
+            ok = (k00 > 1e-9 * nn[0, 0]) & (det > 1e-9 * nn[0, 0] * nn[1, 1])
+            best = np.where(ok & (r2 >= r0) & (r2 < best), r2, best)
     return best
 
 
@@ -285,7 +288,7 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
         vr = (c[..., None] * qr - b[..., None] * qi) / det[..., None]
         vi = (a[..., None] * qi - b[..., None] * qr) / det[..., None]
         k = nn - (qr[..., :, None] * vr[..., None, :] + qi[..., :, None] * vi[..., None, :])
-        full = _with_cuts(r0, t, k, offsets)
+        full = _with_cuts(r0, t, k, offsets, nn)
         # R Rᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation
         # u_r Re + u_i Im, if the other holds already.
         u_r, u_i = np.sqrt(a / s), np.sign(b) * np.sqrt(c / s)
@@ -293,7 +296,7 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
         q1 = u_r[..., None] * qr + u_i[..., None] * qi
         t1 = q1 * (rhs1 / s)[..., None]
         k1 = nn - q1[..., :, None] * q1[..., None, :] / s[..., None, None]
-        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets)
+        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets, nn)
         across = np.abs(gr * u_i - gi * u_r)
     one = np.where(across <= 1e-9 * (np.abs(g0) + 1e-300), one, np.inf)
     r2 = np.where(~(det > 1e-12 * s * s), one, full)
