@@ -36,8 +36,9 @@ the ellipsoid then reaches plants with a root near z = -1 whose gain at Nyquist 
 times the plant's; a near-cancelling pole and zero at z = 1 leaves A(1) loose, and it
 reaches plants with a second root past 1. No tuning meets a gain margin on those, and
 neither is a flow plant. With the cuts the smallest ``||x||`` is that of the minimum-norm
-solution with each set of cuts active in turn (a bordered Gram solve), the smallest that
-meets the others. A cut the estimate itself does not meet is left out. Otherwise this is
+solution with each set of cuts active in turn (the Schur complement of the 2x2 solve), the
+smallest that meets the others. A cut the estimate itself does not meet is moved out to
+the estimate. Otherwise this is
 the whole ellipsoid, the plants with a root outside the unit circle included (the
 identification scores those -inf: the record does not allow them); a sampled set drops
 them, the bound does not, and is conservative by that much.
@@ -135,14 +136,16 @@ class ParameterEllipsoid:
         return float(np.linalg.norm(x))
 
 
-#: The cuts' tolerance: the estimate meets a cut when it is at most this far on its wrong
-#: side (a known integrator's A(1) = 0 is within rounding of 0).
+#: A known integrator's A(1) = 0, and no direction of the set moves it, to within this.
 CUT_TOL = 1e-9
 
 
 def plant_cuts(theta, axes, na):
     """The half-spaces ``c θ >= e`` (tuples (name, c, e), c of shape (len(theta),)) the
-    plants of the set are cut to, each kept only when the estimate meets it:
+    plants of the set are cut to, each moved out to the estimate when the estimate is on
+    its wrong side (the set must hold the estimate, whose loop is the one checked stable:
+    an estimate with a root near -1, or its integrator just past 1, is cut at its own
+    A(-1) or A(1)):
 
     * ``A(-1) >= 1``: every root of A in the right half of the z-plane meets it
       (``|1 + p| >= 1`` for each such root p), as a flow plant sampled at least four
@@ -163,7 +166,7 @@ def plant_cuts(theta, axes, na):
         cuts.append(("A'(1) >= 0", np.concatenate([-k.astype(float), pad]), 0.0))
     else:
         cuts.append(('A(1) >= 0', at_1, -1.0))
-    return tuple((name, c, e) for name, c, e in cuts if c @ theta >= e - CUT_TOL)
+    return tuple((name, c, min(e, float(c @ theta))) for name, c, e in cuts)
 
 
 def limit_edge(limits):
