@@ -8,9 +8,10 @@ import pytest
 import yaml
 
 from sprayer_control.cli import commission, gpc_design
-from sprayer_control.commissioning.design_rules import check_design, design_for, DesignRules
+from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.experiment import read_csv
-from sprayer_control.commissioning.identification import alternatives, plant_set
+from sprayer_control.commissioning.identification import plant_ellipsoid, plant_set
+from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid, ParameterEllipsoid
 from sprayer_control.common.params import from_file_value
 from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS, FlowController
 from sprayer_sim.demos import excitation_demo
@@ -175,21 +176,31 @@ def test_the_documented_ten_records_are_what_the_page_says(repo):
         assert f'{name}: 10 of 10 written, largest IAE ratio {worst:.3f}' in doc
 
 
-def test_the_set_retunes_to_the_shortest_horizon_that_holds_it(tmp_path):
-    """Seed 3 of the seed rig's ten records: the rules' design (N2 14) misses the set's
-    gain margin and no λ or T at N2 14 meets the limits on every point of it. The retuning
-    takes the shortest horizon that does, N2 16, and its steps are within issue 23's 1.2
-    of the exact linearisation's design by the same rules."""
+def test_the_set_retunes_seed_3_on_the_whole_cut_set(tmp_path):
+    """Seed 3 of the seed rig's ten records: the estimate has a root at -0.90 (A(-1) =
+    0.33), the integrator and 0.685. The rules' design (N2 14, λ 0.188) reaches the gain
+    margin on a plant inside the 95 % set; the retuning's N2 18, λ 0.590 meets the limits
+    on all of it, cut at the estimate's A(-1) (uncut, the set reaches a plant with a root at
+    -1, whose gain margin no tuning meets at Nyquist), and on every sampled point; its steps
+    are within issue 23's 1.2 of the exact linearisation's design by the same rules."""
     run = commission_sprayer('seed_rig', 15.0, str(tmp_path / 'seed3.csv'),
                              noise_std_lpm=0.1, seed=3)
     ident, made = run.identification, run.commissioning
-    points = plant_set(ident)
-    args = (ident.model, ident.noise_std_lpm)
-    fixed = design_for(*args, rules=DesignRules(n2_factors=(1.0,)),
-                       alternatives=alternatives(ident), plant_set=points)
-    assert not fixed.check.passed and fixed.tuning.n2 == 14
-    assert 'gain margin' in fixed.check.failures[-1]
-    assert made.check.passed and made.tuning.n2 == 16
-    assert all(check_design(made.design, p, ident.noise_std_lpm).passed for _, p in points)
+    assert np.min(np.abs(ident.model.poles() + 0.90)) < 0.01
+    ell = plant_ellipsoid(ident)
+    rules_own = design_for(ident.model, ident.noise_std_lpm)
+    assert rules_own.tuning.n2 == 14 and rules_own.check.passed
+    missed = check_ellipsoid(rules_own.design, ell, CheckLimits())
+    assert not missed.passed and missed.limit == 'gain margin'
+    assert made.check.passed and (made.tuning.n2, made.tuning.nu) == (18, 3)
+    assert made.tuning.lam == pytest.approx(0.5904, rel=1e-3)
+    assert check_ellipsoid(made.design, ell, CheckLimits()).passed
+    uncut = check_ellipsoid(made.design, ParameterEllipsoid.of(
+        ident.model, ident.cov_scale * ident.cov, 0.95, cut=False), CheckLimits())
+    assert not uncut.passed
+    assert uncut.w_rad_s == pytest.approx(np.pi / 0.3, rel=1e-3)
+    assert np.min(np.abs(uncut.plant.poles() + 1.0)) < 0.01
+    assert all(check_design(made.design, p, ident.noise_std_lpm).passed
+               for _, p in plant_set(ident))
     for mine, reference in run.steps['own rules']:
         assert mine.iae <= 1.2 * reference.iae

@@ -9,24 +9,26 @@ from scipy.stats import chi2
 
 from sprayer_control.commissioning.design_rules import check_design, design_for
 from sprayer_control.commissioning.identification import (
-    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_ellipsoid, plant_set, Structure)
+    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_ellipsoid, plant_set,
+    Structure)
 from sprayer_sim.demos.plant_set_demo import random_plant, record, sweep, truth_inside
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
-    """The first 23 random plants of seed 3 (docs/commissioning.md has 100), each
-    identified in its own structure, an integrating plant's with its root at z = 1 known:
-    no design written misses its limits on the plant, from the identified model alone or
-    with the set; the truth lies inside the set's 95 % ellipsoid for 21 of the 23, all 10
-    integrating ones. The set refuses 2 plants whose own design meets its limits, both
-    integrating."""
+    """The first 23 random plants of seed 3 of issue 23's mix (docs/commissioning.md has
+    100), each identified in its own structure, an integrating plant's with its root at
+    z = 1 known: no design written misses its limits on the plant, from the identified
+    model alone or with the set; the truth lies inside the set's 95 % ellipsoid for 20 of
+    the 23, all 6 integrating ones. The model alone writes 20 (the rules' design misses
+    its limits on the model for 3); the set's retuning, which also starts from a design
+    that misses on its model, writes all 23 and refuses none."""
     out = sweep(23, seed=3)
     assert out['identified'] == 23
-    assert (out['written_model'], out['missed_model']) == (23, 0)
-    assert (out['written_set'], out['missed_set']) == (21, 0)
-    assert out['truth_inside_set'] == 21
-    assert (out['identified_integrating'], out['truth_inside_set_integrating']) == (10, 10)
-    assert out['refused_good_set'] == out['refused_good_set_integrating'] == 2
+    assert (out['written_model'], out['missed_model']) == (20, 0)
+    assert (out['written_set'], out['missed_set']) == (23, 0)
+    assert out['truth_inside_set'] == 20
+    assert (out['identified_integrating'], out['truth_inside_set_integrating']) == (6, 6)
+    assert out['refused_set'] == out['refused_good_set'] == 0
 
 
 def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
@@ -154,3 +156,29 @@ def test_a_known_integrator_s_estimate_is_the_minimum_the_truth_leads_to():
     from_truth = least_squares(lambda z: _residuals(_invertible(z, inner), dy, u - fit.duty0,
                                                     inner), x0, method='lm')
     assert e.size * np.log(float(e @ e) / (2.0 * from_truth.cost)) < 2.0
+
+
+def test_the_issue_mix_spans_issue_23_s_plants_and_its_records_stay_bounded():
+    """Issue 23's mix: na 1-3, nb 1-3, delay 0-4, the integrator 40 % of the time, C of
+    degree 0-2 on half of the plants (white meter noise on the others), 500-2400 samples.
+    An integrating plant is recorded under a P gain its loop is stable with: at 0.3 / B(1)
+    plant 3 of seed 3 (the integrator, three poles, delay 3) diverged to 1e102."""
+    rng = np.random.default_rng(3)
+    seen = {'na': set(), 'nb': set(), 'delay': set(), 'nc': set()}
+    for i in range(60):
+        plant, structure, c = random_plant(rng, 'issue')
+        integrating = abs(sum(plant.a)) < 1e-9
+        seen['na'].add(len(plant.a) - 1 - integrating)
+        seen['nb'].add(len(plant.b) - 1)
+        seen['delay'].add(plant.delay)
+        if c is not None:
+            seen['nc'].add(len(c) - 1)
+            assert structure.nc == len(c) - 1
+        if i < 12:
+            data, _ = record(plant, rng, 'issue', c)
+            assert 500 <= data.flow_lpm.size < 2400
+            assert np.max(np.abs(data.flow_lpm)) < 1e4
+        else:
+            record(plant, rng, 'issue', c)
+    assert seen == {'na': {1, 2, 3}, 'nb': {1, 2, 3}, 'delay': {0, 1, 2, 3, 4},
+                    'nc': {0, 1, 2}}

@@ -441,8 +441,8 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
                    f'{set_limits.min_phase_margin_deg:g}° and a modulus margin of '
                    f'{set_limits.min_modulus_margin:g} on every plant of the '
                    f'{100 * ellipsoid.level:g} % ellipsoid the record allows (bounded: '
-                   f'the nearest plant that reaches them is {score:.2f} of the way past its '
-                   f'edge)' if held else '')
+                   f'the nearest plant that reaches them lies at {score:.2f} times the '
+                   f'set\'s radius)' if held else '')
         if held and best != tuning:
             tuning, design = best, best_design
             check = check_design(design, noise_std_lpm=noise_std_lpm, limits=limits)

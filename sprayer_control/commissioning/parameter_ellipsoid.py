@@ -211,8 +211,8 @@ class EllipsoidCheck:
         if self.passed:
             return None
         level = self.radius / self.set_radius
-        return (f'the {self.limit} is reached at {self.w_rad_s:.3g} rad/s by a plant '
-                f'{level:.2f} of the way to the set\'s edge (A = '
+        return (f'the {self.limit} is reached at {self.w_rad_s:.3g} rad/s by a plant at '
+                f'{level:.2f} times the set\'s radius (A = '
                 f'{[round(v, 6) for v in self.plant.a]}, B = '
                 f'{[float(f"{v:.6g}") for v in self.plant.b]})')
 
