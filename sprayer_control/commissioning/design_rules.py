@@ -439,10 +439,9 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
         (score, best, best_design, on_set), held = search.climb()
         on_text = (f'a gain margin of {set_limits.min_gain_margin:g}, a phase margin of '
                    f'{set_limits.min_phase_margin_deg:g}° and a modulus margin of '
-                   f'{set_limits.min_modulus_margin:g} on every plant of the '
-                   f'{100 * ellipsoid.level:g} % ellipsoid the record allows (bounded: '
-                   f'the nearest plant that reaches them lies at {score:.2f} times the '
-                   f'set\'s radius)' if held else '')
+                   f'{set_limits.min_modulus_margin:g} on all the plants the record allows '
+                   f'(the {100 * ellipsoid.level:g} % ellipsoid, bounded: the nearest plant '
+                   f'that reaches them lies at {score:.2f} times its radius)' if held else '')
         if held and best != tuning:
             tuning, design = best, best_design
             check = check_design(design, noise_std_lpm=noise_std_lpm, limits=limits)
