@@ -182,3 +182,22 @@ def test_the_issue_mix_spans_issue_23_s_plants_and_its_records_stay_bounded():
             record(plant, rng, 'issue', c)
     assert seen == {'na': {1, 2, 3}, 'nb': {1, 2, 3}, 'delay': {0, 1, 2, 3, 4},
                     'nc': {0, 1, 2}}
+
+
+def test_the_documented_sweep_table_is_what_its_sentences_say(repo):
+    """docs/commissioning.md's 100-plant table: no design written with the set misses on
+    its plant; the plants refused whose own design meets the limits are 1 at 95 %, 2 at
+    99 %, 1 with a free pole and 2 on the narrow mix, as the sentences after it say."""
+    doc = (repo / 'docs' / 'commissioning.md').read_text()
+    rows = [[c.strip() for c in line.strip('|').split('|')] for line in doc.splitlines()
+            if line.startswith(('| issue |', '| narrow |'))]
+    sets = {(r[0], r[1], r[2]): r for r in rows if 'set' in r[2]}
+    assert len(sets) == 4 and all(r[6] == '0' for r in sets.values())
+    refused = {k: int(r[7]) for k, r in sets.items()}
+    assert refused == {('issue', 'known', 'the 95 % set'): 1,
+                       ('issue', 'known', 'the 99 % set'): 2,
+                       ('issue', 'free pole', 'the 95 % set'): 1,
+                       ('narrow', 'known', 'the 95 % set'): 2}
+    assert ('is met but for one plant at 95 % (two at 99 %, one with a free pole)'
+            in ' '.join(doc.split()))
+    assert 'On the narrow mix 2 plants are refused' in ' '.join(doc.split())
