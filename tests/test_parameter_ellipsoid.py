@@ -3,14 +3,16 @@ parameter_ellipsoid.py), against the margins of check_design plant by plant."""
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 
 from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.identification import (
     identify, plant_ellipsoid, plant_set, Structure)
 from sprayer_control.commissioning.parameter_ellipsoid import (
-    check_ellipsoid, ParameterEllipsoid)
+    _radii, _responses, check_ellipsoid, ParameterEllipsoid)
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
+from sprayer_control.flow.psf import PsfStructure
 from sprayer_sim.demos.plant_set_demo import random_plant, record
 
 #: A second-order plant with a delay, and a covariance of [a1, a2, b1, b2] that a record
@@ -26,9 +28,10 @@ def _x(ell, plant):
 
 
 def test_the_nearest_plant_is_on_the_limit_and_every_nearer_plant_meets_them():
-    """r* is where a limit is reached: the plant it names has that margin to 1e-6; 40
-    random plants nearer than r* meet every limit, plant by plant; the nearest plant
-    pushed 3 % further out in the same direction misses."""
+    """r* is where a limit is reached: the plant it names has that margin to 1e-6 and meets
+    the set's cuts; 40 random plants nearer than r* that meet the cuts meet every limit,
+    plant by plant; the nearest plant pushed 3 % further out in the same direction
+    misses."""
     made = design_for(MODEL, 0.05)
     ell = ParameterEllipsoid.of(MODEL, COV, 0.95)
     limits = CheckLimits()
@@ -42,12 +45,18 @@ def test_the_nearest_plant_is_on_the_limit_and_every_nearer_plant_meets_them():
               'phase margin': limits.min_phase_margin_deg,
               'modulus margin': limits.min_modulus_margin}[bound.limit]
     assert value == pytest.approx(target, rel=1e-6)
+    normals, offsets = ell.cut_in_x()
     assert np.linalg.norm(_x(ell, bound.plant)) == pytest.approx(bound.radius, rel=1e-9)
+    assert np.all(normals @ _x(ell, bound.plant) >= offsets - 1e-9)
+    assert len(ell.cuts) == 2 and np.all(offsets <= 0.0)        # the estimate inside both
     rng = np.random.default_rng(0)
-    for _ in range(40):
+    checked = 0
+    while checked < 40:
         z = rng.standard_normal(ell.rank)
         x = z / np.linalg.norm(z) * bound.radius * rng.uniform(0.0, 0.999) ** 0.25
-        assert check_design(made.design, ell.model(x), limits=limits).passed
+        if np.all(normals @ x >= offsets):
+            assert check_design(made.design, ell.model(x), limits=limits).passed
+            checked += 1
     beyond = ell.model(1.03 * _x(ell, bound.plant))
     assert not check_design(made.design, beyond, limits=limits).passed
 
@@ -103,3 +112,52 @@ def test_the_cut_keeps_plants_with_a_root_near_minus_1_out_of_the_set():
     assert whole.w_rad_s == pytest.approx(np.pi / 0.1, rel=1e-3)
     assert a_at[0] < 1.0 <= a_at[1] + 1e-9
     assert cut.radius > whole.radius
+
+
+def test_the_nearest_plant_with_the_cuts_is_the_minimum_a_general_solver_finds():
+    """Plant 1 of the narrow mix: at the point of the limits' edge where the uncut set
+    reaches the gain margin (Nyquist, where L is real and the two equations are one) and at
+    0.9 and 0.5 of Nyquist, the closed form's nearest plant with the cuts is no further than
+    what SLSQP finds (minimise ||x||² with L = f and both cuts as constraints, 12 random
+    starts), and at Nyquist the uncut one is on the wrong side of a cut."""
+    rng = np.random.default_rng(3)
+    for _ in range(2):
+        plant, structure, c = random_plant(rng)
+        data, _ = record(plant, rng, c=c)
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    design = design_for(ident.model, ident.noise_std_lpm).design
+    ell = plant_ellipsoid(ident)
+    uncut = ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, 0.95, cut=False)
+    whole = check_ellipsoid(design, uncut, CheckLimits())
+    psf = PsfStructure.from_design(design)
+    normals, offsets = ell.cut_in_x()
+    assert np.any(normals @ _x(ell, whole.plant) < offsets)
+    nyquist = np.pi / ell.sample_time_s
+    assert whole.w_rad_s == pytest.approx(nyquist)
+
+    def loop(x, w):
+        z_inv = np.exp(-1j * w * ell.sample_time_s)
+        m = ell.model(x)
+        return (np.polyval(psf.fr[::-1], z_inv) * np.polyval(m.numerator[::-1], z_inv)) / (
+            np.polyval(psf.ceq_den[::-1], z_inv) * np.polyval(np.asarray(m.a)[::-1], z_inv))
+
+    f = complex(loop(_x(ell, whole.plant), nyquist).real)
+    for w in (nyquist, 0.9 * nyquist, 0.5 * nyquist):
+        closed = float(_radii(*_responses(ell, psf, np.array([w])), np.array([f]),
+                              (normals, offsets))[0, 0])
+        # at Nyquist L is real for every plant: one equation
+        parts = 1 if w == nyquist else 2
+        constraints = [{'type': 'eq', 'fun': lambda x: [(loop(x, w) - f).real,
+                                                        (loop(x, w) - f).imag][:parts]},
+                       {'type': 'ineq', 'fun': lambda x: normals @ x - offsets}]
+        found = []
+        for _ in range(12):
+            x0 = 3.0 * rng.standard_normal(ell.rank)
+            out = minimize(lambda x: x @ x, x0, method='SLSQP', constraints=constraints,
+                           options={'ftol': 1e-14, 'maxiter': 1000})
+            if out.success and abs(loop(out.x, w) - f) < 1e-7 * abs(f) and np.all(
+                    normals @ out.x >= offsets - 1e-9):
+                found.append(float(np.linalg.norm(out.x)))
+        assert found, w
+        assert min(found) == pytest.approx(closed, rel=1e-4), w
