@@ -1,14 +1,16 @@
 """The check against the plants the record allows, over random plants.
 
-``python -m sprayer_sim.demos.plant_set_demo --plants 100`` draws plants like issue 23's
-(1-2 poles in (0.3, 0.95), 1-2 B coefficients, 0-3 samples of delay, the plunger's
-integrator 40 % of the time), records each for 400-900 samples at 10-20 dB SNR, identifies
-it in its own structure (an integrating plant with its root at z = 1 known, as
-``sprayer-identify --integrator``) and designs from the estimate with and without the plant set. It
-counts the written designs that miss their limits on the true plant, and the plants refused
-whose own design (the rules on the true plant) meets its limits. ``--level`` and
-``--draws`` set the plant set's confidence and its number of random points;
-``--free-integrator`` identifies the integrating plants with a free pole instead.
+``python -m sprayer_sim.demos.plant_set_demo --plants 100`` draws plants of issue 23's mix
+(:data:`MIXES`: 1-3 poles in (0.3, 0.95), 1-3 B coefficients, 0-4 samples of delay, the
+plunger's integrator 40 % of the time, white meter noise or the equation noise C/A e with
+C of degree 0-2, 500-2400 samples at 10-40 dB SNR; ``--mix narrow`` the narrower one of the
+first sweeps), identifies each in its own structure (an integrating plant with its root at
+z = 1 known, as ``sprayer-identify --integrator``) and designs from the estimate with the
+identified model alone and with the plant set's bound
+(:func:`~sprayer_control.commissioning.identification.plant_ellipsoid`). It counts the
+written designs that miss their limits on the true plant, and the plants refused whose own
+design (the rules on the true plant) meets its limits. ``--level`` sets the plant set's
+confidence; ``--free-integrator`` identifies the integrating plants with a free pole.
 """
 
 import argparse
@@ -138,8 +140,9 @@ def record(plant, rng, mix='narrow', c=None):
 
 def truth_inside(ident, plant, level=PLANT_SET_LEVEL):
     """Whether ``plant`` (its coefficients in the identified structure) lies inside the
-    ``level`` ellipsoid :func:`plant_set` draws its points from (the covariance times
-    ``cov_scale``), and its squared Mahalanobis distance from the estimate."""
+    ``level`` ellipsoid the check bounds (:func:`plant_ellipsoid`: the covariance times
+    ``cov_scale``), and its squared Mahalanobis distance from the estimate. The truths of
+    both mixes meet the set's cuts (poles in (0.3, 0.95) and at 1)."""
     truth = plant.with_delay(1)
     d = (np.concatenate([ident.model.a[1:], ident.model.b[1:]])
          - np.concatenate([truth.a[1:], truth.b[1:]]))
@@ -153,13 +156,14 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
           mix='issue'):
     """Counts over ``plants`` random plants (seeded): identified, written and missed (the
     written design out of its limits on the true plant) with the identified model alone
-    and with the plant set (:func:`plant_set` at ``level`` with ``draws`` random points);
+    and with the plant set (the bound over :func:`plant_ellipsoid` at ``level``);
     refused by the set, and of those the plants whose own design meets its limits; the
     integrating plants among the missed and wrongly refused, and the limits each design
     written with the set misses on its plant; the coverage: of the identified (stable,
     integrating) plants, those inside the set's ``level`` ellipsoid.
     ``known_integrator``: an integrating plant is identified with its root at z = 1 in the
-    structure (:attr:`Structure.integrator`), else with a free pole."""
+    structure (:attr:`Structure.integrator`), else with a free pole; ``mix``: a key of
+    :data:`MIXES`."""
     rng = np.random.default_rng(seed)
     out = {'plants': plants, 'identified': 0, 'identified_integrating': 0,
            'truth_inside_set': 0, 'truth_inside_set_integrating': 0,
