@@ -2,6 +2,8 @@
 short noisy records, the designs written that miss their limits on the plant itself, and
 the plants refused whose own design meets them."""
 
+import ast
+
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
@@ -201,3 +203,40 @@ def test_the_documented_sweep_table_is_what_its_sentences_say(repo):
     assert ('is met but for one plant at 95 % (two at 99 %, one with a free pole)'
             in ' '.join(doc.split()))
     assert 'On the narrow mix 2 plants are refused' in ' '.join(doc.split())
+
+
+def test_the_plant_the_issue_mix_refuses_is_one_its_record_cannot_tell_from_a_cancellation():
+    """Plant 92 of seed 3 of issue 23's mix (the integrator, poles 0.944 and 0.361, delay
+    3), identified with the integrator known (the third pole at -0.58, a zero at 2.07): its
+    own design meets the limits and the truth is inside the set (0.25 of its radius), but
+    the set, its covariance scaled
+    x3.18, reaches plants with a second root near 1 that a zero of B nearly cancels; the
+    best tuning the retuning reaches meets the phase margin only to 0.37 of the radius,
+    and nothing is written."""
+    rng = np.random.default_rng(3)
+    for _ in range(93):
+        plant, structure, c = random_plant(rng, 'issue')
+        data, noise = record(plant, rng, 'issue', c)
+    assert abs(sum(plant.a)) < 1e-9 and plant.delay == 3
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    assert ident.cov_scale == pytest.approx(3.18, abs=0.01)
+    assert np.min(np.abs(ident.model.poles() + 0.58)) < 0.005
+    assert np.roots(np.trim_zeros(np.asarray(ident.model.b), 'f')) == pytest.approx(
+        [2.07], abs=0.005)
+    truth = plant.with_delay(1)
+    assert design_for(truth, noise).check.passed
+    ell = plant_ellipsoid(ident)
+    assert ell.mahalanobis(truth) / ell.radius == pytest.approx(0.25, abs=0.01)
+    made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
+    assert not made.check.passed
+    failure = made.check.failures[-1]
+    assert 'the phase margin is reached' in failure and 'at 0.37 times' in failure
+    a = failure[failure.index('(A = ') + 5:failure.index('], B')] + ']'
+    b = failure[failure.index('B = ') + 4:failure.index(']);') + 1]
+    a, b = np.array(ast.literal_eval(a)), np.array(ast.literal_eval(b))
+    inner = np.roots(np.polydiv(a, [1.0, -1.0])[0])
+    zero = np.roots(np.trim_zeros(b, 'f'))
+    assert np.allclose(sorted(inner, key=np.imag), [0.988 - 0.025j, 0.988 + 0.025j],
+                       atol=2e-3)
+    assert zero == pytest.approx([0.98], abs=5e-3)
