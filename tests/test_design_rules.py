@@ -115,6 +115,12 @@ def test_a_design_on_the_wrong_plant_fails_its_check():
 def test_bad_rules_and_noise_are_refused():
     with pytest.raises(ValueError, match='t_grid'):
         DesignRules(t_grid=(0.8, 0.5))
+    with pytest.raises(ValueError, match='lambda_factors must be increasing'):
+        DesignRules(lambda_factors=(1.0, 4.0, 2.0))
+    with pytest.raises(ValueError, match='must hold 1'):
+        DesignRules(n2_factors=(1.5, 2.0))
+    with pytest.raises(ValueError, match='fine_t_max'):
+        DesignRules(fine_t_max=1.0)
     with pytest.raises(ValueError, match='noise'):
         design_for(SEED, -1.0)
     with pytest.raises(ValueError, match='noise'):

@@ -69,7 +69,8 @@ class DesignRules:
     tuning: lambda_factors (on λ, both ways: a slower loop is not always the safer one when
     the plant integrates), n2_factors (on N2, up to max_n2; λ scaled with that horizon's H1
     energy), nu_values (Nu, at most the horizon) and retune_t_grid (t1, those at or above
-    the noise rule's); retune_steps: the most moves it makes.
+    the noise rule's; the finer climb's go up to fine_t_max); retune_steps: the most moves
+    each climb makes.
     """
 
     settle_band_pct: float = 2.0
@@ -85,6 +86,7 @@ class DesignRules:
     n2_factors: tuple = (1.0, 1.25, 1.5, 2.0, 3.0)
     nu_values: tuple = (1, 2, 3)
     retune_t_grid: tuple = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98)
+    fine_t_max: float = 0.99
     retune_steps: int = 12
 
     def __post_init__(self):
@@ -105,6 +107,8 @@ class DesignRules:
             axis = tuple(getattr(self, name))
             if not axis or list(axis) != sorted(set(axis)):
                 raise ValueError(f'{name} must be increasing, got {axis}')
+        if not 0.0 <= self.fine_t_max < 1.0:
+            raise ValueError(f'fine_t_max must be in [0, 1), got {self.fine_t_max}')
         if 1.0 not in self.lambda_factors or 1.0 not in self.n2_factors:
             raise ValueError('lambda_factors and n2_factors must hold 1 (the rules\' own)')
 
@@ -321,7 +325,7 @@ class _Retuning:
     radius r* of the largest ellipsoid of the set's shape on which it meets the limits over
     the set's radius (> 1: it meets them on every plant of the set). A climb on the rules'
     grid first; where it stalls below 1, a second on a grid twice as fine around its end
-    (λ steps of √2 of the coarse ones, every N2, t1 every 0.01 up to 0.99)."""
+    (λ steps of √2 of the coarse ones, every N2, t1 every 0.01 up to fine_t_max)."""
 
     def __init__(self, model, n2, nu, own_t1, noise_std_lpm, rules, limits, ellipsoid,
                  set_limits):
@@ -334,7 +338,7 @@ class _Retuning:
         self.coarse = (nus, n2s, list(rules.lambda_factors), t1s)
         lams = sorted(set(rules.lambda_factors) | {math.sqrt(x * y) for x, y in zip(
             rules.lambda_factors[:-1], rules.lambda_factors[1:])})
-        fine_t = np.round(np.arange(own_t1, 0.99 + 1e-9, 0.01), 2).tolist()
+        fine_t = np.round(np.arange(own_t1, rules.fine_t_max + 1e-9, 0.01), 2).tolist()
         self.fine = (nus, list(range(n2s[0], n2s[-1] + 1)), lams,
                      sorted(set(fine_t) | set(t1s)))
         self.start = (nu, n2, 1.0, own_t1)
@@ -471,7 +475,8 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
                         f'{min(rules.lambda_factors):g} to x {max(rules.lambda_factors):g}, '
                         f'N2 up to x {max(rules.n2_factors):g}, Nu '
                         f'{min(rules.nu_values)}-{max(rules.nu_values)}, T up to 1 - '
-                        f'{max(rules.retune_t_grid):g} z^-1) meets the set\'s limits (gain '
+                        f'{max(rules.retune_t_grid + (rules.fine_t_max,)):g} z^-1) meets the '
+                        f'set\'s limits (gain '
                         f'margin {set_limits.min_gain_margin:g}, phase margin '
                         f'{set_limits.min_phase_margin_deg:g}°, modulus margin '
                         f'{set_limits.min_modulus_margin:g}) on every plant of the '
