@@ -2,6 +2,8 @@
 short noisy records, the designs written that miss their limits on the plant itself, and
 the plants refused whose own design meets them."""
 
+import ast
+
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
@@ -9,24 +11,26 @@ from scipy.stats import chi2
 
 from sprayer_control.commissioning.design_rules import check_design, design_for
 from sprayer_control.commissioning.identification import (
-    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_set, Structure)
+    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_ellipsoid, plant_set,
+    Structure)
 from sprayer_sim.demos.plant_set_demo import random_plant, record, sweep, truth_inside
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
-    """The first 23 random plants of seed 3 (docs/commissioning.md has 100), each
-    identified in its own structure, an integrating plant's with its root at z = 1 known:
-    no design written misses its limits on the plant, from the identified model alone or
-    with the set; the truth lies inside the set's 95 % ellipsoid for 21 of the 23, all 10
-    integrating ones. The set refuses 2 plants whose own design meets its limits, both
-    integrating."""
+    """The first 23 random plants of seed 3 of issue 23's mix (docs/commissioning.md has
+    100), each identified in its own structure, an integrating plant's with its root at
+    z = 1 known: no design written misses its limits on the plant, from the identified
+    model alone or with the set; the truth lies inside the set's 95 % ellipsoid for 20 of
+    the 23, all 6 integrating ones. The model alone writes 20 (the rules' design misses
+    its limits on the model for 3); the set's retuning, which also starts from a design
+    that misses on its model, writes all 23 and refuses none."""
     out = sweep(23, seed=3)
     assert out['identified'] == 23
-    assert (out['written_model'], out['missed_model']) == (23, 0)
-    assert (out['written_set'], out['missed_set']) == (21, 0)
-    assert out['truth_inside_set'] == 21
-    assert (out['identified_integrating'], out['truth_inside_set_integrating']) == (10, 10)
-    assert out['refused_good_set'] == out['refused_good_set_integrating'] == 2
+    assert (out['written_model'], out['missed_model']) == (20, 0)
+    assert (out['written_set'], out['missed_set']) == (23, 0)
+    assert out['truth_inside_set'] == 20
+    assert (out['identified_integrating'], out['truth_inside_set_integrating']) == (6, 6)
+    assert out['refused_set'] == out['refused_good_set'] == 0
 
 
 def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
@@ -37,7 +41,7 @@ def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
     set and the design written meets its limits on the plant."""
     rng = np.random.default_rng(3)
     for _ in range(17):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, noise = record(plant, rng)
     free = identify(data, structures=[structure])
     inside, dist = truth_inside(free, plant)
@@ -56,7 +60,7 @@ def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
     known = identify(data, structures=[Structure(structure.na, structure.nb, structure.nk,
                                                  structure.nc, integrator=True)])
     assert truth_inside(known, plant)[0]
-    made = design_for(known.model, known.noise_std_lpm, plant_set=plant_set(known))
+    made = design_for(known.model, known.noise_std_lpm, ellipsoid=plant_ellipsoid(known))
     assert made.check.passed
     assert check_design(made.design, truth, noise).passed
 
@@ -66,7 +70,7 @@ def test_the_set_is_the_stable_part_of_the_scaled_ellipsoid_of_the_estimate():
     (theta - theta_hat)^T (k Cov)^-1 (...) = chi2_p, its A stable or integrating; the points
     left out have a root outside the unit circle."""
     rng = np.random.default_rng(5)
-    plant, structure = random_plant(rng)
+    plant, structure, _ = random_plant(rng)
     data, _ = record(plant, rng)
     ident = identify(data, structures=[structure])
     assert ident.cov_scale >= 1.0
@@ -90,7 +94,7 @@ def test_the_covariance_scale_is_about_one_where_the_covariance_is_right():
     rng = np.random.default_rng(3)
     scales = {False: [], True: []}
     for _ in range(30):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, _ = record(plant, rng)
         try:
             ident = identify(data, structures=[structure])
@@ -108,7 +112,7 @@ def test_the_estimate_of_an_integrating_plant_is_the_minimum_the_truth_leads_to(
     and the reflection at the end left the estimate at 5498 against 4814, a1 0.96 off."""
     rng = np.random.default_rng(3)
     for _ in range(23):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, _ = record(plant, rng)
     assert abs(sum(plant.a)) < 1e-9
     n = int(round(ESTIMATION_SHARE * data.flow_lpm.size))
@@ -134,7 +138,7 @@ def test_a_known_integrator_s_estimate_is_the_minimum_the_truth_leads_to():
     ends within 2 of that minimum, the truth inside the set's 95 % ellipsoid."""
     rng = np.random.default_rng(3)
     for _ in range(66):
-        plant, structure = random_plant(rng)
+        plant, structure, _ = random_plant(rng)
         data, _ = record(plant, rng)
     assert abs(sum(plant.a)) < 1e-9
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
@@ -154,3 +158,85 @@ def test_a_known_integrator_s_estimate_is_the_minimum_the_truth_leads_to():
     from_truth = least_squares(lambda z: _residuals(_invertible(z, inner), dy, u - fit.duty0,
                                                     inner), x0, method='lm')
     assert e.size * np.log(float(e @ e) / (2.0 * from_truth.cost)) < 2.0
+
+
+def test_the_issue_mix_spans_issue_23_s_plants_and_its_records_stay_bounded():
+    """Issue 23's mix: na 1-3, nb 1-3, delay 0-4, the integrator 40 % of the time, C of
+    degree 0-2 on half of the plants (white meter noise on the others), 500-2400 samples.
+    An integrating plant is recorded under a P gain its loop is stable with: at 0.3 / B(1)
+    plant 3 of seed 3 (the integrator, three poles, delay 3) diverged to 1e102."""
+    rng = np.random.default_rng(3)
+    seen = {'na': set(), 'nb': set(), 'delay': set(), 'nc': set()}
+    for i in range(60):
+        plant, structure, c = random_plant(rng, 'issue')
+        integrating = abs(sum(plant.a)) < 1e-9
+        seen['na'].add(len(plant.a) - 1 - integrating)
+        seen['nb'].add(len(plant.b) - 1)
+        seen['delay'].add(plant.delay)
+        if c is not None:
+            seen['nc'].add(len(c) - 1)
+            assert structure.nc == len(c) - 1
+        if i < 12:
+            data, _ = record(plant, rng, 'issue', c)
+            assert 500 <= data.flow_lpm.size < 2400
+            assert np.max(np.abs(data.flow_lpm)) < 1e4
+        else:
+            record(plant, rng, 'issue', c)
+    assert seen == {'na': {1, 2, 3}, 'nb': {1, 2, 3}, 'delay': {0, 1, 2, 3, 4},
+                    'nc': {0, 1, 2}}
+
+
+def test_the_documented_sweep_table_is_what_its_sentences_say(repo):
+    """docs/commissioning.md's 100-plant table: no design written with the set misses on
+    its plant; the plants refused whose own design meets the limits are 1 at 95 %, 2 at
+    99 %, 1 with a free pole and 2 on the narrow mix, as the sentences after it say."""
+    doc = (repo / 'docs' / 'commissioning.md').read_text()
+    rows = [[c.strip() for c in line.strip('|').split('|')] for line in doc.splitlines()
+            if line.startswith(('| issue |', '| narrow |'))]
+    sets = {(r[0], r[1], r[2]): r for r in rows if 'set' in r[2]}
+    assert len(sets) == 4 and all(r[6] == '0' for r in sets.values())
+    refused = {k: int(r[7]) for k, r in sets.items()}
+    assert refused == {('issue', 'known', 'the 95 % set'): 1,
+                       ('issue', 'known', 'the 99 % set'): 2,
+                       ('issue', 'free pole', 'the 95 % set'): 1,
+                       ('narrow', 'known', 'the 95 % set'): 2}
+    assert ('is met but for one plant at 95 % (two at 99 %, one with a free pole)'
+            in ' '.join(doc.split()))
+    assert 'On the narrow mix 2 plants are refused' in ' '.join(doc.split())
+
+
+def test_the_plant_the_issue_mix_refuses_is_one_its_record_cannot_tell_from_a_cancellation():
+    """Plant 92 of seed 3 of issue 23's mix (the integrator, poles 0.944 and 0.361, delay
+    3), identified with the integrator known (the third pole at -0.58, a zero at 2.07): its
+    own design meets the limits and the truth is inside the set (0.25 of its radius), but
+    the set, its covariance scaled
+    x3.18, reaches plants with a second root near 1 that a zero of B nearly cancels; the
+    best tuning the retuning reaches meets the phase margin only to 0.37 of the radius,
+    and nothing is written."""
+    rng = np.random.default_rng(3)
+    for _ in range(93):
+        plant, structure, c = random_plant(rng, 'issue')
+        data, noise = record(plant, rng, 'issue', c)
+    assert abs(sum(plant.a)) < 1e-9 and plant.delay == 3
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    assert ident.cov_scale == pytest.approx(3.18, abs=0.01)
+    assert np.min(np.abs(ident.model.poles() + 0.58)) < 0.005
+    assert np.roots(np.trim_zeros(np.asarray(ident.model.b), 'f')) == pytest.approx(
+        [2.07], abs=0.005)
+    truth = plant.with_delay(1)
+    assert design_for(truth, noise).check.passed
+    ell = plant_ellipsoid(ident)
+    assert ell.mahalanobis(truth) / ell.radius == pytest.approx(0.25, abs=0.01)
+    made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
+    assert not made.check.passed
+    failure = made.check.failures[-1]
+    assert 'the phase margin is reached' in failure and 'at 0.37 times' in failure
+    a = failure[failure.index('(A = ') + 5:failure.index('], B')] + ']'
+    b = failure[failure.index('B = ') + 4:failure.index(']);') + 1]
+    a, b = np.array(ast.literal_eval(a)), np.array(ast.literal_eval(b))
+    inner = np.roots(np.polydiv(a, [1.0, -1.0])[0])
+    zero = np.roots(np.trim_zeros(b, 'f'))
+    assert np.allclose(sorted(inner, key=np.imag), [0.988 - 0.025j, 0.988 + 0.025j],
+                       atol=2e-3)
+    assert zero == pytest.approx([0.98], abs=5e-3)

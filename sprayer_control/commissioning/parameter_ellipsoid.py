@@ -1,0 +1,365 @@
+"""A design's limits over every plant of a parameter ellipsoid, bounded rather than sampled.
+
+An identification gives the estimate θ̂ = [a1.., b1..] of a :class:`~sprayer_control.flow.
+model.PolyModel` and its covariance; the plants the record allows at confidence LEVEL are
+``θ = θ̂ + E x`` with ``||x|| <= r``, E the covariance's square root (its range: a known
+integrator has no free direction) and r = sqrt(chi2_p(LEVEL)). At a fixed frequency the
+loop broken at the valve is ``L = F_r B(θ) z^-d / (C_den A(θ))`` (:mod:`~sprayer_control.
+flow.psf`), B and A affine in θ. The limits of :class:`~sprayer_control.commissioning.
+design_rules.CheckLimits` are a region F that L must avoid at every frequency:
+
+* the modulus margin m: the disc ``|1 + L| < m``;
+* the gain margin g (a factor g on L, and 1/g for a loop that integrates twice): the segment
+  ``L ∈ [-g, -1/g]`` (``k L = -1`` with k in [1/g, g]);
+* the phase margin φ: the arc ``L = -e^{jψ}``, ``|ψ| <= φ`` (a rotation of up to φ to -1).
+
+``L(θ) = f`` is one complex linear equation in x, ``h x = -g0`` with
+``g0 = F_r B(θ̂) - f C_den A(θ̂)``, so the smallest ``||x||`` that puts L on f is the
+minimum-norm solution of two real equations: ``rhsᵀ (M Mᵀ)⁻¹ rhs`` with M = [Re h; Im h]
+(a 2x2 solve). The smallest of it over F and the frequencies is the radius r* of the
+largest ellipsoid (of this shape) on which the limits hold; the design meets them on every
+plant of the LEVEL set iff r* > r and the nominal loop is stable. F is connected and the
+image of the ellipsoid at one frequency is connected, so a set whose nominal L is outside F
+reaches F only through its edge: r* is the minimum over F's edge, taken on a grid (the
+disc's circle every 2°, the segment every 1 % of gain, the arc every 0.5°) and on the
+frequency grid of :func:`~sprayer_control.flow.robustness.bound_grid`, then refined from the
+grid's smallest by a bounded scalar search in frequency at that point of F. With the loop
+stable at θ̂ and ``1 + L != 0`` everywhere on the set (``-1`` is in F) every plant of the
+set has a stable loop (zero exclusion: the characteristic polynomial's constant term is 1,
+its roots move continuously with θ).
+
+The set is cut to half-spaces in θ that every stable sampled flow plant meets
+(:func:`plant_cuts`): ``A(z = -1) >= 1`` (each root of A in the right half of the z-plane)
+and ``A(1) >= 0`` (``A'(1) >= 0`` beside a known integrator). A record whose input has
+little power near Nyquist (a PRBS held 2 samples has none at π/Ts) leaves A(-1) loose, and
+the ellipsoid then reaches plants with a root near z = -1 whose gain at Nyquist is many
+times the plant's; a near-cancelling pole and zero at z = 1 leaves A(1) loose, and it
+reaches plants with a second root past 1. No tuning meets a gain margin on those, and
+neither is a flow plant. With the cuts the smallest ``||x||`` is that of the minimum-norm
+solution with each set of cuts active in turn (the Schur complement of the 2x2 solve), the
+smallest that meets the others. A cut the estimate itself does not meet is moved out to
+the estimate. Otherwise this is
+the whole ellipsoid, the plants with a root outside the unit circle included (the
+identification scores those -inf: the record does not allow them); a sampled set drops
+them, the bound does not, and is conservative by that much.
+"""
+
+from dataclasses import dataclass
+import itertools
+import math
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.stats import chi2
+
+from sprayer_control.flow.model import PolyModel
+from sprayer_control.flow.psf import PsfStructure
+from sprayer_control.flow.robustness import bound_grid
+
+#: Spacing of the limits' edge on which r* is taken: the modulus circle [rad], the gain
+#: segment [relative gain], the phase arc [rad].
+CIRCLE_STEP_RAD = math.radians(2.0)
+GAIN_STEP = 0.01
+ARC_STEP_RAD = math.radians(0.5)
+#: Frequencies per part of the grid (:func:`bound_grid`) on which r* is searched before
+#: the refinement.
+GRID_POINTS = 150
+#: The grid's local minima (of r* over F's edge) refined by the scalar search.
+REFINED_MINIMA = 3
+
+
+@dataclass(frozen=True)
+class ParameterEllipsoid:
+    """``θ = theta + axes x``, ``||x|| <= radius``: the plants a record allows.
+
+    theta: [a1.. a_na, b1.. b_nb] of the estimate, shape (na + nb,); axes: shape
+    (na + nb, p), the covariance's square root on its range (p its rank); radius:
+    sqrt(chi2_p(level)); delay, sample_time_s: those of the model (B from z^0 is
+    ``(0, b1, ..)`` behind ``delay`` samples); level: the confidence; right_half: the set
+    cut to ``A(z = -1) >= 1`` (:meth:`ParameterEllipsoid.cut`) when the estimate meets it."""
+
+    theta: np.ndarray
+    axes: np.ndarray
+    radius: float
+    na: int
+    delay: int
+    sample_time_s: float
+    level: float
+    cuts: tuple = ()
+
+    @classmethod
+    def of(cls, model, cov, level, cut=True):
+        """The ``level`` ellipsoid of ``model`` (a PolyModel, the estimate) with the
+        covariance ``cov`` of [a1.., b1..] (already scaled); ``cut``: cut to the plants
+        that can be stable and sampled flow plants (:func:`plant_cuts`)."""
+        cov = np.asarray(cov, float)
+        values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
+        keep = values > 1e-12 * max(float(np.max(values)), 1e-300)
+        p = int(np.sum(keep))
+        theta = np.concatenate([model.a[1:], model.b[1:]])
+        if theta.size != cov.shape[0]:
+            raise ValueError(f'the covariance is {cov.shape[0]} x {cov.shape[0]} but the '
+                             f'model has {theta.size} parameters')
+        radius = float(np.sqrt(chi2.ppf(level, p))) if p else 0.0
+        axes = vectors[:, keep] * np.sqrt(values[keep])
+        na = len(model.a) - 1
+        return cls(theta=theta, axes=axes, radius=radius, na=na, delay=model.delay,
+                   sample_time_s=model.sample_time_s, level=float(level),
+                   cuts=plant_cuts(theta, axes, na) if cut else ())
+
+    def cut_in_x(self):
+        """(normals, offsets): the cuts as ``normals x >= offsets`` in x, shapes (J, p) and
+        (J,)."""
+        if not self.cuts:
+            return np.zeros((0, self.rank)), np.zeros(0)
+        normals = np.array([c for _, c, _ in self.cuts])
+        offsets = np.array([e for _, _, e in self.cuts])
+        return normals @ self.axes, offsets - normals @ self.theta
+
+    @property
+    def rank(self):
+        return int(self.axes.shape[1])
+
+    def model(self, x):
+        """The PolyModel at ``theta + axes x``."""
+        t = self.theta + self.axes @ np.asarray(x, float)
+        return PolyModel((1.0,) + tuple(t[:self.na]), (0.0,) + tuple(t[self.na:]),
+                         self.delay, self.sample_time_s)
+
+    def mahalanobis(self, model):
+        """``||x||`` of ``model`` (same structure): its distance from the estimate in the
+        units of ``radius`` (inf when it is off the ellipsoid's range)."""
+        d = np.concatenate([model.a[1:], model.b[1:]]) - self.theta
+        x, *_ = np.linalg.lstsq(self.axes, d, rcond=None)
+        if np.linalg.norm(self.axes @ x - d) > 1e-9 * max(1.0, np.linalg.norm(d)):
+            return math.inf
+        return float(np.linalg.norm(x))
+
+
+#: A known integrator's A(1) = 0, and no direction of the set moves it, to within this.
+CUT_TOL = 1e-9
+
+
+def plant_cuts(theta, axes, na):
+    """The half-spaces ``c θ >= e`` (tuples (name, c, e), c of shape (len(theta),)) the
+    plants of the set are cut to, each moved out to the estimate when the estimate is on
+    its wrong side (the set must hold the estimate, whose loop is the one checked stable:
+    an estimate with a root near -1, or its integrator just past 1, is cut at its own
+    A(-1) or A(1)):
+
+    * ``A(-1) >= 1``: every root of A in the right half of the z-plane meets it
+      (``|1 + p| >= 1`` for each such root p), as a flow plant sampled at least four
+      times per period of its fastest mode does;
+    * ``A(1) >= 0`` (a stable A has ``A(1) = Π(1 - p) > 0``), or, when the estimate's A has
+      a known integrator (A(1) = 0 and no direction of the set moves it),
+      ``A'(1) = -Σ i a_i >= 0`` for the rest of A: no second root at or past z = 1 on the
+      real axis, where B's zero near 1 would cancel it (the pair the record cannot
+      place)."""
+    theta, axes = np.asarray(theta, float), np.asarray(axes, float)
+    k = np.arange(1, na + 1)
+    pad = np.zeros(theta.size - na)
+    at_minus_1 = np.concatenate([(-1.0) ** k, pad])
+    at_1 = np.concatenate([np.ones(na), pad])
+    known = abs(1.0 + at_1 @ theta) <= CUT_TOL and np.all(np.abs(at_1 @ axes) <= CUT_TOL)
+    cuts = [('A(-1) >= 1', at_minus_1, 0.0)]
+    if known:
+        cuts.append(("A'(1) >= 0", np.concatenate([-k.astype(float), pad]), 0.0))
+    else:
+        cuts.append(('A(1) >= 0', at_1, -1.0))
+    return tuple((name, c, min(e, float(c @ theta))) for name, c, e in cuts)
+
+
+def limit_edge(limits):
+    """Points (complex, shape (n,)) on the edge of the region L must avoid for ``limits``
+    (a CheckLimits), each with the limit it belongs to (shape (n,) of str): the modulus
+    circle, the gain segment [-g, -1/g] and the phase arc within φ of -1 (the parts
+    inside the disc as well: F is their union, any of its points is a miss)."""
+    m, g = limits.min_modulus_margin, limits.min_gain_margin
+    phi = math.radians(limits.min_phase_margin_deg)
+    circle = -1.0 + m * np.exp(1j * np.arange(0.0, 2.0 * math.pi, CIRCLE_STEP_RAD))
+    gains = np.exp(np.arange(-math.log(g), math.log(g) + 1e-12, math.log1p(GAIN_STEP)))
+    segment = -gains.astype(complex)
+    psi = np.arange(-phi, phi + 1e-12, ARC_STEP_RAD)
+    arc = -np.exp(1j * psi)
+    points = np.concatenate([circle, segment, arc])
+    which = np.array(['modulus margin'] * circle.size + ['gain margin'] * segment.size
+                     + ['phase margin'] * arc.size)
+    return points, which
+
+
+@dataclass(frozen=True)
+class EllipsoidCheck:
+    """r* of one design over one ellipsoid.
+
+    radius: r* (``||x||`` of the nearest plant whose loop touches the limits; inf: none);
+    limit: which limit it touches ('modulus margin', 'gain margin', 'phase margin');
+    w_rad_s: at which frequency; plant: that plant (PolyModel); set_radius: the
+    ellipsoid's own radius; passed: r* > set_radius."""
+
+    radius: float
+    limit: str
+    w_rad_s: float
+    plant: object
+    set_radius: float
+
+    @property
+    def passed(self):
+        return self.radius > self.set_radius
+
+    def failure(self):
+        """The sentence of a miss (None when passed)."""
+        if self.passed:
+            return None
+        level = self.radius / self.set_radius
+        return (f'the {self.limit} is reached at {self.w_rad_s:.3g} rad/s by a plant at '
+                f'{level:.2f} times the set\'s radius (A = '
+                f'{[round(v, 6) for v in self.plant.a]}, B = '
+                f'{[float(f"{v:.6g}") for v in self.plant.b]})')
+
+
+def _responses(ell, psf, w):
+    """(g0 parts, h) at frequencies ``w`` (shape (n,)): F_r B z^-d and C_den A at θ̂,
+    shape (n,) each, and their gradients in x, shape (n, p) each."""
+    z_inv = np.exp(-1j * np.asarray(w, float) * ell.sample_time_s)
+    fr = np.polyval(psf.fr[::-1], z_inv) / np.polyval(psf.t[::-1], z_inv)
+    cden = np.polyval(psf.ceq_den[::-1], z_inv) / np.polyval(psf.t[::-1], z_inv)
+    nb = ell.theta.size - ell.na
+    za = z_inv[:, None] ** np.arange(1, ell.na + 1)[None, :]
+    zb = z_inv[:, None] ** (np.arange(1, nb + 1) + ell.delay)[None, :]
+    num0 = fr * (zb @ ell.theta[ell.na:])
+    den0 = cden * (1.0 + za @ ell.theta[:ell.na])
+    dnum = (fr[:, None] * zb) @ ell.axes[ell.na:]
+    dden = (cden[:, None] * za) @ ell.axes[:ell.na]
+    return num0, den0, dnum, dden
+
+
+def _with_cuts(r0, t, k, offsets, nn):
+    """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
+    the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (...)), t = N x0 (..., J),
+    k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,); J <= 2. With the cuts S
+    active the solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``,
+    δ = e_S - t_S, and ``N x = t + k_·S k_SS⁻¹ δ``; the smallest that meets the other cuts
+    is the minimum (a convex problem: it is one of them). nn = N Nᵀ (J, J) scales the
+    test of a degenerate k (a cut the equations fix, as A(-1) at Nyquist: it is met by
+    every solution or by none, and is no active set)."""
+    j = offsets.size
+    tol = 1e-9 * (1.0 + np.abs(offsets))
+    best = np.where(np.all(t >= offsets - tol, axis=-1), r0, np.inf) if j else r0
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for i in range(j):
+            d = offsets[i] - t[..., i]
+            kii = k[..., i, i]
+            r2 = r0 + d * d / kii
+            ok = (kii > 1e-9 * nn[i, i]) & (d > 0)
+            for other in range(j):
+                if other != i:
+                    ok &= t[..., other] + k[..., other, i] * d / kii >= offsets[other] \
+                        - tol[other]
+            best = np.where(ok & (r2 < best), r2, best)
+        if j == 2:
+            d0, d1 = offsets[0] - t[..., 0], offsets[1] - t[..., 1]
+            k00, k01, k11 = k[..., 0, 0], k[..., 0, 1], k[..., 1, 1]
+            det = k00 * k11 - k01 * k01
+            r2 = r0 + (k11 * d0 * d0 - 2.0 * k01 * d0 * d1 + k00 * d1 * d1) / det
+            ok = (k00 > 1e-9 * nn[0, 0]) & (det > 1e-9 * nn[0, 0] * nn[1, 1])
+            best = np.where(ok & (r2 >= r0) & (r2 < best), r2, best)
+    return best
+
+
+def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
+    """||x|| of the minimum-norm x with L = f and ``normals x >= offsets`` (``cut``, at
+    most two): shape (n, len(f)) (inf: no such x)."""
+    normals, offsets = cut
+    if normals.shape[0] == 0:
+        normals = np.zeros((0, dnum.shape[-1]))
+    nn = normals @ normals.T
+    g0 = num0[:, None] - f[None, :] * den0[:, None]                     # (n, k)
+    h = dnum[:, None, :] - f[None, :, None] * dden[:, None, :]          # (n, k, p)
+    hr, hi = h.real, h.imag
+    a = np.einsum('nkp,nkp->nk', hr, hr)
+    b = np.einsum('nkp,nkp->nk', hr, hi)
+    c = np.einsum('nkp,nkp->nk', hi, hi)
+    gr, gi = g0.real, g0.imag
+    qr, qi = hr @ normals.T, hi @ normals.T                             # (n, k, J)
+    det = a * c - b * b
+    s = a + c
+    with np.errstate(divide='ignore', invalid='ignore'):
+        # rhs = -g0; (RRᵀ)⁻¹ = [[c, -b], [-b, a]] / det.
+        wr, wi = -(c * gr - b * gi) / det, -(a * gi - b * gr) / det
+        r0 = -(gr * wr + gi * wi)
+        t = qr * wr[..., None] + qi * wi[..., None]
+        vr = (c[..., None] * qr - b[..., None] * qi) / det[..., None]
+        vi = (a[..., None] * qi - b[..., None] * qr) / det[..., None]
+        k = nn - (qr[..., :, None] * vr[..., None, :] + qi[..., :, None] * vi[..., None, :])
+        full = _with_cuts(r0, t, k, offsets, nn)
+        # R Rᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation
+        # u_r Re + u_i Im, if the other holds already.
+        u_r, u_i = np.sqrt(a / s), np.sign(b) * np.sqrt(c / s)
+        rhs1 = -(gr * u_r + gi * u_i)
+        q1 = u_r[..., None] * qr + u_i[..., None] * qi
+        t1 = q1 * (rhs1 / s)[..., None]
+        k1 = nn - q1[..., :, None] * q1[..., None, :] / s[..., None, None]
+        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets, nn)
+        across = np.abs(gr * u_i - gi * u_r)
+    one = np.where(across <= 1e-9 * (np.abs(g0) + 1e-300), one, np.inf)
+    r2 = np.where(~(det > 1e-12 * s * s), one, full)
+    r2 = np.where(np.isnan(r2), np.inf, r2)
+    return np.sqrt(np.maximum(r2, 0.0))
+
+
+def _nearest(ell, psf, w, f):
+    """x of the minimum-norm solution of L = f at ``w`` (scalars), with the cut."""
+    num0, den0, dnum, dden = _responses(ell, psf, np.array([w]))
+    g0 = num0[0] - f * den0[0]
+    h = dnum[0] - f * dden[0]
+    m, rhs = np.vstack([h.real, h.imag]), -np.array([g0.real, g0.imag])
+    x = np.linalg.pinv(m) @ rhs
+    normals, offsets = ell.cut_in_x()
+    best = None
+    for size in range(len(offsets) + 1):
+        for act in itertools.combinations(range(len(offsets)), size):
+            act = list(act)
+            y = np.linalg.pinv(np.vstack([m, normals[act]])) @ np.append(rhs, offsets[act])
+            if np.all(normals @ y >= offsets - 1e-9 * (1.0 + np.abs(offsets))) and (
+                    best is None or y @ y < best @ best):
+                best = y
+    return x if best is None else best
+
+
+def check_ellipsoid(design, ell, limits, points=GRID_POINTS):
+    """The :class:`EllipsoidCheck` of ``design`` (a GpcDesign) over ``ell`` (a
+    :class:`ParameterEllipsoid` in the design model's structure) for ``limits``."""
+    psf = PsfStructure.from_design(design)
+    if ell.rank == 0:
+        return EllipsoidCheck(math.inf, '', math.nan, None, ell.radius)
+    edge, which = limit_edge(limits)
+    w = bound_grid(ell.sample_time_s, points)
+    num0, den0, dnum, dden = _responses(ell, psf, w)
+    cut = ell.cut_in_x()
+    r = _radii(num0, den0, dnum, dden, edge, cut)
+    per_w = np.min(r, axis=1)
+    if not np.any(np.isfinite(per_w)):
+        return EllipsoidCheck(math.inf, '', math.nan, None, ell.radius)
+    # The grid's local minima in frequency, smallest first: a narrow dip the grid
+    # straddles is found by the search from its neighbour.
+    inner = np.flatnonzero((per_w[1:-1] <= per_w[:-2]) & (per_w[1:-1] <= per_w[2:])) + 1
+    ends = [k for k in (0, w.size - 1) if np.isfinite(per_w[k])]
+    minima = sorted(set(inner.tolist() + ends), key=lambda k: per_w[k])[:REFINED_MINIMA]
+    best, w_best, j_best = math.inf, math.nan, 0
+    for i in minima:
+        j = int(np.argmin(r[i]))
+        value, w_i = float(r[i, j]), float(w[i])
+        lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
+        f = edge[j:j + 1]
+
+        def at(x):
+            return float(_radii(*_responses(ell, psf, np.array([x])), f, cut)[0, 0])
+
+        refined = minimize_scalar(at, bounds=(lo, hi), method='bounded',
+                                  options={'xatol': 1e-9 * hi})
+        if refined.fun < value:
+            value, w_i = float(refined.fun), float(refined.x)
+        if value < best:
+            best, w_best, j_best = value, w_i, j
+    plant = ell.model(_nearest(ell, psf, w_best, complex(edge[j_best])))
+    return EllipsoidCheck(best, str(which[j_best]), w_best, plant, ell.radius)

@@ -1,0 +1,163 @@
+"""The limits over a whole parameter ellipsoid, bounded (sprayer_control/commissioning/
+parameter_ellipsoid.py), against the margins of check_design plant by plant."""
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
+from sprayer_control.commissioning.identification import (
+    identify, plant_ellipsoid, plant_set, Structure)
+from sprayer_control.commissioning.parameter_ellipsoid import (
+    _radii, _responses, check_ellipsoid, ParameterEllipsoid)
+from sprayer_control.flow.gpc import GpcDesign, GpcTuning
+from sprayer_control.flow.model import PolyModel
+from sprayer_control.flow.psf import PsfStructure
+from sprayer_sim.demos.plant_set_demo import random_plant, record
+
+#: A second-order plant with a delay, and a covariance of [a1, a2, b1, b2] that a record
+#: of it might give.
+MODEL = PolyModel((1.0, -1.3, 0.4), (0.0, 0.05, 0.03), 2, 0.1)
+COV = np.diag([4e-3, 3e-3, 2e-5, 2e-5]) + 1e-3 * np.array(
+    [[0, -1, 0, 0], [-1, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]], float)
+
+
+def _x(ell, plant):
+    d = np.concatenate([plant.a[1:], plant.b[1:]]) - ell.theta
+    return np.linalg.lstsq(ell.axes, d, rcond=None)[0]
+
+
+def test_the_nearest_plant_is_on_the_limit_and_every_nearer_plant_meets_them():
+    """r* is where a limit is reached: the plant it names has that margin to 1e-6 and meets
+    the set's cuts; 40 random plants nearer than r* that meet the cuts meet every limit,
+    plant by plant; the nearest plant pushed 3 % further out in the same direction
+    misses."""
+    made = design_for(MODEL, 0.05)
+    ell = ParameterEllipsoid.of(MODEL, COV, 0.95)
+    limits = CheckLimits()
+    bound = check_ellipsoid(made.design, ell, limits)
+    assert 0.0 < bound.radius < np.inf
+    at = check_design(made.design, bound.plant, limits=limits)
+    value = {'gain margin': min(at.gain_margin, 1.0 / max(at.gain_margin_low, 1e-300)),
+             'phase margin': at.phase_margin_deg,
+             'modulus margin': at.modulus_margin}[bound.limit]
+    target = {'gain margin': limits.min_gain_margin,
+              'phase margin': limits.min_phase_margin_deg,
+              'modulus margin': limits.min_modulus_margin}[bound.limit]
+    assert value == pytest.approx(target, rel=1e-6)
+    normals, offsets = ell.cut_in_x()
+    assert np.linalg.norm(_x(ell, bound.plant)) == pytest.approx(bound.radius, rel=1e-9)
+    assert np.all(normals @ _x(ell, bound.plant) >= offsets - 1e-9)
+    assert len(ell.cuts) == 2 and np.all(offsets <= 0.0)        # the estimate inside both
+    rng = np.random.default_rng(0)
+    checked = 0
+    while checked < 40:
+        z = rng.standard_normal(ell.rank)
+        x = z / np.linalg.norm(z) * bound.radius * rng.uniform(0.0, 0.999) ** 0.25
+        if np.all(normals @ x >= offsets):
+            assert check_design(made.design, ell.model(x), limits=limits).passed
+            checked += 1
+    beyond = ell.model(1.03 * _x(ell, bound.plant))
+    assert not check_design(made.design, beyond, limits=limits).passed
+
+
+def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it():
+    """Plant 63 of plant_set_demo's narrow mix, seed 3 (an integrator and two complex
+    poles), identified with its integrator known. The sampled check (2p + 8 points of the
+    95 % set) wrote N2 20, λ 7738.42, T 1 - 0.9 z^-1: it meets the limits on every sampled
+    point, yet a plant inside the set (0.87 of its radius in the bound's direction, taken
+    here at the set's edge) misses the gain margin. The bound retunes to a design that
+    meets the limits on that plant and on every sampled point."""
+    rng = np.random.default_rng(3)
+    for _ in range(64):
+        plant, structure, c = random_plant(rng)
+        data, _ = record(plant, rng, c=c)
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    sampled = GpcDesign(ident.model, GpcTuning(n2=20, nu=3, lam=7738.420532876316,
+                                               delta=15.0, t=(1.0, -0.9)))
+    points = plant_set(ident)
+    assert check_design(sampled).passed
+    assert all(check_design(sampled, p).passed for _, p in points)
+    ell = plant_ellipsoid(ident)
+    bound = check_ellipsoid(sampled, ell, CheckLimits())
+    assert bound.radius / ell.radius == pytest.approx(0.873, abs=0.005)
+    assert bound.limit == 'gain margin'
+    edge = ell.model(_x(ell, bound.plant) * ell.radius / bound.radius * 0.999)
+    assert not check_design(sampled, edge).passed
+    made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
+    assert made.check.passed
+    assert check_design(made.design, edge).passed
+    assert all(check_design(made.design, p).passed for _, p in points)
+
+
+def test_the_cut_keeps_plants_with_a_root_near_minus_1_out_of_the_set():
+    """Plant 1 of the narrow mix, seed 3 (an integrator and two poles, recorded with a PRBS
+    held 2 samples: no power at Nyquist). Over the whole 95 % ellipsoid the rules' design
+    reaches its gain margin at Nyquist on a plant whose A(-1) is below 1 (a root near
+    z = -1); cut to A(-1) >= 1 the nearest plant meets the cut and lies further out."""
+    rng = np.random.default_rng(3)
+    for _ in range(2):
+        plant, structure, c = random_plant(rng)
+        data, _ = record(plant, rng, c=c)
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    design = design_for(ident.model, ident.noise_std_lpm).design
+    cov = ident.cov_scale * ident.cov
+    whole = check_ellipsoid(design, ParameterEllipsoid.of(ident.model, cov, 0.95, False),
+                            CheckLimits())
+    cut = check_ellipsoid(design, ParameterEllipsoid.of(ident.model, cov, 0.95),
+                          CheckLimits())
+    a_at = [float(np.polyval(np.asarray(b.plant.a)[::-1], -1.0)) for b in (whole, cut)]
+    assert whole.w_rad_s == pytest.approx(np.pi / 0.1, rel=1e-3)
+    assert a_at[0] < 1.0 <= a_at[1] + 1e-9
+    assert cut.radius > whole.radius
+
+
+def test_the_nearest_plant_with_the_cuts_is_the_minimum_a_general_solver_finds():
+    """Plant 1 of the narrow mix: at the point of the limits' edge where the uncut set
+    reaches the gain margin (Nyquist, where L is real and the two equations are one) and at
+    0.9 and 0.5 of Nyquist, the closed form's nearest plant with the cuts is no further than
+    what SLSQP finds (minimise ||x||² with L = f and both cuts as constraints, 12 random
+    starts), and at Nyquist the uncut one is on the wrong side of a cut."""
+    rng = np.random.default_rng(3)
+    for _ in range(2):
+        plant, structure, c = random_plant(rng)
+        data, _ = record(plant, rng, c=c)
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    design = design_for(ident.model, ident.noise_std_lpm).design
+    ell = plant_ellipsoid(ident)
+    uncut = ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, 0.95, cut=False)
+    whole = check_ellipsoid(design, uncut, CheckLimits())
+    psf = PsfStructure.from_design(design)
+    normals, offsets = ell.cut_in_x()
+    assert np.any(normals @ _x(ell, whole.plant) < offsets)
+    nyquist = np.pi / ell.sample_time_s
+    assert whole.w_rad_s == pytest.approx(nyquist)
+
+    def loop(x, w):
+        z_inv = np.exp(-1j * w * ell.sample_time_s)
+        m = ell.model(x)
+        return (np.polyval(psf.fr[::-1], z_inv) * np.polyval(m.numerator[::-1], z_inv)) / (
+            np.polyval(psf.ceq_den[::-1], z_inv) * np.polyval(np.asarray(m.a)[::-1], z_inv))
+
+    f = complex(loop(_x(ell, whole.plant), nyquist).real)
+    for w in (nyquist, 0.9 * nyquist, 0.5 * nyquist):
+        closed = float(_radii(*_responses(ell, psf, np.array([w])), np.array([f]),
+                              (normals, offsets))[0, 0])
+        # at Nyquist L is real for every plant: one equation
+        parts = 1 if w == nyquist else 2
+        constraints = [{'type': 'eq', 'fun': lambda x: [(loop(x, w) - f).real,
+                                                        (loop(x, w) - f).imag][:parts]},
+                       {'type': 'ineq', 'fun': lambda x: normals @ x - offsets}]
+        found = []
+        for _ in range(12):
+            x0 = 3.0 * rng.standard_normal(ell.rank)
+            out = minimize(lambda x: x @ x, x0, method='SLSQP', constraints=constraints,
+                           options={'ftol': 1e-14, 'maxiter': 1000})
+            if out.success and abs(loop(out.x, w) - f) < 1e-7 * abs(f) and np.all(
+                    normals @ out.x >= offsets - 1e-9):
+                found.append(float(np.linalg.norm(out.x)))
+        assert found, w
+        assert min(found) == pytest.approx(closed, rel=1e-4), w
