@@ -151,3 +151,21 @@ def test_cli_refuses(bad, capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main(bad)
     assert exc.value.code == 2
+
+
+def test_field_cost_checks_the_model_of_the_controller_it_scores():
+    """The stability check is built from the measurement the crossings run: the five-sensor
+    width fit with a fifth of its weight on the tips and the lift's 3 s ground filter. A
+    gain set stable on the width fit without the tips' share (the model the check built
+    before) is unstable with it, and one stable without the lift's filter is unstable with
+    it: both cost inf without a run; without the filter in the controller's settings the
+    second is run."""
+    share = dict(zip(TUNED, (0.65251, 2.4518, 0.14855, 0.015102, 3.9905)))
+    lag = dict(zip(TUNED, (0.36099, 1.9637, 0.077475, 0.0084165, 0.97297)))
+    cost = FieldCost(duration_s=0.2, gain_margin=1.0)
+    assert not cost.linear_stable(share) and not cost.linear_stable(lag)
+    assert cost(share) == np.inf and cost(lag) == np.inf and cost.unstable == 2
+    unfiltered = FieldCost(duration_s=0.2, gain_margin=1.0,
+                           settings={'lift_ground_filter_s': 0.0})
+    assert unfiltered.linear_stable(lag) and not unfiltered.linear_stable(share)
+    assert np.isfinite(unfiltered(lag)) and unfiltered.unstable == 0

@@ -293,3 +293,36 @@ def test_cli_refuses_a_missing_or_broken_start_file_in_one_line(tmp_path, capsys
         assert main(['--criterion', 'iae', '--quiet', '--start', str(path)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and reason in err[0] and str(path) in err[0]
+
+
+def test_model_from_a_controller_config_measures_what_the_controller_measures():
+    """CoupledBoomModel.from_config of the five-sensor width fit with the tips' share: at
+    any small state the loops' measured modes are the controller's decomposition
+    (FullBoomController.prepare's, the same object the controller steps) of the heights at
+    the sensors and the cylinders' modes; without the share they differ. With the lift's
+    ground filter (τ = 3 s) the lift measures its cylinder's share at once and the rest
+    through 1 / (τ s + 1): the same at steady state, nothing of it at the first instant,
+    and the filter's pole -1/τ in the open loop."""
+    five = (-12.0, -6.0, 0.0, 6.0, 12.0)
+    cfg = {'sensor_y_m': five, 'ground_fit': 'width', 'width_fit_end_share': 0.2}
+    model = CoupledBoomModel.from_config(cfg)
+    dec = FullBoomController.prepare(cfg).decomposition
+    x = np.random.default_rng(3).standard_normal(model.a.shape[0])
+    x *= 0.02 / np.max(np.abs(model.heights(np.array(five)) @ x))    # 2 cm at most
+    heights = model.heights(np.array(five)) @ x
+    cyl = model.cylinder_gains * (model.c_cylinder @ x)
+    np.testing.assert_allclose(model.c_modes @ x, dec.modes(heights, np.ones(5, bool), cyl),
+                               rtol=0, atol=1e-12)
+    plain = CoupledBoomModel(sensor_y_m=five, ground_fit='width')
+    assert np.max(np.abs((plain.c_modes - model.c_modes) @ x)) > 1e-5
+    lag = CoupledBoomModel.from_config(dict(cfg, lift_ground_filter_s=3.0))
+    n = model.a.shape[0]
+    assert lag.a.shape == (n + 1, n + 1) and np.isclose(lag.a[n, n], -1.0 / 3.0)
+    xl = np.append(x, 0.0)
+    own = model.cylinder_gains[0] * (model.c_cylinder[0] @ x)
+    assert lag.c_modes[0] @ xl == pytest.approx(own, abs=1e-15)
+    np.testing.assert_allclose(lag.c_modes[1:, :n], model.c_modes[1:], rtol=0, atol=0)
+    for m in (model, lag):
+        a, b = m.with_inner_loops()
+        m.dc = m.c_modes @ np.linalg.solve(-a, b)
+    np.testing.assert_allclose(lag.dc, model.dc, rtol=0, atol=1e-9)

@@ -169,7 +169,13 @@ class CoupledBoomModel:
     the centre); hydraulics: every cylinder's ``Gh`` (num, den) [m/V] (default: seed 001's
     reduced, as the single-wing tuner uses); kph [V/m]; boom: each wing's ``Gb``;
     measurement: 'sensors' or 'modes'; frame_coupling: whether the frame's roll reaches the
-    wings; ground_fit: the controller's (ModeDecomposition's, with 'sensors').
+    wings; ground_fit and end_share: the controller's ``ground_fit`` and
+    ``width_fit_end_share`` (ModeDecomposition's, with 'sensors'); lift_ground_filter_s:
+    the controller's ``lift_ground_filter_s`` [s] (with 'sensors', > 0: one more state, the
+    first-order low-pass of the ground's part of the lift's measurement, ``f' = (e_lift -
+    G_lift x_lift - f) / τ``, and the lift measures ``G_lift x_lift + f``; its band is
+    taken as wide, the model's deviations small). :meth:`from_config` builds the model a
+    controller configuration runs.
 
     Attributes: ``a`` (n, n), ``b_voltage`` (n, 4) the valve voltages' input [V] in
     :data:`~sprayer_control.boom.full_controller.LOOPS` order; ``c_state`` (6, n) the
@@ -179,7 +185,8 @@ class CoupledBoomModel:
 
     def __init__(self, geometry=CoupledBoomGeometry(), sensor_y_m=None,
                  hydraulics=SEED_REDUCED_HYDRAULICS, kph=SEED_KPH, boom=FLEX_BOOM,
-                 measurement='sensors', frame_coupling=True, ground_fit='sensors'):
+                 measurement='sensors', frame_coupling=True, ground_fit='sensors',
+                 end_share=0.0, lift_ground_filter_s=0.0):
         if measurement not in MEASUREMENTS:
             raise ValueError(f'measurement must be one of {MEASUREMENTS}, got {measurement!r}')
         g = geometry
@@ -223,12 +230,14 @@ class CoupledBoomModel:
         self.cylinder_gains = np.asarray(cylinder_gains(config), float)
         if measurement == 'sensors':
             dec = ModeDecomposition(self.sensor_y_m, g.centre_width_m, g.wing_length_m,
-                                    g.reference_lever_m, ground_fit)
+                                    g.reference_lever_m, ground_fit, end_share)
             d, p = dec.matrices(np.ones(self.sensor_y_m.size, bool))
             if not dec.configured().all():
                 raise ValueError('the sensors must serve all four loops')
             self.c_modes = d @ self.heights(self.sensor_y_m) + \
                 p @ (self.cylinder_gains[:, None] * cyl)
+            if lift_ground_filter_s > 0.0:
+                self._filter_lift(float(lift_ground_filter_s))
         else:
             modes = np.zeros((4, n))
             modes[0] = state[0]
@@ -237,6 +246,35 @@ class CoupledBoomModel:
                 modes[2 + i] = state[4 + i] - side * g.reference_lever_m * \
                     (1.0 if frame_coupling else 0.0) * state[1]
             self.c_modes = modes
+
+    @classmethod
+    def from_config(cls, config, geometry=CoupledBoomGeometry(), **kw):
+        """The model of the boom a full-boom controller's ``config`` (FULL_BOOM_PARAMS
+        values by name, the rest its defaults) measures: its sensors, ground fit, the fit's
+        end share and the lift's ground filter; ``kw`` as the constructor's."""
+        c = merged(FULL_BOOM_PARAMS, dict(config))
+        return cls(geometry, sensor_y_m=c['sensor_y_m'], ground_fit=c['ground_fit'],
+                   end_share=c['width_fit_end_share'],
+                   lift_ground_filter_s=c['lift_ground_filter_s'], **kw)
+
+    def _filter_lift(self, tau_s):
+        # The controller filters only the ground's part of the lift's deviation (its
+        # cylinder's own share exact): one more state f, the low-pass of that part.
+        n = self.a.shape[0]
+        own = self.cylinder_gains[0] * self.c_cylinder[0]
+        ground = self.c_modes[0] - own
+        a = np.zeros((n + 1, n + 1))
+        a[:n, :n] = self.a
+        a[n, :n] = ground / tau_s
+        a[n, n] = -1.0 / tau_s
+        self.a = a
+        self.b_voltage = np.vstack([self.b_voltage, np.zeros((1, 4))])
+        self.c_state = np.hstack([self.c_state, np.zeros((6, 1))])
+        self.c_cylinder = np.hstack([self.c_cylinder, np.zeros((4, 1))])
+        modes = np.hstack([self.c_modes, np.zeros((4, 1))])
+        modes[0, :n] = own
+        modes[0, n] = 1.0
+        self.c_modes = modes
 
     def heights(self, y_m):
         """(len(y), n): the heights [m] of the boom's points at ``y_m`` from the state."""

@@ -9,8 +9,9 @@ hand (docs/boom-field-courses.md). Here a gain set's cost (:class:`FieldCost`) i
 (:func:`~sprayer_sim.loops.boom_field.run_crossing`, the hydraulics' limits on, the
 sensors' noise), plus :data:`CONTACT_PENALTY_M` for each crossing where a nozzle or a
 wing tip reaches the ground. A gain set is only run when the coupled linear model
-(:class:`~sprayer_control.boom.coupled_tuning.CoupledBoomModel` with the layout's sensors
-and ground fit: the slow bands at their full gain, as beyond them) is stable with every
+(:class:`~sprayer_control.boom.coupled_tuning.CoupledBoomModel` of the controller's
+measurement: the layout's sensors, its ground fit and the fit's end share, the lift's ground
+filter; the slow bands at their full gain, as beyond them) is stable with every
 outer gain as set and times :data:`GAIN_MARGIN`; else its cost is inf. Without it the swarm
 finds gains whose roll loop is unstable beyond its slow band: a crossing short enough
 keeps the roll within the band and scores well, and a longer one (the terraces at
@@ -52,6 +53,9 @@ FIELD_LOWER = (0.0, 0.0, 0.0, 0.001, 0.3)
 FIELD_UPPER = (1.0, 3.0, 0.3, 0.1, 4.0)
 #: The linear closed loop must stay stable with every outer gain times this (6 dB).
 GAIN_MARGIN = 2.0
+#: The controller's parameters the linear model's measurement depends on
+#: (CoupledBoomModel.from_config).
+MODEL_PARAMS = ('ground_fit', 'width_fit_end_share', 'lift_ground_filter_s')
 #: Added to the cost for each crossing with a ground contact [m of RMSD].
 CONTACT_PENALTY_M = 1.0
 #: The swarm's default size: 12 particles, 8 iterations (96 gain sets; at two crossings
@@ -100,14 +104,16 @@ class FieldCost:
         the layout's settings) with its outer gains as set and times ``gain_margin``."""
         c = merged(FULL_BOOM_PARAMS, dict(SENSOR_LAYOUTS[self.layout][1],
                                           **(self.settings or {}), **params))
-        if self._model is None:
-            self._model = CoupledEvaluator(CoupledBoomModel(
-                sensor_y_m=SENSOR_LAYOUTS[self.layout][0], ground_fit=c['ground_fit']),
-                n_points=2)
+        # The model of what the controller measures: its sensors, ground fit, the fit's
+        # end share and the lift's ground filter, built once for each.
+        key = tuple(c[n] for n in MODEL_PARAMS)
+        if self._model is None or self._model[0] != key:
+            self._model = (key, CoupledEvaluator(CoupledBoomModel.from_config(
+                dict(c, sensor_y_m=SENSOR_LAYOUTS[self.layout][0])), n_points=2))
         for f in sorted({1.0, float(self.gain_margin)}):
-            a, _, _ = self._model.closed_loop(c['kp'] * f, c['ki'] * f, c['kd'] * f,
-                                              c['roll_gain_scale'], c['wing_gain_scale'],
-                                              c['tf_s'])
+            a, _, _ = self._model[1].closed_loop(
+                c['kp'] * f, c['ki'] * f, c['kd'] * f, c['roll_gain_scale'],
+                c['wing_gain_scale'], c['tf_s'])
             if not np.linalg.eigvals(a[0]).real.max() < 0.0:
                 return False
         return True
