@@ -153,7 +153,8 @@ def test_cli_runs_a_course(capsys):
 def test_five_sensor_layout():
     """'five': a sensor at each wing's middle too, the full controller on the width fit and
     the field PSO's gains (docs/boom-field-tuning.md: kp 0.59867, ki 0.98906, kd 0.23773,
-    roll 0.01725, wings 1.2465), its lift linear on its 3 s ground filter, a fifth of the
+    roll 0.01725) with the wings at 0.6, not its 1.2465 (docs/boom-field-courses.md: the
+    wings on short waves), its lift linear on its 3 s ground filter, a fifth of the
     width fit's weight on the tips; 'three' is today's boom."""
     from sprayer_sim.loops.boom_field import make_boom, make_controller
     boom = make_boom(0, 0.7, layout='five')
@@ -163,7 +164,7 @@ def test_five_sensor_layout():
     assert (c['lift_band_m'], c['ground_fit']) == (0.0, 'width')
     assert (c['lift_ground_filter_s'], c['width_fit_end_share']) == (3.0, 0.2)
     tuned = (c['kp'], c['ki'], c['kd'], c['roll_gain_scale'], c['wing_gain_scale'])
-    np.testing.assert_allclose(tuned, (0.59867, 0.98906, 0.23773, 0.01725, 1.2465), rtol=1e-4)
+    np.testing.assert_allclose(tuned, (0.59867, 0.98906, 0.23773, 0.01725, 0.6), rtol=1e-4)
     assert make_controller('full', (-12.0, 0.0, 12.0)).config['ground_fit'] == 'sensors'
     np.testing.assert_array_equal(make_boom(0).sensor_y_m, [-12.0, 0.0, 12.0])
     assert make_controller('full', (-12.0, 0.0, 12.0)).config['wing_gain_scale'] == 1.0

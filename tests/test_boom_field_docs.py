@@ -119,8 +119,8 @@ def rmsd(tables, variant, terrain, v, name):
 
 def test_courses_goal_table_is_the_tables_and_its_reading(courses):
     """The goal table is computed from the four printed tables; 'met with five sensors at
-    both speeds' (25 % and 17 %; 78 % and 76 % below passive_roll; with the IMUs 20 % and
-    14 %, short at 26 km/h), three sensors 4-9 % above per_wing, every variant 40 % below
+    both speeds' (23 % and 17 %; 77 % and 75 % below passive_roll; with the IMUs 16 % and
+    13 %, short at 26 km/h), three sensors 4-9 % above per_wing, every variant 40 % below
     passive_roll, no contact in any row."""
     text, tables = courses
     goal = pipe_table(text, 'controllers are 0 in every row')
@@ -144,11 +144,18 @@ def test_courses_goal_table_is_the_tables_and_its_reading(courses):
     pct = {(g['roll sensing'], g['km/h']): (g['full below per_wing %'],
                                             g['full below passive_roll %'])
            for g in goal if g['sensors'] == 'five'}
-    assert pct == {('heights', 15.0): (25, 78), ('heights', 26.0): (17, 76),
-                   ('imu', 15.0): (20, 76), ('imu', 26.0): (14, 74)}
+    assert pct == {('heights', 15.0): (23, 77), ('heights', 26.0): (17, 75),
+                   ('imu', 15.0): (16, 75), ('imu', 26.0): (13, 74)}
     assert all(r['contact_runs'] == 0 for t in tables.values() for r in t)
     assert '**The goal is met with five sensors at both speeds**' in text
-    assert "25 % and 17 % below\n  `per_wing`" in text and "IMUs' roll 20 % and 14 %" in text
+    assert "23 % and 17 % below\n  `per_wing`" in text and "IMUs' roll 16 % and 13 %" in text
+    # 'The wings at 0.6 in place of the field PSO's 1.25 ... cost 0.8 and 0.1 mm here'
+    for v, cost in ((15.0, 0.0008), (26.0, 0.0001)):
+        pso = one(variants(text), terrain='undulating', kmh=v)['field_pso']
+        assert rmsd(tables, ('five', 'heights'), 'undulating', v, 'full') - pso == \
+            pytest.approx(cost, abs=1e-9)
+    assert 'cost 0.8 and 0.1 mm here\n  (0.0236 and 0.0262 m against the PSO\'s 0.0228 and ' \
+        '0.0261 m' in text
     # 'Before the width fit and the field tuning (...) it was 20 % and 11 %'
     before = [round(100 * (1 - one(variants(text), terrain='undulating', kmh=v)['before'] /
                            rmsd(tables, ('five', 'heights'), 'undulating', v, 'per_wing')))
@@ -164,21 +171,27 @@ def test_courses_reading_sentences(courses):
         assert rmsd(t, ('three', 'imu'), 'side_slope', v, 'full') == imu
         assert rmsd(t, ('three', 'heights'), 'side_slope', v, 'full') == heights
     # 'on the undulating course it changes full's RMSD by at most 3 mm either way; with
-    # five sensors the IMUs raise it by 0.8-1.6 mm'
+    # five sensors the IMUs raise it by 0.9-2.0 mm'
     for v in (8.0, 15.0, 26.0):
         assert abs(rmsd(t, ('three', 'imu'), 'undulating', v, 'full') -
                    rmsd(t, ('three', 'heights'), 'undulating', v, 'full')) <= 0.003 + 1e-9
         d = rmsd(t, ('five', 'imu'), 'undulating', v, 'full') - \
             rmsd(t, ('five', 'heights'), 'undulating', v, 'full')
-        assert 0.0008 - 1e-9 <= d <= 0.0016 + 1e-9
+        assert 0.0009 - 1e-9 <= d <= 0.0020 + 1e-9
     # the terraces: five sensors below per_wing, three within 1.2 mm above it
-    for v, (five, wing) in {8.0: (0.0347, 0.0428), 15.0: (0.0348, 0.0414),
-                            26.0: (0.0414, 0.0548)}.items():
+    for v, (five, wing) in {8.0: (0.0354, 0.0428), 15.0: (0.0353, 0.0414),
+                            26.0: (0.0540, 0.0548)}.items():
         assert rmsd(t, ('five', 'heights'), 'terraces', v, 'full') == five
         assert rmsd(t, ('five', 'heights'), 'terraces', v, 'per_wing') == wing
         d = rmsd(t, ('three', 'heights'), 'terraces', v, 'full') - \
             rmsd(t, ('three', 'heights'), 'terraces', v, 'per_wing')
         assert 0.0 < d <= 0.0012 + 1e-9
+    # 'with the field PSO's 1.25 (its column below) they were 0.0347, 0.0348 and 0.0414 m'
+    pso = [r['field_pso'] for r in variants(text) if r['terrain'] == 'terraces']
+    assert pso == [0.0347, 0.0348, 0.0414]
+    assert all(p < rmsd(t, ('five', 'heights'), 'terraces', v, 'full')
+               for p, v in zip(pso, (8.0, 15.0, 26.0)))
+    assert 'they were 0.0347, 0.0348 and 0.0414 m' in text
     # passive_roll the worst everywhere, by a factor 1.9 to 10
     for table in t.values():
         for r in rows_where(table, controller='passive_roll'):
@@ -202,18 +215,17 @@ def variants(text):
 
 
 def test_courses_tuned_sentences(courses):
-    """The field PSO's column is the five-sensor table's; it is below the hand-set gains
-    with the width fit but on the terraces at 26 km/h, below the fit at the sensors but on
-    the terraces at 8 and 15 km/h; its tips below per_wing's at 15 and 26 km/h (the
-    figures quoted); the coupled PSO's table: worse than the hand-set at both speeds, at 26 km/h
-    worse than per_wing, the field PSO below both; five sensors better than three on the
-    undulating course and the terraces."""
+    """The field PSO's column (its wings at 1.25, not --sensors five's 0.6): below the
+    hand-set gains with the width fit but on the terraces at 26 km/h, below the fit at the
+    sensors but on the terraces at 8 and 15 km/h; --sensors five's tips against
+    per_wing's (the figures quoted); the coupled PSO's table: worse than the hand-set at
+    both speeds, at 26 km/h worse than per_wing, --sensors five's below both; five sensors
+    better than three on the undulating course and the terraces."""
     text, t = courses
     rows = variants(text)
     assert len(rows) == 9
     for r in rows:
         where = (r['terrain'], r['kmh'])
-        assert r['field_pso'] == rmsd(t, ('five', 'heights'), r['terrain'], r['kmh'], 'full')
         if where == ('terraces', 26.0):
             assert r['field_pso'] - r['hand_width'] == pytest.approx(0.0002, abs=1e-9)
         else:
@@ -229,23 +241,24 @@ def test_courses_tuned_sentences(courses):
         == [(0.0347, 0.0317), (0.0348, 0.0335)]
     tips = {(n, v): one(t['five', 'heights'], terrain='undulating', kmh=v, controller=n)['tip']
             for n in ('full', 'per_wing') for v in (8.0, 15.0, 26.0)}
-    assert {k: v for k, v in tips.items() if k[1] != 8.0} == {
-        ('full', 15.0): 0.0258, ('full', 26.0): 0.0328,
-        ('per_wing', 15.0): 0.0325, ('per_wing', 26.0): 0.0362}
-    assert tips['full', 8.0] - tips['per_wing', 8.0] == pytest.approx(0.0001, abs=1e-9)
+    assert tips == {('full', 8.0): 0.0219, ('full', 15.0): 0.0288, ('full', 26.0): 0.0385,
+                    ('per_wing', 8.0): 0.0219, ('per_wing', 15.0): 0.0325,
+                    ('per_wing', 26.0): 0.0362}
+    assert 'are `per_wing`\'s at 8 km/h (0.0219 m), below them at 15 km/h (0.0288 against ' \
+        '0.0325 m) and\nabove at 26 km/h (0.0385 against 0.0362 m)' in text
     table = pipe_table(text, 'with that tuning in place of')
     assert 'The coupled PSO\'s tuning is worse on the field than the hand-set gains' in text
     for r in table:
         assert r['five, PSO (ITSE)'] > r['five, hand-set, fit at the sensors']
         assert r['five, hand-set, fit at the sensors'] == one(
             rows, terrain='undulating', kmh=r['km/h'])['before']
-        assert r['five, field PSO'] == rmsd(t, ('five', 'heights'), 'undulating', r['km/h'],
-                                            'full')
+        assert r['five, --sensors five'] == rmsd(t, ('five', 'heights'), 'undulating',
+                                                 r['km/h'], 'full')
         assert r['per_wing'] == rmsd(t, ('five', 'heights'), 'undulating', r['km/h'],
                                      'per_wing')
         assert (r['five, PSO (ITSE)'] > r['per_wing']) == (r['km/h'] == 26.0)
-        assert r['five, field PSO'] < min(r['five, PSO (ITSE)'],
-                                          r['five, hand-set, fit at the sensors'])
+        assert r['five, --sensors five'] < min(r['five, PSO (ITSE)'],
+                                               r['five, hand-set, fit at the sensors'])
     for terrain in ('undulating', 'terraces'):
         for v in (8.0, 15.0, 26.0):
             assert rmsd(t, ('five', 'heights'), terrain, v, 'full') < \
@@ -298,8 +311,8 @@ ROBUST_COMMAND = 'sprayer-boom-field --table --terrains undulating --speeds 15,2
 def test_courses_assumptions_moved(courses):
     """The table under 'When the assumptions move' is its five printed runs; the flows
     halved or 20 % off move full by at most 0.2 mm and per_wing not at all, and the goal
-    holds at every flow scale; at 10 mm of noise 25 % and 17 %, at 20 mm 23 % and 16 %, the
-    goal held; from 5 to 20 mm full rises by 0.7 and 0.5 mm, per_wing by at most 0.1 mm."""
+    holds at every flow scale; at 10 mm of noise 23 % and 17 %, at 20 mm 22 % and 16 %, the
+    goal held; from 5 to 20 mm full rises by 0.1 and 0.3 mm, per_wing by at most 0.1 mm."""
     text, t = courses
     table = pipe_table(text, 'noise doubled and quadrupled')
     changes = ('--flow-scale 0.5', '--flow-scale 0.8', '--flow-scale 1.2',
@@ -324,10 +337,10 @@ def test_courses_assumptions_moved(courses):
             assert abs(full - base[v, 'full']) <= 0.0002 + 1e-9 and wing == base[v, 'per_wing']
             assert full <= 0.85 * wing
     pct = {(r['change'].strip('`'), r['km/h']): r['full below per_wing %'] for r in table}
-    assert [pct['--sensor-noise-m 0.01', v] for v in (15.0, 26.0)] == [25, 17]
-    assert [pct['--sensor-noise-m 0.02', v] for v in (15.0, 26.0)] == [23, 16]
+    assert [pct['--sensor-noise-m 0.01', v] for v in (15.0, 26.0)] == [23, 17]
+    assert [pct['--sensor-noise-m 0.02', v] for v in (15.0, 26.0)] == [22, 16]
     assert all(r['full below per_wing %'] >= 15 for r in table)
-    for v, rise in ((15.0, 0.0007), (26.0, 0.0005)):
+    for v, rise in ((15.0, 0.0001), (26.0, 0.0003)):
         noisy = runs['--sensor-noise-m 0.02']
         assert one(noisy, kmh=v, controller='full')['rmsd'] - base[v, 'full'] == \
             pytest.approx(rise, abs=1e-9)
@@ -339,9 +352,11 @@ def test_courses_tuning_off_the_long_waves(courses, table):
     """'On the random field the field PSO's gains are at per_wing's 0.022 and 0.025 m at 8
     and 15 km/h and 4 mm above its 0.028 m at 26 km/h, at or below the hand-set ones with
     the width fit, and 1-5 mm below the fit at the sensors without the lift's ground
-    filter'; 'on the ridge every five-sensor variant touches at 26 km/h (the field PSO's
-    down to -0.096 m), where the three-sensor full stays off the ground'; at 8 and 15 km/h
-    none touches."""
+    filter'; --sensors five 1 mm below per_wing at 8 and 15 km/h, 1 mm above at 26 km/h;
+    'on the ridge every five-sensor variant touches at 26 km/h (the field PSO's down to
+    -0.096 m, --sensors five's to -0.119 m), where the three-sensor full stays off the
+    ground', --sensors five at 15 km/h too (-0.016 m); at 8 km/h none touches, nor at
+    15 km/h the others."""
     text, _ = courses
     block = next(lines for lines in fenced_blocks(text)
                  if lines and 'RMSD m / lowest nozzle m' in '\n'.join(lines))
@@ -350,16 +365,21 @@ def test_courses_tuning_off_the_long_waves(courses, table):
     for line in body:
         terrain, v, *cells = line.replace('/', ' ').split()
         rows[terrain, float(v)] = [(float(a), float(b)) for a, b in zip(cells[::2], cells[1::2])]
-    assert len(rows) == 6
-    for v, above in ((8.0, 0.0), (15.0, 0.0), (26.0, 0.004)):
-        before, width, pso = rows['random', v]
+    assert len(rows) == 6 and all(len(r) == 4 for r in rows.values())
+    for v, above, five in ((8.0, 0.0, -0.001), (15.0, 0.0, -0.001), (26.0, 0.004, 0.001)):
+        before, width, pso, shipped = rows['random', v]
         assert pso[0] <= width[0] and 0.001 - 1e-9 <= before[0] - pso[0] <= 0.005 + 1e-9
         wing = one(table, terrain='random', kmh=v, controller='per_wing')['rmsd']
         assert pso[0] - wing == pytest.approx(above, abs=1e-9)
-    assert all(x[1] < 0 for x in rows['ridge', 26.0]) and rows['ridge', 26.0][2][1] == -0.096
-    assert all(x[1] > 0 for x in rows['ridge', 8.0] + rows['ridge', 15.0])
+        assert shipped[0] - wing == pytest.approx(five, abs=1e-9)
+    assert all(x[1] < 0 for x in rows['ridge', 26.0])
+    assert (rows['ridge', 26.0][2][1], rows['ridge', 26.0][3][1]) == (-0.096, -0.119)
+    assert all(x[1] > 0 for x in rows['ridge', 8.0] + rows['ridge', 15.0][:3])
+    assert rows['ridge', 15.0][3][1] == -0.016
     for v in (8.0, 26.0):
         assert one(table, terrain='ridge', kmh=v, controller='full')['contacts'] == 0
+    assert '`--sensors five` (the wings at 0.6) is 1 mm below `per_wing` at 8 and 15 km/h ' \
+        'and 1 mm\nabove it at 26 km/h' in text
 
 
 def test_controller_lift_filter_sentences(repo):
@@ -379,40 +399,44 @@ def test_controller_lift_filter_sentences(repo):
     assert raw[0][2] > wing[0][2] and all(raw[0][k] < wing[0][k] for k in (0, 1))
     assert all(abs(a - b) <= 0.3 for a, b in zip(full[0], wing[0]))
     assert full[1][2] <= 0.05 * raw[1][2] and wing[1] == [0.0] * 4
-    assert (raw[1][2], raw[0][2], wing[0][2]) == (6.9, 13.3, 8.5)
+    assert (raw[1][2], raw[0][2], wing[0][2]) == (6.9, 13.2, 8.5)
     assert (raw[0][:2], wing[0][:2]) == ([5.3, 4.8], [7.4, 5.5])
-    assert (full[1][2], full[2], wing[2]) == (0.3, 0.0248, 0.0252) and full[2] < raw[2]
-    assert 'the RMSD 0.0248 m against 0.0252 m' in text
+    assert (full[1][2], full[2], wing[2]) == (0.3, 0.0241, 0.0252) and full[2] < raw[2]
+    assert 'the RMSD 0.0241 m against 0.0252 m' in text
 
 
 def test_courses_per_nozzle_sentences(courses):
-    """The RMS deviation per nozzle: with five sensors the middles 12-27 mm, the pivot
-    10.7 mm, the tips 16.4 and 12.2 mm against per_wing's 20.2 and 20.1 mm."""
+    """The RMS deviation per nozzle: with five sensors the middles 14-27 mm, the pivot
+    10.7 mm, the tips 18.2 and 12.8 mm against per_wing's 20.2 and 20.1 mm."""
     import re
     text, _ = courses
     rows = {m[1]: [float(x) for x in m[2].split()] for m in re.finditer(
         r'^  (per_wing  three|full      three|full      five ) +([\d. ]+)$', text, re.M)}
     five, wing = rows['full      five '], rows['per_wing  three']
     middles = five[1:4] + five[8:11]           # y -9.8 to -5.8 m and 4.2 to 8.2 m
-    assert (round(min(middles)), round(max(middles))) == (12, 27) and five[7] == 10.7
-    assert (five[0], five[-1], wing[0], wing[-1]) == (16.4, 12.2, 20.2, 20.1)
-    assert 'a fifth of its weight on the tips (16.4 mm at -11.8 m, 12.2 mm' in text
+    assert (round(min(middles)), round(max(middles))) == (14, 27) and five[7] == 10.7
+    assert (five[0], five[-1], wing[0], wing[-1]) == (18.2, 12.8, 20.2, 20.1)
+    assert 'a fifth of its weight on the tips (18.2 mm at -11.8 m, 12.8 mm' in text
 
 
 def test_courses_five_sensors_on_the_random_field_at_the_courses_target(courses):
-    """'On the random field full is 0.6 mm below per_wing at 8 km/h and 0.5 and 1.9 mm above
-    it at 15 and 26 km/h'; its tips worse than per_wing's; every controller touches the
-    ridge at 0.7 m."""
+    """'On the random field full is below per_wing at every speed, by 1.6, 0.9 and 0.1 mm
+    at 8, 15 and 26 km/h'; its tips worse than per_wing's (the figures quoted); every
+    controller touches the ridge at 0.7 m."""
     text, _ = courses
     rows = command_table(text, 'sprayer-boom-field --table --terrains random,ridge --runs 3 '
                          '--target-m 0.7 --sensors five', COURSES)
-    for v, d in ((8.0, -0.0006), (15.0, 0.0005), (26.0, 0.0019)):
+    tips = []
+    for v, d in ((8.0, -0.0016), (15.0, -0.0009), (26.0, -0.0001)):
         full = one(rows, terrain='random', kmh=v, controller='full')
         wing = one(rows, terrain='random', kmh=v, controller='per_wing')
-        assert full['rmsd'] - wing['rmsd'] == pytest.approx(d, abs=1e-9)
+        assert full['rmsd'] - wing['rmsd'] == pytest.approx(d, abs=1e-9) and d < 0
         assert full['tip'] > wing['tip']
+        tips += [full['tip'], wing['tip']]
+    assert tips == [0.0210, 0.0177, 0.0264, 0.0234, 0.0323, 0.0291]
     assert all(r['contact_runs'] == 3 for r in rows_where(rows, terrain='ridge'))
-    assert 'is 0.6 mm below `per_wing` at 8 km/h and 0.5 and 1.9 mm above' in text
+    assert 'On the random field `full` is below `per_wing` at every speed, by 1.6, 0.9 and ' \
+        '0.1 mm at\n8, 15 and 26 km/h' in text
 
 
 def test_tuning_three_sensor_layout_not_adopted(repo, table, courses):
@@ -473,3 +497,87 @@ def test_tuning_three_sensor_relative_not_adopted(repo, table, courses):
         assert one(ridge, terrain='ridge', kmh=v, controller='full')['contacts'] > 0
     assert [v for v in (8, 15, 26)
             if one(ridge, terrain='ridge', kmh=v, controller='per_wing')['contacts'] > 0] == [26]
+
+
+def test_courses_ridge_contact_is_not_the_hydraulics_limit(courses):
+    """'Not the hydraulics' limit: on the same plant and limits the three-sensor full stays
+    12 mm off, and the five-sensor lift is well within its speed limit': the printed run's
+    lowest points, both near y 4.25-4.75 m, the lifts' speeds against their limit."""
+    import re
+    text, _ = courses
+    rows = {m[1]: [float(x) for x in m.groups()[1:]] for m in re.finditer(
+        r'^  (three|five): lowest ([-\d.]+) m at ([\d.]+) s, y ([\d.]+) m; in the second '
+        r'before, the lift cylinder from ([-+\d.]+) to ([-+\d.]+) m \(lowest ([-+\d.]+) m\); '
+        r'its limit ([\d.]+) m/s, reached ([\d.]+) m/s$', text, re.M)}
+    assert set(rows) == {'three', 'five'}
+    three, five = rows['three'], rows['five']
+    assert three[0] == 0.012 and five[0] < 0.0
+    assert all(4.25 <= r[2] <= 4.75 for r in (three, five))
+    assert five[7] < 0.7 * five[6] and three[7] < five[6]
+    assert three[3] > three[4] and five[3] > five[4]       # both lifts lowered
+    # the three-sensor lift rising again at the contact, the five-sensor one at its lowest
+    assert three[4] - three[5] >= 0.04 and five[4] - five[5] <= 0.001 + 1e-9
+    assert 'the three-sensor `full` stays 12 mm off' in text
+
+
+def test_courses_wings_on_short_waves(courses):
+    """The bands: with the wings at 1.25 the tip better than per_wing's below 1 Hz, worse at
+    1-3 Hz, the RMSD above per_wing's at 15 and 26 km/h (0.5 and 1.9 mm); at 0.6 below it
+    (the figures quoted). The linear model: at 1.25 the wing's |S| in 1-3 Hz up to 1.52
+    times per_wing's, at 0.6 1.07 times, |S| at 0.1 Hz half per_wing's. The scan on
+    seeds 10-12: 0.6-0.85 within 0.005 of the best relative cost, every one below
+    per_wing on both courses at both speeds, 0.6 the least of them; and --sensors five
+    runs 0.6."""
+    import re
+    from sprayer_sim.loops.boom_field import FIVE_WING_GAIN_SCALE, SENSOR_LAYOUTS
+    text, _ = courses
+    bands = {(float(m[1]), m[2].strip()): (float(m[3]), [float(x) for x in m[4].split()])
+             for m in re.finditer(r'^(15|26) km/h (per_wing|full, wings [\d.]+) +RMSD '
+                                  r'([\d.]+) m; right tip per band [^\]]+\] +([\d. ]+)$',
+                                  text, re.M)}
+    assert len(bands) == 6
+    for v, above in ((15.0, 0.0005), (26.0, 0.0019)):
+        wing, stiff, soft = (bands[v, n] for n in ('per_wing', 'full, wings 1.25',
+                                                   'full, wings 0.6'))
+        assert stiff[0] - wing[0] == pytest.approx(above, abs=1e-9)
+        assert stiff[1][0] < wing[1][0] and stiff[1][1] < wing[1][1]
+        assert stiff[1][2] > 1.5 * wing[1][2]
+        assert soft[0] < wing[0] and soft[1][2] < stiff[1][2]
+    assert 'with the field PSO\'s wings at 1.25 0.5 and 1.9 mm above it at 15 and\n26 km/h' \
+        in text
+    sens = {m[1]: (float(m[2]), float(m[3])) for m in re.finditer(
+        r'^five, wings ([\d.]+): \|S\| 0\.1 Hz ([\d.]+), .*at most x ([\d.]+)$', text, re.M)}
+    pw = float(re.search(r'^per_wing-like .*\|S\| 0\.1 Hz ([\d.]+),', text, re.M)[1])
+    assert sens['1.246'][1] == 1.52 and sens['0.6'][1] == 1.07
+    assert sens['0.6'][0] <= 0.6 * pw
+    scan = {m[1].strip(): ([float(x) for x in m[2].split()], float(m[3])) for m in re.finditer(
+        r'^(per_wing|full, wings [\d.]+) +([\d. ]+?)   relative ([\d.]+)$', text, re.M)}
+    assert len(scan) == 6
+    best = min(r for _, r in scan.values())
+    flat = sorted(float(k.split()[-1]) for k, (_, r) in scan.items()
+                  if k != 'per_wing' and r <= best + 0.005)
+    assert flat[0] == FIVE_WING_GAIN_SCALE == 0.6 and max(flat) == 0.85
+    for k in ('full, wings 0.6', 'full, wings 0.7', 'full, wings 0.85'):
+        assert all(a < b for a, b in zip(scan[k][0], scan['per_wing'][0]))
+    assert scan['full, wings 1.2465'][0][1] > scan['per_wing'][0][1]
+    assert SENSOR_LAYOUTS['five'][1]['wing_gain_scale'] == 0.6
+
+
+def test_courses_three_sensors_never_below_per_wing(courses):
+    """'Taking them out (the roll at its floor, the lift behind the 3 s ground filter)
+    brings full to within 0.3 mm of per_wing on both courses, never below it': the printed
+    three-sensor variants; the defaults 4-9 % above on the undulating course."""
+    import re
+    text, _ = courses
+    rows = {m[1].strip(): [float(x) for x in m[2].split()] for m in re.finditer(
+        r'^  (per_wing|full(?:, [a-z0-9. ]+?)?) {2,}(0\.\d{4} 0\.\d{4} 0\.\d{4} 0\.\d{4})$',
+        text, re.M)}
+    assert set(rows) == {'per_wing', 'full', 'full, roll at 0.001', 'full, lift filter 3 s',
+                         'full, both'}
+    wing = rows['per_wing']
+    for name, r in rows.items():
+        assert all(a >= b for a, b in zip(r, wing)), name       # never below
+    assert all(0.0 <= a - b <= 0.0003 + 1e-9 for a, b in zip(rows['full, both'], wing))
+    assert all(1.04 <= a / b <= 1.09 for a, b in zip(rows['full'][2:], wing[2:]))
+    assert 'brings `full` to\n  within 0.3 mm of `per_wing` on both courses, never below it' \
+        in text

@@ -133,20 +133,23 @@ def test_the_width_fit_end_share_brings_the_tips_to_the_ground():
         ModeDecomposition(FIVE, ground_fit='width', end_share=1.0)
 
 
-def test_five_sensors_on_the_random_field_at_per_wing():
-    """Class D, seed 1 (neither the tables' seeds 0-2 nor the tuning's 10), 26 km/h, 8 s,
-    one crossing: the five-sensor full controller's RMS deviation within 5 % of
-    per_wing's (2.4 %); without the lift's ground filter its linear lift amplified the
-    roughness the chassis already follows, 24 % above (docs/boom-field-courses.md)."""
+def test_five_sensors_on_the_random_field_below_per_wing():
+    """Class D, seed 1 (neither the tables' seeds 0-2 nor the tuning's 10-12), 26 km/h,
+    8 s, one crossing: the five-sensor full controller's RMS deviation below per_wing's
+    (4 % below); with the field PSO's stiffer wings (1.25) it was above (2.4 %); without
+    the lift's ground filter its linear lift amplifies the roughness the chassis already
+    follows, 17 % above (docs/boom-field-courses.md)."""
     surface = field_surface('random', 1)
     crossing = Crossing(surface, 26.0, 8.0, make_boom(1, 0.7, layout='five'))
     rmsd = {name: run_crossing(surface, 26.0, c, 8.0, 1, 0.7, crossing=crossing,
                                layout='five', controller_config=cfg,
                                dose=False).scores.rmsd_m
             for name, c, cfg in (('full', 'full', None), ('per_wing', 'per_wing', None),
+                                 ('stiff', 'full', {'wing_gain_scale': 1.2464907486207804}),
                                  ('unfiltered', 'full', {'lift_ground_filter_s': 0.0}))}
-    assert rmsd['full'] <= 1.05 * rmsd['per_wing']
-    assert rmsd['unfiltered'] >= 1.2 * rmsd['per_wing']
+    assert rmsd['full'] <= 0.97 * rmsd['per_wing']
+    assert rmsd['stiff'] >= 1.02 * rmsd['per_wing']
+    assert rmsd['unfiltered'] >= 1.15 * rmsd['per_wing']
 
 
 def test_relative_field_cost_is_the_ratio_to_per_wing():

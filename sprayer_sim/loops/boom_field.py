@@ -349,12 +349,20 @@ FIVE_HAND_SET = {'wing_gain_scale': 2.5, 'roll_gain_scale': 0.02, 'lift_band_m':
 FIVE_FIELD_TUNED = {'kp': 0.598667271448791, 'ki': 0.9890602759582198,
                     'kd': 0.23772635811132653, 'roll_gain_scale': 0.017249792819921228,
                     'wing_gain_scale': 1.2464907486207804}
+#: The five-sensor layout's wing gain scale (FullBoomController's wing_gain_scale) in place
+#: of the field PSO's 1.25 (docs/boom-field-courses.md#the-wings-on-short-waves): at 1.25 the
+#: wing loop's sensitivity peaks at 1.9 at 1.5-2 Hz, where the random field puts the tips'
+#: roughness at 15-26 km/h (1.5 times per_wing's there), and full lost to per_wing on it;
+#: at 0.6 it is within 7 % of per_wing's in 1-3 Hz, and 0.6-0.85 score alike on the
+#: tuning's seeds 10-12 (the least of them: the least stiff on the short waves).
+FIVE_WING_GAIN_SCALE = 0.6
 #: The sensor layouts [m] and the full controller's settings for each: 'three' (both tips
 #: and the centre, the default) and 'five' (one more at each wing's middle, 6 m out;
-#: FIVE_HAND_SET with the field PSO's gains).
+#: FIVE_HAND_SET with the field PSO's gains, the wings at FIVE_WING_GAIN_SCALE).
 SENSOR_LAYOUTS = {'three': ((-12.0, 0.0, 12.0), {}),
                   'five': ((-12.0, -6.0, 0.0, 6.0, 12.0),
-                           dict(FIVE_HAND_SET, **FIVE_FIELD_TUNED))}
+                           dict(FIVE_HAND_SET, **dict(FIVE_FIELD_TUNED,
+                                                      wing_gain_scale=FIVE_WING_GAIN_SCALE)))}
 #: The settings a layout's field tuning starts from (sprayer_sim.loops.boom_field_tuning).
 TUNING_STARTS = {'three': {}, 'five': FIVE_HAND_SET}
 
