@@ -419,10 +419,11 @@ def test_courses_per_nozzle_sentences(courses):
     assert 'a fifth of its weight on the tips (18.2 mm at -11.8 m, 12.8 mm' in text
 
 
-def test_courses_five_sensors_on_the_random_field_at_the_courses_target(courses):
+def test_courses_five_sensors_on_the_random_field_at_the_courses_target(courses, repo):
     """'On the random field full is below per_wing at every speed, by 1.6, 0.9 and 0.1 mm
-    at 8, 15 and 26 km/h'; its tips worse than per_wing's (the figures quoted); every
-    controller touches the ridge at 0.7 m."""
+    at 8, 15 and 26 km/h' (and boom-field-controller.md's 'below per_wing on the random
+    field at every speed, at 26 km/h by 0.1 mm only'); its tips worse than per_wing's (the
+    figures quoted); every controller touches the ridge at 0.7 m."""
     text, _ = courses
     rows = command_table(text, 'sprayer-boom-field --table --terrains random,ridge --runs 3 '
                          '--target-m 0.7 --sensors five', COURSES)
@@ -437,6 +438,9 @@ def test_courses_five_sensors_on_the_random_field_at_the_courses_target(courses)
     assert all(r['contact_runs'] == 3 for r in rows_where(rows, terrain='ridge'))
     assert 'On the random field `full` is below `per_wing` at every speed, by 1.6, 0.9 and ' \
         '0.1 mm at\n8, 15 and 26 km/h' in text
+    controller = (repo / 'docs' / 'boom-field-controller.md').read_text()
+    assert 'sensors `full` is below `per_wing` on the random field at every speed (0.7 m, ' \
+        'three\n  runs), at 26 km/h by 0.1 mm only' in controller
 
 
 def test_tuning_three_sensor_layout_not_adopted(repo, table, courses):
