@@ -2,7 +2,6 @@
 asserted here: the timing goals live in ``make bench`` only."""
 
 import math
-import os
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ from bench.report import exit_code, fmt, Goal, goal_table, ratio, stats_us, tabl
 import msg_defs
 from sprayer_control.boom.analysis import CascadeEvaluator
 from sprayer_control.flow.solvers import make_solver
+from sprayer_sim.harness.graph import pick_domain_id
 from sprayer_sim.harness.lockstep import LockstepSchedule
 
 
@@ -119,7 +119,7 @@ def test_latency_jitter_and_startup_from_a_synthetic_record():
 def test_the_probe_records_without_changing_the_node(name):
     """The probed subclass finds the node's periodic callback, publisher and inputs."""
     context = Context()
-    rclpy.init(context=context, domain_id=os.getpid() % 90 + 5)
+    rclpy.init(context=context, domain_id=pick_domain_id())
     try:
         node = node_proc.instrumented(name)(context=context)
         periodic = node_proc.NODES[name][2]

@@ -73,14 +73,13 @@ def test_imu_roll_loop_holds_the_frame_to_the_slope_within_the_bias(biases):
 def test_node_takes_the_imus_roll_when_told():
     """full_boom_controller subscribes boom/frame_imu and chassis/imu with roll_sensing imu
     (not by default), and reads the roll of the orientation quaternion."""
-    import os
-
     import rclpy
     from rclpy.context import Context
 
     import msg_defs
     from sprayer_control.nodes.full_boom_controller import (FullBoomControllerNode,
                                                             roll_of_quaternion)
+    from sprayer_sim.harness.graph import pick_domain_id
     roll = 0.2
     assert roll_of_quaternion(math.sin(roll / 2), 0.0, 0.0, math.cos(roll / 2)) == \
         pytest.approx(roll)
@@ -91,7 +90,7 @@ def test_node_takes_the_imus_roll_when_told():
     for value, expected in (('imu', imu_topics), ('heights', set())):
         context = Context()
         rclpy.init(args=['--ros-args', '-p', f'roll_sensing:={value}'], context=context,
-                   domain_id=os.getpid() % 90 + 5)
+                   domain_id=pick_domain_id())
         try:
             node = FullBoomControllerNode(context=context)
             names = {s.topic_name.lstrip('/') for s in node.subscriptions}

@@ -537,10 +537,10 @@ def test_the_transforms_name_their_frames_under_the_prefix(repo):
 def test_the_frames_read_the_parameters_the_nodes_declare(tmp_path):
     """file_values gives what the plant and sensor nodes get from the same file (a file
     that changes the geometry and the frame id)."""
-    import os
     import rclpy
     from rclpy.context import Context
     from sprayer_sim.frames import file_values
+    from sprayer_sim.harness.graph import pick_domain_id
     from sprayer_sim.nodes.boom_plant import BoomPlantNode
     from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
     from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
@@ -551,7 +551,7 @@ def test_the_frames_read_the_parameters_the_nodes_declare(tmp_path):
                     "    frame_id: 'left_tip'\n")
     context = Context()
     rclpy.init(args=['--ros-args', '--params-file', str(path)], context=context,
-               domain_id=os.getpid() % 90 + 5)
+               domain_id=pick_domain_id())
     try:
         for node_cls, specs in ((BoomPlantNode, BOOM_PLANT_PARAMS),
                                 (UltrasonicSensorNode, ULTRASONIC_PARAMS)):

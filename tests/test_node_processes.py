@@ -33,7 +33,7 @@ def node_processes(names, *params):
     """Start the nodes ``names`` (each with ``params``) as processes on one private DDS
     domain; yield ({name: process}, probe node, spin(seconds)) with the probe in a private
     context on the same domain."""
-    domain = 150 + pick_domain_id() % 50
+    domain = pick_domain_id(150, 199)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
     procs = {}
@@ -260,7 +260,7 @@ STOPS = [('sprayer_control.nodes.flow_controller', ['SIGINT']),
 
 
 def _start(module, *args, domain=None):
-    domain = 150 + pick_domain_id() % 50 if domain is None else domain
+    domain = pick_domain_id(150, 199) if domain is None else domain
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
     return subprocess.Popen([sys.executable, '-m', module, *args], env=env,
@@ -268,7 +268,7 @@ def _start(module, *args, domain=None):
 
 
 def test_every_node_stops_cleanly_on_sigint_once_or_twice_and_sigterm():
-    domain = 150 + pick_domain_id() % 50
+    domain = pick_domain_id(150, 199)
     procs = [(_start(module, domain=domain), signals) for module, signals in STOPS]
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
@@ -387,7 +387,7 @@ def test_the_stop_handlers_are_in_place_as_early_as_the_interpreter_allows():
     """From exec to the SIGTERM handler: the executable's (before numpy, scipy and rclpy
     load) against an interpreter that installs one in its first line, one process at a time
     (the best of three each: the machine's load only adds)."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + pick_domain_id() % 50))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id(150, 199)))
     bare = 'import signal, time; signal.signal(signal.SIGTERM, print); time.sleep(30)'
     bare_s = [_handler_time(lambda: subprocess.Popen([sys.executable, '-c', bare], env=env))
               for _ in range(3)]
@@ -400,10 +400,16 @@ def test_the_stop_handlers_are_in_place_as_early_as_the_interpreter_allows():
 @pytest.mark.parametrize('signals', [['SIGTERM'], ['SIGINT', 'SIGINT']])
 def test_a_stop_signal_a_quarter_second_after_exec_ends_the_executable_quietly(signals):
     """The case as it was found: 0.25 s after exec the node was still importing numpy,
-    scipy and rclpy (and a SIGTERM killed it, a second SIGINT gave -2)."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + pick_domain_id() % 50))
+    scipy and rclpy (and a SIGTERM killed it, a second SIGINT gave -2). On a loaded host
+    the interpreter's own start, which no handler covers (docs/ros.md), can take longer:
+    then the signals come as soon as the handler is in place."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id(150, 199)))
+    t0 = time.monotonic()
     proc = _entry('sprayer_control.nodes.entry', 'flow_controller', env)
-    time.sleep(0.25)
+    while not _catches(proc.pid, signal.SIGTERM):
+        assert time.monotonic() - t0 < 30.0 and proc.poll() is None, _output(proc)
+        time.sleep(0.0005)
+    time.sleep(max(0.0, t0 + 0.25 - time.monotonic()))
     for name in signals:
         proc.send_signal(getattr(signal, name))
         time.sleep(0.002)
@@ -433,7 +439,7 @@ START_UP_STOPS = [
 def test_a_stop_signal_at_any_moment_of_start_up_ends_the_executable_quietly():
     """Exit code 0, no traceback, however early the signals come once the package's first
     line has run (before it the interpreter itself is starting: see docs/ros.md)."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + pick_domain_id() % 50),
+    env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id(150, 199)),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     procs = [_entry(module, name, env) for module, name, _, _ in START_UP_STOPS]
     try:

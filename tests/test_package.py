@@ -25,6 +25,7 @@ from sprayer_sim.nodes.boom_plant import BoomPlantNode
 from sprayer_sim.nodes.flow_plant import FlowPlantNode
 from sprayer_sim.nodes.full_boom_plant import FullBoomPlantNode
 from sprayer_sim.nodes.sim_clock import SimClockNode
+from sprayer_sim.harness.graph import pick_domain_id
 from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
 from sprayer_sim.plants.boom import BOOM_PLANT_PARAMS
 from sprayer_sim.plants.flow import FLOW_PLANT_PARAMS
@@ -86,7 +87,7 @@ def _env(install):
     env['PYTHONPATH'] = os.pathsep.join([str(site), env.get('PYTHONPATH', '')])
     env['AMENT_PREFIX_PATH'] = str(install / PKG)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(os.getpid() % 90 + 5)
+    env['ROS_DOMAIN_ID'] = str(pick_domain_id())
     return env
 
 
@@ -132,7 +133,7 @@ def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
     for f in files:
         args += ['--params-file', str(repo / 'config' / f)]
     context = Context()
-    rclpy.init(args=args, context=context, domain_id=os.getpid() % 90 + 5)
+    rclpy.init(args=args, context=context, domain_id=pick_domain_id())
     try:
         node = node_cls(context=context)
         for name, default in defaults(specs).items():
@@ -153,7 +154,7 @@ def test_the_sim_configs_apply_under_any_namespace(repo, namespace):
     use_sim_time and the clock's scenario."""
     context = Context()
     rclpy.init(args=['--ros-args', '--params-file', str(repo / 'config' / 'flow_sim.yaml')],
-               context=context, domain_id=os.getpid() % 90 + 5)
+               context=context, domain_id=pick_domain_id())
     try:
         for node_cls in (FlowControllerNode, FlowPlantNode):
             node = node_cls(context=context, namespace=namespace)
@@ -173,7 +174,7 @@ def test_tuner_output_loads_into_the_boom_node(tmp_path):
                       '--iterations', '10', '--out', str(out), '--quiet']) == 0
     context = Context()
     rclpy.init(args=['--ros-args', '--params-file', str(out)], context=context,
-               domain_id=os.getpid() % 90 + 5)
+               domain_id=pick_domain_id())
     try:
         import yaml
         wanted = yaml.safe_load(out.read_text())['/**/boom_controller']['ros__parameters']
@@ -207,7 +208,7 @@ def test_a_dump_of_the_parameters_loads_back(tmp_path, node_cls):
     back through the ROS parameter-file parser with the same values."""
     import yaml
     context = Context()
-    rclpy.init(context=context, domain_id=os.getpid() % 90 + 5)
+    rclpy.init(context=context, domain_id=pick_domain_id())
     try:
         params = {'use_sim_time': False} if node_cls is SimClockNode else {}
         node = node_cls(context=context, namespace='left',
@@ -223,7 +224,7 @@ def test_a_dump_of_the_parameters_loads_back(tmp_path, node_cls):
         rclpy.try_shutdown(context=context)
     context = Context()
     rclpy.init(args=['--ros-args', '--params-file', str(path)], context=context,
-               domain_id=os.getpid() % 90 + 5)
+               domain_id=pick_domain_id())
     try:
         node = node_cls(context=context, namespace='left')
         for name, value in dumped.items():
@@ -241,7 +242,6 @@ def test_every_parameter_of_every_node_answers_get_and_describe():
     value (an empty array) made rclpy answer the whole request with nothing."""
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter_client import AsyncParameterClient
-    from sprayer_sim.harness.graph import pick_domain_id
     context = Context()
     rclpy.init(context=context, domain_id=pick_domain_id())
     executor = SingleThreadedExecutor(context=context)

@@ -123,7 +123,7 @@ def test_a_bare_clock_keeps_its_real_time_factor(graph):
 
 
 def _run_clock(*args, timeout_s):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(150 + pick_domain_id() % 50),
+    env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id(150, 199)),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     proc = subprocess.Popen([sys.executable, '-m', 'sprayer_sim.nodes.sim_clock', '--ros-args',
                              *args], env=env, stdout=subprocess.PIPE,

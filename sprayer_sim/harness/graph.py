@@ -26,9 +26,16 @@ from sprayer_sim.harness.bag import BagWriter, parameter_file, PARAMETERS_KEY, s
 _domain_counter = itertools.count()
 
 
-def pick_domain_id():
-    """A DDS domain id in 1..101 that differs between processes and between graphs."""
-    return (os.getpid() * 7 + next(_domain_counter)) % 101 + 1
+def pick_domain_id(first=1, last=101):
+    """A DDS domain id in first..last that differs between processes and between graphs.
+
+    ``SPRAYER_DOMAIN_SHARE`` 'k/n' (0 <= k < n) narrows it to every n-th id from first + k:
+    the test suite's parallel workers each get their own share (tests/conftest.py), and
+    the processes they start inherit it, so that graphs of two workers never meet.
+    """
+    k, n = map(int, os.environ.get('SPRAYER_DOMAIN_SHARE', '0/1').split('/'))
+    ids = range(first + k, last + 1, n)
+    return ids[(os.getpid() * 7 + next(_domain_counter)) % len(ids)]
 
 
 class Recorder(Node):
