@@ -3,6 +3,7 @@
 (REP 105 with several robots: robot_state_publisher's prefix)."""
 
 import json
+import time
 
 import pytest
 import rclpy
@@ -28,7 +29,8 @@ from sprayer_sim.nodes.sprayer_plant import SprayerPlantNode
 from sprayer_sim.nodes.ultrasonic_sensor import UltrasonicSensorNode
 
 PERIOD_S = 0.1
-SPIN_S = 1.2
+DEFAULT_PERIOD_S = 1.0
+COUNT = 12
 
 
 @pytest.fixture(scope='module')
@@ -39,9 +41,10 @@ def field_file(tmp_path_factory):
 
 
 def test_every_node_reports_every_diagnostics_period_s():
-    """Each node on wall time, asked for a status every 0.1 s, sends about 12 in 1.2 s
-    (the default, 1 s, would give at most 2); the rate controller's console counters
-    follow the same period."""
+    """Each node on wall time, asked for a status every 0.1 s, sends 12 in about 1.1 s (at
+    the default, 1 s, they take at least 10 s); the rate controller's console counters
+    follow the same period. Timed until the 12th rather than counted in a fixed window: on
+    a loaded host the graph's one executor runs the timers late, never early."""
     classes = (FlowControllerNode, FlowPlantNode, BoomControllerNode, BoomPlantNode,
                UltrasonicSensorNode, FullBoomControllerNode, FullBoomPlantNode,
                SprayerPlantNode, RateControllerNode, SimClockNode)
@@ -58,13 +61,17 @@ def test_every_node_reports_every_diagnostics_period_s():
         graph.spin_until(lambda: set(wanted) <= set(names()), 10.0)     # all connected
         start = len(rec.messages[msg_defs.DIAGNOSTICS.name])
         counters = len(rec.messages[msg_defs.CONSOLE_COUNTERS.name])
-        with pytest.raises(TimeoutError):
-            graph.spin_until(lambda: False, SPIN_S)
-        got = names(start)
-        for name in wanted:
-            assert SPIN_S / PERIOD_S * 0.5 <= got.count(name) <= SPIN_S / PERIOD_S + 2, name
-        counted = len(rec.messages[msg_defs.CONSOLE_COUNTERS.name]) - counters
-        assert SPIN_S / PERIOD_S * 0.5 <= counted <= SPIN_S / PERIOD_S + 2
+
+        def counts():
+            got = names(start)
+            return {**{name: got.count(name) for name in wanted},
+                    'counters': len(rec.messages[msg_defs.CONSOLE_COUNTERS.name]) - counters}
+        t0 = time.monotonic()
+        graph.spin_until(lambda: min(counts().values()) >= COUNT, 30.0, waiting_for=counts)
+        elapsed = time.monotonic() - t0
+        assert elapsed <= (COUNT - 1) * DEFAULT_PERIOD_S / 2, (elapsed, counts())
+        for name, count in counts().items():
+            assert count <= elapsed / PERIOD_S + 2, (name, count, elapsed)
 
 
 @pytest.mark.parametrize('period_s', [0.0, -1.0])
