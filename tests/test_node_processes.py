@@ -386,13 +386,16 @@ LINUX_PROC = pytest.mark.skipif(not os.path.exists('/proc/self/status'),
 def test_the_stop_handlers_are_in_place_as_early_as_the_interpreter_allows():
     """From exec to the SIGTERM handler: the executable's (before numpy, scipy and rclpy
     load) against an interpreter that installs one in its first line, one process at a time
-    (the best of three each: the machine's load only adds)."""
+    (the best of three each: the machine's load only adds; taken in turns, so that a change
+    of the load meets both)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id(150, 199)))
     bare = 'import signal, time; signal.signal(signal.SIGTERM, print); time.sleep(30)'
-    bare_s = [_handler_time(lambda: subprocess.Popen([sys.executable, '-c', bare], env=env))
-              for _ in range(3)]
-    entry_s = [_handler_time(lambda: _entry('sprayer_control.nodes.entry', 'flow_controller',
-                                            env)) for _ in range(3)]
+    bare_s, entry_s = [], []
+    for _ in range(3):
+        bare_s.append(_handler_time(lambda: subprocess.Popen([sys.executable, '-c', bare],
+                                                             env=env)))
+        entry_s.append(_handler_time(lambda: _entry('sprayer_control.nodes.entry',
+                                                    'flow_controller', env)))
     assert min(entry_s) <= min(bare_s) + 0.05, (entry_s, bare_s)
 
 
