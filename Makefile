@@ -44,10 +44,12 @@ demo: $(STAMP)
 psf-cases: $(STAMP)
 	$(PY) -m sprayer_sim.demos.psf_cases --plot out/psf_cases.png
 
-## Two pytest-xdist workers, a test file each at a time; each worker's DDS graphs and node
-## processes take their domain ids from a share of their own (tests/conftest.py).
+## PYTEST_ARGS='-n 2 --dist loadfile': two pytest-xdist workers, a test file each at a time,
+## each worker's DDS graphs and node processes on domain ids of its own (tests/conftest.py).
+## Not the default: not yet seen to pass twice in a row with a core busy elsewhere.
+PYTEST_ARGS ?=
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile tests
+	$(PY) -m pytest -q $(PYTEST_ARGS) tests
 
 ## The nodes on separate hosts: network namespaces on a bridge, one cable pulled (about 2 min,
 ## docs/multihost.md; figures in out/multihost.json). Needs root and iproute2; otherwise every

@@ -11,9 +11,8 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 # and a large solve or SVD (an N2 = 1000 design) costs 2-4 times the CPU and wall time; the
 # tests' other matrices are too small for OpenBLAS to split across threads anyway.
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
-# Under pytest-xdist (`make test` runs two workers) each worker, and every process it
-# starts, takes its DDS domains from a share of its own (pick_domain_id): the graphs of
-# two workers never meet.
+# Under pytest-xdist (`pytest -n 2`) each worker, and every process it starts, takes its
+# DDS domains from a share of its own (pick_domain_id): the graphs of two workers never meet.
 if 'PYTEST_XDIST_WORKER' in os.environ:
     os.environ.setdefault('SPRAYER_DOMAIN_SHARE', '{}/{}'.format(
         int(os.environ['PYTEST_XDIST_WORKER'].lstrip('gw')),
