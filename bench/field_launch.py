@@ -72,14 +72,15 @@ def run_figures(summary):
     clock = _status(summary, 'sim_clock', msg_defs.SIM_CLOCK_DIAGNOSTIC)
     sections = _status(summary, 'section_controller', msg_defs.SECTION_CONTROLLER_DIAGNOSTIC)
     counters = summary['counters'] or {}
+    _, applied, sprayed, _ = msg_defs.COUNTER_JOINTS
     held = summary['held']
     return {'sim_s': summary['clock_last_s'], 'wall_s': summary['wall_s'],
             'ticks': int(clock['ticks']), 'missed': int(clock['missed']),
             'rtf': float(clock['real_time_factor_achieved']),
             'overlap_pct': float(sections['overlap_pct']),
             'skip_pct': float(sections['skip_pct']),
-            'volume_l': counters.get('volume_applied', math.nan) * 1000.0,
-            'area_ha': counters.get('area_sprayed', math.nan) / 1e4,
+            'volume_l': counters.get(applied, math.nan) * 1000.0,
+            'area_ha': counters.get(sprayed, math.nan) / 1e4,
             'held': sum(n for _, n in held),
             'held_early': sum(n for t, n in held if t <= EARLY_S),
             'in_order': summary['state_in_order']}

@@ -24,8 +24,7 @@ def _summary():
                 'ticks': '276', 'missed': '1', 'real_time_factor_achieved': '1.18124'}},
             sections: {'level': 0, 'message': 'automatic', 'values': {
                 'overlap_pct': '2.44565', 'skip_pct': '1.06431', 'held_steps': '0'}}},
-        'counters': {'tank_volume': math.nan, 'volume_applied': 0.0234404,
-                     'area_sprayed': 1189.75, 'area_left': math.nan},
+        'counters': dict(zip(msg_defs.COUNTER_JOINTS, (math.nan, 0.0234404, 1189.75, math.nan))),
         'held': [[0.5, 1], [14.0, 2], [40.2, 1]]}
 
 
