@@ -30,7 +30,9 @@ def test_demo_field_is_covered_and_sprayed_inside(width_m):
     # Left uncovered by the straights: the pieces of the inner area's edge a flat end cuts
     # at an angle (point rows, the obstacle's ends): under 1 % of the field.
     assert field.difference(covered(pieces, width_m)).area < 0.01 * field.area
-    assert covered(pieces, width_m).equals(pass_strips(pieces, width_m))
+    # The same area to the union's 1 mm grid.
+    assert covered(pieces, width_m).symmetric_difference(
+        pass_strips(pieces, width_m)).area < 1.0
     # The headland legs and the passes lie inside the boundary (to 1 mm).
     inside = pass_strips(pieces, width_m, ('headland', 'pass'))
     assert field.buffer(1e-3).contains(inside)
@@ -88,3 +90,24 @@ def test_drive_is_continuous_at_the_speed():
     turn = [i for i, p in enumerate(pieces) if p.kind == 'turn'][-1]
     t_turn = (sum(q.length_m for q in pieces[:turn]) + 5.0) / v
     assert drive.states_at(t_turn) == (False,) * 4
+
+
+def test_the_strips_union_keeps_every_strip():
+    """Every point inside one of the strips is inside their union (second method: each
+    strip's own polygon at 20 000 random points). On this field and angle the passes' strips
+    share edges that a full-precision union drops parts along (226 points, about 2 % of
+    the area, outside it before)."""
+    pond = Polygon([(0, 0), (120, 0), (120, 90), (0, 90)],
+                   [[(50, 40), (62, 38), (64, 50), (52, 52)]])
+    width, kinds = 12.0, ('pass', 'extension')
+    pieces = plan_field(pond, width, 0.4211044113464)
+    union = pass_strips(pieces, width, kinds)
+    strips = [LineString(p.points).buffer(width / 2.0, cap_style='flat', join_style='mitre')
+              for p in pieces if p.kind in kinds]
+    x0, y0, x1, y1 = union.bounds
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(x0, x1, 20000), rng.uniform(y0, y1, 20000)
+    in_any = np.any([shapely.contains_xy(s, x, y) for s in strips], axis=0)
+    in_union = shapely.contains_xy(union, x, y)
+    assert not np.any(in_any & ~in_union)
+    assert not np.any(in_union & ~in_any)

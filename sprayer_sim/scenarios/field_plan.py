@@ -59,6 +59,8 @@ DEMO_PRESCRIPTION = os.path.join(os.path.dirname(__file__), 'fields',
                                  'demo_prescription.geojson')
 #: Points along curves (turns, loops, detours) every this [m].
 CURVE_STEP_M = 0.5
+#: The precision grid of the strips' union (:func:`pass_strips`) [m].
+UNION_GRID_M = 1e-3
 
 
 #: Pieces on which the master switch is off whatever the sections would do: the transits
@@ -362,8 +364,11 @@ def pass_strips(pieces, width_m, kinds=None):
     width, flat ends) [m]."""
     lines = [LineString(p.points) for p in pieces
              if (p.spray if kinds is None else p.kind in kinds)]
+    # On a 1 mm grid: in full precision GEOS drops parts of a union of strips that share
+    # an edge (adjacent passes w apart) at some angles.
     return shapely.union_all([ln.buffer(width_m / 2.0, cap_style='flat',
-                                        join_style='mitre') for ln in lines])
+                                        join_style='mitre') for ln in lines],
+                             grid_size=UNION_GRID_M)
 
 
 class FieldDrive:
