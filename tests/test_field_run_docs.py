@@ -1,16 +1,14 @@
 """docs/field-run.md: the goals' sentences checked against the page's tables."""
 
-import math
 import os
 import re
 
-import numpy as np
 import pytest
-import shapely
 
 from sprayer_control.rate.farm_files import read_boundary
+from sprayer_sim.demos.field_cover import triangle_floor_m2
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import DEMO_FIELD, pass_angle
+from sprayer_sim.scenarios.field_plan import DEMO_FIELD
 
 from tests.doc_tables import pipe_table
 
@@ -105,38 +103,13 @@ def test_the_plans_gain_on_the_seed_rigs_cv(page):
     assert yes['dose CV %'] < no['dose CV %']
 
 
-def _side_triangles_m2(boundary, width_m, section_m):
-    """s L |cos θ| / 8 over the sides of the inner area (the boundary inset by a width,
-    mitred) but the one the first pass lies against (the longest side's, a width in), and
-    over the sides of each obstacle's lap (grown by a width, mitred): the skip (and the
-    overlap) the 50 % rule leaves in the triangles where a section crosses them [m²]."""
-    angle = pass_angle(boundary)
-    coords = np.asarray(boundary.exterior.coords)
-    k = int(np.argmax(np.hypot(*np.diff(coords, axis=0).T)))
-    longest = shapely.LineString(coords[k:k + 2])
-    inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
-    rings = [inner.exterior] + [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
-                                for h in boundary.interiors]
-    total = 0.0
-    for j, ring in enumerate(rings):
-        pts = np.asarray(ring.coords)
-        for p, q in zip(pts[:-1], pts[1:]):
-            d = q - p
-            theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
-            first = (j == 0 and abs(math.sin(theta)) < 1e-9 and abs(
-                longest.distance(shapely.Point((p + q) / 2.0)) - width_m) < 1e-6)
-            if not first:
-                total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
-    return total
-
-
 def test_the_triangles_4_m_sections_cannot_avoid(page):
     text = page[0]
     field = read_boundary(DEMO_FIELD).polygon
     spec = load_sprayer('field_24m')
     section_m = spec.layout.section_width_m(0)
     assert (spec.layout.width_m, section_m) == (24.0, 4.0)
-    tri = _side_triangles_m2(field, 24.0, section_m)
+    tri = triangle_floor_m2(field, 24.0, section_m)
     m = re.search(r'that is (\d+) m² each of skip and\s+overlap, ([\d.]+) % of the field', text)
     assert m and (int(m[1]), float(m[2])) == (round(tri), round(100.0 * tri / field.area, 2))
     # The ideal's skip is that floor, to a tenth of it.

@@ -449,3 +449,33 @@ def test_a_pose_is_moved_on_to_the_control_instant_by_its_age():
     x, y, h = pose_at((0.0, 0.0, 0.0), np.pi / 2.0 * 5.0, 1.0, 0.2)
     assert (x, y, h) == pytest.approx((5.0, 5.0, np.pi / 2.0))
     assert pose_at((1.0, 2.0, 0.5), -0.1, 3.0, 0.0) == (1.0, 2.0, 0.5)
+
+
+@pytest.mark.parametrize('patch_m, closes', [(0.8, False), (1.4, False), (4.0, True)])
+def test_no_switch_is_commanded_back_before_its_valve_has_made_it(patch_m, closes):
+    """A sprayed patch ``patch_m`` long across the boom, on a boom with 0.6 s valves at a
+    0.1 s period (2 m of travel in a latency). Shorter than that, the rule finds each
+    section's strip ahead over it for fewer steps than a latency: a close commanded would be
+    commanded back before the valve made it (a switch the valve cancels and the rate loop's
+    preview counts as made, before), so none is commanded. Longer, each section closes over
+    it and opens after it. Either way each command change comes at least a latency after
+    the one before (the dwell), and every switch commanded is made, a latency later."""
+    lat = 0.6
+    core = _core(open_s=lat, close_s=lat)
+    core.coverage.sweep(20.0, 0.0, 20.0 + patch_m, 0.0, 0.0, [LAYOUT.width_m / 2.0],
+                        [-LAYOUT.width_m / 2.0], 0.0)
+    out, _ = _drive(core, 0.0, 40.0)
+    t = np.array([o[0] for o in out])
+    # Every section starts closed.
+    start = np.zeros((1, LAYOUT.count), dtype=bool)
+    cmd = np.vstack((start, [o[2] for o in out]))
+    act = np.vstack((start, [o[3] for o in out]))
+    for i in range(LAYOUT.count):
+        changes = t[cmd[1:, i] != cmd[:-1, i]]
+        made = t[act[1:, i] != act[:-1, i]]
+        assert np.all(np.diff(changes) >= lat - 1e-9), i
+        # Each command's switch made a latency later (to the next control instant).
+        assert len(made) == len(changes), i
+        assert np.all((made - changes >= lat - 1e-9) & (made - changes <= lat + T + 1e-9)), i
+        # Opened at the start; over a long patch closed and opened again.
+        assert len(changes) == (3 if closes else 1), i

@@ -21,7 +21,10 @@ skip (docs/section-control.md).
 **Valves.** The commanded states switch after each valve's latency (a command back before
 then cancels, as :meth:`sprayer_sim.plants.sprayer.SprayerPlant.command_sections` does); the
 coverage is painted with the states that held, between the control instants and split at
-each switch.
+each switch. **Dwell**: an automatic section whose switch is still pending keeps its
+command until the valve has made it (the rule is not asked again before then), so no
+switch is cancelled: the valves make every switch commanded, a latency after its command,
+as the rate loop's preview and the planned switches take them to.
 
 **Override.** Per section and for all: 'on', 'off' or 'auto'. Frame: x east, y north [m],
 heading from x counter-clockwise [rad], sections from the left (REP 103).
@@ -205,16 +208,18 @@ class SectionControl:
                      future=None):
         """The smallest share, over the stations of the strip ahead (from ``ahead_s`` for
         one control period), of each section's width over sprayed area or outside the
-        boundary; shape (sections,). The boom moves on at ``speed_m_s`` turning at
-        ``yaw_rate_rad_s`` (an arc; 0: straight on), or where ``future`` (a callable: times
-        ahead [s], array -> the boom centre's x, y [m] and heading [rad] then, arrays) says,
-        so on a turn each section's strip is where its own nozzles go (the inner end's
-        behind it on a tight one); a point that moves less than a cell is looked at a cell
-        ahead (never the cells it just painted)."""
+        boundary; shape (sections,), or (len(ahead_s), sections) for a sequence of
+        ``ahead_s`` [s]. The boom moves on at ``speed_m_s`` turning at ``yaw_rate_rad_s``
+        (an arc; 0: straight on), or where ``future`` (a callable: times ahead [s], array ->
+        the boom centre's x, y [m] and heading [rad] then, arrays) says, so on a turn each
+        section's strip is where its own nozzles go (the inner end's behind it on a tight
+        one); a point that moves less than a cell is looked at a cell ahead (never the cells
+        it just painted)."""
         g = self.coverage.grid
+        aheads = np.atleast_1d(np.asarray(ahead_s, dtype=float))
         length = speed_m_s * self.period_s
-        taus = ahead_s + np.linspace(0.0, self.period_s, max(2, int(math.ceil(
-            length / (g.resolution_m / 2.0))) + 1))
+        k = max(2, int(math.ceil(length / (g.resolution_m / 2.0))) + 1)
+        taus = (aheads[:, None] + np.linspace(0.0, self.period_s, k)[None, :]).reshape(-1)
         cx, cy, ch = (_arc(x_m, y_m, heading_rad, speed_m_s, yaw_rate_rad_s, taus)
                       if future is None else (np.asarray(a, dtype=float)
                                               for a in future(taus)))
@@ -235,7 +240,8 @@ class SectionControl:
             py = np.where(near, qy + g.resolution_m * uy, py)
         bad = self.coverage.covered(px, py) | ~self.coverage.in_boundary(px, py)
         shares = np.add.reduceat(bad, self._starts, axis=1) / self._counts
-        return shares.min(axis=0)
+        out = shares.reshape(len(aheads), k, -1).min(axis=1)
+        return out if np.ndim(ahead_s) else out[0]
 
     def yaw_rate(self, t_s, heading_rad):
         """The turn rate from the last pose to a heading at ``t_s`` [rad/s] (0 without one)."""
@@ -243,25 +249,68 @@ class SectionControl:
             return 0.0
         return math.remainder(heading_rad - self._last[1][2], math.tau) / (t_s - self._last[0])
 
+    def _within(self, target):
+        """The later control instants a switch to ``target`` commanded now is still pending
+        at: 1 .. this (its latency over the period, rounded up, less one)."""
+        return max(0, int(math.ceil(self.valves.latency[bool(target)] / self.period_s
+                                    - 1e-9)) - 1)
+
+    def _horizon(self):
+        return max(self._within(True), self._within(False))
+
+    def rule(self, x_m, y_m, heading_rad, speed_m_s, steps, yaw_rate_rad_s=0.0, future=None):
+        """(close, stay_closed), bool arrays of shape (steps, sections): at this pose and
+        at each of the next control instants on the way (straight on, on the arc of
+        ``yaw_rate_rad_s`` or on the ``future`` path), whether the rule closes an open
+        section and keeps a closed one closed (the module's rule)."""
+        lat = self.lookahead_s
+        thr = self.overlap_pct / 100.0
+        pose = (x_m, y_m, heading_rad, speed_m_s)
+        j = self.period_s * np.arange(steps)
+        if lat[True] == lat[False]:
+            bad_close = self.bad_fraction(*pose, lat[False] + j, yaw_rate_rad_s, future) > thr
+            bad_open = bad_close
+        else:
+            both = self.bad_fraction(*pose, np.concatenate((lat[False] + j, lat[True] + j)),
+                                     yaw_rate_rad_s, future) > thr
+            bad_close, bad_open = both[:steps], both[steps:]
+        close = bad_close & (bad_open if lat[True] > lat[False] else True)
+        stay_closed = bad_open | (bad_close if lat[False] > lat[True] else False)
+        return close, stay_closed
+
+    def _choose(self, close, stay_closed, commanded, pending):
+        """The automatic states from the rule's ``close`` and ``stay_closed`` now (row 0)
+        and at the instants after (rows 1..): a section with a switch ``pending`` keeps its
+        command (the dwell); a switch the rule would take back before its valve has made
+        it (within :meth:`_within` instants) is not commanded (the valve would not make
+        it)."""
+        auto = []
+        for i, on in enumerate(commanded):
+            if pending[i]:
+                auto.append(bool(on))
+            elif on:
+                n = self._within(False)
+                auto.append(not (close[0, i] and stay_closed[1:n + 1, i].all()))
+            else:
+                n = self._within(True)
+                auto.append(bool(not stay_closed[0, i] and not close[1:n + 1, i].any()))
+        return tuple(auto)
+
     def decide(self, x_m, y_m, heading_rad, speed_m_s, commanded=None, yaw_rate_rad_s=0.0,
-               future=None):
+               future=None, pending=None):
         """The states to command at this pose [m, m, rad] and speed [m/s], turning at
         ``yaw_rate_rad_s`` or on the ``future`` path (:meth:`bad_fraction`) (``commanded``:
-        the states commanded before, default this control's)."""
+        the states commanded before, default this control's; ``pending``: per section, True
+        while its last switch has not taken effect, default the valve model's)."""
         commanded = self.commanded if commanded is None else commanded
+        if pending is None:
+            pending = tuple(p is not None for p in self.valves.pending)
         if speed_m_s < self.min_speed_m_s:
             auto = commanded
         else:
-            lat = self.lookahead_s
-            thr = self.overlap_pct / 100.0
-            pose = (x_m, y_m, heading_rad, speed_m_s)
-            bad_close = self.bad_fraction(*pose, lat[False], yaw_rate_rad_s, future) > thr
-            bad_open = (bad_close if lat[True] == lat[False] else
-                        self.bad_fraction(*pose, lat[True], yaw_rate_rad_s, future) > thr)
-            close = bad_close & (bad_open if lat[True] > lat[False] else True)
-            stay_closed = bad_open | (bad_close if lat[False] > lat[True] else False)
-            auto = tuple(bool(not close[i]) if on else bool(not stay_closed[i])
-                         for i, on in enumerate(commanded))
+            close, stay_closed = self.rule(x_m, y_m, heading_rad, speed_m_s,
+                                           self._horizon() + 1, yaw_rate_rad_s, future)
+            auto = self._choose(close, stay_closed, commanded, pending)
         return tuple(a if m == 'auto' else m == 'on' for a, m in zip(auto, self.overrides))
 
     # --- the control instant -------------------------------------------------------------
@@ -332,10 +381,27 @@ class SectionControl:
         w = self.turn_rad_s
         xs, ys, hs = _arc(x_m, y_m, heading_rad, speed_m_s, w,
                           self.period_s * np.arange(1, n + 1))
+        # When each section's pending switch takes effect (the dwell, as in step).
+        due = [None if p is None else p[1] for p in self.valves.pending]
+        # The rule along the arc once: the instants 1..n and those a switch looks past them
+        # (on the arc each instant's strips are the first one's moved on).
+        moving = speed_m_s >= self.min_speed_m_s
+        if moving and n:
+            close, stay_closed = self.rule(xs[0], ys[0], hs[0], speed_m_s,
+                                           n + self._horizon(), w)
         for j in range(1, n + 1):
-            states = self.decide(xs[j - 1], ys[j - 1], hs[j - 1], speed_m_s, commanded, w)
+            t = t_s + j * self.period_s
+            # The valves' switches due by then have taken effect before the step decides.
+            pending = tuple(d is not None and d > t + 1e-12 for d in due)
+            auto = (self._choose(close[j - 1:], stay_closed[j - 1:], commanded, pending)
+                    if moving else commanded)
+            states = tuple(a if m == 'auto' else m == 'on'
+                           for a, m in zip(auto, self.overrides))
             if states != commanded:
-                switches.append((t_s + j * self.period_s, states))
+                switches.append((t, states))
+                for i, (a, b) in enumerate(zip(commanded, states)):
+                    if a != b:
+                        due[i] = t + self.valves.latency[b]
             commanded = states
         return SwitchPlan(t_s, self.commanded, switches)
 

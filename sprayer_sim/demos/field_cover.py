@@ -15,6 +15,13 @@ boom of width w, the first that holds:
 A place at the boundary is split by its nearest side's angle to the passes: ``square``
 (80° or more), ``slanted`` (point rows, 10° to 80°), ``along`` (under 10°, where the first
 and the last pass lie). Shares in % of the field's area; the places' sum to the totals.
+
+``--random N [--seed S]``: the coverage goal on N made-up fields no test has seen
+(:func:`~sprayer_sim.scenarios.random_fields.random_fields`, every second one with a pond):
+for each, the automatic sections' overlap and skip, the manual sections' overlap, the share
+less, whether the goal is met (overlap ≤ 2 %, skip ≤ 0.5 %, at least 60 % less overlap than
+manual), and the triangles' floor beside them (:func:`triangle_floor_m2`); with ``--ideal``
+the ideal section control's overlap and skip too.
 """
 
 import argparse
@@ -30,6 +37,11 @@ from sprayer_sim.loops.field_run import (FIELD_OVERLAP_PCT, FIELD_RESOLUTION_M,
                                          IDEAL_STEP_S, SECTION_MODES, section_coverage)
 from sprayer_sim.plants.sprayer import known_sprayers, load_sprayer
 from sprayer_sim.scenarios.field_plan import pass_angle
+from sprayer_sim.scenarios.random_fields import random_fields
+
+#: The coverage goal (issue 24): overlap and skip at most these [% of the field], and the
+#: overlap at least this much less than the manual sections' [%].
+GOAL_OVERLAP_PCT, GOAL_SKIP_PCT, GOAL_LESS_PCT = 2.0, 0.5, 60.0
 
 
 def _side_class(angle_deg):
@@ -83,6 +95,92 @@ def breakdown(boundary, coverage, width_m, angle_rad):
             'skip_pct': 100.0 * float(skip.sum()) / field, 'by_place': by}
 
 
+def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None):
+    """What sections of ``section_m`` [m] cannot avoid where they cross ground sprayed before
+    at an angle θ to the passes (at ``angle_rad``, default :func:`pass_angle`): a triangle
+    of s² / (2 tan θ) between the first and the last nozzle's crossing, L sin θ / s
+    crossings along a side of length L, s L |cos θ| / 2 in all, of which the 50 % rule
+    sprays a quarter twice and leaves a quarter dry: s L |cos θ| / 8 each of skip and
+    overlap [m²], over the sides of the inner area (the boundary inset by a boom width
+    ``width_m``, mitred) but the one the first pass lies against (the longest side's, a
+    width in: no pass crosses it), and over the sides of each obstacle's lap (grown by a
+    width, mitred). At an overlap setting p the triangles' skip is (1 - p)² / 0.25 and
+    their overlap p² / 0.25 of this."""
+    angle = pass_angle(boundary) if angle_rad is None else float(angle_rad)
+    coords = np.asarray(boundary.exterior.coords)
+    k = int(np.argmax(np.hypot(*np.diff(coords, axis=0).T)))
+    longest = shapely.LineString(coords[k:k + 2])
+    inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
+    rings = [inner.exterior] + [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
+                                for h in boundary.interiors]
+    total = 0.0
+    for j, ring in enumerate(rings):
+        pts = np.asarray(ring.coords)
+        for p, q in zip(pts[:-1], pts[1:]):
+            d = q - p
+            theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
+            first = (j == 0 and abs(math.sin(theta)) < 1e-9 and abs(
+                longest.distance(shapely.Point((p + q) / 2.0)) - width_m) < 1e-6)
+            if not first:
+                total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
+    return total
+
+
+def meets_goal(overlap_pct, skip_pct, manual_overlap_pct):
+    """True when the coverage goal holds (:data:`GOAL_OVERLAP_PCT`, ...)."""
+    return (overlap_pct <= GOAL_OVERLAP_PCT and skip_pct <= GOAL_SKIP_PCT
+            and overlap_pct <= (1.0 - GOAL_LESS_PCT / 100.0) * manual_overlap_pct)
+
+
+def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
+               resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT, ideal=False):
+    """The coverage goal on ``boundary`` for ``spec`` (a SprayerSpec): a dict of the field's
+    area_ha, pond (it has an obstacle), overlap_pct and skip_pct (automatic sections),
+    manual_overlap_pct, less_pct (the overlap less than the manual sections', %), meets,
+    floor_pct (:func:`triangle_floor_m2`, % of the field), by_place (:func:`breakdown`)
+    and with ``ideal`` ideal_overlap_pct and ideal_skip_pct."""
+    args = (speed_kmh, rate_lha, resolution_m, overlap_pct)
+    angle = pass_angle(boundary)
+    width = spec.layout.width_m
+    auto = breakdown(boundary, section_coverage(boundary, spec, 'auto', *args), width, angle)
+    manual = section_coverage(boundary, spec, 'manual', *args).summary()
+    out = {'area_ha': boundary.area / 1e4, 'pond': len(boundary.interiors) > 0,
+           'overlap_pct': auto['overlap_pct'], 'skip_pct': auto['skip_pct'],
+           'manual_overlap_pct': manual['overlap_pct'],
+           'less_pct': 100.0 * (1.0 - auto['overlap_pct'] / manual['overlap_pct']),
+           'meets': meets_goal(auto['overlap_pct'], auto['skip_pct'], manual['overlap_pct']),
+           'floor_pct': 100.0 * triangle_floor_m2(boundary, width,
+                                                  spec.layout.section_width_m(0),
+                                                  angle) / boundary.area}
+    if ideal:
+        s = section_coverage(boundary, spec, 'auto', *args, step_s=IDEAL_STEP_S,
+                             foresight=True).summary()
+        out['ideal_overlap_pct'], out['ideal_skip_pct'] = s['overlap_pct'], s['skip_pct']
+    out['by_place'] = auto['by_place']
+    return out
+
+
+def _random(args, spec):
+    rows = {}
+    for name, boundary in random_fields(args.random, args.seed):
+        rows[name] = field_goal(boundary, spec, args.speed_kmh, args.rate_lha,
+                                args.resolution_m, args.overlap_pct, args.ideal)
+        if not args.json:
+            r = rows[name]
+            ideal = (f', ideal {r["ideal_overlap_pct"]:.3f} / {r["ideal_skip_pct"]:.3f} %'
+                     if args.ideal else '')
+            print(f'{name:18} {r["area_ha"]:.2f} ha: overlap {r["overlap_pct"]:.3f} %, '
+                  f'skip {r["skip_pct"]:.3f} %, {r["less_pct"]:.0f} % less than manual '
+                  f'({r["manual_overlap_pct"]:.2f} %), floor {r["floor_pct"]:.3f} %{ideal}: '
+                  + ('met' if r['meets'] else 'NOT met'), flush=True)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        print(f'{spec.name}: the goal met on {sum(r["meets"] for r in rows.values())} of '
+              f'{len(rows)} fields')
+    return 0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog='python -m sprayer_sim.demos.field_cover',
                                 description=__doc__.split('\n\n')[0])
@@ -96,13 +194,20 @@ def main(argv=None):
     p.add_argument('--rate-lha', type=float, default=200.0)
     p.add_argument('--overlap-pct', type=float, default=FIELD_OVERLAP_PCT)
     p.add_argument('--resolution-m', type=float, default=FIELD_RESOLUTION_M)
+    p.add_argument('--random', type=int, default=0, metavar='N',
+                   help='the coverage goal on N made-up fields instead of --field')
+    p.add_argument('--seed', type=int, default=0, help='the made-up fields\' seed')
     p.add_argument('--json', action='store_true')
     args = p.parse_args(argv)
     try:
         if not args.speed_kmh > 0.0:
             raise ValueError(f'--speed-kmh must be > 0, got {args.speed_kmh:g}')
-        boundary = load_field(args.field, args.rate_lha)[0]
+        if args.random < 0:
+            raise ValueError(f'--random must be >= 0, got {args.random}')
         spec = load_sprayer(args.sprayer)
+        if args.random:
+            return _random(args, spec)
+        boundary = load_field(args.field, args.rate_lha)[0]
     except (ValueError, OSError) as exc:
         print(f'field_cover: {exc}', file=sys.stderr)
         return 2

@@ -3,14 +3,16 @@
 core switches the sections, and the rate supervisor drives the physical sprayer's valve, the
 timing of :func:`sprayer_sim.loops.rate_loop.drive_pass` (the same booking and scoring).
 
-At each control instant t (the sprayer's sample time): the section core
+At each section instant (every :data:`SECTION_PERIOD_S`, the ``section_controller`` node's
+default period) the section core
 (:class:`~sprayer_control.rate.section_control.SectionControl`) paints the coverage up to the
-pose at t and decides the states to command, ``automatic`` by its look-ahead or ``manual``
+pose then and decides the states to command, ``automatic`` by its look-ahead or ``manual``
 (the operator: every section on along the headland legs and passes, off at the turns and
 the detours, each switch issued a valve latency ahead, as an override of the same core;
 automatic or not, the master switch is off on the transits across the field); the
-plant's valves get the command; the supervisor gets the pose, the speed, the commanded
-states and, with ``section_plan``, the commands ahead (``SectionControl.plan``, the
+plant's valves get each command at its own instant. At each rate instant t (the sprayer's
+sample time) the supervisor gets the pose, the speed, the states commanded last and,
+with ``section_plan``, the commands ahead (``SectionControl.plan``, the
 :class:`~sprayer_control.rate.section_control.SwitchPlan` the ``section_controller`` node
 publishes: each switch at the time it is commanded, a latency before it takes effect, the
 schedule the supervisor's preview reads,
@@ -24,7 +26,7 @@ import numpy as np
 from sprayer_control.rate.application import flow_lpm
 
 from sprayer_control.rate.coverage import CoverageMap
-from sprayer_control.rate.section_control import SectionControl
+from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS, SectionControl
 from sprayer_sim.loops.ideal import horizon_pass, ideal_passes
 from sprayer_sim.loops.rate_loop import (control_step, drive_pass, ideal_figures,
                                          make_supervisor, pass_instants, PASS_NOISE_STD_LPM,
@@ -41,6 +43,10 @@ FIELD_RESOLUTION_M = 0.5
 IDEAL_STEP_S = 0.02
 #: The section control's ``overlap_pct`` in a field run [%] (the node's default).
 FIELD_OVERLAP_PCT = 50.0
+#: The section control's period in a field run [s]: the ``section_controller`` node's
+#: default ``sample_time_s`` (the rate loop keeps the sprayer's own).
+SECTION_PERIOD_S = next(p.default for p in SECTION_CONTROL_PARAMS
+                        if p.name == 'sample_time_s')
 
 
 class FieldRun:
@@ -83,31 +89,42 @@ def set_modes(core, drive, t_s, period_s, sections):
         core.set_override(i, mode)
 
 
+def section_step(core, drive, t_s, sections, foresight=False):
+    """One section instant of ``core`` on ``drive`` at ``t_s`` [s]: the modes
+    (:func:`set_modes`) and the step (``foresight``: the strips ahead on the drive's own
+    path). Returns the commanded states."""
+    x, y, h = drive.pose(t_s)
+    set_modes(core, drive, t_s, core.period_s, sections)
+    return core.step(t_s, x, y, h, drive.v_m_s,
+                     (lambda taus: drive.poses(t_s + taus).T) if foresight else None)
+
+
 def section_coverage(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0,
                      rate_lha=200.0, resolution_m=FIELD_RESOLUTION_M,
                      overlap_pct=FIELD_OVERLAP_PCT, angle_rad=None, step_s=None,
                      foresight=False):
     """The coverage the sections paint on the field's plan, without the plant: what
     :func:`run_field` paints (the coverage is the section core's valve model, whatever the
-    rate loop does), at the sprayer's control instants when ``step_s`` is None; or every
-    ``step_s`` [s], with ``foresight`` each section's strip ahead read on the drive's own
-    future path (:func:`ideal_coverage`). Returns the
+    rate loop does), every :data:`SECTION_PERIOD_S` over the run's control instants when
+    ``step_s`` is None; or every ``step_s`` [s], with ``foresight`` each section's strip
+    ahead read on the drive's own future path (:func:`ideal_coverage`). Returns the
     :class:`~sprayer_control.rate.coverage.CoverageMap`."""
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
     layout = spec.layout
     drive = FieldDrive(plan_field(boundary, layout.width_m, angle_rad), speed_kmh,
                        layout.count)
     coverage = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
-    period = spec.sample_time_s if step_s is None else float(step_s)
+    period = SECTION_PERIOD_S if step_s is None else float(step_s)
     core = SectionControl(layout, coverage, overlap_pct,
                           *spray_latencies_s(spec, rate_lha, speed_kmh), period)
-    n = (pass_instants(spec, drive) if step_s is None else int(drive.duration_s / period))
+    if step_s is None:
+        # The run's section instants: up to its last control instant.
+        n = int(pass_instants(spec, drive) * to_ns(spec.sample_time_s) // to_ns(period))
+    else:
+        n = int(drive.duration_s / period)
+    period_ns = to_ns(period)
     for k in range(1, n + 1):
-        t = k * period
-        x, y, h = drive.pose(t)
-        set_modes(core, drive, t, period, sections)
-        core.step(t, x, y, h, drive.v_m_s,
-                  (lambda taus, t=t: drive.poses(t + taus).T) if foresight else None)
+        section_step(core, drive, k * period_ns * 1e-9, sections, foresight)
     return coverage
 
 
@@ -153,7 +170,7 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     coverage = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
     core = SectionControl(layout, coverage, overlap_pct, spray_latencies_s(spec, rate_lha,
                                                                            speed_kmh)[0],
-                          spec.section_close_latency_s, spec.sample_time_s)
+                          spec.section_close_latency_s, SECTION_PERIOD_S)
     config = sprayer_config(spec, rate_lha)
     sup = make_supervisor(config, controller, prescription=prescription)
     plant = start_plant(spec, drive, rate_lha, speed_kmh, noise_std_lpm, seed)
@@ -162,15 +179,24 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     horizon_s = (config['n2'] + 1) * spec.sample_time_s + max(lat.values())
     v = drive.v_m_s
     commands = []
+    period_ns = to_ns(SECTION_PERIOD_S)
+    stepped = [0]
 
     def decide(t):
-        x, y, h = drive.pose(t)
-        set_modes(core, drive, t, spec.sample_time_s, sections)
-        states = core.step(t, x, y, h, v)
+        # The section instants up to this rate instant, each command at its own time (the
+        # valves' latencies are at least the rate loop's period: each takes effect after t).
+        issued, t_ns = [], to_ns(t)
+        while (stepped[0] + 1) * period_ns <= t_ns:
+            stepped[0] += 1
+            t_k = stepped[0] * period_ns * 1e-9
+            issued.append((t_k, section_step(core, drive, t_k, sections)))
+        if not issued:
+            issued.append((t, core.commanded))
         if section_plan:
-            sup.plan = core.plan(t, x, y, h, v, horizon_s)
-        commands.append(states)
-        return states
+            x, y, h = drive.pose(issued[-1][0])
+            sup.plan = core.plan(issued[-1][0], x, y, h, v, horizon_s)
+        commands.append(issued)
+        return issued
 
     def control(t_ns, states, sample):
         step = control_step(sup, t_ns, states, v, drive.pose(t_ns * 1e-9), sample)

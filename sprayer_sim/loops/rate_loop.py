@@ -382,8 +382,11 @@ def drive_pass(spec, fp, plant, need, control, n, name='controller', sections=No
     :class:`~sprayer_sim.scenarios.field_pass.LeadSchedule`, and
     booked against it: a section laying nothing where it has the section on lays a dry
     strip; a section controller deciding on the way: its commands, the plant's states
-    booked). Returns the :class:`PassResult` (figures, alarms and recovery filled in by the
-    caller)."""
+    booked; or a list of ``(t_k, states)``, the commands a section control stepping faster
+    than this loop issued since the last instant, each given to the plant at its own time
+    (a latency after it, at least a sample: after ``t_s``), the last one the states the
+    controller sees). Returns the :class:`PassResult` (figures, alarms and recovery filled
+    in by the caller)."""
     ts = spec.sample_time_s
     ts_ns = to_ns(ts)
     plan = None
@@ -408,8 +411,13 @@ def drive_pass(spec, fp, plant, need, control, n, name='controller', sections=No
                       plant.line_filled_s, plan,
                       [v - v0 for v, v0 in zip(plant.section_volumes_l, section_l)])
         before = sample
-        states = sections(t)
-        plant.command_sections(states, t)
+        issued = sections(t)
+        if isinstance(issued, list):
+            for t_k, states in issued:
+                plant.command_sections(states, t_k)
+        else:
+            states = issued
+            plant.command_sections(states, t)
         duty, setpoint = control(t_ns, states, sample)
         flows.append(sample.section_flow_lpm)
         actual.append(sample.section_states)

@@ -1,0 +1,70 @@
+"""Made-up fields no test has seen (sprayer_sim/scenarios/random_fields.py), the triangles'
+floor of 4 m sections (field_cover.triangle_floor_m2) by hand, and the goal's verdict."""
+
+import pytest
+from shapely.geometry import Polygon
+
+from sprayer_sim.demos.field_cover import field_goal, meets_goal, triangle_floor_m2
+from sprayer_sim.plants.sprayer import load_sprayer
+from sprayer_sim.scenarios.field_plan import plan_field
+from sprayer_sim.scenarios.random_fields import POND_CLEARANCE_M, random_field, random_fields
+
+
+def test_the_random_fields_are_seeded_irregular_and_every_second_has_a_pond():
+    fields = random_fields(4, seed=3)
+    again = random_fields(3, seed=3)
+    for (name, f), (name2, g) in zip(fields, again):
+        # A field does not change with how many are drawn.
+        assert name == name2 and f.equals(g)
+    assert not random_fields(1, seed=4)[0][1].equals(fields[0][1])
+    for k, (name, f) in enumerate(fields):
+        assert f.is_valid and 2e4 <= f.area <= 3e4 + 1e-6
+        assert 5 <= len(f.exterior.coords) - 1 <= 8
+        assert len(f.interiors) == k % 2 and name.endswith('(pond)') == (k % 2 == 1)
+        for hole in f.interiors:
+            pond = Polygon(hole)
+            assert 100.0 <= pond.area <= 1300.0
+            assert f.exterior.distance(pond) >= POND_CLEARANCE_M - 1e-6
+        # The plan runs on it, passes and all.
+        assert any(p.kind == 'pass' for p in plan_field(f, 24.0))
+
+
+def test_a_field_too_small_for_a_pond_is_refused():
+    with pytest.raises(ValueError, match='no room for a pond'):
+        random_field(0, area_ha=(0.5, 0.6), pond=True)
+
+
+def test_the_triangles_floor_by_hand():
+    """24 m boom, 4 m sections, passes along x. A 200 m by 100 m rectangle: the inner
+    area (inset by 24 m) is 152 m by 52 m; its south side is the first pass's (none
+    crosses it), its west and east sides square to the passes (no triangle), its north side
+    152 m along them: 152 · 4 / 8 = 76 m². A 20 m square pond's lap grown by 24 m is 68 m
+    square: two sides along the passes, 2 · 68 · 4 / 8 = 68 m². A trapezoid with its east
+    side slanted (2x + y = 400): inset by 24 m that side runs from (161.167, 24) to
+    (135.167, 76), 26 m along the passes (L |cos θ|), and the north side from x = 24 to
+    135.167: (26 + 111.167) · 4 / 8 = 68.583 m²."""
+    rect = Polygon([(0, 0), (200, 0), (200, 100), (0, 100)])
+    assert triangle_floor_m2(rect, 24.0, 4.0, 0.0) == pytest.approx(76.0, abs=1e-6)
+    pond = Polygon(rect.exterior, [[(90, 40), (110, 40), (110, 60), (90, 60)]])
+    assert triangle_floor_m2(pond, 24.0, 4.0, 0.0) == pytest.approx(144.0, abs=1e-6)
+    trapezoid = Polygon([(0, 0), (200, 0), (150, 100), (0, 100)])
+    assert triangle_floor_m2(trapezoid, 24.0, 4.0) == pytest.approx(
+        (26.0 + 135.167 - 24.0) * 4.0 / 8.0, abs=1e-3)
+    # Half the sections' width, half the floor.
+    assert triangle_floor_m2(trapezoid, 24.0, 2.0) == pytest.approx(
+        triangle_floor_m2(trapezoid, 24.0, 4.0) / 2.0)
+
+
+def test_the_goals_verdict():
+    assert meets_goal(2.0, 0.5, 5.0)
+    assert not meets_goal(2.01, 0.1, 50.0)
+    assert not meets_goal(1.0, 0.51, 50.0)
+    # 60 % less than the manual overlap at least.
+    assert meets_goal(1.0, 0.1, 2.5) and not meets_goal(1.0, 0.1, 2.49)
+    small = Polygon([(0, 0), (50, 0), (62, 30), (0, 30)])
+    r = field_goal(small, load_sprayer('seed_rig'))
+    assert r['area_ha'] == pytest.approx(small.area / 1e4) and not r['pond']
+    assert r['less_pct'] == pytest.approx(100.0 * (1.0 - r['overlap_pct']
+                                                   / r['manual_overlap_pct']))
+    assert r['meets'] == meets_goal(r['overlap_pct'], r['skip_pct'], r['manual_overlap_pct'])
+    assert sum(v['skip_pct'] for v in r['by_place'].values()) == pytest.approx(r['skip_pct'])
