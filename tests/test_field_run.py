@@ -159,3 +159,42 @@ def test_cli_reads_a_shapefile_and_an_isoxml_task(tmp_path, capsys):
     assert out['isoxml']['volume_l'] == pytest.approx(out['shapefile']['volume_l'], rel=0.02)
     assert out['shapefile']['volume_l'] < 0.95 * 200.0 * SMALL.area / 1e4 * (
         1.0 + out['shapefile']['overlap_pct'] / 100.0 + out['shapefile']['outside_pct'] / 100.0)
+
+
+def test_the_sections_step_at_the_nodes_period_and_the_rate_loop_at_the_sprayers(
+        monkeypatch):
+    """The field run steps the section core every 0.1 s, the section_controller node's
+    default period, and the rate loop every 0.3 s, the sprayer's; the plant's valves get
+    each section command at the instant it was issued (before: the sections stepped with the
+    rate loop, every 0.3 s, a metre of travel at 12 km/h between their decisions)."""
+    from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS, SectionControl
+    from sprayer_sim.loops import field_run
+    from sprayer_sim.plants.sprayer import SprayerPlant
+    node = next(p.default for p in SECTION_CONTROL_PARAMS if p.name == 'sample_time_s')
+    assert node == pytest.approx(0.1)
+    steps, controls, commands = [], [], []
+    step, control, command = (SectionControl.step, field_run.control_step,
+                              SprayerPlant.command_sections)
+
+    def spy_step(self, t_s, *args, **kwargs):
+        steps.append(t_s)
+        return step(self, t_s, *args, **kwargs)
+
+    def spy_control(sup, t_ns, *args):
+        controls.append(t_ns * 1e-9)
+        return control(sup, t_ns, *args)
+
+    def spy_command(self, states, t_s=None):
+        commands.append(t_s)
+        return command(self, states, t_s)
+
+    monkeypatch.setattr(SectionControl, 'step', spy_step)
+    monkeypatch.setattr(field_run, 'control_step', spy_control)
+    monkeypatch.setattr(SprayerPlant, 'command_sections', spy_command)
+    rect = Polygon([(0, 0), (40, 0), (40, 20), (0, 20)])
+    run = field_run.run_field(rect, 'seed_rig', 'auto', 12.0, rate_lha=RATE_LHA)
+    n = len(controls)
+    assert n == len(run.result.section_states) and n > 50
+    assert controls == pytest.approx(0.3 * np.arange(1, n + 1))
+    assert steps == pytest.approx(0.1 * np.arange(1, 3 * n + 1))
+    assert set(np.round(steps, 6)) <= set(np.round([c for c in commands if c is not None], 6))
