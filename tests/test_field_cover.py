@@ -114,11 +114,12 @@ def test_the_first_pass_is_sprayed_from_its_start():
 
 def test_the_ideal_on_a_field_with_a_turned_pond():
     """field_24m (24 m boom, six 4 m sections) on a 1.08 ha field with a pond turned to the
-    passes: the ideal section control (0.05 s steps) overlaps under 1.2 % and skips under
-    0.3 % of the field (before: 1.88 % and 1.41 %, the corner loops round the pond and the
-    detours sweeping ground the passes spray later, the passes cut 24 m off the pond ending
-    in triangles against its lap)."""
-    s = ideal_coverage(POND, 'field_24m', 12.0, 200.0, step_s=0.05).summary()
+    passes: the ideal section control (0.05 s steps, ``overlap_pct`` 50) overlaps under
+    1.2 % and skips under 0.3 % of the field (before: 1.88 % and 1.41 %, the corner loops
+    round the pond and the detours sweeping ground the passes spray later, the passes cut
+    24 m off the pond ending in triangles against its lap)."""
+    s = ideal_coverage(POND, 'field_24m', 12.0, 200.0, overlap_pct=50.0,
+                       step_s=0.05).summary()
     assert s['overlap_pct'] < 1.2
     assert s['skip_pct'] < 0.3
 

@@ -66,7 +66,7 @@ SECTION_CONTROL_PARAMS = tuple(_SHARED[n] for n in (
               lo=0.01, hi=10.0, read_only=True),
     ParamSpec('coverage_save_period_s', 10.0, 'Save the coverage map this often [s].',
               lo=0.1, hi=3600.0),
-    ParamSpec('overlap_pct', 50.0, 'Share of a section\'s width allowed over sprayed area or '
+    ParamSpec('overlap_pct', 70.0, 'Share of a section\'s width allowed over sprayed area or '
               'outside the boundary before it closes (0: close at the first cell, 100: only '
               'when all of it is) [%].', lo=0.0, hi=100.0),
     ParamSpec('section_open_latency_s', 0.3, 'Section valve opening latency: open switches are '

@@ -41,12 +41,13 @@ SECTION_MODES = ('auto', 'manual')
 FIELD_RESOLUTION_M = 0.5
 #: The ideal section control's decision step [s] (:func:`ideal_coverage`).
 IDEAL_STEP_S = 0.02
-#: The section control's ``overlap_pct`` in a field run [%] (the node's default).
-FIELD_OVERLAP_PCT = 50.0
-#: The section control's period in a field run [s]: the ``section_controller`` node's
-#: default ``sample_time_s`` (the rate loop keeps the sprayer's own).
-SECTION_PERIOD_S = next(p.default for p in SECTION_CONTROL_PARAMS
-                        if p.name == 'sample_time_s')
+_NODE_DEFAULTS = {p.name: p.default for p in SECTION_CONTROL_PARAMS}
+#: The section control's ``overlap_pct`` in a field run [%]: the ``section_controller``
+#: node's default.
+FIELD_OVERLAP_PCT = _NODE_DEFAULTS['overlap_pct']
+#: The section control's period in a field run [s]: the node's default ``sample_time_s``
+#: (the rate loop keeps the sprayer's own).
+SECTION_PERIOD_S = _NODE_DEFAULTS['sample_time_s']
 
 
 class FieldRun:
