@@ -57,11 +57,11 @@ def test_the_goals_sentences(page):
     assert m and tuple(float(v) for v in m.groups()) == (
         demo['field_24m']['overlap %'], demo['field_24m']['skip %'],
         check['field_24m']['overlap %'], check['field_24m']['skip %'])
-    # The ideal skips more than the automatic sections on the demo field, beyond the goal.
-    isk = demo['field_24m']['ideal skip %']
-    assert isk > 0.5 and isk > demo['field_24m']['skip %']
-    assert f"field_24m's ideal skips {isk} % of the demo field, more than" in ' '.join(
-        text.split())
+    # At overlap_pct 50 the ideal skips beyond the goal; at 70, the table's, within it.
+    flat = ' '.join(text.split())
+    i50 = _numbers(r"At 50 field_24m's ideal skips ([\d.]+) % of the demo field", flat)[0]
+    assert i50 > 0.5 > demo['field_24m']['ideal skip %']
+    assert 'met on both\n  sprayers on both fields' in text and 'at `overlap_pct` 70' in text
     less = {s: 100.0 * (1.0 - demo[s]['overlap %'] / rows[(s, 'manual', 'yes')]['overlap %'])
             for s in SPRAYERS}
     less_check = {s: 100.0 * (1.0 - check[s]['overlap %'] / check[s]['manual overlap %'])
@@ -112,9 +112,11 @@ def test_the_triangles_4_m_sections_cannot_avoid(page):
     tri = triangle_floor_m2(field, 24.0, section_m)
     m = re.search(r'that is (\d+) m² each of skip and\s+overlap, ([\d.]+) % of the field', text)
     assert m and (int(m[1]), float(m[2])) == (round(tri), round(100.0 * tri / field.area, 2))
-    # The ideal's skip is that floor, to a tenth of it.
-    ideal = page[1][('field_24m', 'auto', 'yes')]['ideal skip %']
+    # The ideal's skip at the 50 % rule is that floor, to a tenth of it; at 70 it is less.
+    ideal = _numbers(r"at the 50 % rule field_24m's ideal skips ([\d.]+) %",
+                     ' '.join(text.split()))[0]
     assert ideal == pytest.approx(100.0 * tri / field.area, rel=0.1)
+    assert page[1][('field_24m', 'auto', 'yes')]['ideal skip %'] < ideal
 
 
 def test_the_places_sum_to_the_tables(page):
@@ -190,5 +192,27 @@ def test_the_dose_sentences_are_the_dose_table(page, dose):
             for s in SPRAYERS for c in ('known-future ideal ±10 %', 'within ±10 %')]
     assert said == pytest.approx(gaps, abs=0.011)
     said = _numbers(r'What the controller adds to it \(([-\d.]+) points on seed_rig, '
-                    r'([-\d.]+) on\s+field_24m\)', text)
+                    r'([-\d.]+) on\s+field_24m[;)]', text)
     assert said == pytest.approx((gaps[1] - gaps[0], gaps[3] - gaps[2]), abs=0.011)
+
+
+def test_the_random_fields_tables_and_their_verdict(page):
+    """Each made-up field's row: `less %` and `met` from its own figures and the goal; the
+    verdict's counts from the `met` columns."""
+    text = page[0]
+    section = text[text.index('## Fields no test has seen'):]
+    met = {}
+    for sprayer in SPRAYERS:
+        rows = pipe_table(section, f'{sprayer}:')
+        assert len(rows) == 8, sprayer
+        for r in rows:
+            assert r['less %'] == round(100.0 * (1.0 - r['overlap %'] / r['manual overlap %']))
+            meets = r['overlap %'] <= 2.0 and r['skip %'] <= 0.5 and r['less %'] >= 60.0
+            assert (r['met'] == 'yes') == meets, (sprayer, r['field'])
+        met[sprayer] = [(r['field'].endswith('(pond)'), r['met'] == 'yes') for r in rows]
+    assert [p for p, _ in met['field_24m']] == [k % 2 == 1 for k in range(8)]
+    said = _numbers(r'seed_rig meets the goal on (\d) of the 8 fields; field_24m on (\d) of '
+                    r'the 4 without a pond and (\d) of the 4 with one', ' '.join(text.split()))
+    assert said == (sum(m for _, m in met['seed_rig']),
+                    sum(m for p, m in met['field_24m'] if not p),
+                    sum(m for p, m in met['field_24m'] if p))
