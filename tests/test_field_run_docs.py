@@ -216,3 +216,27 @@ def test_the_random_fields_tables_and_their_verdict(page):
     assert said == (sum(m for _, m in met['seed_rig']),
                     sum(m for p, m in met['field_24m'] if not p),
                     sum(m for p, m in met['field_24m'] if p))
+
+
+def test_the_random_fields_at_other_settings(page):
+    """The 70 % column is the field_24m table's; the counts of the sentence are the cells'
+    (the goal on each, with the manual overlap of the field_24m table)."""
+    text = page[0]
+    section = text[text.index('## Fields no test has seen'):]
+    main = {r['field']: r for r in pipe_table(section, 'field_24m:')}
+    rows = pipe_table(section, 'field_24m at other settings')
+    assert [r['field'] for r in rows] == list(main)
+    met, pond = {}, {}
+    for j, column in enumerate(('overlap / skip % at 50', 'at 60', 'at 70')):
+        ok = []
+        for r in rows:
+            over, skip = r[column]
+            m = main[r['field']]
+            if column == 'at 70':
+                assert (over, skip) == (m['overlap %'], m['skip %'])
+            ok.append((r['field'].endswith('(pond)'),
+                       over <= 2.0 and skip <= 0.5 and over <= 0.4 * m['manual overlap %']))
+        met[j], pond[j] = sum(o for _, o in ok), sum(o for p, o in ok if p)
+    said = _numbers(r'The goal is met on (\d), (\d) and (\d) of the 8 fields at 50, 60 and 70 %, '
+                    r'on (\d), (\d) and (\d) of the 4 with a pond', ' '.join(text.split()))
+    assert said == (met[0], met[1], met[2], pond[0], pond[1], pond[2])

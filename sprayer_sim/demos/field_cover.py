@@ -3,8 +3,8 @@ plan (``section_coverage``, the same as ``sprayer-field-run`` paints, without th
 each cell of the field given a place by its distance to the boundary and the obstacles.
 
 ``python -m sprayer_sim.demos.field_cover --field demo --sprayer field_24m [--ideal]
-[--sections auto|manual] [--overlap-pct 50] --json`` (docs/field-run.md). Places, for a
-boom of width w, the first that holds:
+[--sections auto|manual] [--overlap-pct 70] [--random N [--seed S]] --json``
+(docs/field-run.md). Places, for a boom of width w, the first that holds:
 
 * ``obstacle``: within 2 w of an obstacle (its lap, and the passes' ends against it);
 * ``corners``: within 1.5 w of a corner of the boundary;

@@ -26,7 +26,7 @@ known-future ideal minus the controller), on the same drive, section commands an
 (ideal_plan_within_10_pct, ...) and the one that knows each switch from its command only
 (ideal_no_plan_...): what the planned switches can add at best.
 ``--no-section-plan``: the rate controller without the planned switches ahead;
-``--overlap-pct``: the section control's setting (default 50). ``--out DIR``
+``--overlap-pct``: the section control's setting (default 70, the node's). ``--out DIR``
 writes coverage.png, dose.png and the as-applied record as as_applied.geojson (WGS 84),
 as_applied.shp and the ISO-XML folder as_applied_taskdata/ (a local field is placed at
 ``--origin``). A bad file is one line on stderr and exit 2.
