@@ -240,3 +240,26 @@ def test_the_random_fields_at_other_settings(page):
     said = _numbers(r'The goal is met on (\d), (\d) and (\d) of the 8 fields at 50, 60 and 70 %, '
                     r'on (\d), (\d) and (\d) of the 4 with a pond', ' '.join(text.split()))
     assert said == (met[0], met[1], met[2], pond[0], pond[1], pond[2])
+
+
+def test_the_pond_fields_ideal_meets_the_goal_at_65(page):
+    """The ideal's table on the pond fields against its sentence: met on each at 65, on none
+    at 60 (the skip range said), and only on random 0-3 at 70."""
+    text = page[0]
+    rows = pipe_table(text[text.index('## Fields no test has seen'):],
+                      'decided every 0.02 s), at the three settings')
+    assert len(rows) == 4 and all(r['field'].endswith('(pond)') for r in rows)
+
+    def met(cell):
+        return cell[0] <= 2.0 and cell[1] <= 0.5
+    assert all(met(r['at 65']) for r in rows)
+    assert not any(met(r['ideal overlap / skip % at 60']) for r in rows)
+    assert [r['field'] for r in rows if met(r['at 70'])] == ['random 0-3 (pond)']
+    flat = ' '.join(text.split())
+    said = _numbers(r'met on all 4 at 65 \(([\d.]+) to ([\d.]+) % overlap, ([\d.]+) to '
+                    r'([\d.]+) % skip\), on none at 60 \(their skip ([\d.]+) to ([\d.]+) %\)',
+                    flat)
+    at65 = [r['at 65'] for r in rows]
+    at60 = [r['ideal overlap / skip % at 60'][1] for r in rows]
+    assert said == (min(c[0] for c in at65), max(c[0] for c in at65),
+                    min(c[1] for c in at65), max(c[1] for c in at65), min(at60), max(at60))
