@@ -21,10 +21,12 @@ skip (docs/section-control.md).
 **Valves.** The commanded states switch after each valve's latency (a command back before
 then cancels, as :meth:`sprayer_sim.plants.sprayer.SprayerPlant.command_sections` does); the
 coverage is painted with the states that held, between the control instants and split at
-each switch. **Dwell**: an automatic section whose switch is still pending keeps its
-command until the valve has made it (the rule is not asked again before then), so no
-switch is cancelled: the valves make every switch commanded, a latency after its command,
-as the rate loop's preview and the planned switches take them to.
+each switch. No automatic switch is commanded that the rule, read on at the control
+instants within the valve's latency (:meth:`SectionControl.rule`), would take back before
+the valve made it; and a section whose switch is still pending keeps its command until the
+valve has made it (a dwell). So no switch is cancelled: the valves make every switch
+commanded, a latency after its command, as the rate loop's preview and the planned
+switches take them to.
 
 **Override.** Per section and for all: 'on', 'off' or 'auto'. Frame: x east, y north [m],
 heading from x counter-clockwise [rad], sections from the left (REP 103).
