@@ -1,16 +1,14 @@
 """docs/field-run.md: the goals' sentences checked against the page's tables."""
 
-import math
 import os
 import re
 
-import numpy as np
 import pytest
-import shapely
 
 from sprayer_control.rate.farm_files import read_boundary
+from sprayer_sim.demos.field_cover import triangle_floor_m2
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import DEMO_FIELD, pass_angle
+from sprayer_sim.scenarios.field_plan import DEMO_FIELD
 
 from tests.doc_tables import pipe_table
 
@@ -59,11 +57,11 @@ def test_the_goals_sentences(page):
     assert m and tuple(float(v) for v in m.groups()) == (
         demo['field_24m']['overlap %'], demo['field_24m']['skip %'],
         check['field_24m']['overlap %'], check['field_24m']['skip %'])
-    # The ideal skips more than the automatic sections on the demo field, beyond the goal.
-    isk = demo['field_24m']['ideal skip %']
-    assert isk > 0.5 and isk > demo['field_24m']['skip %']
-    assert f"field_24m's ideal skips {isk} % of the demo field, more than" in ' '.join(
-        text.split())
+    # At overlap_pct 50 the ideal skips beyond the goal; at 70, the table's, within it.
+    flat = ' '.join(text.split())
+    i50 = _numbers(r"At 50 field_24m's ideal skips ([\d.]+) % of the demo field", flat)[0]
+    assert i50 > 0.5 > demo['field_24m']['ideal skip %']
+    assert 'met on both\n  sprayers on both fields' in text and 'at `overlap_pct` 70' in text
     less = {s: 100.0 * (1.0 - demo[s]['overlap %'] / rows[(s, 'manual', 'yes')]['overlap %'])
             for s in SPRAYERS}
     less_check = {s: 100.0 * (1.0 - check[s]['overlap %'] / check[s]['manual overlap %'])
@@ -105,43 +103,20 @@ def test_the_plans_gain_on_the_seed_rigs_cv(page):
     assert yes['dose CV %'] < no['dose CV %']
 
 
-def _side_triangles_m2(boundary, width_m, section_m):
-    """s L |cos θ| / 8 over the sides of the inner area (the boundary inset by a width,
-    mitred) but the one the first pass lies against (the longest side's, a width in), and
-    over the sides of each obstacle's lap (grown by a width, mitred): the skip (and the
-    overlap) the 50 % rule leaves in the triangles where a section crosses them [m²]."""
-    angle = pass_angle(boundary)
-    coords = np.asarray(boundary.exterior.coords)
-    k = int(np.argmax(np.hypot(*np.diff(coords, axis=0).T)))
-    longest = shapely.LineString(coords[k:k + 2])
-    inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
-    rings = [inner.exterior] + [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
-                                for h in boundary.interiors]
-    total = 0.0
-    for j, ring in enumerate(rings):
-        pts = np.asarray(ring.coords)
-        for p, q in zip(pts[:-1], pts[1:]):
-            d = q - p
-            theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
-            first = (j == 0 and abs(math.sin(theta)) < 1e-9 and abs(
-                longest.distance(shapely.Point((p + q) / 2.0)) - width_m) < 1e-6)
-            if not first:
-                total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
-    return total
-
-
 def test_the_triangles_4_m_sections_cannot_avoid(page):
     text = page[0]
     field = read_boundary(DEMO_FIELD).polygon
     spec = load_sprayer('field_24m')
     section_m = spec.layout.section_width_m(0)
     assert (spec.layout.width_m, section_m) == (24.0, 4.0)
-    tri = _side_triangles_m2(field, 24.0, section_m)
+    tri = triangle_floor_m2(field, 24.0, section_m)
     m = re.search(r'that is (\d+) m² each of skip and\s+overlap, ([\d.]+) % of the field', text)
     assert m and (int(m[1]), float(m[2])) == (round(tri), round(100.0 * tri / field.area, 2))
-    # The ideal's skip is that floor, to a tenth of it.
-    ideal = page[1][('field_24m', 'auto', 'yes')]['ideal skip %']
+    # The ideal's skip at the 50 % rule is that floor, to a tenth of it; at 70 it is less.
+    ideal = _numbers(r"at the 50 % rule field_24m's ideal skips ([\d.]+) %",
+                     ' '.join(text.split()))[0]
     assert ideal == pytest.approx(100.0 * tri / field.area, rel=0.1)
+    assert page[1][('field_24m', 'auto', 'yes')]['ideal skip %'] < ideal
 
 
 def test_the_places_sum_to_the_tables(page):
@@ -217,5 +192,74 @@ def test_the_dose_sentences_are_the_dose_table(page, dose):
             for s in SPRAYERS for c in ('known-future ideal ±10 %', 'within ±10 %')]
     assert said == pytest.approx(gaps, abs=0.011)
     said = _numbers(r'What the controller adds to it \(([-\d.]+) points on seed_rig, '
-                    r'([-\d.]+) on\s+field_24m\)', text)
+                    r'([-\d.]+) on\s+field_24m[;)]', text)
     assert said == pytest.approx((gaps[1] - gaps[0], gaps[3] - gaps[2]), abs=0.011)
+
+
+def test_the_random_fields_tables_and_their_verdict(page):
+    """Each made-up field's row: `less %` and `met` from its own figures and the goal; the
+    verdict's counts from the `met` columns."""
+    text = page[0]
+    section = text[text.index('## Fields no test has seen'):]
+    met = {}
+    for sprayer in SPRAYERS:
+        rows = pipe_table(section, f'{sprayer}:')
+        assert len(rows) == 8, sprayer
+        for r in rows:
+            assert r['less %'] == round(100.0 * (1.0 - r['overlap %'] / r['manual overlap %']))
+            meets = r['overlap %'] <= 2.0 and r['skip %'] <= 0.5 and r['less %'] >= 60.0
+            assert (r['met'] == 'yes') == meets, (sprayer, r['field'])
+        met[sprayer] = [(r['field'].endswith('(pond)'), r['met'] == 'yes') for r in rows]
+    assert [p for p, _ in met['field_24m']] == [k % 2 == 1 for k in range(8)]
+    said = _numbers(r'seed_rig meets the goal on (\d) of the 8 fields; field_24m on (\d) of '
+                    r'the 4 without a pond and (\d) of the 4 with one', ' '.join(text.split()))
+    assert said == (sum(m for _, m in met['seed_rig']),
+                    sum(m for p, m in met['field_24m'] if not p),
+                    sum(m for p, m in met['field_24m'] if p))
+
+
+def test_the_random_fields_at_other_settings(page):
+    """The 70 % column is the field_24m table's; the counts of the sentence are the cells'
+    (the goal on each, with the manual overlap of the field_24m table)."""
+    text = page[0]
+    section = text[text.index('## Fields no test has seen'):]
+    main = {r['field']: r for r in pipe_table(section, 'field_24m:')}
+    rows = pipe_table(section, 'field_24m at other settings')
+    assert [r['field'] for r in rows] == list(main)
+    met, pond = {}, {}
+    for j, column in enumerate(('overlap / skip % at 50', 'at 60', 'at 70')):
+        ok = []
+        for r in rows:
+            over, skip = r[column]
+            m = main[r['field']]
+            if column == 'at 70':
+                assert (over, skip) == (m['overlap %'], m['skip %'])
+            ok.append((r['field'].endswith('(pond)'),
+                       over <= 2.0 and skip <= 0.5 and over <= 0.4 * m['manual overlap %']))
+        met[j], pond[j] = sum(o for _, o in ok), sum(o for p, o in ok if p)
+    said = _numbers(r'The goal is met on (\d), (\d) and (\d) of the 8 fields at 50, 60 and 70 %, '
+                    r'on (\d), (\d) and (\d) of the 4 with a pond', ' '.join(text.split()))
+    assert said == (met[0], met[1], met[2], pond[0], pond[1], pond[2])
+
+
+def test_the_pond_fields_ideal_meets_the_goal_at_65(page):
+    """The ideal's table on the pond fields against its sentence: met on each at 65, on none
+    at 60 (the skip range said), and only on random 0-3 at 70."""
+    text = page[0]
+    rows = pipe_table(text[text.index('## Fields no test has seen'):],
+                      'decided every 0.02 s), at the three settings')
+    assert len(rows) == 4 and all(r['field'].endswith('(pond)') for r in rows)
+
+    def met(cell):
+        return cell[0] <= 2.0 and cell[1] <= 0.5
+    assert all(met(r['at 65']) for r in rows)
+    assert not any(met(r['ideal overlap / skip % at 60']) for r in rows)
+    assert [r['field'] for r in rows if met(r['at 70'])] == ['random 0-3 (pond)']
+    flat = ' '.join(text.split())
+    said = _numbers(r'met on all 4 at 65 \(([\d.]+) to ([\d.]+) % overlap, ([\d.]+) to '
+                    r'([\d.]+) % skip\), on none at 60 \(their skip ([\d.]+) to ([\d.]+) %\)',
+                    flat)
+    at65 = [r['at 65'] for r in rows]
+    at60 = [r['ideal overlap / skip % at 60'][1] for r in rows]
+    assert said == (min(c[0] for c in at65), max(c[0] for c in at65),
+                    min(c[1] for c in at65), max(c[1] for c in at65), min(at60), max(at60))
