@@ -44,10 +44,9 @@ demo: $(STAMP)
 psf-cases: $(STAMP)
 	$(PY) -m sprayer_sim.demos.psf_cases --plot out/psf_cases.png
 
-## PYTEST_ARGS='-n 2 --dist loadfile': two pytest-xdist workers, a test file each at a time,
-## each worker's DDS graphs and node processes on domain ids of its own (tests/conftest.py).
-## Not the default: not yet seen to pass twice in a row with a core busy elsewhere.
-PYTEST_ARGS ?=
+## Two pytest-xdist workers, a test file each at a time, each worker's DDS graphs and node
+## processes on domain ids of its own (tests/conftest.py); PYTEST_ARGS= runs it in one.
+PYTEST_ARGS ?= -n 2 --dist loadfile
 test: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS) tests
 
