@@ -91,11 +91,10 @@ def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it()
     assert all(check_design(made.design, p).passed for _, p in points)
 
 
-def test_the_cut_keeps_plants_with_a_root_near_minus_1_out_of_the_set():
-    """Plant 1 of the narrow mix, seed 3 (an integrator and two poles, recorded with a PRBS
-    held 2 samples: no power at Nyquist). Over the whole 95 % ellipsoid the rules' design
-    reaches its gain margin at Nyquist on a plant whose A(-1) is below 1 (a root near
-    z = -1); cut to A(-1) >= 1 the nearest plant meets the cut and lies further out."""
+@pytest.fixture(scope='module')
+def narrow_plant_1():
+    """(identification, the rules' design) of plant 1 of the narrow mix, seed 3, identified
+    with the integrator known."""
     rng = np.random.default_rng(3)
     for _ in range(2):
         plant, structure, c = random_plant(rng)
@@ -103,6 +102,15 @@ def test_the_cut_keeps_plants_with_a_root_near_minus_1_out_of_the_set():
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     design = design_for(ident.model, ident.noise_std_lpm).design
+    return ident, design
+
+
+def test_the_cut_keeps_plants_with_a_root_near_minus_1_out_of_the_set(narrow_plant_1):
+    """Plant 1 of the narrow mix, seed 3 (an integrator and two poles, recorded with a PRBS
+    held 2 samples: no power at Nyquist). Over the whole 95 % ellipsoid the rules' design
+    reaches its gain margin at Nyquist on a plant whose A(-1) is below 1 (a root near
+    z = -1); cut to A(-1) >= 1 the nearest plant meets the cut and lies further out."""
+    ident, design = narrow_plant_1
     cov = ident.cov_scale * ident.cov
     whole = check_ellipsoid(design, ParameterEllipsoid.of(ident.model, cov, 0.95, False),
                             CheckLimits())
@@ -114,19 +122,13 @@ def test_the_cut_keeps_plants_with_a_root_near_minus_1_out_of_the_set():
     assert cut.radius > whole.radius
 
 
-def test_the_nearest_plant_with_the_cuts_is_the_minimum_a_general_solver_finds():
+def test_the_nearest_plant_with_the_cuts_is_the_minimum_a_general_solver_finds(narrow_plant_1):
     """Plant 1 of the narrow mix: at the point of the limits' edge where the uncut set
     reaches the gain margin (Nyquist, where L is real and the two equations are one) and at
     0.9 and 0.5 of Nyquist, the closed form's nearest plant with the cuts is no further than
     what SLSQP finds (minimise ||x||² with L = f and both cuts as constraints, 12 random
     starts), and at Nyquist the uncut one is on the wrong side of a cut."""
-    rng = np.random.default_rng(3)
-    for _ in range(2):
-        plant, structure, c = random_plant(rng)
-        data, _ = record(plant, rng, c=c)
-    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
-    ident = identify(data, structures=[s])
-    design = design_for(ident.model, ident.noise_std_lpm).design
+    ident, design = narrow_plant_1
     ell = plant_ellipsoid(ident)
     uncut = ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, 0.95, cut=False)
     whole = check_ellipsoid(design, uncut, CheckLimits())
@@ -151,7 +153,7 @@ def test_the_nearest_plant_with_the_cuts_is_the_minimum_a_general_solver_finds()
         constraints = [{'type': 'eq', 'fun': lambda x: [(loop(x, w) - f).real,
                                                         (loop(x, w) - f).imag][:parts]},
                        {'type': 'ineq', 'fun': lambda x: normals @ x - offsets}]
-        found = []
+        found, rng = [], np.random.default_rng(3)
         for _ in range(12):
             x0 = 3.0 * rng.standard_normal(ell.rank)
             out = minimize(lambda x: x @ x, x0, method='SLSQP', constraints=constraints,
