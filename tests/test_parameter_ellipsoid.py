@@ -1,6 +1,7 @@
 """The limits over a whole parameter ellipsoid, bounded (sprayer_control/commissioning/
 parameter_ellipsoid.py), against the margins of check_design plant by plant."""
 
+import math
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -163,3 +164,15 @@ def test_the_nearest_plant_with_the_cuts_is_the_minimum_a_general_solver_finds(n
                 found.append(float(np.linalg.norm(out.x)))
         assert found, w
         assert min(found) == pytest.approx(closed, rel=1e-4), w
+
+
+def test_a_limit_of_zero_asks_for_no_margin_and_what_is_no_margin_is_refused(narrow_plant_1):
+    """The retuning scores each margin over its limit: 0 (no phase or modulus margin asked)
+    is any margin over it, not a division by zero; a negative or NaN limit is refused."""
+    ident, _ = narrow_plant_1
+    made = design_for(ident.model, ident.noise_std_lpm, limits=CheckLimits(0.0, 1.0, 0.0),
+                      ellipsoid=plant_ellipsoid(ident))
+    assert made.check.passed
+    for bad in ((-1.0, 2.0, 0.4), (30.0, 0.5, 0.4), (30.0, 2.0, math.nan), (math.nan, 2, 0.4)):
+        with pytest.raises(ValueError, match='margin limit'):
+            CheckLimits(*bad)

@@ -122,6 +122,18 @@ class CheckLimits:
     min_gain_margin: float = 2.0
     min_modulus_margin: float = 0.4
 
+    def __post_init__(self):
+        # 0 asks for no margin (1 for the gain); what cannot be a margin is refused here,
+        # before a check divides by it.
+        if not 0.0 <= self.min_phase_margin_deg < 180.0:
+            raise ValueError('the phase margin limit must be in [0, 180) deg, got '
+                             f'{self.min_phase_margin_deg}')
+        if not 1.0 <= self.min_gain_margin < math.inf:
+            raise ValueError(f'the gain margin limit must be >= 1, got {self.min_gain_margin}')
+        if not 0.0 <= self.min_modulus_margin <= 1.0:
+            raise ValueError('the modulus margin limit must be in [0, 1], got '
+                             f'{self.min_modulus_margin}')
+
 
 @dataclass(frozen=True)
 class DesignCheck:
@@ -320,6 +332,11 @@ def _with_t_filter(model, n2, nu, lam, noise_std_lpm, rules, limits):
 MARGIN_SEARCH_POINTS = 300
 
 
+def _over(value, limit):
+    """A margin over its limit; any margin is over a limit of 0 (none asked)."""
+    return value / limit if limit > 0.0 else math.inf
+
+
 class _Retuning:
     """The tunings the retuning climbs over (:class:`DesignRules`), each scored by the
     radius r* of the largest ellipsoid of the set's shape on which it meets the limits over
@@ -338,7 +355,8 @@ class _Retuning:
         self.coarse = (nus, n2s, list(rules.lambda_factors), t1s)
         lams = sorted(set(rules.lambda_factors) | {math.sqrt(x * y) for x, y in zip(
             rules.lambda_factors[:-1], rules.lambda_factors[1:])})
-        fine_t = np.round(np.arange(own_t1, rules.fine_t_max + 1e-9, 0.01), 2).tolist()
+        fine_t = [float(t) for t in np.round(np.arange(own_t1, rules.fine_t_max + 1e-9, 0.01), 2)
+                  if t >= own_t1]
         self.fine = (nus, list(range(n2s[0], n2s[-1] + 1)), lams,
                      sorted(set(fine_t) | set(t1s)))
         self.start = (nu, n2, 1.0, own_t1)
@@ -365,11 +383,11 @@ class _Retuning:
                 m = loop_margins(design, points=MARGIN_SEARCH_POINTS)
                 lim = self.limits
                 low = lim.min_gain_margin * m.gain_margin_low
-                ratio = min(m.gain_margin / lim.min_gain_margin,
+                ratio = min(_over(m.gain_margin, lim.min_gain_margin),
                             1.0 / low if low > 0 else math.inf,
-                            m.phase_margin_deg / lim.min_phase_margin_deg
+                            _over(m.phase_margin_deg, lim.min_phase_margin_deg)
                             if math.isfinite(m.phase_margin_deg) else 0.0,
-                            m.modulus_margin / lim.min_modulus_margin)
+                            _over(m.modulus_margin, lim.min_modulus_margin))
                 if ratio < 1.0:
                     value = ratio - 1.0
                 else:
@@ -392,7 +410,8 @@ class _Retuning:
         for _ in range(self.rules.retune_steps + 1):
             if self.score(here)[0] > 1.0:
                 return here, True
-            step = max(self._neighbours(axes, here), key=lambda v: self.score(v)[0])
+            step = max(self._neighbours(axes, here), key=lambda v: self.score(v)[0],
+                       default=here)
             if not self.score(step)[0] > self.score(here)[0]:
                 break
             here = step

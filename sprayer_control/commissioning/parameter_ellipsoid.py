@@ -1,4 +1,5 @@
-"""A design's limits over every plant of a parameter ellipsoid, bounded rather than sampled.
+"""A design's limits over every plant of a parameter ellipsoid, solved over the parameters
+rather than sampled.
 
 An identification gives the estimate θ̂ = [a1.., b1..] of a :class:`~sprayer_control.flow.
 model.PolyModel` and its covariance; the plants the record allows at confidence LEVEL are
@@ -23,10 +24,12 @@ image of the ellipsoid at one frequency is connected, so a set whose nominal L i
 reaches F only through its edge: r* is the minimum over F's edge, taken on a grid (the
 disc's circle every 2°, the segment every 1 % of gain, the arc every 0.5°) and on the
 frequency grid of :func:`~sprayer_control.flow.robustness.bound_grid`, then refined from the
-grid's smallest by a bounded scalar search in frequency at that point of F. With the loop
-stable at θ̂ and ``1 + L != 0`` everywhere on the set (``-1`` is in F) every plant of the
-set has a stable loop (zero exclusion: the characteristic polynomial's constant term is 1,
-its roots move continuously with θ).
+grid's smallest by a bounded scalar search in frequency at that point of F. Exact in the
+parameters (no plant of the set is left between samples), it is sampled along F's edge:
+r* can be above the true minimum by what a point of F between two grid points is nearer.
+With the loop stable at θ̂ and ``1 + L != 0`` everywhere on the set (``-1`` is in F)
+every plant of the set has a stable loop (zero exclusion: the characteristic polynomial's
+constant term is 1, its roots move continuously with θ).
 
 The set is cut to half-spaces in θ that every stable sampled flow plant meets
 (:func:`plant_cuts`): ``A(z = -1) >= 1`` (each root of A in the right half of the z-plane)
@@ -75,8 +78,8 @@ class ParameterEllipsoid:
     theta: [a1.. a_na, b1.. b_nb] of the estimate, shape (na + nb,); axes: shape
     (na + nb, p), the covariance's square root on its range (p its rank); radius:
     sqrt(chi2_p(level)); delay, sample_time_s: those of the model (B from z^0 is
-    ``(0, b1, ..)`` behind ``delay`` samples); level: the confidence; right_half: the set
-    cut to ``A(z = -1) >= 1`` (:meth:`ParameterEllipsoid.cut`) when the estimate meets it."""
+    ``(0, b1, ..)`` behind ``delay`` samples); level: the confidence; cuts: the half-spaces
+    in θ the set is cut to (:func:`plant_cuts`; in x: :meth:`cut_in_x`)."""
 
     theta: np.ndarray
     axes: np.ndarray
@@ -294,7 +297,7 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
         full = _with_cuts(r0, t, k, offsets, nn)
         # R Rᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation
         # u_r Re + u_i Im, if the other holds already.
-        u_r, u_i = np.sqrt(a / s), np.sign(b) * np.sqrt(c / s)
+        u_r, u_i = np.sqrt(a / s), np.where(b < 0.0, -1.0, 1.0) * np.sqrt(c / s)
         rhs1 = -(gr * u_r + gi * u_i)
         q1 = u_r[..., None] * qr + u_i[..., None] * qi
         t1 = q1 * (rhs1 / s)[..., None]
