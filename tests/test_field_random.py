@@ -29,6 +29,16 @@ def test_the_random_fields_are_seeded_irregular_and_every_second_has_a_pond():
         assert any(p.kind == 'pass' for p in plan_field(f, 24.0))
 
 
+def test_a_narrow_boundary_is_drawn_again_until_the_pond_has_room():
+    """Some boundaries of the default area leave no room for a pond 50 m off them (seed 1
+    k = 1 of the CLI's --random): the field is drawn again, and every seed gives one."""
+    for seed in range(200):
+        f = random_field(seed, pond=True)
+        assert f.is_valid and len(f.interiors) == 1
+        assert f.exterior.distance(Polygon(f.interiors[0])) >= POND_CLEARANCE_M - 1e-6
+    assert random_fields(2, seed=1)[1][1].interiors
+
+
 def test_a_field_too_small_for_a_pond_is_refused():
     with pytest.raises(ValueError, match='no room for a pond'):
         random_field(0, area_ha=(0.5, 0.6), pond=True)
@@ -53,6 +63,16 @@ def test_the_triangles_floor_by_hand():
     # Half the sections' width, half the floor.
     assert triangle_floor_m2(trapezoid, 24.0, 2.0) == pytest.approx(
         triangle_floor_m2(trapezoid, 24.0, 4.0) / 2.0)
+
+
+def test_the_triangles_floor_of_a_field_whose_inner_area_falls_apart():
+    """Two 100 m squares joined by a 30 m neck: inset by 24 m the neck is gone and the
+    inner area is two 52 m squares. The first pass's side is the west square's south side;
+    the west square's north side and the east one's south and north sides are 52 m along
+    the passes: 3 · 52 · 4 / 8 = 78 m²."""
+    dumbbell = Polygon([(0, 0), (100, 0), (100, 35), (150, 35), (150, 0), (250, 0), (250, 100),
+                        (150, 100), (150, 65), (100, 65), (100, 100), (0, 100)])
+    assert triangle_floor_m2(dumbbell, 24.0, 4.0, 0.0) == pytest.approx(78.0, abs=1e-6)
 
 
 def test_the_goals_verdict():

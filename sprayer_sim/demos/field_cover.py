@@ -111,15 +111,18 @@ def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None):
     k = int(np.argmax(np.hypot(*np.diff(coords, axis=0).T)))
     longest = shapely.LineString(coords[k:k + 2])
     inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
-    rings = [inner.exterior] + [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
-                                for h in boundary.interiors]
+    # A field with a neck narrower than two widths falls apart in parts there.
+    rings = [part.exterior for part in getattr(inner, 'geoms', [inner]) if not part.is_empty]
+    parts = len(rings)
+    rings += [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
+              for h in boundary.interiors]
     total = 0.0
     for j, ring in enumerate(rings):
         pts = np.asarray(ring.coords)
         for p, q in zip(pts[:-1], pts[1:]):
             d = q - p
             theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
-            first = (j == 0 and abs(math.sin(theta)) < 1e-9 and abs(
+            first = (j < parts and abs(math.sin(theta)) < 1e-9 and abs(
                 longest.distance(shapely.Point((p + q) / 2.0)) - width_m) < 1e-6)
             if not first:
                 total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
