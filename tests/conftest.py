@@ -94,7 +94,13 @@ def _watch_node_destruction():
             if not watch['destroyed'] and not context.ok():
                 _FINALISED_UNDESTROYED.append(f"{watch['cls']} '{watch['name']}'")
         weakref.finalize(self, finalised)
-        init(self, *args, **kwargs)
+        try:
+            init(self, *args, **kwargs)
+        except BaseException:
+            # rclpy never made the node (a context shut down, a bad name): nothing to destroy.
+            if getattr(self, '_Node__node', None) is None:
+                watch['destroyed'] = True
+            raise
 
     def watched_destroy(self):
         self._watch['destroyed'] = True

@@ -6,7 +6,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 import msg_defs
-from sprayer_sim.harness.graph import SimGraph
+from sprayer_sim.harness.graph import pick_domain_id, SimGraph
 from sprayer_sim.nodes.sim_clock import SimClockNode
 
 IN, OUT = msg_defs.FLOW_SETPOINT, msg_defs.BOOM_HEIGHT_SETPOINT
@@ -104,3 +104,21 @@ def test_the_clock_waits_for_the_consumers_lockstep_subscribers_asks_for():
         with SimGraph() as graph, pytest.raises(ValueError, match='lockstep_subscribers'):
             graph.add(SimClockNode, sim_time=False,
                       params=dict(params, lockstep_subscribers=bad))
+
+
+def test_each_share_of_the_domain_ids_is_its_own_and_a_bad_share_is_named(monkeypatch):
+    """Two pytest-xdist workers ('0/2', '1/2') never pick the same id; a share with no id
+    in the range, or not a share, is refused with its name (not a ZeroDivisionError)."""
+    picked = {}
+    for share in ('0/2', '1/2'):
+        monkeypatch.setenv('SPRAYER_DOMAIN_SHARE', share)
+        picked[share] = {pick_domain_id(150, 199) for _ in range(200)}
+    assert picked['0/2'] and picked['1/2'] and not picked['0/2'] & picked['1/2']
+    assert all(150 <= d <= 199 for ids in picked.values() for d in ids)
+    for bad in ('64/64', '2/64x', '-1/2'):
+        monkeypatch.setenv('SPRAYER_DOMAIN_SHARE', bad)
+        with pytest.raises(ValueError, match='SPRAYER_DOMAIN_SHARE'):
+            pick_domain_id(150, 199)
+    monkeypatch.setenv('SPRAYER_DOMAIN_SHARE', '60/64')
+    with pytest.raises(ValueError, match='SPRAYER_DOMAIN_SHARE'):
+        pick_domain_id(150, 199)

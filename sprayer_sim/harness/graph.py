@@ -34,8 +34,15 @@ def pick_domain_id(first=1, last=101):
     the test suite's parallel workers each get their own share (tests/conftest.py), and
     the processes they start inherit it, so that graphs of two workers never meet.
     """
-    k, n = map(int, os.environ.get('SPRAYER_DOMAIN_SHARE', '0/1').split('/'))
-    ids = range(first + k, last + 1, n)
+    share = os.environ.get('SPRAYER_DOMAIN_SHARE', '0/1')
+    try:
+        k, n = map(int, share.split('/'))
+    except ValueError:
+        k = n = -1
+    ids = range(first + k, last + 1, n) if 0 <= k < n else range(0)
+    if not ids:
+        raise ValueError(f"SPRAYER_DOMAIN_SHARE {share!r}: not a share 'k/n' (0 <= k < n) "
+                         f'with an id in {first}..{last}')
     return ids[(os.getpid() * 7 + next(_domain_counter)) % len(ids)]
 
 
