@@ -49,6 +49,10 @@ from sprayer_control.rate.supervisor import INPUT_PARAMS, pose_rules, speed_rule
 #: Override modes of a section.
 MODES = ('auto', 'on', 'off')
 
+#: The share of a section's width allowed over sprayed area before it closes [%]: the
+#: node's default and the core's.
+OVERLAP_PCT = 70.0
+
 _SHARED = {s.name: s for s in RATE_PARAMS + INPUT_PARAMS + FLOW_CONTROLLER_PARAMS}
 SECTION_CONTROL_PARAMS = tuple(_SHARED[n] for n in (
     'section_nozzles', 'nozzle_spacing_m', 'max_stamp_skew_s', 'vehicle_frame_id',
@@ -68,9 +72,9 @@ SECTION_CONTROL_PARAMS = tuple(_SHARED[n] for n in (
               lo=0.01, hi=10.0, read_only=True),
     ParamSpec('coverage_save_period_s', 10.0, 'Save the coverage map this often [s].',
               lo=0.1, hi=3600.0),
-    ParamSpec('overlap_pct', 70.0, 'Share of a section\'s width allowed over sprayed area or '
-              'outside the boundary before it closes (0: close at the first cell, 100: only '
-              'when all of it is) [%].', lo=0.0, hi=100.0),
+    ParamSpec('overlap_pct', OVERLAP_PCT, 'Share of a section\'s width allowed over sprayed '
+              'area or outside the boundary before it closes (0: close at the first cell, '
+              '100: only when all of it is) [%].', lo=0.0, hi=100.0),
     ParamSpec('section_open_latency_s', 0.3, 'Section valve opening latency: open switches are '
               'issued this long ahead [s].', lo=0.0, hi=10.0),
     ParamSpec('section_close_latency_s', 0.3, 'Section valve closing latency: close switches '
@@ -147,7 +151,7 @@ class SectionControl:
     min_speed_kmh: below it the commands hold. Every section starts closed.
     """
 
-    def __init__(self, layout, coverage, overlap_pct=50.0, open_latency_s=0.3,
+    def __init__(self, layout, coverage, overlap_pct=OVERLAP_PCT, open_latency_s=0.3,
                  close_latency_s=0.3, period_s=0.1, min_speed_kmh=1.0):
         self.layout = layout
         self.coverage = coverage
