@@ -10,6 +10,7 @@ from sprayer_control.rate.application import flow_lpm
 from sprayer_control.rate.circuit import flow_split, operating_position
 from sprayer_control.rate.feedforward import (FeedforwardFlowController, ValveFeedforward,
                                               ValveMap, valve_map_of)
+from sprayer_control.rate.section_control import SwitchPlan
 from sprayer_sim.loops.rate_loop import make_supervisor, run_field_pass, sprayer_config
 from sprayer_sim.plants.sprayer import load_sprayer
 from sprayer_sim.scenarios.field_pass import FieldPass
@@ -245,3 +246,71 @@ def test_a_command_issued_at_this_instant_is_the_plans_to_tell():
     assert list(states) == [three] * 4
     # 200 l/ha at 8 km/h over the three sections' 5 m (10 of 14 nozzles at 0.5 m).
     assert flows == pytest.approx(np.full(4, flow_lpm(200.0, 8.0, 10 * 0.5)))
+
+
+def test_the_expected_reading_steps_with_a_switch_between_the_instants():
+    # As above, but the sections open Ts/3 after instant k0 (a section control stepping
+    # every Ts/3): the meter shows F (1 - exp(-((k - D - k0) Ts - Ts/3) / tau)) from k0 + D
+    # + 1. Told the nozzles over that interval piece by piece, the feedforward finds no
+    # error of the map; the switch taken at k0 or at k0 + 1 reads as one.
+    spec = load_sprayer('seed_rig')
+    n, x, k0 = spec.layout.nozzles, 0.6723, 10
+    ts, tau = spec.sample_time_s, spec.meter_lag_s
+
+    def correction(at_k0):
+        ctrl = make_supervisor(sprayer_config(spec), 'gpc_preview').controller
+        f, d = ctrl.feedforward.map.flow(x, n), ctrl.delay
+        most = 0.0
+        for k in range(40):
+            t = (k - d - k0) * ts - ts / 3.0
+            reading = f * (1.0 - np.exp(-t / tau)) if t > 0.0 else 0.0
+            ctrl.set_context(np.full(12, f), np.full(12, n if k >= k0 else 0), x,
+                             at_k0 if k == k0 else (n if k > k0 else 0))
+            ctrl.step(f, reading)
+            most = max(most, abs(ctrl.correction_lpm))
+        return most
+
+    assert correction([(0.0, 0), (1.0 / 3.0, n)]) == pytest.approx(0.0, abs=1e-9)
+    assert correction(n) > 0.1
+    assert correction(0) > 0.1
+
+
+def test_each_command_of_a_faster_section_control_is_known_from_its_own_stamp():
+    # The section control steps every Ts/3 (the node's 0.1 s against the rate loop's
+    # 0.3 s): the loop receives three commands between two instants, the switch in the
+    # first of them. The valves switch a latency after that one, not after the last
+    # received (which holds the same states two periods later).
+    spec = load_sprayer('seed_rig')
+    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
+    ts = int(round(spec.sample_time_s * 1e9))
+    on, three = (True,) * 4, (True, True, True, False)
+    sub = ts // 3
+    for k in (1, 2, 3):
+        for j in (-2, -1, 0):
+            stamp = k * ts + j * sub
+            sup.on_sections(k * ts, stamp, three if stamp >= ts + sub else on)
+        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
+        sup.control(k * ts)
+    assert sup.commanded_at(ts) == on
+    assert sup.commanded_at(ts + sub) == three      # the switch's own stamp
+    assert sup.commanded_at(2 * ts) == three
+
+
+def test_a_planned_switch_between_the_loops_instants_is_taken_when_it_is_commanded():
+    # The plan (the section control's, every Ts/3) commands the switch Ts/3 after this
+    # instant (at 1.0 s); valves of 0.4 s follow at 1.4 s: open at the next instant
+    # (1.2 s), closed from the one after (1.5 s). Rounded down to this loop's instants (the
+    # command taken at 0.9 s, not 1.0 s) the valves would be open at 1.5 s too.
+    spec = load_sprayer('field_24m')
+    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
+    ts_s = spec.sample_time_s
+    ts = int(round(ts_s * 1e9))
+    count = spec.layout.count
+    on, five = (True,) * count, (True,) * (count - 1) + (False,)
+    for k in (1, 2, 3):
+        sup.on_sections(k * ts, k * ts, on)
+        sup.on_speed(k * ts, k * ts, 12.0 / 3.6)
+        sup.control(k * ts)
+    sup.plan = SwitchPlan(3 * ts_s, on, [(3 * ts_s + ts_s / 3, five)])
+    _, states = sup.needs_ahead(3 * ts, 12.0, 200.0, 4, 0.4)
+    assert list(states) == [on, five, five, five]

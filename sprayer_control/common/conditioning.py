@@ -216,6 +216,11 @@ class Conditioner:
                 return sample
         return None
 
+    def between(self, after_ns, before_ns):
+        """The accepted :class:`Sample` s stamped after ``after_ns`` and strictly before
+        ``before_ns`` [ns], oldest first (each reading of a stream faster than its reader)."""
+        return [s for s in self._samples if after_ns < s.stamp_ns < before_ns]
+
     def rejected_total(self):
         """Refusals of every reason."""
         return sum(self.rejected.values())

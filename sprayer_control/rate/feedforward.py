@@ -207,13 +207,15 @@ class FeedforwardFlowController(FlowController):
         self.delay = int(c['model_delay'])
         #: The position estimate (0-1), the correction [l/min], the map's flow less the
         #: correction over the last intervals (what the meter should read, before its lag),
-        #: (at the interval's start, at its end) [l/min], and the open nozzles over the
-        #: interval from now.
+        #: each interval's pieces (at the piece's start, at its end [l/min], its share of
+        #: the interval), and the open nozzles over the interval from now (the most).
         self.position = position0
         self.correction_lpm = 0.0
         self._predicted = deque(maxlen=self.delay + int(8 * meter_lag_s /
                                                         c['sample_time_s']) + 4)
         self._nozzles_now = None
+        #: The open nozzles over the interval from now: ((from fraction, count), ...).
+        self._pieces = None
         self._needs = self._nozzles = None
         self._reading = None
         #: The target position of the last step (0-1).
@@ -226,12 +228,17 @@ class FeedforwardFlowController(FlowController):
     def set_context(self, needs_lpm, nozzles, position=None, nozzles_now=None):
         """The needs at the next instants k+1 ... k+H [l/min] and the open nozzles then
         (shape (H,)), a position reading (0-1, None: the estimate), and the nozzles open
-        from now to k+1 (None: those the last context had open at k+1)."""
+        from now to k+1 (None: those the last context had open at k+1): a count, or the
+        pieces ``[(0.0, n0), (f1, n1), ...]`` of a section switching between the instants
+        (from the fraction f of the interval on, n open; a section control stepping faster
+        than this loop)."""
         self._needs = np.asarray(needs_lpm, dtype=float)
         self._nozzles = np.asarray(nozzles, dtype=float)
         self._reading = position
         if nozzles_now is not None:
-            self._nozzles_now = float(nozzles_now)
+            self._pieces = (tuple((float(f), float(n)) for f, n in nozzles_now)
+                            if np.ndim(nozzles_now) else ((0.0, float(nozzles_now)),))
+            self._nozzles_now = max(n for _, n in self._pieces)
 
     def _expected_reading(self):
         """What the meter should read now if the map were right: M[F(x) - q_c], the meter's
@@ -242,22 +249,39 @@ class FeedforwardFlowController(FlowController):
         e = math.exp(-self.config['sample_time_s'] / self.meter_lag_s) \
             if self.meter_lag_s > 0.0 else 0.0
         c = self.meter_lag_s / self.config['sample_time_s'] * (1.0 - e)
-        state = self._predicted[0][0]
+        state = self._predicted[0][0][0]
         lagged = []
-        for a, b in self._predicted:
-            state = b + (state - a) * e - (b - a) * c
+        for pieces in self._predicted:
+            for a, b, f in pieces:
+                if f < 1.0:
+                    e_f = math.exp(-f * self.config['sample_time_s'] / self.meter_lag_s) \
+                        if self.meter_lag_s > 0.0 else 0.0
+                    c_f = (self.meter_lag_s / (f * self.config['sample_time_s']) * (1.0 - e_f)
+                           if self.meter_lag_s > 0.0 else 0.0)
+                else:
+                    e_f, c_f = e, c
+                state = b + (state - a) * e_f - (b - a) * c_f
             lagged.append(state)
         return float(lagged[max(len(lagged) - 1 - self.delay, 0)])
 
     def _record(self, start, nozzles_next):
         """Book the interval to the next instant: the valve from ``start`` to its position
         then, with the nozzles open over it; ``nozzles_next`` opens from then."""
-        now = nozzles_next if self._nozzles_now is None else self._nozzles_now
+        pieces = (((0.0, nozzles_next),) if self._nozzles_now is None else self._pieces)
         flow = self.feedforward.map.flow
-        # With every section closed nothing flows, whatever the map's error.
-        error = self.correction_lpm if now > 0 else 0.0
-        self._predicted.append((flow(start, now) - error, flow(self.position, now) - error))
+        booked = []
+        for i, (f0, n) in enumerate(pieces):
+            f1 = pieces[i + 1][0] if i + 1 < len(pieces) else 1.0
+            if f1 <= f0:
+                continue
+            # With every section closed nothing flows, whatever the map's error; the valve
+            # moves evenly over the interval.
+            error = self.correction_lpm if n > 0 else 0.0
+            booked.append((flow(start + f0 * (self.position - start), n) - error,
+                           flow(start + f1 * (self.position - start), n) - error, f1 - f0))
+        self._predicted.append(tuple(booked))
         self._nozzles_now = nozzles_next
+        self._pieces = ((0.0, nozzles_next),)
 
     def _closed_until_ahead(self):
         """Every section closed from now to the next instant (the context's), and some open
@@ -281,8 +305,9 @@ class FeedforwardFlowController(FlowController):
                 self.gpc.stop(0.0)
                 self._duty = 0.0
                 if nozzles_next <= 0:
-                    self._predicted.append((0.0, 0.0))
+                    self._predicted.append(((0.0, 0.0, 1.0),))
                     self._nozzles_now = nozzles_next
+                    self._pieces = ((0.0, nozzles_next),)
                 return FlowStep(0.0, 'hold_no_setpoint' if setpoint_lpm is None else
                                 'hold_no_measurement', setpoint_lpm, flow_lpm)
             # Without a sensor the valve is taken to be set for the job: where the map puts
@@ -330,7 +355,7 @@ class FeedforwardFlowController(FlowController):
                     # reopened before the meter has settled (a headland turn) is not read
                     # as the map's error.
                     self._predicted.clear()
-                    self._predicted.append((float(flow_lpm), float(flow_lpm)))
+                    self._predicted.append(((float(flow_lpm), float(flow_lpm), 1.0),))
             else:
                 self._tracking = True
                 result = self.gpc.step(0.0, deviation)

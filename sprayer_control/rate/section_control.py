@@ -415,6 +415,9 @@ class SwitchPlan:
     latency later: the supervisor's feedforward shifts by ``section_latency_s``); unknown
     (None) once it is older than ``stale_s``."""
 
+    #: Its times are the instants the commands go out (the section control's own).
+    command_instants = True
+
     def __init__(self, t0_s, states, switches, stale_s=1.0):
         self.t0_s, self.states = float(t0_s), tuple(states)
         self.switches = sorted((float(t), tuple(s)) for t, s in switches)

@@ -524,17 +524,20 @@ class RateSupervisor(Reconfigurable):
         if self.plan is not None:
             speeds = self.plan.speeds_kmh(times)
             # The section valves switch ``latency_s`` after the command, which goes out at
-            # the first control instant at or after the planned switch.
-            commanded = (np.floor((times - latency_s) / ts + 1e-6) * ts if latency_s > 0.0
-                         else times)
+            # the first control instant at or after the planned switch: the section
+            # control's own (a plan of ``command_instants``), else this loop's.
+            commanded = times - latency_s
+            if latency_s > 0.0 and not getattr(self.plan, 'command_instants', False):
+                commanded = np.floor(commanded / ts + 1e-6) * ts
             states = self.plan.sections(commanded)
             if states is not None and latency_s > 0.0:
-                # Instants whose command this loop has received: the states commanded then.
-                # A command issued since (this instant's, which reaches the loop at the
-                # next) is the plan's to tell.
+                # Commands this loop has received (and those before the plan was made): the
+                # states commanded then. A command issued since (this instant's, which
+                # reaches the loop at the next) is the plan's to tell.
                 told_s = self._commanded[-1][0] * 1e-9 if self._commanded else -math.inf
+                since_s = max(told_s + 1e-6, getattr(self.plan, 't0_s', -math.inf) - 1e-6)
                 states = [self.commanded_at(int(round((t - latency_s) * 1e9)))
-                          if t - latency_s <= told_s + 1e-6 else s
+                          if t - latency_s < since_s else s
                           for t, s in zip(times, states)]
         planned = speeds is not None or states is not None
         speeds = np.full(n, speed_kmh) if speeds is None else np.asarray(speeds, dtype=float)
@@ -604,9 +607,23 @@ class RateSupervisor(Reconfigurable):
                 # The reading of the instant before, moved on by the duty held since.
                 reading = self.flow.controller.feedforward.advance(
                     sample.value, self.flow.controller.duty_pct)
-        # The sections over the interval from now: commanded a latency ago.
-        now = self.commanded_at(t_ns - int(c['section_latency_s'] * 1e9))
-        self.flow.controller.set_context(needs, nozzles, reading, layout.open_nozzles(now))
+        self.flow.controller.set_context(needs, nozzles, reading,
+                                         self.nozzles_over(t_ns, ts, c['section_latency_s']))
+
+    def nozzles_over(self, t_ns, ts_s, latency_s):
+        """The open nozzles over the interval from ``t_ns`` [ns] to ``ts_s`` [s] later, the
+        valves switching ``latency_s`` [s] after each command received: ``[(0.0, n0), (f1,
+        n1), ...]``, from the fraction f of the interval on n open (a section control
+        stepping faster than this loop switches between its instants)."""
+        lat_ns, ts_ns = int(round(latency_s * 1e9)), int(round(ts_s * 1e9))
+        layout = self.rate.layout
+        pieces = [(0.0, layout.open_nozzles(self.commanded_at(t_ns - lat_ns)))]
+        for stamp, states in self._commanded:
+            f = (stamp + lat_ns - t_ns) / ts_ns
+            n = layout.open_nozzles(states)
+            if 0.0 < f < 1.0 and n != pieces[-1][1]:
+                pieces.append((f, n))
+        return pieces
 
     def control(self, t_ns):
         """One control instant at ``t_ns`` [ns]; returns the :class:`RateStep`."""
@@ -628,9 +645,15 @@ class RateSupervisor(Reconfigurable):
         self._follow_operating_point(target)
         self.clock.push(target.flow_lpm)
         # Stamped when they were commanded: the valves switch a latency after that, not
-        # after the instant the command reached this loop.
-        self._commanded.append((int(sample.stamp_ns) if sample is not None else int(t_ns),
-                                self.states))
+        # after the instant the command reached this loop. Each command received since the
+        # last instant, at its own stamp: a section control stepping faster than this loop
+        # switches between its instants.
+        told = self._commanded[-1][0] if self._commanded else -math.inf
+        received = (self.sections.between(told, t_ns) if sample is not None else ())
+        self._commanded.extend((int(s.stamp_ns), s.value) for s in received)
+        if not received:
+            self._commanded.append((int(sample.stamp_ns) if sample is not None else int(t_ns),
+                                    self.states))
         future = None if target.flow_lpm is None else self.future(t_ns, speed_kmh, rate)
         if self.feedforward:
             self._feedforward_context(t_ns, speed_kmh, rate, target)

@@ -200,7 +200,8 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
         return issued
 
     def control(t_ns, states, sample):
-        step = control_step(sup, t_ns, states, v, drive.pose(t_ns * 1e-9), sample)
+        step = control_step(sup, t_ns, states, v, drive.pose(t_ns * 1e-9), sample,
+                            issued=commands[-1])
         return step.duty_pct, step.target.flow_lpm
 
     n = pass_instants(spec, drive)

@@ -468,13 +468,16 @@ def start_plant(spec, fp, rate_lha, initial_speed_kmh, noise_std_lpm=0.0, seed=0
                         sections_open=fp.states_at(0.0))
 
 
-def control_step(sup, t_ns, states, speed_m_s, pose, sample):
+def control_step(sup, t_ns, states, speed_m_s, pose, sample, issued=None):
     """One control instant of the rate supervisor ``sup`` at ``t_ns`` [ns], as the node
-    takes its inputs: the commanded section ``states``, the ground speed [m/s] and the pose
+    takes its inputs: the commanded section ``states`` (or ``issued``, a list of ``(t_s,
+    states)``: each command a faster section control issued since the last instant, each
+    stamped when it was, as the node receives them), the ground speed [m/s] and the pose
     (x [m], y [m], heading [rad]) now, then the step, then the plant's ``sample`` (the
     meter, the boom pressure, the valve position where there is a sensor) for the next.
     Returns the :class:`~sprayer_control.rate.supervisor.RateStep`."""
-    sup.on_sections(t_ns, t_ns, states)
+    for t_k, commanded in ([(t_ns * 1e-9, states)] if issued is None else issued):
+        sup.on_sections(t_ns, to_ns(t_k), commanded)
     sup.on_speed(t_ns, t_ns, speed_m_s)
     sup.on_pose(t_ns, t_ns, *pose)
     step = sup.control(t_ns)
