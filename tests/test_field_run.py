@@ -166,8 +166,10 @@ def test_the_sections_step_at_the_nodes_period_and_the_rate_loop_at_the_sprayers
     """The field run steps the section core every 0.1 s, the section_controller node's
     default period, and the rate loop every 0.3 s, the sprayer's; the plant's valves get
     each section command at the instant it was issued (before: the sections stepped with the
-    rate loop, every 0.3 s, a metre of travel at 12 km/h between their decisions)."""
+    rate loop, every 0.3 s, a metre of travel at 12 km/h between their decisions), and the
+    rate loop each command with its own stamp."""
     from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS, SectionControl
+    from sprayer_control.rate.supervisor import RateSupervisor
     from sprayer_sim.loops import field_run
     from sprayer_sim.plants.sprayer import SprayerPlant
     node = next(p.default for p in SECTION_CONTROL_PARAMS if p.name == 'sample_time_s')
@@ -180,16 +182,22 @@ def test_the_sections_step_at_the_nodes_period_and_the_rate_loop_at_the_sprayers
         steps.append(t_s)
         return step(self, t_s, *args, **kwargs)
 
-    def spy_control(sup, t_ns, *args):
+    def spy_control(sup, t_ns, *args, **kwargs):
         controls.append(t_ns * 1e-9)
-        return control(sup, t_ns, *args)
+        return control(sup, t_ns, *args, **kwargs)
 
     def spy_command(self, states, t_s=None):
         commands.append(t_s)
         return command(self, states, t_s)
 
+    def spy_sections(self, now_ns, stamp_ns, states):
+        stamps.append(stamp_ns * 1e-9)
+        return on_sections(self, now_ns, stamp_ns, states)
+
+    stamps, on_sections = [], RateSupervisor.on_sections
     monkeypatch.setattr(SectionControl, 'step', spy_step)
     monkeypatch.setattr(field_run, 'control_step', spy_control)
+    monkeypatch.setattr(RateSupervisor, 'on_sections', spy_sections)
     monkeypatch.setattr(SprayerPlant, 'command_sections', spy_command)
     rect = Polygon([(0, 0), (40, 0), (40, 20), (0, 20)])
     run = field_run.run_field(rect, 'seed_rig', 'auto', 12.0, rate_lha=RATE_LHA)
@@ -198,3 +206,6 @@ def test_the_sections_step_at_the_nodes_period_and_the_rate_loop_at_the_sprayers
     assert controls == pytest.approx(0.3 * np.arange(1, n + 1))
     assert steps == pytest.approx(0.1 * np.arange(1, 3 * n + 1))
     assert set(np.round(steps, 6)) <= set(np.round([c for c in commands if c is not None], 6))
+    # The rate loop is handed each command stamped when it was issued, as the node
+    # receives the section controller's messages.
+    assert stamps == pytest.approx(steps)
