@@ -314,3 +314,23 @@ def test_a_planned_switch_between_the_loops_instants_is_taken_when_it_is_command
     sup.plan = SwitchPlan(3 * ts_s, on, [(3 * ts_s + ts_s / 3, five)])
     _, states = sup.needs_ahead(3 * ts, 12.0, 200.0, 4, 0.4)
     assert list(states) == [on, five, five, five]
+
+
+@pytest.mark.parametrize('after_s, first', [(0.1, 'three'), (0.2, 'on')])
+def test_a_switch_between_the_instants_counts_at_the_nearer_one(after_s, first):
+    # The plan commands the switch 0.1 s (0.2 s) after this instant (0.9 s); the seed
+    # rig's valves follow 0.3 s later, at 1.3 s (1.4 s), between the next two instants
+    # (1.2 s, 1.5 s): the flow the valve is set for changes at the nearer one, 1.2 s
+    # (1.5 s), not always at the later one.
+    spec = load_sprayer('seed_rig')
+    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
+    ts_s = spec.sample_time_s
+    ts = int(round(ts_s * 1e9))
+    on, three = (True,) * 4, (True, True, True, False)
+    for k in (1, 2, 3):
+        sup.on_sections(k * ts, k * ts, on)
+        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
+        sup.control(k * ts)
+    sup.plan = SwitchPlan(3 * ts_s, on, [(3 * ts_s + after_s, three)])
+    _, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 3, spec.section_open_latency_s)
+    assert list(states) == [on if first == 'on' else three, three, three]

@@ -520,6 +520,7 @@ class RateSupervisor(Reconfigurable):
             return None
         ts = self.flow.config['sample_time_s']
         times = t_ns * 1e-9 + ts * np.arange(1, n + 1)
+        near_s = 0.5 * ts - 1e-6 if latency_s > 0.0 else 0.0
         speeds = states = rates = None
         if self.plan is not None:
             speeds = self.plan.speeds_kmh(times)
@@ -529,6 +530,10 @@ class RateSupervisor(Reconfigurable):
             commanded = times - latency_s
             if latency_s > 0.0 and not getattr(self.plan, 'command_instants', False):
                 commanded = np.floor(commanded / ts + 1e-6) * ts
+            else:
+                # A switch between two instants counts at the nearer one (one on an
+                # instant, at that one).
+                commanded = commanded + near_s
             states = self.plan.sections(commanded)
             if states is not None and latency_s > 0.0:
                 # Commands this loop has received (and those before the plan was made): the
@@ -536,16 +541,15 @@ class RateSupervisor(Reconfigurable):
                 # reaches the loop at the next) is the plan's to tell.
                 told_s = self._commanded[-1][0] * 1e-9 if self._commanded else -math.inf
                 since_s = max(told_s + 1e-6, getattr(self.plan, 't0_s', -math.inf) - 1e-6)
-                states = [self.commanded_at(int(round((t - latency_s) * 1e9)))
-                          if t - latency_s < since_s else s
-                          for t, s in zip(times, states)]
+                states = [self.commanded_at(int(round(c * 1e9))) if c < since_s else s
+                          for c, s in zip(commanded, states)]
         planned = speeds is not None or states is not None
         speeds = np.full(n, speed_kmh) if speeds is None else np.asarray(speeds, dtype=float)
         if states is None:
             # Nothing planned: the commands stay as they are, and those already issued take
             # effect a latency after they went out.
-            states = [self.commanded_at(int(round((t - latency_s) * 1e9)))
-                      if t - latency_s <= t_ns * 1e-9 else self.states for t in times]
+            states = [self.commanded_at(int(round((t - latency_s + near_s) * 1e9)))
+                      if t - latency_s + near_s <= t_ns * 1e-9 else self.states for t in times]
         if self.prescription is not None and self.pose is not None:
             # Ahead on the path: the heading held, at the planned (else the present) speeds.
             x, y, heading = self.pose
