@@ -11,7 +11,9 @@ pose then and decides the states to command, ``automatic`` by its look-ahead or 
 the detours, each switch issued a valve latency ahead, as an override of the same core;
 automatic or not, the master switch is off on the transits across the field); the
 plant's valves get each command at its own instant. At each rate instant t (the sprayer's
-sample time) the supervisor gets the pose, the speed, the states commanded last and,
+sample time) the supervisor gets the pose, the speed, each command issued since the last
+rate instant stamped when it was issued (as the node receives the section controller's
+messages) and,
 with ``section_plan``, the commands ahead (``SectionControl.plan``, the
 :class:`~sprayer_control.rate.section_control.SwitchPlan` the ``section_controller`` node
 publishes: each switch at the time it is commanded, a latency before it takes effect, the
