@@ -1,6 +1,7 @@
 """The whole field simulated: a small field sprayed with automatic and manual sections, and
 ``sprayer-field-run`` on it in local metres and in WGS 84."""
 
+import dataclasses
 import json
 import os
 
@@ -209,3 +210,12 @@ def test_the_sections_step_at_the_nodes_period_and_the_rate_loop_at_the_sprayers
     # The rate loop is handed each command stamped when it was issued, as the node
     # receives the section controller's messages.
     assert stamps == pytest.approx(steps)
+
+
+def test_valves_faster_than_the_gap_between_the_periods_are_refused():
+    """A command of a section instant reaches the plant at the next rate instant, up to
+    0.3 - 0.1 s after it was issued: a valve that has acted by then would switch late."""
+    fast = dataclasses.replace(load_sprayer('seed_rig'), section_open_latency_s=0.1)
+    with pytest.raises(ValueError, match=r'section valve latencies \(open 0.1 s, close .* '
+                                         r'below 0.2 s'):
+        run_field(Polygon([(0, 0), (60, 0), (60, 30), (0, 30)]), fast)

@@ -166,6 +166,15 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     if sections not in SECTION_MODES:
         raise ValueError(f'sections must be one of {SECTION_MODES}, got {sections!r}')
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
+    # The commands of the section instants between two rate instants reach the plant at the
+    # later one, up to this much after they were issued: a valve must not have acted by then.
+    late_s = spec.sample_time_s - SECTION_PERIOD_S
+    if min(spec.section_open_latency_s, spec.section_close_latency_s) < late_s - 1e-9:
+        raise ValueError(f'{spec.name}: section valve latencies (open '
+                         f'{spec.section_open_latency_s:g} s, close '
+                         f'{spec.section_close_latency_s:g} s) below {late_s:g} s, the rate '
+                         f'period {spec.sample_time_s:g} s less the section period '
+                         f'{SECTION_PERIOD_S:g} s: the field run would switch them late')
     layout = spec.layout
     drive = FieldDrive(plan_field(boundary, layout.width_m, angle_rad), speed_kmh,
                        layout.count, rate_lha=rate_lha)
