@@ -1,7 +1,7 @@
 """Figure 6: wall time of the test suite, and of ``make test`` from a fresh clone.
 
-The suite is run as ``make test`` runs it (``python -m pytest -q tests``) in the current
-tree and venv. The fresh-clone figure (``--fresh-clone``) clones the committed tree into a
+The suite is run by ``make test`` (two pytest-xdist workers) in the current tree and
+venv. The fresh-clone figure (``--fresh-clone``) clones the committed tree into a
 temporary directory and times ``make test`` there: creating the venv, installing the
 pinned requirements from the package registry (or its cache) and running the suite, which
 is what CI does on a clean machine.
@@ -10,7 +10,6 @@ is what CI does on a clean machine.
 from pathlib import Path
 import re
 import subprocess
-import sys
 import tempfile
 import time
 
@@ -30,8 +29,7 @@ def closing_line(output):
 def time_suite():
     """(wall [s], closing line, exit code) of the test suite of this tree."""
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, '-m', 'pytest', '-q', 'tests'], cwd=str(REPO),
-                          capture_output=True, text=True)
+    proc = subprocess.run(['make', 'test'], cwd=str(REPO), capture_output=True, text=True)
     return time.perf_counter() - t0, closing_line(proc.stdout), proc.returncode
 
 
@@ -49,7 +47,7 @@ def time_fresh_clone():
 def run(fresh_clone=False, log=print):
     """Measure figure 6; return ``(text, goals, data)``."""
     wall, line, code = time_suite()
-    rows = [('test suite of this tree (pytest -q tests)', wall, SUITE_GOAL_S, line or '-')]
+    rows = [('test suite of this tree (make test)', wall, SUITE_GOAL_S, line or '-')]
     goals = [Goal('6 test suite wall time', wall if code == 0 else float('nan'), SUITE_GOAL_S,
                   's', note=line if code == 0 else f'pytest exit {code}')]
     data = {'suite_s': wall, 'suite': line, 'suite_exit': code}
