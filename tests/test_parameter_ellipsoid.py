@@ -14,7 +14,7 @@ from sprayer_control.commissioning.parameter_ellipsoid import (
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
 from sprayer_control.flow.psf import PsfStructure
-from sprayer_sim.demos.plant_set_demo import random_plant, record
+from sprayer_sim.demos.plant_set_demo import draw
 
 #: A second-order plant with a delay, and a covariance of [a1, a2, b1, b2] that a record
 #: of it might give.
@@ -69,10 +69,7 @@ def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it()
     point, yet a plant inside the set (0.87 of its radius in the bound's direction, taken
     here at the set's edge) misses the gain margin. The bound retunes to a design that
     meets the limits on that plant and on every sampled point."""
-    rng = np.random.default_rng(3)
-    for _ in range(64):
-        plant, structure, c = random_plant(rng)
-        data, _ = record(plant, rng, c=c)
+    plant, structure, _, data, _ = draw(3, 63)
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     sampled = GpcDesign(ident.model, GpcTuning(n2=20, nu=3, lam=7738.420532876316,
@@ -96,10 +93,7 @@ def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it()
 def narrow_plant_1():
     """(identification, the rules' design) of plant 1 of the narrow mix, seed 3, identified
     with the integrator known."""
-    rng = np.random.default_rng(3)
-    for _ in range(2):
-        plant, structure, c = random_plant(rng)
-        data, _ = record(plant, rng, c=c)
+    plant, structure, _, data, _ = draw(3, 1)
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     design = design_for(ident.model, ident.noise_std_lpm).design

@@ -3,6 +3,7 @@ short noisy records, the designs written that miss their limits on the plant its
 the plants refused whose own design meets them."""
 
 import ast
+import itertools
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from sprayer_control.commissioning.design_rules import check_design, design_for
 from sprayer_control.commissioning.identification import (
     _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_ellipsoid, plant_set,
     Structure)
-from sprayer_sim.demos.plant_set_demo import random_plant, record, sweep, truth_inside
+from sprayer_sim.demos.plant_set_demo import draw, draws, random_plant, record, sweep, truth_inside
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
@@ -39,10 +40,7 @@ def test_a_record_that_rules_its_truth_out_does_so_itself_not_the_search():
     95 % radius 7.8). The estimate is the record's lowest minimum: a search started at
     the truth ends at a higher cost. With the integrator known the truth is inside the
     set and the design written meets its limits on the plant."""
-    rng = np.random.default_rng(3)
-    for _ in range(17):
-        plant, structure, _ = random_plant(rng)
-        data, noise = record(plant, rng)
+    plant, structure, _, data, noise = draw(3, 16)
     free = identify(data, structures=[structure])
     inside, dist = truth_inside(free, plant)
     assert not inside and dist == pytest.approx(24.0, abs=0.05)
@@ -91,11 +89,8 @@ def test_the_covariance_scale_is_about_one_where_the_covariance_is_right():
     Mahalanobis distances in chi2_p's range) the validation part asks for no scaling in
     most records; on integrating plants, whose free estimates' covariance is optimistic,
     it scales more."""
-    rng = np.random.default_rng(3)
     scales = {False: [], True: []}
-    for _ in range(30):
-        plant, structure, _ = random_plant(rng)
-        data, _ = record(plant, rng)
+    for plant, structure, _, data, _ in itertools.islice(draws(3, 'narrow'), 30):
         try:
             ident = identify(data, structures=[structure])
         except ValueError:
@@ -110,10 +105,7 @@ def test_the_estimate_of_an_integrating_plant_is_the_minimum_the_truth_leads_to(
     A search started from the truth (C = A, scored with C kept invertible) and the
     estimate end at the same cost; before, the search crossed the circle with C (1.046)
     and the reflection at the end left the estimate at 5498 against 4814, a1 0.96 off."""
-    rng = np.random.default_rng(3)
-    for _ in range(23):
-        plant, structure, _ = random_plant(rng)
-        data, _ = record(plant, rng)
+    plant, structure, _, data, _ = draw(3, 22)
     assert abs(sum(plant.a)) < 1e-9
     n = int(round(ESTIMATION_SHARE * data.flow_lpm.size))
     y, u = np.asarray(data.flow_lpm[:n], float), np.asarray(data.duty_pct[:n], float)
@@ -136,10 +128,7 @@ def test_a_known_integrator_s_estimate_is_the_minimum_the_truth_leads_to():
     likelihood ratio of 76.6 over the minimum a search from the truth reaches; started
     also from the output-error fit of the integrated record (C tied to A' (1 - z^-1)) it
     ends within 2 of that minimum, the truth inside the set's 95 % ellipsoid."""
-    rng = np.random.default_rng(3)
-    for _ in range(66):
-        plant, structure, _ = random_plant(rng)
-        data, _ = record(plant, rng)
+    plant, structure, _, data, _ = draw(3, 65)
     assert abs(sum(plant.a)) < 1e-9
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])

@@ -14,6 +14,7 @@ confidence; ``--free-integrator`` identifies the integrating plants with a free 
 """
 
 import argparse
+import itertools
 import json
 
 import numpy as np
@@ -138,6 +139,20 @@ def record(plant, rng, mix='narrow', c=None):
     return ExperimentData(np.arange(n) * TS, u, clean + scale * v, TS, 'random plant'), scale
 
 
+def draws(seed, mix='issue'):
+    """The random plants of ``seed`` in order, each with its record: (plant, structure, C,
+    ExperimentData, noise std), from one generator (:func:`random_plant`, :func:`record`)."""
+    rng = np.random.default_rng(seed)
+    while True:
+        plant, structure, c = random_plant(rng, mix)
+        yield (plant, structure, c) + record(plant, rng, mix, c)
+
+
+def draw(seed, k, mix='narrow'):
+    """The ``k``-th (from 0) of :func:`draws`."""
+    return next(itertools.islice(draws(seed, mix), k, None))
+
+
 def truth_inside(ident, plant, level=PLANT_SET_LEVEL):
     """Whether ``plant`` (its coefficients in the identified structure) lies inside the
     ``level`` ellipsoid the check bounds (:func:`plant_ellipsoid`: the covariance times
@@ -164,16 +179,13 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
     ``known_integrator``: an integrating plant is identified with its root at z = 1 in the
     structure (:attr:`Structure.integrator`), else with a free pole; ``mix``: a key of
     :data:`MIXES`."""
-    rng = np.random.default_rng(seed)
     out = {'plants': plants, 'identified': 0, 'identified_integrating': 0,
            'truth_inside_set': 0, 'truth_inside_set_integrating': 0,
            'written_model': 0, 'missed_model': 0,
            'written_set': 0, 'missed_set': 0, 'refused_set': 0, 'refused_good_set': 0,
            'missed_set_integrating': 0, 'refused_good_set_integrating': 0,
            'missed_set_how': []}
-    for _ in range(plants):
-        plant, structure, c = random_plant(rng, mix)
-        data, noise = record(plant, rng, mix, c)
+    for plant, structure, _, data, noise in itertools.islice(draws(seed, mix), plants):
         integrating = bool(abs(sum(plant.a)) < 1e-9)
         if known_integrator and integrating:
             structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
