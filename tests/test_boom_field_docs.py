@@ -443,17 +443,23 @@ def test_courses_five_sensors_on_the_random_field_at_the_courses_target(courses,
         'three\n  runs), at 26 km/h by 0.1 mm only' in controller
 
 
-def test_tuning_three_sensor_layout_not_adopted(repo, table, courses):
+@pytest.fixture(scope='module')
+def tuning(repo):
+    """boom-field-tuning.md and its table of the three-sensor defaults on the random field."""
+    text = (repo / 'docs' / 'boom-field-tuning.md').read_text()
+    return text, command_table(text, 'sprayer-boom-field --table --terrains random --runs 3 '
+                               '--target-m 0.7', COURSES)
+
+
+def test_tuning_three_sensor_layout_not_adopted(tuning, table, courses):
     """boom-field-tuning.md's three-sensor tuning: below per_wing on the undulating course
     at every speed (the figures quoted) and on the terraces, its tips below per_wing's;
     1.3 mm above the defaults on the random field at 26 km/h; touching the ridge at 15 and
     26 km/h where the defaults (boom-field-runs.md's table) do not."""
-    text = (repo / 'docs' / 'boom-field-tuning.md').read_text()
+    text, defaults = tuning
     tuned = command_table(text, 'sprayer-boom-field --table --terrains undulating,terraces,'
                           'side_slope,random --runs 3 --target-m 0.7 --controller-params '
                           'three.yaml', COURSES)
-    defaults = command_table(text, 'sprayer-boom-field --table --terrains random --runs 3 '
-                             '--target-m 0.7', COURSES)
     ridge = command_table(text, 'sprayer-boom-field --table --controller-params three.yaml',
                           TABLE)
     for terrain in ('undulating', 'terraces'):
@@ -476,16 +482,14 @@ def test_tuning_three_sensor_layout_not_adopted(repo, table, courses):
                for v in (8, 15, 26))
 
 
-def test_tuning_three_sensor_relative_not_adopted(repo, table, courses):
+def test_tuning_three_sensor_relative_not_adopted(tuning, table, courses):
     """The relative three-sensor tuning: below per_wing on the undulating course and below
     the defaults on both courses at 15 and 26 km/h, within 1 mm of per_wing on the random
     field; touching the ridge at every speed, per_wing not at 8 and 15 km/h."""
-    text = (repo / 'docs' / 'boom-field-tuning.md').read_text()
+    text, defaults = tuning
     tuned = command_table(text, 'sprayer-boom-field --table --terrains undulating,random '
                           '--speeds 15,26 --runs 3 --target-m 0.7 --controller-params '
                           'three_rel.yaml', COURSES)
-    defaults = command_table(text, 'sprayer-boom-field --table --terrains random --runs 3 '
-                             '--target-m 0.7', COURSES)
     ridge = command_table(text, 'sprayer-boom-field --table --terrains ridge '
                           '--controller-params three_rel.yaml', TABLE)
     for v, pct in ((15.0, 7), (26.0, 1)):
