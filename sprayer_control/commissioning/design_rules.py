@@ -344,9 +344,8 @@ class _Retuning:
     grid first; where it stalls below 1, a second on a grid twice as fine around its end
     (λ steps of √2 of the coarse ones, every N2, t1 every 0.01 up to fine_t_max)."""
 
-    def __init__(self, model, n2, nu, own_t1, noise_std_lpm, rules, limits, ellipsoid,
-                 set_limits):
-        self.model, self.noise, self.rules = model, noise_std_lpm, rules
+    def __init__(self, model, n2, nu, own_t1, rules, limits, ellipsoid, set_limits):
+        self.model, self.rules = model, rules
         self.limits, self.ellipsoid, self.set_limits = limits, ellipsoid, set_limits
         n2s = sorted({min(max(int(round(k * n2)), n2), rules.max_n2)
                       for k in rules.n2_factors})
@@ -457,7 +456,7 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
     set_failure = None
     if ellipsoid is not None:
         own_t1 = -tuning.t[1] if len(tuning.t) > 1 else 0.0
-        search = _Retuning(model, n2, nu, own_t1, noise_std_lpm, rules, limits, ellipsoid,
+        search = _Retuning(model, n2, nu, own_t1, rules, limits, ellipsoid,
                            set_limits)
         (score, best, best_design, on_set), held = search.climb()
         on_text = (f'a gain margin of {set_limits.min_gain_margin:g}, a phase margin of '
