@@ -858,12 +858,9 @@ class FullBoomController(Reconfigurable):
         crossover. ``g`` is filtered as a height over the target, so a target change
         passes at once. NaN (the lift not observed) restarts the filter."""
         c = self.config
-        if math.isnan(lift_m):
-            self._lift_ground = None
-            return lift_m
-        if c['lift_ground_filter_s'] <= 0.0:
-            # Switched off: switched on again, it starts from the ground then, not from
-            # the ground it last saw.
+        if math.isnan(lift_m) or c['lift_ground_filter_s'] <= 0.0:
+            # Switched off, switched on again it starts from the ground then, not from the
+            # ground it last saw.
             self._lift_ground = None
             return lift_m
         ground = lift_m - cylinder_m + target_m

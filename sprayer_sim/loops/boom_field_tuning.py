@@ -132,29 +132,26 @@ class FieldCost:
                                                 Crossing(surface, v, d, boom)))
         return self._crossings
 
+    def _run_all(self, controller, **kwargs):
+        """The crossings' FieldRuns (without the dose) under ``controller``; ``kwargs`` go to
+        :func:`run_crossing`."""
+        limits = BoomHydraulics().flows_scaled(self.flow_scale)
+        return [run_crossing(surface, v, controller, d, seed, self.target_m, crossing=crossing,
+                             terrain=terrain, limits=limits, layout=self.layout,
+                             sensor_noise_m=self.sensor_noise_m, dose=False, **kwargs)
+                for terrain, surface, v, seed, d, crossing in self.crossings()]
+
     def runs(self, params):
         """The crossings' FieldRuns (without the dose) under the gain set ``params``
         ({name: value} of TUNED, or any FULL_BOOM_PARAMS over the layout's)."""
-        limits = BoomHydraulics().flows_scaled(self.flow_scale)
-        return [run_crossing(surface, v, 'full', d, seed, self.target_m, crossing=crossing,
-                             terrain=terrain, limits=limits,
-                             roll_sensing=self.roll_sensing, layout=self.layout,
-                             controller_config=dict(self.settings or {}, **params),
-                             sensor_noise_m=self.sensor_noise_m,
-                             dose=False)
-                for terrain, surface, v, seed, d, crossing in self.crossings()]
+        return self._run_all('full', roll_sensing=self.roll_sensing,
+                             controller_config=dict(self.settings or {}, **params))
 
     def baseline(self):
         """Each crossing's RMSD under ``per_wing`` [m] (the cost's divisors with
         ``relative``), computed once."""
         if self._baseline is None:
-            limits = BoomHydraulics().flows_scaled(self.flow_scale)
-            self._baseline = [
-                run_crossing(surface, v, 'per_wing', d, seed, self.target_m,
-                             crossing=crossing, terrain=terrain, limits=limits,
-                             layout=self.layout, sensor_noise_m=self.sensor_noise_m,
-                             dose=False).scores.rmsd_m
-                for terrain, surface, v, seed, d, crossing in self.crossings()]
+            self._baseline = [r.scores.rmsd_m for r in self._run_all('per_wing')]
         return self._baseline
 
     def __call__(self, params):
