@@ -26,6 +26,7 @@ gives it, each instant, the needs ahead, the open nozzles ahead and the position
 """
 
 from collections import deque
+import itertools
 import math
 
 import numpy as np
@@ -250,8 +251,10 @@ class FeedforwardFlowController(FlowController):
             if self.meter_lag_s > 0.0 else 0.0
         c = self.meter_lag_s / self.config['sample_time_s'] * (1.0 - e)
         state = self._predicted[0][0][0]
-        lagged = []
-        for pieces in self._predicted:
+        # The reading now is the meter's state ``delay`` intervals back: the intervals
+        # after it are not needed.
+        for pieces in itertools.islice(self._predicted,
+                                       max(len(self._predicted) - self.delay, 1)):
             for a, b, f in pieces:
                 if f < 1.0:
                     e_f = math.exp(-f * self.config['sample_time_s'] / self.meter_lag_s) \
@@ -261,8 +264,7 @@ class FeedforwardFlowController(FlowController):
                 else:
                     e_f, c_f = e, c
                 state = b + (state - a) * e_f - (b - a) * c_f
-            lagged.append(state)
-        return float(lagged[max(len(lagged) - 1 - self.delay, 0)])
+        return float(state)
 
     def _record(self, start, nozzles_next):
         """Book the interval to the next instant: the valve from ``start`` to its position

@@ -291,15 +291,14 @@ class SectionControl:
         it (within :meth:`_within` instants) is not commanded (the valve would not make
         it)."""
         auto = []
+        n_close, n_open = self._within(False), self._within(True)
         for i, on in enumerate(commanded):
             if pending[i]:
                 auto.append(bool(on))
             elif on:
-                n = self._within(False)
-                auto.append(not (close[0, i] and stay_closed[1:n + 1, i].all()))
+                auto.append(not (close[0, i] and stay_closed[1:n_close + 1, i].all()))
             else:
-                n = self._within(True)
-                auto.append(bool(not stay_closed[0, i] and not close[1:n + 1, i].any()))
+                auto.append(bool(not stay_closed[0, i] and not close[1:n_open + 1, i].any()))
         return tuple(auto)
 
     def decide(self, x_m, y_m, heading_rad, speed_m_s, commanded=None, yaw_rate_rad_s=0.0,

@@ -624,9 +624,10 @@ class RateSupervisor(Reconfigurable):
         pieces = [(0.0, layout.open_nozzles(self.commanded_at(t_ns - lat_ns)))]
         for stamp, states in self._commanded:
             f = (stamp + lat_ns - t_ns) / ts_ns
-            n = layout.open_nozzles(states)
-            if 0.0 < f < 1.0 and n != pieces[-1][1]:
-                pieces.append((f, n))
+            if 0.0 < f < 1.0:
+                n = layout.open_nozzles(states)
+                if n != pieces[-1][1]:
+                    pieces.append((f, n))
         return pieces
 
     def control(self, t_ns):
