@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from sprayer_control.common.params import defaults
 from sprayer_control.rate.application import flow_lpm
 
 from sprayer_control.rate.coverage import CoverageMap
@@ -43,7 +44,7 @@ SECTION_MODES = ('auto', 'manual')
 FIELD_RESOLUTION_M = 0.5
 #: The ideal section control's decision step [s] (:func:`ideal_coverage`).
 IDEAL_STEP_S = 0.02
-_NODE_DEFAULTS = {p.name: p.default for p in SECTION_CONTROL_PARAMS}
+_NODE_DEFAULTS = defaults(SECTION_CONTROL_PARAMS)
 #: The section control's ``overlap_pct`` in a field run [%]: the ``section_controller``
 #: node's default.
 FIELD_OVERLAP_PCT = _NODE_DEFAULTS['overlap_pct']
