@@ -36,7 +36,7 @@ from sprayer_sim.demos.field_run import load_field
 from sprayer_sim.loops.field_run import (FIELD_OVERLAP_PCT, FIELD_RESOLUTION_M,
                                          IDEAL_STEP_S, SECTION_MODES, section_coverage)
 from sprayer_sim.plants.sprayer import known_sprayers, load_sprayer
-from sprayer_sim.scenarios.field_plan import pass_angle
+from sprayer_sim.scenarios.field_plan import longest_side, pass_angle
 from sprayer_sim.scenarios.random_fields import random_fields
 
 #: The coverage goal (issue 24): overlap and skip at most these [% of the field], and the
@@ -107,9 +107,7 @@ def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None):
     width, mitred). At an overlap setting p the triangles' skip is (1 - p)² / 0.25 and
     their overlap p² / 0.25 of this."""
     angle = pass_angle(boundary) if angle_rad is None else float(angle_rad)
-    coords = np.asarray(boundary.exterior.coords)
-    k = int(np.argmax(np.hypot(*np.diff(coords, axis=0).T)))
-    longest = shapely.LineString(coords[k:k + 2])
+    longest = shapely.LineString(longest_side(boundary))
     inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
     # A field with a neck narrower than two widths falls apart in parts there.
     rings = [part.exterior for part in getattr(inner, 'geoms', [inner]) if not part.is_empty]

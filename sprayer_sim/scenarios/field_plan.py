@@ -169,21 +169,24 @@ def _ring_lap(ring, half_m, counter_clockwise):
     return pieces
 
 
-def pass_angle(boundary):
-    """The direction of the boundary's longest side [rad], in [0, π)."""
+def longest_side(boundary):
+    """The ends (p, q) of the boundary's longest side [m], shape (2,) each."""
     coords = np.asarray(boundary.exterior.coords)
     d = np.diff(coords, axis=0)
     i = int(np.argmax(np.hypot(d[:, 0], d[:, 1])))
-    return math.atan2(d[i, 1], d[i, 0]) % math.pi
+    return coords[i], coords[i + 1]
+
+
+def pass_angle(boundary):
+    """The direction of the boundary's longest side [rad], in [0, π)."""
+    p, q = longest_side(boundary)
+    return math.atan2(q[1] - p[1], q[0] - p[0]) % math.pi
 
 
 def _above(boundary, angle_rad):
     """True when the boundary's longest side lies above the field seen along
     ``angle_rad`` (its left, turned by -angle: at the top)."""
-    coords = np.asarray(boundary.exterior.coords)
-    d = np.diff(coords, axis=0)
-    i = int(np.argmax(np.hypot(d[:, 0], d[:, 1])))
-    mid = (coords[i] + coords[i + 1]) / 2.0
+    mid = sum(longest_side(boundary)) / 2.0
     c = np.asarray(boundary.centroid.coords)[0]
     # The side's offset to the left of the passes' direction from the centroid.
     return float(-math.sin(angle_rad) * (mid - c)[0] + math.cos(angle_rad) * (mid - c)[1]) > 0.0
@@ -252,8 +255,9 @@ def _pass_reach(inner, outer, track, y, half, step_m=0.25):
                      for c in _cuts(outer, y + o)])
     core = _cuts(inner, y)
     pieces = []
+    track_cuts = _cuts(track, y)
     for r0, r1 in reach:
-        for t0, t1 in _cuts(track, y):
+        for t0, t1 in track_cuts:
             lo, hi = max(r0, t0), min(r1, t1)
             if hi - lo <= 1e-6:
                 continue
