@@ -1040,20 +1040,15 @@ def plant_set(ident, level=PLANT_SET_LEVEL, draws=PLANT_SET_DRAWS, seed=0):
     -inf, so the record does not allow it. A known integrator stays at z = 1 (the
     covariance has no component that moves it)."""
     s, m = ident.structure, ident.model
-    cov = ident.cov_scale * ident.cov
-    values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
-    keep = values > 1e-12 * max(float(np.max(values)), 1e-300)
-    axes = vectors[:, keep] * np.sqrt(values[keep])
-    p = int(np.sum(keep))
+    ell = ParameterEllipsoid.of(m, ident.cov_scale * ident.cov, level, cut=False)
+    p = ell.rank
     if p == 0:
         return []
-    radius = float(np.sqrt(chi2.ppf(level, p)))
     z = np.random.default_rng(seed).standard_normal((draws, p))
     directions = np.vstack([np.eye(p), -np.eye(p), z / np.linalg.norm(z, axis=1)[:, None]])
-    theta = np.concatenate([m.a[1:], m.b[1:]])
     out = []
     for i, d in enumerate(directions):
-        x = theta + radius * axes @ d
+        x = ell.theta + ell.radius * ell.axes @ d
         a = _integrators_on_the_circle(np.concatenate([[1.0], x[:s.na]]))
         if np.any(np.abs(np.roots(a)) > 1.0 + UNIT_ROOT_TOL):
             continue
