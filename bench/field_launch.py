@@ -44,8 +44,9 @@ ROWS = {'small': ['field_file:={field}', f'namespace:={NAMESPACE}'],
         'demo': ['sprayer:=field_24m', f'namespace:={NAMESPACE}']}
 #: The first control steps the table counts held steps over [s of simulated time].
 EARLY_S = 14.1
-#: DDS domains of the runs: off those the tests pick (1-101, 150-199).
-DOMAINS = range(205, 230)
+#: DDS domains of the runs: off those the tests pick (1-101, 150-199) and bench.graph_bench's
+#: (215-223), in the range Linux leaves free of ephemeral ports (215-232).
+DOMAINS = range(224, 233)
 #: What a node of the launch logs when it ends without an error (launch's process
 #: handler), and what a Python traceback starts with.
 CLEAN = 'process has finished cleanly'

@@ -45,6 +45,8 @@ DURATION_S = 60.0
 PROCESS_SIM_DURATION_S = 10.0
 WALL_WARMUP_S = 2.0
 WALL_WINDOW_S = 60.0
+#: DDS domains of the bench's node processes (:func:`_env`).
+DOMAINS = range(215, 224)
 #: Start order of the wall-time graph (each node starts once the previous one published).
 START_ORDER = ('flow_plant', 'flow_controller', 'boom_plant', 'ultrasonic_sensor',
                'boom_controller')
@@ -124,12 +126,13 @@ def run_in_process(duration_s=DURATION_S):
 
 def _env():
     """The node processes' environment: this tree importable, discovery on this host only,
-    a DDS domain in 215-232 (the other range Linux leaves free; the tests' graphs use
-    1-101), so that the bench's graph and a test suite running meanwhile never meet."""
+    a DDS domain in :data:`DOMAINS` (215-223, in the other range Linux leaves free; the
+    tests' graphs use 1-101 and 150-199, ``bench/field_launch.py`` 224-232), so that the
+    bench's graph and a test suite or a field launch bench running meanwhile never meet."""
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + [p for p in [env.get('PYTHONPATH')] if p])
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(215 + os.getpid() % 18)
+    env['ROS_DOMAIN_ID'] = str(DOMAINS[os.getpid() % len(DOMAINS)])
     return env
 
 

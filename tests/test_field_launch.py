@@ -93,3 +93,17 @@ def test_the_launch_pages_comparisons_hold_against_its_tables(repo):
     slower = re.search(r'ran the demo field (\d+) to (\d+) times slower', ' '.join(text.split()))
     lo, hi = (int(x) for x in slower.groups())
     assert (round(min(walls) / ref_wall), round(max(walls) / ref_wall)) == (lo, hi)
+
+
+def test_the_launch_benchs_domains_meet_neither_the_graph_benchs_nor_the_tests():
+    # The tests pick 1-101 and 150-199 (pick_domain_id's default and test_node_processes');
+    # both benches stay in 215-232, the ids whose ports Linux keeps out of its ephemeral
+    # range, each in a range of its own, so two benches and a test suite can run at once.
+    from bench import graph_bench
+    launch, graph = set(field_launch.DOMAINS), set(graph_bench.DOMAINS)
+    tests = set(range(1, 102)) | set(range(150, 200))
+    assert not launch & graph
+    assert not (launch | graph) & tests
+    assert launch | graph <= set(range(215, 233))
+    env_domain = int(graph_bench._env()['ROS_DOMAIN_ID'])
+    assert env_domain in graph
