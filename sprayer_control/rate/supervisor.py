@@ -111,6 +111,11 @@ INPUT_PARAMS = (
 RATE_LOOP_PARAMS = (FLOW_CONTROLLER_PARAMS + RATE_PARAMS + SCHEDULE_PARAMS + PREVIEW_PARAMS +
                     FEEDFORWARD_PARAMS + INPUT_PARAMS + CONSOLE_PARAMS)
 
+#: Section messages the rate loop takes between two of its instants, each at its own stamp:
+#: a section control stepping up to this many times per rate period (or as many messages
+#: queued while the loop stalled); more, and the oldest of them are not seen.
+SECTION_MESSAGES = 256
+
 #: A target rate is a dose: finite and >= 0 [l/ha].
 RATE_RULES = SignalRules('target rate', 'l/ha', lo=0.0, hi=1e5, max_skew_s=math.inf)
 
@@ -272,13 +277,20 @@ class RateSupervisor(Reconfigurable):
                                                     self.rate.layout.sections)
                          if config['schedule'] != 'fixed' else None)
         self.position = Conditioner(position_rules(config))
-        self._commanded = deque(maxlen=64)
+        #: The section commands received, at their stamps: [(stamp_ns, states)], each a
+        #: change of the states before it, back to a latency and a period before the last
+        #: instant (:meth:`_book_commands`); the states before the first (None: the first's);
+        #: the stamp of the last command received [ns] (None: none yet) and the last instant.
+        self._commanded = deque()
+        self._before = None
+        self._told_ns = None
+        self._booked_ns = None
         #: The open nozzles the flow law's design is for (operating-point schedule: the
         #: index of its design; None: the nominal design).
         self.scheduled_nozzles = None
         self.speed = Conditioner(speed_rules(config))
         self.fallback = Conditioner(speed_rules(config, 'fallback ground speed'))
-        self.sections = Conditioner(sections_rules(config, count))
+        self.sections = Conditioner(sections_rules(config, count), maxlen=SECTION_MESSAGES)
         self.pressure = Conditioner(pressure_rules(config))
         self.rates = Conditioner(RATE_RULES)
         self.poses = Conditioner(pose_rules(config))
@@ -539,7 +551,7 @@ class RateSupervisor(Reconfigurable):
                 # Commands this loop has received (and those before the plan was made): the
                 # states commanded then. A command issued since (this instant's, which
                 # reaches the loop at the next) is the plan's to tell.
-                told_s = self._commanded[-1][0] * 1e-9 if self._commanded else -math.inf
+                told_s = -math.inf if self._told_ns is None else self._told_ns * 1e-9
                 since_s = max(told_s + 1e-6, getattr(self.plan, 't0_s', -math.inf) - 1e-6)
                 states = [self.commanded_at(int(round(c * 1e9))) if c < since_s else s
                           for c, s in zip(commanded, states)]
@@ -565,11 +577,41 @@ class RateSupervisor(Reconfigurable):
 
     def commanded_at(self, t_ns):
         """The section states commanded at ``t_ns`` [ns] (the last ones stamped at or before
-        it)."""
+        it; before every command received, the first one's)."""
         for stamp, states in reversed(self._commanded):
             if stamp <= t_ns:
                 return states
+        if self._before is not None:
+            return self._before
         return self._commanded[0][1] if self._commanded else self.states
+
+    def _book_commands(self, t_ns):
+        """Book the section commands received since the last instant ``t_ns`` [ns], each at
+        its own stamp (a section control stepping faster than this loop switches between
+        its instants; one received late, stamped before the last instant, is booked at its
+        stamp too), and forget those older than any instant asks for (a latency and a
+        period before this one)."""
+        c = self._commanded
+        if self._booked_ns is not None and t_ns < self._booked_ns:
+            # The clock went back: the commands booked are of the old time line.
+            c.clear()
+            self._before, self._told_ns = self.states, None
+        self._booked_ns = t_ns
+        # From the last stamp received on, inclusive: a message republished at that stamp
+        # replaces it, as in the conditioner.
+        after = -math.inf if self._told_ns is None else self._told_ns - 1
+        for sample in self.sections.between(after, t_ns):
+            stamp = int(sample.stamp_ns)
+            if c and c[-1][0] == stamp:
+                c.pop()
+            before = c[-1][1] if c else self._before
+            if sample.value != before:
+                c.append((stamp, sample.value))
+            self._told_ns = stamp
+        keep = t_ns - int(round((self._config['section_latency_s'] +
+                                 self.flow.config['sample_time_s']) * 1e9))
+        while len(c) > 1 and c[1][0] <= keep:
+            self._before = c.popleft()[1]
 
     def on_position(self, now_ns, stamp_ns, angle_rad):
         """A valve position reading, the plunger angle [rad] (0 to ``valve_travel_rad``),
@@ -650,15 +692,8 @@ class RateSupervisor(Reconfigurable):
         self._follow_operating_point(target)
         self.clock.push(target.flow_lpm)
         # Stamped when they were commanded: the valves switch a latency after that, not
-        # after the instant the command reached this loop. Each command received since the
-        # last instant, at its own stamp: a section control stepping faster than this loop
-        # switches between its instants.
-        told = self._commanded[-1][0] if self._commanded else -math.inf
-        received = (self.sections.between(told, t_ns) if sample is not None else ())
-        self._commanded.extend((int(s.stamp_ns), s.value) for s in received)
-        if not received:
-            self._commanded.append((int(sample.stamp_ns) if sample is not None else int(t_ns),
-                                    self.states))
+        # after the instant the command reached this loop.
+        self._book_commands(t_ns)
         future = None if target.flow_lpm is None else self.future(t_ns, speed_kmh, rate)
         if self.feedforward:
             self._feedforward_context(t_ns, speed_kmh, rate, target)
