@@ -20,7 +20,7 @@ from sprayer_control.rate.section_control import (pose_at, SECTION_CONTROL_PARAM
 from sprayer_sim.harness.field_graph import (CONSUMERS, DDS_ANNOUNCEMENT_PERIOD_S,
                                              DISCOVERY_DELAY_S, field_graph_params,
                                              run_field_graph)
-from sprayer_sim.loops.field_run import spray_latencies_s
+from sprayer_sim.loops.field_run import SECTION_PERIOD_S, spray_latencies_s
 from sprayer_sim.nodes.field_drive import field_drive
 from sprayer_sim.plants.sprayer import load_sprayer
 from sprayer_sim.scenarios.field_plan import FieldDrive, pass_strips, plan_field
@@ -95,6 +95,20 @@ def test_the_graph_drives_the_whole_field_in_lock_step(field_run):
     for stamp, msg in odom[::10]:
         x, y, _ = drive.pose(stamp * 1e-9)
         assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == pytest.approx((x, y))
+
+
+def test_the_section_controller_steps_at_its_default_period_as_in_the_field_run(field_run):
+    """The section controller and the pose (field_drive) at the node's default period,
+    0.1 s, the ROS-free field run's (SECTION_PERIOD_S); the rate loop at the sprayer's."""
+    spec = load_sprayer('seed_rig')
+    assert SECTION_PERIOD_S == merged(SECTION_CONTROL_PARAMS, {})['sample_time_s'] == 0.1
+    assert field_run.params['section_controller']['sample_time_s'] == SECTION_PERIOD_S
+    assert field_run.params['field_drive']['period_s'] == SECTION_PERIOD_S
+    for topic, period_s in ((msg_defs.SECTION_STATES, SECTION_PERIOD_S),
+                            (msg_defs.VEHICLE_ODOMETRY, SECTION_PERIOD_S),
+                            (msg_defs.FLOW_MEASURED, spec.sample_time_s)):
+        stamps = np.array([s for s, _ in _by_stamp(field_run.messages, topic)])
+        assert np.diff(stamps) * 1e-9 == pytest.approx(period_s, abs=1e-6), topic.name
 
 
 def test_the_section_controller_switches_as_the_ros_free_core_on_the_same_poses(field_run):

@@ -9,13 +9,15 @@ plant's nozzles passed and what the rate controller counted from the flowmeter (
 and the area it counted sprayed.
 
 ``python -m sprayer_sim.demos.field_graph [--field demo|FILE] [--sprayer seed_rig|field_24m]
-[--speed-kmh V] [--json]``
+[--speed-kmh V] [--section-period-s T] [--json]`` (``T``: the section controller's and the
+pose's period, by default the node's, 0.1 s)
 """
 
 import argparse
 import json
 
 from sprayer_sim.harness.field_graph import run_field_graph
+from sprayer_sim.loops.field_run import SECTION_PERIOD_S
 
 
 def main(argv=None):
@@ -24,9 +26,13 @@ def main(argv=None):
     p.add_argument('--field', default='demo', help="'demo' or a boundary file")
     p.add_argument('--sprayer', default='seed_rig')
     p.add_argument('--speed-kmh', type=float, default=12.0)
+    p.add_argument('--section-period-s', type=float, default=SECTION_PERIOD_S,
+                   help='the section controller\'s and the pose\'s period [s] (default: the '
+                   'node\'s); the sprayer\'s sample time must be a multiple of it')
     p.add_argument('--json', action='store_true')
     a = p.parse_args(argv)
-    fig = run_field_graph(a.field, a.sprayer, a.speed_kmh, wall_timeout_s=600.0).figures()
+    fig = run_field_graph(a.field, a.sprayer, a.speed_kmh, wall_timeout_s=600.0,
+                          section_period_s=a.section_period_s).figures()
     if a.json:
         print(json.dumps(fig))
     else:

@@ -23,7 +23,7 @@ import numpy as np
 import shapely
 
 import msg_defs
-from sprayer_sim.loops.field_run import FIELD_RESOLUTION_M, spray_latencies_s
+from sprayer_sim.loops.field_run import FIELD_RESOLUTION_M, SECTION_PERIOD_S, spray_latencies_s
 from sprayer_sim.loops.rate_loop import sprayer_config
 from sprayer_sim.nodes.field_drive import field_drive
 # (DDS_ANNOUNCEMENT_PERIOD_S for the tests that hold DISCOVERY_DELAY_S against it.)
@@ -50,12 +50,14 @@ def _ros_value(value):
 
 
 def field_graph_params(field_file='demo', sprayer='seed_rig', speed_kmh=12.0, work_dir='.',
-                       rate_lha=200.0, duration_s=0.0):
+                       rate_lha=200.0, duration_s=0.0, section_period_s=SECTION_PERIOD_S):
     """{node name: {parameter: value}} of the field graph (:data:`FIELD_NODES`) on
     ``field_file`` ('demo' or a boundary file) with ``sprayer`` at ``speed_kmh`` [km/h],
     ``rate_lha`` [l/ha] where the field has no prescription; the local boundary and
     prescription GeoJSON are written into ``work_dir``. ``duration_s`` [s]: the simulated
-    span, 0 for the whole path. Every node but the clock on ``use_sim_time``."""
+    span, 0 for the whole path. ``section_period_s`` [s]: the section controller's and
+    field_drive's period (the nodes' default, as the ROS-free field run's; the sprayer's
+    sample time must be a multiple of it). Every node but the clock on ``use_sim_time``."""
     spec = load_sprayer(sprayer)
     drive, boundary, prescription = field_drive(field_file, spec, speed_kmh)
     os.makedirs(work_dir, exist_ok=True)
@@ -74,30 +76,38 @@ def field_graph_params(field_file='demo', sprayer='seed_rig', speed_kmh=12.0, wo
     latencies = spray_latencies_s(spec, rate_lha, speed_kmh)
     sections = {
         'section_nozzles': rate['section_nozzles'], 'nozzle_spacing_m': spec.layout.spacing_m,
-        'sample_time_s': ts, 'boundary_file': boundary_file,
+        'sample_time_s': float(section_period_s), 'boundary_file': boundary_file,
         'coverage_resolution_m': FIELD_RESOLUTION_M,
         'section_open_latency_s': latencies[0], 'section_close_latency_s': latencies[1],
         # Far enough for the GPC's horizon after the valves' latency.
         'plan_horizon_s': (rate['n2'] + 1) * ts + max(latencies)}
-    lockstep = [msg_defs.FLOW_MEASURED, msg_defs.FLOW_VALVE_COMMAND,
-                msg_defs.VEHICLE_ODOMETRY, msg_defs.SECTION_STATES]
+    # The section controller and field_drive (its pose and master switch) step every
+    # section period, the rate loop and the plant every sample time, a multiple of it.
+    section_period_s = float(section_period_s)
+    if abs(ts / section_period_s - round(ts / section_period_s)) > 1e-9:
+        raise ValueError(f'{sprayer}: sample time {ts:g} s is no multiple of the section '
+                         f'period {section_period_s:g} s')
+    periods = {msg_defs.FLOW_MEASURED.name: ts, msg_defs.FLOW_VALVE_COMMAND.name: ts,
+               msg_defs.VEHICLE_ODOMETRY.name: section_period_s,
+               msg_defs.SECTION_STATES.name: section_period_s}
     span = drive.duration_s if not duration_s else min(float(duration_s), drive.duration_s)
     # The last tick on the path: past its end the vehicle stands, a speed step the
     # controllers would refuse.
     span = math.floor(span / ts + 1e-9) * ts
     params = {
         'field_drive': {'sprayer': sprayer, 'field_file': field_file,
-                        'speed_kmh': float(speed_kmh)},
+                        'speed_kmh': float(speed_kmh), 'period_s': section_period_s},
         'section_controller': sections,
         'rate_controller': rate,
         'sprayer_plant': {'sprayer': sprayer, 'initial_sections_open': False,
                           'initial_flow_lpm': rate_lha * speed_kmh * spec.layout.width_m
                           / 600.0},
-        'sim_clock': {'use_sim_time': False, 'step_s': ts, 'duration_s': float(span),
+        'sim_clock': {'use_sim_time': False, 'step_s': section_period_s,
+                      'duration_s': float(span),
                       'start_delay_s': DISCOVERY_DELAY_S,
-                      'lockstep_topics': [t.name for t in lockstep],
-                      'lockstep_periods_s': [ts] * len(lockstep),
-                      'lockstep_subscribers': [float(CONSUMERS[t.name]) for t in lockstep]},
+                      'lockstep_topics': list(periods),
+                      'lockstep_periods_s': list(periods.values()),
+                      'lockstep_subscribers': [float(CONSUMERS[t]) for t in periods]},
     }
     for name in FIELD_NODES[:-1]:
         params[name]['use_sim_time'] = True
@@ -151,10 +161,11 @@ RECORDED = (msg_defs.VEHICLE_ODOMETRY, msg_defs.SECTION_STATES, msg_defs.SECTION
 
 
 def run_field_graph(field_file='demo', sprayer='seed_rig', speed_kmh=12.0, duration_s=0.0,
-                    rate_lha=200.0, wall_timeout_s=300.0):
-    """Run the field graph (:func:`field_graph_params`) for ``duration_s`` of simulated
-    time (0: the whole path) in one process; returns :class:`FieldGraphRun` (the nodes
-    destroyed: read their attributes, not their topics)."""
+                    rate_lha=200.0, wall_timeout_s=300.0, section_period_s=SECTION_PERIOD_S):
+    """Run the field graph (:func:`field_graph_params`, ``section_period_s`` [s] its
+    section controller's period) for ``duration_s`` of simulated time (0: the whole path)
+    in one process; returns :class:`FieldGraphRun` (the nodes destroyed: read their
+    attributes, not their topics)."""
     from sprayer_control.nodes.rate_controller import RateControllerNode
     from sprayer_control.nodes.section_controller import SectionControllerNode
     from sprayer_sim.harness.graph import SimGraph
@@ -165,7 +176,8 @@ def run_field_graph(field_file='demo', sprayer='seed_rig', speed_kmh=12.0, durat
                'rate_controller': RateControllerNode, 'sprayer_plant': SprayerPlantNode,
                'sim_clock': SimClockNode}
     with tempfile.TemporaryDirectory() as tmp, SimGraph() as graph:
-        params = field_graph_params(field_file, sprayer, speed_kmh, tmp, rate_lha, duration_s)
+        params = field_graph_params(field_file, sprayer, speed_kmh, tmp, rate_lha, duration_s,
+                                    section_period_s)
         recorder = graph.record(list(RECORDED))
         nodes = {}
         for name in FIELD_NODES:

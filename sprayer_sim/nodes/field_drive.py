@@ -4,16 +4,16 @@ The field (``field_file``: ``demo`` or a boundary file the farm-file readers tak
 ``sprayer-field-run --field``) is planned for the boom of the sprayer file ``sprayer``
 (:func:`~sprayer_sim.scenarios.field_plan.plan_field`: headland laps, passes, turns) and
 driven at ``speed_kmh`` (:class:`~sprayer_sim.scenarios.field_plan.FieldDrive`). Every
-``sample_time_s`` of the sprayer it publishes the odometry on ``vehicle/odom`` (position,
-heading and forward speed, from ``map_frame_id`` to ``vehicle_frame_id``), stamped now; at
-the end of the path it stands (speed 0). With ``master_switch`` it is also the operator's
-master switch: on ``sections/override`` every section off while the boom will be on a
-master-off piece (a transit across the field, a headland lap's corner loop, a detour round
-an obstacle: ``MASTER_OFF_KINDS``) and automatic elsewhere, sent at the start and on each
-change, for the step after (one ``sample_time_s`` ahead, plus the section valves' closing
-latency for off and the opening latency for on, off when all of that step's period lies
-on the piece). The section controller switches the sections
-from the pose; nothing here decides them otherwise.
+``period_s`` (the section controller's default period) it publishes the odometry on
+``vehicle/odom`` (position, heading and forward speed, from ``map_frame_id`` to
+``vehicle_frame_id``), stamped now; at the end of the path it stands (speed 0). With
+``master_switch`` it is also the operator's master switch: on ``sections/override`` every
+section off while the boom will be on a master-off piece (a transit across the field, a
+headland lap's corner loop, a detour round an obstacle: ``MASTER_OFF_KINDS``) and
+automatic elsewhere, sent at the start and on each change, for the section controller's
+step after (``period_s`` ahead, plus the section valves' closing latency for off and the
+opening latency for on, off when all of that step's period lies on the piece). The section
+controller switches the sections from the pose; nothing here decides them otherwise.
 """
 
 
@@ -21,7 +21,8 @@ from rclpy.node import Node
 
 import msg_defs
 from sprayer_control.common.health import Health, OK
-from sprayer_control.common.params import ParamSpec
+from sprayer_control.common.params import defaults, ParamSpec
+from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS
 from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
@@ -44,6 +45,9 @@ FIELD_DRIVE_PARAMS = (
               'frame.', read_only=True),
     ParamSpec('vehicle_frame_id', 'base_link', 'The odometry\'s child_frame_id: the vehicle '
               '(its twist is in this frame).', read_only=True),
+    ParamSpec('period_s', defaults(SECTION_CONTROL_PARAMS)['sample_time_s'], 'Odometry and '
+              'master switch period: the section controller\'s steps (its default '
+              'sample_time_s) [s].', lo=1e-3, hi=10.0, read_only=True),
 )
 
 
@@ -71,13 +75,13 @@ class FieldDriveNode(Node):
         self.drive, _, _ = field_drive(values['field_file'], spec, values['speed_kmh'])
         self._latency = {True: spec.section_open_latency_s, False: spec.section_close_latency_s}
         self._master = values['master_switch']
-        self._period_s = spec.sample_time_s
+        self._period_s = values['period_s']
         #: The master switch sent last: True on (automatic), False off, None not yet sent.
         self.master_on = None
         self._odom_pub = msg_defs.publisher(self, msg_defs.VEHICLE_ODOMETRY)
         self._override_pub = msg_defs.publisher(self, msg_defs.SECTION_OVERRIDE)
         self._diag_pub = msg_defs.publisher(self, msg_defs.DIAGNOSTICS)
-        self.create_timer(spec.sample_time_s, self._on_timer)
+        self.create_timer(self._period_s, self._on_timer)
         self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
         self._t_s = 0.0
         self._frames = (values['map_frame_id'], values['vehicle_frame_id'])
