@@ -1,4 +1,5 @@
-"""Generate the reference tables (README.md, docs/parameters.md) and the parameter YAML files.
+"""Generate the reference tables (README.md's list of executables, docs/executables.md,
+docs/ros.md, docs/parameters.md) and the parameter YAML files.
 
 ``python -m tools.reference_docs --write`` rewrites the blocks between
 ``<!-- BEGIN GENERATED: x -->`` and ``<!-- END GENERATED: x -->`` of :data:`DOCUMENTS` and
@@ -74,6 +75,14 @@ def executables_table():
         doc = re.sub(r'^``[^`]+``(\s*\([^)]*\))?:\s*', '', doc)
         lines.append(f'| `{name}` | {kind} | {doc} |')
     return '\n'.join(lines)
+
+
+def executable_names():
+    """The README's short list: the nodes' and the commands' names, each line one kind."""
+    names = [name for name, _, _ in executables()]
+    nodes = [f'`{n}`' for n in names if n in NODES]
+    commands = [f'`{n}`' for n in names if n not in NODES]
+    return f'Nodes: {", ".join(nodes)}.\n\nCommands: {", ".join(commands)}.'
 
 
 def topics_table():
@@ -204,10 +213,13 @@ def full_boom_sim_yaml():
             + '\n'.join(sections) + '\n')
 
 
-BLOCKS = {'executables': executables_table, 'topics': topics_table,
+BLOCKS = {'executables': executables_table, 'executable_names': executable_names,
+          'topics': topics_table,
           'services': services_table, 'parameters': parameters_tables}
 #: Each document and the generated blocks it holds.
-DOCUMENTS = {'README.md': ('executables',), os.path.join('docs', 'ros.md'): ('topics', 'services'),
+DOCUMENTS = {'README.md': ('executable_names',),
+             os.path.join('docs', 'executables.md'): ('executables',),
+             os.path.join('docs', 'ros.md'): ('topics', 'services'),
              os.path.join('docs', 'parameters.md'): ('parameters',)}
 FILES = {os.path.join('config', 'flow.yaml'): flow_yaml,
          os.path.join('config', 'flow_sim.yaml'): flow_sim_yaml,
