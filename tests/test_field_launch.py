@@ -67,8 +67,9 @@ def _numbers(text):
 
 def test_the_launch_pages_comparisons_hold_against_its_tables(repo):
     """docs/launch.md: the demo field's launched runs (the table's field_24m row) came
-    within the overlap, skip and volume the sentence says of the in-process graph's table,
-    and ran the number of times slower it says than that table's wall time."""
+    within the overlap, skip and volume the sentence says of the in-process graph's figures
+    it quotes (of the same state of the graph), and ran the number of times slower it says
+    than that wall time."""
     text = (repo / 'docs' / 'launch.md').read_text()
     row = next(line for line in text.splitlines()
                if line.startswith('| `sprayer:=field_24m namespace:=left`'))
@@ -77,12 +78,9 @@ def test_the_launch_pages_comparisons_hold_against_its_tables(repo):
         r'overlap ([\d. ]+)%', r'skip ([\d. ]+)%', r'counters ([\d. ]+) l'))
     walls = _numbers(re.search(r'881\.4 s, ([\d. ]+) s', cells[2]).group(1))
 
-    def in_process(label):
-        line = next(line for line in text.splitlines() if line.startswith(f'| {label}'))
-        return _numbers(line.split('|')[2])
-    ref_overlap, ref_skip, _ = in_process('overlap, skip, sprayed outside')
-    (ref_volume,) = in_process('volume counted from the flowmeter')
-    (ref_wall,) = in_process('wall time')
+    ref_overlap, ref_skip, ref_volume, ref_wall = (float(x) for x in re.search(
+        r'the graph in one process gave overlap ([\d.]+) %, skip ([\d.]+) %, ([\d.]+) l '
+        r'counted in ([\d.]+) s of wall time', ' '.join(text.split())).groups())
     within = re.search(r'came within ([\d.]+) points of overlap, ([\d.]+)\s+of skip and '
                        r'([\d.]+) l of the same graph in one process',
                        ' '.join(text.split()))
