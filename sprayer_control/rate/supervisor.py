@@ -577,7 +577,7 @@ class RateSupervisor(Reconfigurable):
 
     def commanded_at(self, t_ns):
         """The section states commanded at ``t_ns`` [ns] (the last ones stamped at or before
-        it; before every command received, the first one's)."""
+        it; before those kept, the last one forgotten, or the first received)."""
         for stamp, states in reversed(self._commanded):
             if stamp <= t_ns:
                 return states
