@@ -334,3 +334,36 @@ def test_a_switch_between_the_instants_counts_at_the_nearer_one(after_s, first):
     sup.plan = SwitchPlan(3 * ts_s, on, [(3 * ts_s + after_s, three)])
     _, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 3, spec.section_open_latency_s)
     assert list(states) == [on if first == 'on' else three, three, three]
+
+
+@pytest.mark.parametrize('latency_s, first_three', [(0.4, 1), (0.5, 2), (0.3, 1), (0.6, 2)])
+def test_a_switch_this_loop_commands_counts_at_the_instant_nearer_its_valves(
+        latency_s, first_three):
+    # A plan in time (not the section control's instants): the switch planned at 1.0 s
+    # goes out with this loop's next instant, 1.2 s, and the valves follow a latency later:
+    # at 1.6 s (0.4 s) the nearer instant ahead of this one (0.9 s) is 1.5 s, at 1.7 s
+    # (0.5 s) 1.8 s; valves of a whole number of periods switch on an instant, 1.5 s
+    # (0.3 s) and 1.8 s (0.6 s). Rounded down to the grid before the latency, 0.4 s
+    # valves would count at 1.8 s.
+    spec = load_sprayer('seed_rig')
+    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
+    ts_s = spec.sample_time_s
+    ts = int(round(ts_s * 1e9))
+    on, three = (True,) * 4, (True, True, True, False)
+
+    class Plan:
+        """Every section until 1.0 s, the first three from then."""
+
+        def speeds_kmh(self, times_s):
+            return None
+
+        def sections(self, times_s):
+            return [on if t < 1.0 - 1e-9 else three for t in times_s]
+
+    for k in (1, 2, 3):
+        sup.on_sections(k * ts, k * ts, on)
+        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
+        sup.control(k * ts)
+    sup.plan = Plan()
+    _, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 4, latency_s)
+    assert list(states) == [on] * first_three + [three] * (4 - first_three)

@@ -538,14 +538,12 @@ class RateSupervisor(Reconfigurable):
             speeds = self.plan.speeds_kmh(times)
             # The section valves switch ``latency_s`` after the command, which goes out at
             # the first control instant at or after the planned switch: the section
-            # control's own (a plan of ``command_instants``), else this loop's.
-            commanded = times - latency_s
+            # control's own (a plan of ``command_instants``), else this loop's. A switch
+            # between two instants counts at the nearer one (one on an instant, at that
+            # one).
+            commanded = times - latency_s + near_s
             if latency_s > 0.0 and not getattr(self.plan, 'command_instants', False):
                 commanded = np.floor(commanded / ts + 1e-6) * ts
-            else:
-                # A switch between two instants counts at the nearer one (one on an
-                # instant, at that one).
-                commanded = commanded + near_s
             states = self.plan.sections(commanded)
             if states is not None and latency_s > 0.0:
                 # Commands this loop has received (and those before the plan was made): the
