@@ -8,13 +8,18 @@ import itertools
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
+from scipy.signal import lfilter
 from scipy.stats import chi2
 
-from sprayer_control.commissioning.design_rules import check_design, design_for
+from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.identification import (
-    _invertible, _residuals, ESTIMATION_SHARE, fit_structure, identify, plant_ellipsoid, plant_set,
-    Structure)
-from sprayer_sim.demos.plant_set_demo import draw, draws, random_plant, record, sweep, truth_inside
+    _invertible, _residuals, alternatives, ESTIMATION_SHARE, fit_structure, identify,
+    plant_ellipsoid, plant_set, Structure)
+from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
+from sprayer_control.flow.model import PolyModel
+from sprayer_sim.demos.plant_set_demo import (
+    _written_from_a_lower_order, draw, draws, own_and_lower_orders, random_plant, record, sweep,
+    truth_inside)
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
@@ -177,36 +182,70 @@ def test_the_issue_mix_spans_issue_23_s_plants_and_its_records_stay_bounded():
 
 def test_the_documented_sweep_table_is_what_its_sentences_say(repo):
     """docs/commissioning.md's 100-plant table: no design written with the set misses on
-    its plant; the plants refused whose own design meets the limits are 1 at 95 %, 2 at
-    99 %, 1 with a free pole and 2 on the narrow mix, as the sentences after it say."""
+    its plant in the plant's own structure; the plants refused whose own design meets the
+    limits are 1 at 95 %, 2 at 99 %, 1 with a free pole and 2 on the narrow mix, each then
+    written from a lower order that meets them on the plant, none refused either way; with
+    every plant identified by the rule over the lower orders the narrow mix has one miss,
+    as the sentences after it say."""
     doc = (repo / 'docs' / 'commissioning.md').read_text()
     rows = [[c.strip() for c in line.strip('|').split('|')] for line in doc.splitlines()
-            if line.startswith(('| issue |', '| narrow |'))]
+            if line.startswith(('| issue', '| narrow'))]
     sets = {(r[0], r[1], r[2]): r for r in rows if 'set' in r[2]}
-    assert len(sets) == 4 and all(r[6] == '0' for r in sets.values())
-    refused = {k: int(r[7]) for k, r in sets.items()}
+    assert len(sets) == 6 and all(len(r) == 10 for r in rows)
+    own = {k: r for k, r in sets.items() if 'lower' not in k[0]}
+    assert len(own) == 4 and all(r[6] == '0' and r[9] == '0' for r in own.values())
+    refused = {k: int(r[7]) for k, r in own.items()}
     assert refused == {('issue', 'known', 'the 95 % set'): 1,
                        ('issue', 'known', 'the 99 % set'): 2,
                        ('issue', 'free pole', 'the 95 % set'): 1,
                        ('narrow', 'known', 'the 95 % set'): 2}
-    assert ('is met but for one plant at 95 % (two at 99 %, one with a free pole)'
-            in ' '.join(doc.split()))
-    assert 'On the narrow mix 2 plants are refused' in ' '.join(doc.split())
+    assert all(r[8] == f'{r[7]} (0)' for r in own.values())
+    lower = {k[0]: r for k, r in sets.items() if 'lower' in k[0]}
+    assert {k: (r[6], r[7]) for k, r in lower.items()} == {
+        'issue, lower orders': ('0', '0'), 'narrow, lower orders': ('1', '0')}
+    text = ' '.join(doc.split())
+    assert ('in their own structure the set refuses one plant at 95 % (two at 99 %, one '
+            'with a free pole, two on the narrow mix)') in text
+    assert 'so that none is refused either way' in text
+    assert 'one design of the narrow mix\'s 100 is written that misses on its plant' in text
 
 
-def test_the_plant_the_issue_mix_refuses_is_one_its_record_cannot_tell_from_a_cancellation():
+def _output_error_cost(model, data, n):
+    """Sum of squares over the first n rows of the reading less ``model``'s simulated
+    reading (the plant's output one sample late), its free response from rest and a constant
+    fitted by least squares: the cost of the white meter noise the plant was recorded with."""
+    y, u = np.asarray(data.flow_lpm[:n], float), np.asarray(data.duty_pct[:n], float)
+    a = np.asarray(model.a)
+    sim = np.concatenate([[0.0], lfilter(model.numerator, a, u)[:-1]])
+    free = [lfilter([1.0], a, np.eye(1, n, k).ravel()) for k in range(a.size - 1)]
+    m = np.column_stack(free + [np.ones(n)])
+    r = y - sim
+    e = r - m @ np.linalg.lstsq(m, r, rcond=None)[0]
+    return float(e @ e)
+
+
+def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_the_lower_order():
     """Plant 92 of seed 3 of issue 23's mix (the integrator, poles 0.944 and 0.361, delay
-    3), identified with the integrator known (the third pole at -0.58, a zero at 2.07): its
-    own design meets the limits and the truth is inside the set (0.25 of its radius), but
-    the set, its covariance scaled
-    x3.18, reaches plants with a second root near 1 that a zero of B nearly cancels; the
-    best tuning the retuning reaches meets the phase margin only to 0.37 of the radius,
-    and nothing is written."""
+    3, white meter noise), identified in its own structure with the integrator known (the
+    third pole at -0.58, a zero at 2.07): its own design meets the limits and the truth is
+    inside the set (0.25 of its radius), but the set, its covariance scaled x3.18, reaches
+    plants with a second root near 1 that a zero of B nearly cancels; the best tuning the
+    retuning reaches meets the phase margin only to 0.37 of the radius, and nothing is
+    written; no tuning of a grid of 4 800 reaches above 0.373 (docs/commissioning.md). The
+    ellipsoid is the first-order picture of what the record allows: the
+    plant it finds there simulates the record with 10.6 times the truth's squared error
+    (n log of the ratio 997, against the set's chi2_4 radius 9.49 x 3.18), so the record
+    rules it out. The third pole is what the record cannot place: over its own structure
+    and the lower orders at its delay the identification's rule (the fewest parameters
+    within 0.5 point of the best fit, residuals white) picks the integrator and one pole,
+    B of one coefficient, whose design is written with its own set, stable with the
+    third-order model, and meets the limits on the true plant; not on the third-order
+    set (0.27 of its radius), whose plant there the record holds nearer (26.6)."""
     rng = np.random.default_rng(3)
     for _ in range(93):
         plant, structure, c = random_plant(rng, 'issue')
         data, noise = record(plant, rng, 'issue', c)
-    assert abs(sum(plant.a)) < 1e-9 and plant.delay == 3
+    assert abs(sum(plant.a)) < 1e-9 and plant.delay == 3 and c is None
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     assert ident.cov_scale == pytest.approx(3.18, abs=0.01)
@@ -229,3 +268,40 @@ def test_the_plant_the_issue_mix_refuses_is_one_its_record_cannot_tell_from_a_ca
     assert np.allclose(sorted(inner, key=np.imag), [0.988 - 0.025j, 0.988 + 0.025j],
                        atol=2e-3)
     assert zero == pytest.approx([0.98], abs=5e-3)
+    nearest = PolyModel(tuple(a), tuple(b), truth.delay, truth.sample_time_s)
+    n = ident.n_estimation
+    ratio = _output_error_cost(nearest, data, n) / _output_error_cost(truth, data, n)
+    assert ratio == pytest.approx(10.6, abs=0.1)
+    assert n * np.log(ratio) == pytest.approx(997.0, abs=3.0)
+    assert ident.cov_scale * chi2.ppf(0.95, ell.rank) == pytest.approx(30.2, abs=0.05)
+    structures = own_and_lower_orders(s)
+    lower = identify(data, structures=structures)
+    assert lower.structure == Structure(2, 1, 5, 2, integrator=True)
+    assert lower.fit_pct > max(c.fit_pct for c in lower.candidates) - 0.5
+    assert lower.whiteness.ok and s.label() in dict(alternatives(lower))
+    written = design_for(lower.model, lower.noise_std_lpm, alternatives=alternatives(lower),
+                         ellipsoid=plant_ellipsoid(lower))
+    assert written.check.passed
+    assert check_design(written.design, truth, noise).passed
+    # Not a design the third-order set passes: its gain margin is reached at 0.27 of the
+    # radius, by a plant (poles 0.938 and 0.330, a zero at 1.92) the record holds nearer.
+    on_own = check_ellipsoid(written.design, ell, CheckLimits())
+    assert on_own.limit == 'gain margin'
+    assert on_own.radius / on_own.set_radius == pytest.approx(0.27, abs=0.005)
+    inner = np.roots(np.polydiv(np.asarray(on_own.plant.a), [1.0, -1.0])[0])
+    assert sorted(inner.real) == pytest.approx([0.330, 0.938], abs=2e-3)
+    assert n * np.log(_output_error_cost(on_own.plant, data, n)
+                      / _output_error_cost(truth, data, n)) == pytest.approx(26.6, abs=0.1)
+    out = {'lower_order': 0, 'lower_written': 0, 'lower_missed': 0}
+    assert _written_from_a_lower_order(out, data, s, truth, noise, CheckLimits(), 0.95)
+    assert out == {'lower_order': 1, 'lower_written': 1, 'lower_missed': 0}
+
+
+def test_the_lower_orders_are_the_grid_s_at_the_structure_s_delay():
+    """Plant 92's structure (na 3 with the integrator, nb 2, nk 5, nc 3 = na): na 1-3 by
+    nb 1-2 at nk 5, nc following na; a coloured plant's fixed nc (2 beside na 1) is kept."""
+    s = Structure(3, 2, 5, 3, integrator=True)
+    assert own_and_lower_orders(s) == [Structure(na, nb, 5, na, integrator=True)
+                                       for na in (1, 2, 3) for nb in (1, 2)]
+    assert own_and_lower_orders(Structure(1, 2, 3, 2)) == [Structure(1, 1, 3, 2),
+                                                           Structure(1, 2, 3, 2)]

@@ -9,8 +9,13 @@ z = 1 known, as ``sprayer-identify --integrator``) and designs from the estimate
 identified model alone and with the plant set's bound
 (:func:`~sprayer_control.commissioning.identification.plant_ellipsoid`). It counts the
 written designs that miss their limits on the true plant, and the plants refused whose own
-design (the rules on the true plant) meets its limits. ``--level`` sets the plant set's
-confidence; ``--free-integrator`` identifies the integrating plants with a free pole.
+design (the rules on the true plant) meets its limits. A plant the set refuses in its own
+structure is identified again as ``sprayer-identify`` would at its delay, over its own
+structure and the lower orders (:func:`own_and_lower_orders`: the fewest parameters that fit
+as well, the identification's rule), and, where that is a lower order, designed from it
+with its own set and the stability check with the others that fit as well; those written
+are checked on the true plant as well. ``--level`` sets the plant set's confidence;
+``--free-integrator`` identifies the integrating plants with a free pole.
 """
 
 import argparse
@@ -24,7 +29,7 @@ from scipy.stats import chi2
 from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.experiment import ExperimentData
 from sprayer_control.commissioning.identification import (
-    identify, plant_ellipsoid, PLANT_SET_LEVEL, Structure)
+    alternatives, candidate_structures, identify, plant_ellipsoid, PLANT_SET_LEVEL, Structure)
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos.identify_demo import closed_loop_test
 
@@ -167,42 +172,69 @@ def truth_inside(ident, plant, level=PLANT_SET_LEVEL):
     return bool(dist <= chi2.ppf(level, p)), dist
 
 
+def own_and_lower_orders(structure):
+    """The structures of the identification's grid (:func:`candidate_structures`) at
+    ``structure``'s delay with at most its na and nb: its noise order nc as the grid's (nc =
+    na) when it is na, else kept; its integrator kept."""
+    s = structure
+    grid = candidate_structures(s.na, s.nb, s.nk - 1, nc=None if s.nc == s.na else s.nc,
+                                integrator=s.integrator)
+    return [c for c in grid if c.nk == s.nk]
+
+
 def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_integrator=True,
-          mix='issue'):
+          mix='issue', lower_orders=False):
     """Counts over ``plants`` random plants (seeded): identified, written and missed (the
     written design out of its limits on the true plant) with the identified model alone
     and with the plant set (the bound over :func:`plant_ellipsoid` at ``level``);
-    refused by the set, and of those the plants whose own design meets its limits; the
-    integrating plants among the missed and wrongly refused, and the limits each design
-    written with the set misses on its plant; the coverage: of the identified (stable,
+    refused by the set, and of those the plants whose own design meets its limits (their
+    index from 0 in ``refused_good_set_plants``); the integrating plants among the missed
+    and wrongly refused, and the limits each design written with the set misses on its
+    plant; of the plants the set refuses, those whose record the identification's rule
+    over :func:`own_and_lower_orders` gives a lower order (``lower_order``), of them those
+    written from it with its set (``lower_written``) and those missing their limits on the
+    true plant (``lower_missed``), and the plants refused either way whose own design
+    meets its limits (``refused_good_after_lower``, their index in
+    ``refused_good_after_lower_plants``); the coverage: of the identified (stable,
     integrating) plants, those inside the set's ``level`` ellipsoid.
     ``known_integrator``: an integrating plant is identified with its root at z = 1 in the
     structure (:attr:`Structure.integrator`), else with a free pole; ``mix``: a key of
-    :data:`MIXES`."""
+    :data:`MIXES`; ``lower_orders``: every plant identified over :func:`own_and_lower_orders`
+    by the identification's rule, designed with the others that fit as well
+    (``identified_lower_order`` counts those given a lower order; the coverage counts the
+    others), as ``sprayer-commission`` at the plant's delay; nothing is then identified
+    again."""
     out = {'plants': plants, 'identified': 0, 'identified_integrating': 0,
            'truth_inside_set': 0, 'truth_inside_set_integrating': 0,
            'written_model': 0, 'missed_model': 0,
            'written_set': 0, 'missed_set': 0, 'refused_set': 0, 'refused_good_set': 0,
            'missed_set_integrating': 0, 'refused_good_set_integrating': 0,
-           'missed_set_how': []}
-    for plant, structure, _, data, noise in itertools.islice(draws(seed, mix), plants):
+           'missed_set_how': [], 'refused_good_set_plants': [], 'lower_order': 0,
+           'lower_written': 0, 'lower_missed': 0, 'refused_good_after_lower': 0,
+           'refused_good_after_lower_plants': [], 'identified_lower_order': 0}
+    for k, (plant, structure, _, data, noise) in enumerate(
+            itertools.islice(draws(seed, mix), plants)):
         integrating = bool(abs(sum(plant.a)) < 1e-9)
         if known_integrator and integrating:
             structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
                                   integrator=True)
         try:
-            ident = identify(data, structures=[structure])
+            ident = identify(data, structures=own_and_lower_orders(structure)
+                             if lower_orders else [structure])
         except ValueError:
             continue                     # nothing to design from: nothing written
         out['identified'] += 1
-        inside = truth_inside(ident, plant, level)[0]
+        others = alternatives(ident) if lower_orders else ()
+        own = ident.structure == structure
+        out['identified_lower_order'] += not own
+        inside = own and truth_inside(ident, plant, level)[0]
         out['identified_integrating'] += integrating
         out['truth_inside_set'] += inside
         out['truth_inside_set_integrating'] += int(inside and integrating)
         truth = plant.with_delay(1)
         for key, ellipsoid in (('model', None), ('set', plant_ellipsoid(ident, level))):
             made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
-                              ellipsoid=ellipsoid)
+                              alternatives=others, ellipsoid=ellipsoid)
             if made.check.passed:
                 out[f'written_{key}'] += 1
                 check = check_design(made.design, truth, noise, limits)
@@ -213,10 +245,36 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
                         out['missed_set_how'].append('; '.join(check.failures))
             elif key == 'set':
                 out['refused_set'] += 1
-                if design_for(truth, noise, limits=limits).check.passed:
+                good = design_for(truth, noise, limits=limits).check.passed
+                if good:
                     out['refused_good_set'] += 1
                     out['refused_good_set_integrating'] += integrating
+                    out['refused_good_set_plants'].append(k)
+                rescued = not lower_orders and _written_from_a_lower_order(
+                    out, data, structure, truth, noise, limits, level)
+                if good and not rescued:
+                    out['refused_good_after_lower'] += 1
+                    out['refused_good_after_lower_plants'].append(k)
     return out
+
+
+def _written_from_a_lower_order(out, data, structure, truth, noise, limits, level):
+    """Whether the identification's rule over :func:`own_and_lower_orders` of ``data``
+    picks a lower order than ``structure`` whose design, with its own set and the others
+    that fit as well, is written; counts it in ``out`` (and whether it misses its limits
+    on ``truth``)."""
+    ident = identify(data, structures=own_and_lower_orders(structure))
+    if ident.structure == structure:
+        return False
+    out['lower_order'] += 1
+    made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
+                      alternatives=alternatives(ident),
+                      ellipsoid=plant_ellipsoid(ident, level))
+    if not made.check.passed:
+        return False
+    out['lower_written'] += 1
+    out['lower_missed'] += not check_design(made.design, truth, noise, limits).passed
+    return True
 
 
 def main(argv=None):
@@ -230,9 +288,13 @@ def main(argv=None):
     p.add_argument('--free-integrator', action='store_true',
                    help='identify the integrating plants with a free pole, not the root at '
                         'z = 1 known')
+    p.add_argument('--lower-orders', action='store_true',
+                   help='identify every plant over its own structure and the lower orders at '
+                        'its delay (the identification\'s rule choosing), not in its own')
     args = p.parse_args(argv)
     print(json.dumps(sweep(args.plants, args.seed, level=args.level,
-                           known_integrator=not args.free_integrator, mix=args.mix),
+                           known_integrator=not args.free_integrator, mix=args.mix,
+                           lower_orders=args.lower_orders),
                      indent=1, ensure_ascii=False))
     return 0
 
