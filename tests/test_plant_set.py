@@ -17,6 +17,7 @@ from sprayer_control.commissioning.identification import (
     plant_ellipsoid, plant_set, Structure)
 from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
 from sprayer_control.flow.model import PolyModel
+from sprayer_sim.demos import plant_set_demo
 from sprayer_sim.demos.plant_set_demo import (
     _written_from_a_lower_order, draw, draws, own_and_lower_orders, random_plant, record, sweep,
     truth_inside)
@@ -277,12 +278,18 @@ def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_th
     structures = own_and_lower_orders(s)
     lower = identify(data, structures=structures)
     assert lower.structure == Structure(2, 1, 5, 2, integrator=True)
-    assert lower.fit_pct > max(c.fit_pct for c in lower.candidates) - 0.5
+    fits = {c.structure: c.fit_pct for c in lower.candidates}
+    assert (lower.fit_pct, fits[s]) == pytest.approx((75.97, 76.32), abs=0.005)
+    assert lower.fit_pct > max(fits.values()) - 0.5
     assert lower.whiteness.ok and s.label() in dict(alternatives(lower))
     written = design_for(lower.model, lower.noise_std_lpm, alternatives=alternatives(lower),
                          ellipsoid=plant_ellipsoid(lower))
-    assert written.check.passed
-    assert check_design(written.design, truth, noise).passed
+    assert written.check.passed and written.tuning.n2 == 60
+    assert written.tuning.t == pytest.approx((1.0, -0.9))
+    on_truth = check_design(written.design, truth, noise)
+    assert on_truth.passed
+    assert (on_truth.phase_margin_deg, on_truth.gain_margin, on_truth.modulus_margin) == \
+        pytest.approx((44.8, 2.83, 0.57), abs=0.005)
     # Not a design the third-order set passes: its gain margin is reached at 0.27 of the
     # radius, by a plant (poles 0.938 and 0.330, a zero at 1.92) the record holds nearer.
     on_own = check_ellipsoid(written.design, ell, CheckLimits())
@@ -305,3 +312,15 @@ def test_the_lower_orders_are_the_grid_s_at_the_structure_s_delay():
                                        for na in (1, 2, 3) for nb in (1, 2)]
     assert own_and_lower_orders(Structure(1, 2, 3, 2)) == [Structure(1, 1, 3, 2),
                                                            Structure(1, 2, 3, 2)]
+
+
+def test_the_tuning_grid_scores_a_tuning_as_the_retuning_does(monkeypatch):
+    """The grid of plant_set_demo --tuning-grid on plant 92 of seed 3 cut to the tuning the
+    retuning ends at (N2 60, Nu 1, λ x 1/64 of the rule's, T 1 - 0.99 z^-1): the same r*
+    over the radius, 0.37, as the retuning's failure sentence."""
+    monkeypatch.setattr(plant_set_demo, 'GRID', {'n1': (1,), 'nu': (1,), 'n2': (60,),
+                                                 'lambda_log2': (-6,), 't': ((0.99,),)})
+    tried, ratio, tuning = plant_set_demo.tuning_grid(92)
+    assert tried == 1 and ratio == pytest.approx(0.371, abs=0.001)
+    assert (tuning.n2, tuning.nu, tuning.t) == (60, 1, pytest.approx((1.0, -0.99)))
+    assert tuning.lam == pytest.approx(26523.6, rel=1e-5)

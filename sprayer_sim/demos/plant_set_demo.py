@@ -15,21 +15,27 @@ structure and the lower orders (:func:`own_and_lower_orders`: the fewest paramet
 as well, the identification's rule), and, where that is a lower order, designed from it
 with its own set and the stability check with the others that fit as well; those written
 are checked on the true plant as well. ``--level`` sets the plant set's confidence;
-``--free-integrator`` identifies the integrating plants with a free pole.
+``--free-integrator`` identifies the integrating plants with a free pole;
+``--lower-orders`` identifies every plant over its own structure and the lower orders;
+``--tuning-grid K`` tries a grid of tunings on plant K's set (:func:`tuning_grid`).
 """
 
 import argparse
 import itertools
 import json
+import math
 
 import numpy as np
 from scipy.signal import lfilter
 from scipy.stats import chi2
 
-from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
+from sprayer_control.commissioning.design_rules import (
+    _h1_energy, check_design, CheckLimits, design_for, DesignRules)
+from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
 from sprayer_control.commissioning.experiment import ExperimentData
 from sprayer_control.commissioning.identification import (
     alternatives, candidate_structures, identify, plant_ellipsoid, PLANT_SET_LEVEL, Structure)
+from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos.identify_demo import closed_loop_test
 
@@ -277,6 +283,41 @@ def _written_from_a_lower_order(out, data, structure, truth, noise, limits, leve
     return True
 
 
+#: The grid of :func:`tuning_grid`: N1, Nu, N2, λ over the rules' (powers of 2), T roots
+#: (a pair: T = (1 - t1 z^-1)^2).
+GRID = {'n1': (1, 5), 'nu': (1, 2, 3), 'n2': (20, 30, 40, 60),
+        'lambda_log2': tuple(range(-8, 12)),
+        't': ((), (0.5,), (0.8,), (0.9,), (0.95,), (0.98,), (0.99,), (0.9, 0.9),
+              (0.95, 0.95), (0.98, 0.98))}
+
+
+def tuning_grid(k, seed=3, mix='issue', level=PLANT_SET_LEVEL, limits=CheckLimits()):
+    """(tunings tried, the largest r* over the set's radius, its tuning) over :data:`GRID`
+    for plant ``k`` (from 0) of ``seed``, identified in its own structure with an
+    integrator known: whether any tuning, not only those the retuning climbs to, meets the
+    limits on its set (> 1)."""
+    plant, structure, _, data, _ = draw(seed, k, mix)
+    integrating = bool(abs(sum(plant.a)) < 1e-9)
+    structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
+                          integrator=integrating)
+    ident = identify(data, structures=[structure])
+    ellipsoid, rules, model = plant_ellipsoid(ident, level), DesignRules(), ident.model
+    best, tried = (-math.inf, None), 0
+    for n1, nu, n2, k2, roots in itertools.product(*GRID.values()):
+        lam = 2.0 ** k2 * rules.kappa * rules.delta * _h1_energy(model, n2, nu)
+        tuning = GpcTuning(n2=n2, nu=nu, lam=lam, delta=rules.delta, n1=n1,
+                           t=tuple(np.poly(roots)) if roots else (1.0,))
+        design = GpcDesign(model, tuning)
+        tried += 1
+        if not np.max(np.abs(design.closed_loop_poles())) < 1.0:
+            continue
+        on_set = check_ellipsoid(design, ellipsoid, limits)
+        ratio = on_set.radius / on_set.set_radius
+        if ratio > best[0]:
+            best = (ratio, tuning)
+    return tried, best[0], best[1]
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--plants', type=int, default=100)
@@ -291,7 +332,16 @@ def main(argv=None):
     p.add_argument('--lower-orders', action='store_true',
                    help='identify every plant over its own structure and the lower orders at '
                         'its delay (the identification\'s rule choosing), not in its own')
+    p.add_argument('--tuning-grid', type=int, metavar='K',
+                   help='plant K (from 0) in its own structure: the largest r* over the set\'s '
+                        'radius over a grid of tunings (sprayer_sim.demos.plant_set_demo.GRID)')
     args = p.parse_args(argv)
+    if args.tuning_grid is not None:
+        tried, ratio, tuning = tuning_grid(args.tuning_grid, args.seed, args.mix, args.level)
+        print(json.dumps({'plant': args.tuning_grid, 'tunings': tried, 'largest_ratio': ratio,
+                          'tuning': {'n1': tuning.n1, 'n2': tuning.n2, 'nu': tuning.nu,
+                                     'lambda': tuning.lam, 't': list(tuning.t)}}, indent=1))
+        return 0
     print(json.dumps(sweep(args.plants, args.seed, level=args.level,
                            known_integrator=not args.free_integrator, mix=args.mix,
                            lower_orders=args.lower_orders),
