@@ -58,18 +58,18 @@ def _painted_extent(coverage, y):
 @pytest.mark.parametrize('open_s, close_s', [(0.3, 0.3), (0.6, 0.3), (0.3, 0.9)])
 def test_switches_land_within_one_period_of_travel_of_the_boundary(open_s, close_s):
     """Straight across a field at 12 km/h: each switch is issued its latency ahead (the
-    command flips v * latency before the edge), and the spray starts within one control
-    period's travel v * T before the west edge and stops within v * T after the east edge,
-    on the overlap side (no skip)."""
+    command flips v * latency before the edge, give or take half a control period's travel
+    v * T / 2), and the spray starts and stops within v * T / 2 of the west and the east
+    edge."""
     core = _core(open_s=open_s, close_s=close_s)
     log, _ = _drive(core, -10.0, 60.0)
     on = next(x for _, x, c, _ in log if all(c))
     off = next(x for _, x, c, _ in log if x > 0 and not any(c))
-    assert 0.0 - V * open_s - V * T <= on <= 0.0 - V * open_s + 1e-9
-    assert 50.0 - V * close_s - RES <= off <= 50.0 - V * close_s + V * T + RES
+    assert 0.0 - V * open_s - V * T / 2 <= on <= 0.0 - V * open_s + V * T / 2
+    assert 50.0 - V * close_s - V * T / 2 - RES <= off <= 50.0 - V * close_s + V * T / 2 + RES
     first, last = _painted_extent(core.coverage, 0.1)
-    assert 0.0 - V * T - RES <= first <= 0.0 + RES / 2
-    assert 50.0 - RES / 2 <= last <= 50.0 + V * T + RES
+    assert 0.0 - V * T / 2 - RES <= first <= 0.0 + V * T / 2 + RES
+    assert 50.0 - V * T / 2 - RES <= last <= 50.0 + V * T / 2 + RES
     # Without the look-ahead (the valves' latencies not known to the control) the spray
     # lands a latency's travel late: 1 m at 0.3 s, 3 m at 0.9 s.
     late = _core(open_s=0.0, close_s=0.0)
@@ -80,32 +80,57 @@ def test_switches_land_within_one_period_of_travel_of_the_boundary(open_s, close
     assert first >= V * open_s - V * T - RES
 
 
+def test_the_switches_are_centred_on_the_edge_over_the_control_periods_phase():
+    """A decision every T reaches an edge up to a period after the boom does: from ten
+    starts spread over one period's travel, each switch (where the boom is when the valve
+    has made it: its position at the command plus v times the latency) lands within
+    v * T / 2 of the edge either side, on average on it (the phase is uniform: the mean of
+    U[-v T / 2, v T / 2) is 0; a rule that looks the latency ahead, not half a period
+    further, lands a close v * T / 2 late and an open v * T / 2 early on average)."""
+    open_s, close_s = 0.6, 0.3
+    errors = {True: [], False: []}
+    for k in range(10):
+        core = _core(open_s=open_s, close_s=close_s)
+        log, _ = _drive(core, -10.0 + k * V * T / 10.0, 60.0)
+        for (_, _, before, _), (_, x, after, _) in zip(log, log[1:]):
+            if after[0] != before[0]:
+                edge, lat = (0.0, open_s) if after[0] else (50.0, close_s)
+                errors[after[0]].append(x + V * lat - edge)
+    for target in (True, False):
+        e = np.array(errors[target])
+        assert e.size == 10
+        assert np.all(np.abs(e) <= V * T / 2 + 1e-9)
+        assert abs(e.mean()) <= V * T / 20
+
+
 def test_a_point_row_edge_closes_each_section_where_its_strip_leaves_the_field():
     """A slanted east edge (x = 40 + y): each section closes on its own, near where the
-    edge crosses its centre line (the 50 % rule), within a period's travel and a cell."""
+    edge crosses its centre line (the 50 % rule), within half a period's travel before it
+    and a period's travel and half the section's width after it (the section's far side
+    reaches the edge later), give or take a cell."""
     field = Polygon([(0.0, -20.0), (20.0, -20.0), (60.0, 20.0), (0.0, 20.0)])
     core = _core(field=field)
     _drive(core, -10.0, 70.0)
     for offset, width in zip(LAYOUT.section_offsets_m(), (2.0, 1.5, 1.5, 2.0)):
         edge = 40.0 + offset
         last = _painted_extent(core.coverage, offset + 0.1)[1]
-        assert edge - RES <= last <= edge + V * T + width / 2 + RES
+        assert edge - V * T / 2 - RES <= last <= edge + V * T + width / 2 + RES
 
 
 def test_an_obstacle_in_the_boundary_closes_the_sections_over_it():
     """A hole in the boundary (a pond from x = 20 to 30 m across the whole boom): the spray
     stops at its near edge and restarts at its far edge, each within a period's travel on
-    the overlap side."""
+    either side within half a period's travel."""
     pond = [(20.0, -10.0), (30.0, -10.0), (30.0, 10.0), (20.0, 10.0)]
     core = _core(field=Polygon(FIELD.exterior.coords, [pond]))
     _drive(core, -10.0, 60.0)
     row = core.coverage.grid.cells(np.array([0.0]), np.array([0.1]))[0][0]
     x = core.coverage.grid.x0_m + (np.flatnonzero(core.coverage.counts[row] > 0) + 0.5) * RES
     assert x.min() < 20.0 and x.max() > 30.0
-    over = x[(x > 20.0) & (x < 30.0)]
+    over = x[(x > 15.0) & (x < 35.0)]
     stop, start = over[over < 25.0], over[over > 25.0]
-    assert stop.size and stop.max() <= 20.0 + V * T + RES       # stops past 20 m, not before
-    assert start.size and start.min() >= 30.0 - V * T - RES     # restarts before 30 m
+    assert stop.size and 20.0 - V * T / 2 - RES <= stop.max() <= 20.0 + V * T / 2 + RES
+    assert start.size and 30.0 - V * T / 2 - RES <= start.min() <= 30.0 + V * T / 2 + RES
     assert np.all(np.diff(x[(x > 0) & (x < 20.0)]) == RES)      # no gap before the pond
 
 

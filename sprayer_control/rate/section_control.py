@@ -7,16 +7,20 @@ ROS-free field measure both call it); :class:`SectionSupervisor` adds the condit
 the coverage file and the health for the node.
 
 **Rule.** A section's *strip ahead* is the rectangle its width sweeps over one control period
-from where its nozzles will be once a switch issued now takes effect: ``v · τ`` ahead on the
-current heading at the current speed v, τ the valve's opening or closing latency. Across the
-section, the share of its width over sprayed area or outside the boundary is ``f``; the strip
-is *bad* when ``f > overlap_pct`` at every station along it. An open section closes when its
-strip at the closing latency is bad (and, if the opening latency is the longer, also at the
-opening latency: else it would be reopened at once); a closed one opens when its strip at the
-opening latency is not (and, if the closing latency is the longer, neither at the closing
-latency). Evaluating the whole period's strip makes a close land in [edge, edge + v · T)
-and an open in (edge - v · T, edge] for a control period T: the error is always overlap, never
-skip (docs/section-control.md).
+from where its nozzles will be once a switch issued now takes effect, moved on by half a
+period: ``v · (τ + T/2)`` ahead for a close, ``v · (τ - T/2)`` for an open, on the arc of the
+current heading and turn rate at the current speed v, τ the valve's closing or opening
+latency, T the control period. Across the section, the share of its width over sprayed area
+or outside the boundary is ``f``; the strip is *bad* when ``f > overlap_pct`` at every
+station along it. An open section closes when its closing strip is bad (and, if the opening
+strip starts further ahead, also that one: else it would be reopened at once); a closed one
+opens when its opening strip is not (and, if the closing strip starts further ahead,
+neither that one). A decision taken every T reaches an edge up to a period after the
+nozzles do; the whole period's strip from ``v · τ`` would land every close in
+[edge, edge + v · T) and every open in (edge - v · T, edge], overlap at each switch, v · T / 2
+on average. Moved on by half a period it lands each in [edge - v · T / 2, edge + v · T / 2):
+on average on the edge, a quarter of the overlap left and as much skip as overlap, v · T / 8
+each (docs/section-control.md).
 
 **Valves.** The commanded states switch after each valve's latency (a command back before
 then cancels, as :meth:`sprayer_sim.plants.sprayer.SprayerPlant.command_sections` does); the
@@ -255,6 +259,14 @@ class SectionControl:
             return 0.0
         return math.remainder(heading_rad - self._last[1][2], math.tau) / (t_s - self._last[0])
 
+    def strips_ahead_s(self):
+        """Where the rule's strips start, {True: an opening's, False: a closing's} [s ahead]:
+        the look-ahead less and plus half a control period (the module's rule), an opening's
+        not behind the boom."""
+        half = self.period_s / 2.0
+        return {True: max(0.0, self.lookahead_s[True] - half),
+                False: self.lookahead_s[False] + half}
+
     def _within(self, target):
         """The later control instants a switch to ``target`` commanded now is still pending
         at: 1 .. this (its latency over the period, rounded up, less one)."""
@@ -268,8 +280,9 @@ class SectionControl:
         """(close, stay_closed), bool arrays of shape (steps, sections): at this pose and
         at each of the next control instants on the way (straight on, on the arc of
         ``yaw_rate_rad_s`` or on the ``future`` path), whether the rule closes an open
-        section and keeps a closed one closed (the module's rule)."""
-        lat = self.lookahead_s
+        section and keeps a closed one closed (the module's rule, its strips from
+        :meth:`strips_ahead_s`)."""
+        lat = self.strips_ahead_s()
         thr = self.overlap_pct / 100.0
         pose = (x_m, y_m, heading_rad, speed_m_s)
         j = self.period_s * np.arange(steps)
