@@ -21,7 +21,11 @@ and the last pass lie). Shares in % of the field's area; the places' sum to the 
 for each, the automatic sections' overlap and skip, the manual sections' overlap, the share
 less, whether the goal is met (overlap ≤ 2 %, skip ≤ 0.5 %, at least 60 % less overlap than
 manual), and the triangles' floor beside them (:func:`triangle_floor_m2`); with ``--ideal``
-the ideal section control's overlap and skip too.
+the ideal section control's overlap and skip too. ``--ideal-step-s S`` decides the ideal
+every S seconds (default :data:`~sprayer_sim.loops.field_run.IDEAL_STEP_S`; the run's own
+0.1 s: the foresight alone), ``--no-foresight`` reads its strips ahead as the automatic
+sections do (on the arc of the last turn rate: the step alone): what each part of the ideal
+takes off the automatic sections' overlap and skip.
 """
 
 import argparse
@@ -134,12 +138,14 @@ def meets_goal(overlap_pct, skip_pct, manual_overlap_pct):
 
 
 def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
-               resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT, ideal=False):
+               resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT, ideal=False,
+               ideal_step_s=IDEAL_STEP_S, foresight=True):
     """The coverage goal on ``boundary`` for ``spec`` (a SprayerSpec): a dict of the field's
     area_ha, pond (it has an obstacle), overlap_pct and skip_pct (automatic sections),
     manual_overlap_pct, less_pct (the overlap less than the manual sections', %), meets,
     floor_pct (:func:`triangle_floor_m2`, % of the field), by_place (:func:`breakdown`)
-    and with ``ideal`` ideal_overlap_pct and ideal_skip_pct."""
+    and with ``ideal`` ideal_overlap_pct and ideal_skip_pct (decided every ``ideal_step_s``
+    [s], with ``foresight`` on the drive's own path)."""
     args = (speed_kmh, rate_lha, resolution_m, overlap_pct)
     angle = pass_angle(boundary)
     width = spec.layout.width_m
@@ -154,8 +160,8 @@ def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
                                                   spec.layout.section_width_m(0),
                                                   angle) / boundary.area}
     if ideal:
-        s = section_coverage(boundary, spec, 'auto', *args, step_s=IDEAL_STEP_S,
-                             foresight=True).summary()
+        s = section_coverage(boundary, spec, 'auto', *args, step_s=ideal_step_s,
+                             foresight=foresight).summary()
         out['ideal_overlap_pct'], out['ideal_skip_pct'] = s['overlap_pct'], s['skip_pct']
     out['by_place'] = auto['by_place']
     return out
@@ -165,7 +171,8 @@ def _random(args, spec):
     rows = {}
     for name, boundary in random_fields(args.random, args.seed):
         rows[name] = field_goal(boundary, spec, args.speed_kmh, args.rate_lha,
-                                args.resolution_m, args.overlap_pct, args.ideal)
+                                args.resolution_m, args.overlap_pct, args.ideal,
+                                args.ideal_step_s, not args.no_foresight)
         if not args.json:
             r = rows[name]
             ideal = (f', ideal {r["ideal_overlap_pct"]:.3f} / {r["ideal_skip_pct"]:.3f} %'
@@ -191,6 +198,10 @@ def main(argv=None):
     p.add_argument('--sections', choices=SECTION_MODES, default='auto')
     p.add_argument('--ideal', action='store_true', help='the ideal section control (the '
                    f'drive\'s own path, every {IDEAL_STEP_S} s)')
+    p.add_argument('--ideal-step-s', type=float, default=IDEAL_STEP_S, help='the ideal\'s '
+                   'decision step [s]')
+    p.add_argument('--no-foresight', action='store_true', help='the ideal reads its strips '
+                   'ahead on the arc of the last turn rate, as the automatic sections do')
     p.add_argument('--speed-kmh', type=float, default=12.0)
     p.add_argument('--rate-lha', type=float, default=200.0)
     p.add_argument('--overlap-pct', type=float, default=FIELD_OVERLAP_PCT)
@@ -203,6 +214,8 @@ def main(argv=None):
     try:
         if not args.speed_kmh > 0.0:
             raise ValueError(f'--speed-kmh must be > 0, got {args.speed_kmh:g}')
+        if not args.ideal_step_s > 0.0:
+            raise ValueError(f'--ideal-step-s must be > 0, got {args.ideal_step_s:g}')
         if args.random < 0:
             raise ValueError(f'--random must be >= 0, got {args.random}')
         spec = load_sprayer(args.sprayer)
@@ -215,7 +228,8 @@ def main(argv=None):
     coverage = section_coverage(
         boundary, spec, 'auto' if args.ideal else args.sections, args.speed_kmh,
         args.rate_lha, args.resolution_m, args.overlap_pct,
-        step_s=IDEAL_STEP_S if args.ideal else None, foresight=args.ideal)
+        step_s=args.ideal_step_s if args.ideal else None,
+        foresight=args.ideal and not args.no_foresight)
     out = breakdown(boundary, coverage, spec.layout.width_m, pass_angle(boundary))
     if args.json:
         print(json.dumps(out, indent=1))
