@@ -38,9 +38,11 @@ def test_the_tables_hold_every_run(page):
         no = rows[(sprayer, 'auto', 'no')]
         for key in ('overlap %', 'skip %', 'ideal overlap %', 'ideal skip %', 'switches'):
             assert auto[key] == no[key]
-        # The ideal is the floor of the automatic sections' overlap.
+        # The ideal is not beaten on both: the automatic sections' switches, each within half
+        # a period's travel of the edge either side, overlap less only where they skip more.
         for r in (auto, check[sprayer]):
-            assert r['ideal overlap %'] <= r['overlap %']
+            assert r['ideal overlap %'] <= r['overlap %'] or r['ideal skip %'] <= r['skip %']
+        assert auto['ideal overlap %'] <= auto['overlap %']
 
 
 def _meets(r):

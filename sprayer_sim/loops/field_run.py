@@ -138,10 +138,11 @@ def ideal_coverage(boundary, sprayer='seed_rig', speed_kmh=12.0, rate_lha=200.0,
     """The coverage of the same field, plan and sections with the ideal section control:
     the same rule and latencies, but each section's strip ahead read on the drive's own
     future path (perfect foresight, turns included) and decided every ``step_s`` (a switch
-    lands within ``step_s`` of travel of where the rule puts it). Its overlap is the floor
-    of these sections on this plan; its skip is the rule's own (the automatic sections'
-    control period puts each switch on the sprayed side, so they can skip less). Returns
-    the :class:`~sprayer_control.rate.coverage.CoverageMap`."""
+    lands within ``step_s`` / 2 of travel of where the rule puts it): the rule's own overlap
+    and skip on this plan. The automatic sections' control period lands each switch within
+    half a period's travel of the edge either side, overlap or skip: they can overlap less
+    than the ideal where they skip more. Returns the
+    :class:`~sprayer_control.rate.coverage.CoverageMap`."""
     return section_coverage(boundary, sprayer, 'auto', speed_kmh, rate_lha, resolution_m,
                             overlap_pct, angle_rad, step_s, foresight=True)
 
