@@ -244,9 +244,10 @@ def test_the_random_fields_at_other_settings(page):
     assert said == (met[0], met[1], met[2], pond[0], pond[1], pond[2])
 
 
-def test_the_pond_fields_ideal_meets_the_goal_at_65(page):
-    """The ideal's table on the pond fields against its sentence: met on each at 65, on none
-    at 60 (the skip range said), and only on random 0-3 at 70."""
+def test_the_pond_fields_ideal_at_60_65_and_70(page):
+    """The ideal's table on the pond fields against its sentence: met on 3 at 65 (the
+    ranges said; the fourth skips past the goal by the amount said), on none at 60 (the
+    skip range said), and on random 0-3 and 0-5 at 70."""
     text = page[0]
     rows = pipe_table(text[text.index('## Fields no test has seen'):],
                       'decided every 0.02 s), at the three settings')
@@ -254,14 +255,45 @@ def test_the_pond_fields_ideal_meets_the_goal_at_65(page):
 
     def met(cell):
         return cell[0] <= 2.0 and cell[1] <= 0.5
-    assert all(met(r['at 65']) for r in rows)
+    at65 = [r['at 65'] for r in rows if met(r['at 65'])]
+    missed = [r for r in rows if not met(r['at 65'])]
+    assert len(at65) == 3 and [r['field'] for r in missed] == ['random 0-1 (pond)']
     assert not any(met(r['ideal overlap / skip % at 60']) for r in rows)
-    assert [r['field'] for r in rows if met(r['at 70'])] == ['random 0-3 (pond)']
+    at70 = [r['field'] for r in rows if met(r['at 70'])]
+    assert at70 == ['random 0-3 (pond)', 'random 0-5 (pond)']
     flat = ' '.join(text.split())
-    said = _numbers(r'met on all 4 at 65 \(([\d.]+) to ([\d.]+) % overlap, ([\d.]+) to '
-                    r'([\d.]+) % skip\), on none at 60 \(their skip ([\d.]+) to ([\d.]+) %\)',
-                    flat)
-    at65 = [r['at 65'] for r in rows]
+    said = _numbers(r'met on 3 of the 4 at 65 \(([\d.]+) to ([\d.]+) % overlap, ([\d.]+) to '
+                    r'([\d.]+) % skip; random 0-1 skips ([\d.]+) %, ([\d.]+) points past it\), '
+                    r'on none at 60 \(their skip ([\d.]+) to ([\d.]+) %\)', flat)
     at60 = [r['ideal overlap / skip % at 60'][1] for r in rows]
-    assert said == (min(c[0] for c in at65), max(c[0] for c in at65),
-                    min(c[1] for c in at65), max(c[1] for c in at65), min(at60), max(at60))
+    skip = missed[0]['at 65'][1]
+    assert said == pytest.approx((min(c[0] for c in at65), max(c[0] for c in at65),
+                                  min(c[1] for c in at65), max(c[1] for c in at65), skip,
+                                  skip - 0.5, min(at60), max(at60)), abs=1e-9)
+
+
+def test_the_pond_fields_ideal_apart(page):
+    """The automatic sections, the ideal's two parts and the ideal at 65 on the pond fields:
+    the ideal column is the ideal's table's, and the sentence's verdicts are the cells'
+    (the foresight alone meets the goal on all 4, the step alone on none, the automatic
+    sections on the 2 the field_24m text names)."""
+    text = page[0]
+    section = text[text.index('## Fields no test has seen'):]
+    ideal = {r['field']: r['at 65'] for r in pipe_table(
+        section, 'decided every 0.02 s), at the three settings')}
+    rows = pipe_table(section, 'The ideal\'s two parts')
+    assert [r['field'] for r in rows] == list(ideal)
+
+    def met(cell):
+        return cell[0] <= 2.0 and cell[1] <= 0.5
+    for r in rows:
+        assert r['ideal'] == ideal[r['field']]
+    assert all(met(r['foresight']) for r in rows)
+    assert not any(met(r['step']) for r in rows)
+    flat = ' '.join(text.split())
+    assert 'The foresight alone meets the goal on all 4; the 0.02 s step alone on none' in flat
+    lo, hi = _numbers(r'on none \(it skips ([\d.]+) to ([\d.]+) %\)', flat)
+    assert (lo, hi) == (min(r['step'][1] for r in rows), max(r['step'][1] for r in rows))
+    auto = [r['field'] for r in rows if met(r['automatic at 65'])]
+    assert auto == ['random 0-3 (pond)', 'random 0-7 (pond)']
+    assert 'and on 2 of the 4\nwith one: random 0-1 overlaps' in text
