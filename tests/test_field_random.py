@@ -5,6 +5,7 @@ import pytest
 from shapely.geometry import Polygon
 
 from sprayer_sim.demos.field_cover import field_goal, meets_goal, triangle_floor_m2
+from sprayer_sim.demos.field_cover import main as field_cover_main
 from sprayer_sim.plants.sprayer import load_sprayer
 from sprayer_sim.scenarios.field_plan import plan_field
 from sprayer_sim.scenarios.random_fields import POND_CLEARANCE_M, random_field, random_fields
@@ -88,3 +89,17 @@ def test_the_goals_verdict():
                                                    / r['manual_overlap_pct']))
     assert r['meets'] == meets_goal(r['overlap_pct'], r['skip_pct'], r['manual_overlap_pct'])
     assert sum(v['skip_pct'] for v in r['by_place'].values()) == pytest.approx(r['skip_pct'])
+
+
+def test_the_ideal_without_its_two_parts_is_the_automatic_sections(capsys):
+    """``field_goal``'s ideal decided every 0.1 s (the run's section period) without the
+    foresight is the automatic sections themselves: the same overlap; its skip no more
+    (the ideal drives the plan to its end, the run to its last rate instant). A step that
+    is not > 0 is refused by the command."""
+    small = Polygon([(0, 0), (50, 0), (62, 30), (0, 30)])
+    r = field_goal(small, load_sprayer('seed_rig'), ideal=True, ideal_step_s=0.1,
+                   foresight=False)
+    assert r['ideal_overlap_pct'] == pytest.approx(r['overlap_pct'], abs=1e-12)
+    assert 0.0 < r['ideal_skip_pct'] <= r['skip_pct']
+    assert field_cover_main(['--random', '1', '--ideal', '--ideal-step-s', '0']) == 2
+    assert '--ideal-step-s must be > 0' in capsys.readouterr().err
