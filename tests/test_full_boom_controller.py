@@ -643,3 +643,25 @@ def test_the_split_keeps_the_coupled_loops_margins():
         return np.linalg.eigvals(a).real.max() < 0
     assert stable(1.0, 0.05) and stable(5.0, 0.05) and not stable(5.2, 0.05)
     assert stable(1.0, 0.15) and not stable(1.0, 0.17)
+
+
+def test_a_target_set_where_the_boom_stands_is_no_step_for_the_lift():
+    """The boom at 0.7 m on its sensors (a ripple within the lift's 5 cm slow band): a
+    controller told 0.7 m after starting at 1.0 m commands what one configured at 0.7 m
+    does, every valve at every instant. The change needs no move; taken as a step, the lift
+    was linear for its settle time and answered the ripple (on the random field at 0.7 m a
+    lift offset held on the slow band for the rest of the crossing)."""
+    t = np.arange(400) * 0.01
+    ripple = 0.02 * np.sin(2 * np.pi * 1.3 * t)[:, None] * np.array([1.0, -0.7, 0.4])
+    heights = 0.7 + ripple
+    cylinders = np.zeros((t.size, 4))
+    reference = _drive(FullBoomController({'height_setpoint_m': 0.7}), heights, cylinders)
+    told = FullBoomController()
+    assert told.set_target(0.7) == 0.7
+    np.testing.assert_array_equal(_drive(told, heights, cylinders), reference)
+    # A step the boom has to make (0.2 m up) is still the lift's, linear: its commands are
+    # not those of a lift banded from the start at the new target.
+    stepped = FullBoomController({'height_setpoint_m': 0.7})
+    stepped.set_target(0.9)
+    banded = _drive(FullBoomController({'height_setpoint_m': 0.9}), heights, cylinders)
+    assert np.abs(_drive(stepped, heights, cylinders)[:, 0] - banded[:, 0]).max() > 0.1

@@ -576,6 +576,7 @@ class FullBoomController(Reconfigurable):
         self._override = [None] * 4
         self._lift_settled_s = math.inf     # time within the settle band; inf: banded
         self._step_left_m = 0.0             # the target change the lift has still to make
+        self._step_seen = True              # the lift has seen the last change
         self._manual_ref = [None] * 4
         self._override_since = [None] * 4   # the first control instant of the command [ns]
         self._override_events = [set() for _ in LOOPS]  # limits met since the last health
@@ -639,6 +640,7 @@ class FullBoomController(Reconfigurable):
         if self.target_m != before:         # the operator's change: the lift takes it whole
             self._lift_settled_s = 0.0
             self._step_left_m += self.target_m - before
+            self._step_seen = False
         return self.target_m
 
     @property
@@ -788,6 +790,14 @@ class FullBoomController(Reconfigurable):
         q = self._step_left_m
         if q and not math.isnan(lift):
             q = math.copysign(min(abs(q), max(0.0, -lift * math.copysign(1.0, q))), q)
+            if not self._step_seen and abs(q) <= c['lift_band_m']:
+                # What is left of the change when the lift first sees it is within its
+                # slow band (a target set where the boom stands: the sensors' noise and the
+                # ground): the wings take it, the lift stays banded. Linear for the settle
+                # time it would only answer the ground, and hold on the slow band for
+                # minutes what it took.
+                q, self._lift_settled_s = 0.0, LIFT_SETTLE_S
+            self._step_seen = True
             self._step_left_m = q
         if q:
             fed[2:] = dec.modes(heights - target + q, valid, cylinder_modes)[2:]
