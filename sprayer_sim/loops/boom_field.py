@@ -356,10 +356,23 @@ FIVE_FIELD_TUNED = {'kp': 0.598667271448791, 'ki': 0.9890602759582198,
 #: at 0.6 it is within 7 % of per_wing's in 1-3 Hz, and 0.6-0.85 score alike on the
 #: tuning's seeds 10-12 (the least of them: the least stiff on the short waves).
 FIVE_WING_GAIN_SCALE = 0.6
+#: The three-sensor layout's settings (docs/boom-field-courses.md#three-sensors-at-per_wing):
+#: nothing of a deviation within the lift's and the roll's slow bands, and with the roll on
+#: the heights (:data:`LAYOUT_ROLL_SETTINGS`) the roll at its floor. Three sensors see the
+#: ground at the tips and the centre only, where per_wing's wings and the chassis already
+#: follow it: the lift's share within its band moved the whole boom for the wings to follow
+#: back, and the roll re-centring the wings' fold through the 0.15 Hz pendulum cost 1.5-2.5
+#: mm RMSD on the undulating course. Beyond the lift's band (a ridge, a riser) the lift
+#: acts at full gain.
+THREE_SET = {'band_gain': 0.0}
+#: A layout's settings for one roll sensing, over the layout's: the three-sensor roll on
+#: the heights at its floor (the IMUs' roll keeps its gain: it measures the frame against
+#: the slope, not the tips' fold).
+LAYOUT_ROLL_SETTINGS = {('three', 'heights'): {'roll_gain_scale': 0.001}}
 #: The sensor layouts [m] and the full controller's settings for each: 'three' (both tips
-#: and the centre, the default) and 'five' (one more at each wing's middle, 6 m out;
-#: FIVE_HAND_SET with the field PSO's gains, the wings at FIVE_WING_GAIN_SCALE).
-SENSOR_LAYOUTS = {'three': ((-12.0, 0.0, 12.0), {}),
+#: and the centre, the default; THREE_SET) and 'five' (one more at each wing's middle, 6 m
+#: out; FIVE_HAND_SET with the field PSO's gains, the wings at FIVE_WING_GAIN_SCALE).
+SENSOR_LAYOUTS = {'three': ((-12.0, 0.0, 12.0), THREE_SET),
                   'five': ((-12.0, -6.0, 0.0, 6.0, 12.0),
                            dict(FIVE_HAND_SET, **dict(FIVE_FIELD_TUNED,
                                                       wing_gain_scale=FIVE_WING_GAIN_SCALE)))}
@@ -371,13 +384,15 @@ def make_controller(name, sensor_y_m, limits=BoomHydraulics(), roll_sensing='hei
                     layout='three', controller_config=None):
     """The controller of a :data:`CONTROLLERS` name for a boom's sensors [m], knowing the
     hydraulic ``limits`` (a BoomHydraulics); the full controller's ``roll_sensing``, its
-    settings for a :data:`SENSOR_LAYOUTS` ``layout`` and over them ``controller_config``
-    (FULL_BOOM_PARAMS values by name, e.g. a tuning's)."""
+    settings for a :data:`SENSOR_LAYOUTS` ``layout`` (and :data:`LAYOUT_ROLL_SETTINGS`' for
+    the layout and ``roll_sensing``) and over them ``controller_config`` (FULL_BOOM_PARAMS
+    values by name, e.g. a tuning's)."""
     if name == 'full':
         return FullBoomController(dict(limits.as_config(), roll_sensing=roll_sensing,
                                        sensor_y_m=tuple(float(y) for y in sensor_y_m),
-                                       **dict(SENSOR_LAYOUTS[layout][1],
-                                              **(controller_config or {}))))
+                                       **{**SENSOR_LAYOUTS[layout][1],
+                                          **LAYOUT_ROLL_SETTINGS.get((layout, roll_sensing), {}),
+                                          **(controller_config or {})}))
     if name == 'per_wing':              # today's loop, told its wing cylinder's limits
         return PerWingController(wing_limit_config(limits), sensor_y_m=sensor_y_m)
     if name == 'passive_roll':
