@@ -54,10 +54,10 @@ def test_ridge_sentences(runs, table):
     r = {(row['kmh'], row['controller']): row for row in rows_where(table, terrain='ridge')}
     for v in (8, 15):
         assert r[v, 'full']['contacts'] == r[v, 'per_wing']['contacts'] == 0
-    assert (r[8, 'full']['min'], r[15, 'full']['min']) == (0.090, 0.092)
+    assert (r[8, 'full']['min'], r[15, 'full']['min']) == (0.083, 0.091)
     assert (r[8, 'per_wing']['min'], r[15, 'per_wing']['min']) == (0.029, 0.094)
-    assert (r[8, 'full']['rmsd'], r[8, 'per_wing']['rmsd']) == (0.231, 0.237)
-    assert (r[15, 'full']['rmsd'], r[15, 'per_wing']['rmsd']) == (0.227, 0.231)
+    assert (r[8, 'full']['rmsd'], r[8, 'per_wing']['rmsd']) == (0.228, 0.237)
+    assert (r[15, 'full']['rmsd'], r[15, 'per_wing']['rmsd']) == (0.225, 0.231)
     assert r[8, 'passive_roll']['contacts'] > 0 and r[8, 'passive_roll']['contact_s'] == 2.74
     assert r[8, 'passive_roll']['min'] == -0.327
     assert r[15, 'passive_roll']['contacts'] == 0 and r[15, 'passive_roll']['min'] == 0.022
@@ -74,13 +74,13 @@ def test_limits_halved_and_doubled_sentences(runs):
     rows = pipe_table(runs, 'nozzle [m] / ground contacts')
     t = {(r['km/h'], r['flows']): r for r in rows}
     names = ('full', 'per_wing', 'passive_roll')
-    # Halved: both controlled booms touch at 8 km/h, deeper than the passive boom; per_wing
+    # Halved: both controlled booms touch at 8 km/h, deeper than the passive boom; full
     # has the lower RMSD there; at 26 km/h all three touch.
     half8 = t[8.0, 0.5]
     assert half8['full'][2] > 0 and half8['per_wing'][2] > 0
     assert half8['full'][1] < half8['passive_roll'][1] and \
         half8['per_wing'][1] < half8['passive_roll'][1]
-    assert half8['per_wing'][0] < half8['full'][0]
+    assert half8['full'][0] < half8['per_wing'][0]
     assert all(t[26.0, 0.5][n][2] > 0 for n in names)
     # Doubled: per_wing touches at 8 and 26 km/h, full nowhere; full has the lower RMSD of
     # the two at every speed, but at 26 km/h passive_roll's is lower still.
@@ -137,8 +137,10 @@ def test_courses_goal_table_is_the_tables_and_its_reading(courses):
         assert g['full below passive_roll %'] >= 40
         if full <= 0.85 * wing:          # the goal's 15 %, unrounded
             met.append((variant, v))
-        if variant[0] == 'three':
-            assert -9 <= g['full below per_wing %'] <= -4
+        if variant == ('three', 'heights'):          # at per_wing
+            assert g['full below per_wing %'] == 0 and abs(full - wing) <= 1e-4 + 1e-9
+        elif variant[0] == 'three':                     # the IMUs' roll above it
+            assert -4 <= g['full below per_wing %'] <= -3
     assert met == [(('five', 'heights'), 15.0), (('five', 'heights'), 26.0),
                    (('five', 'imu'), 15.0)]
     pct = {(g['roll sensing'], g['km/h']): (g['full below per_wing %'],
@@ -166,8 +168,8 @@ def test_courses_goal_table_is_the_tables_and_its_reading(courses):
 def test_courses_reading_sentences(courses):
     text, t = courses
     # the IMU roll on the side slope
-    for v, (imu, heights) in {8.0: (0.0067, 0.0117), 15.0: (0.0094, 0.0120),
-                              26.0: (0.0146, 0.0140)}.items():
+    for v, (imu, heights) in {8.0: (0.0065, 0.0120), 15.0: (0.0092, 0.0122),
+                              26.0: (0.0144, 0.0139)}.items():
         assert rmsd(t, ('three', 'imu'), 'side_slope', v, 'full') == imu
         assert rmsd(t, ('three', 'heights'), 'side_slope', v, 'full') == heights
     # 'on the undulating course it changes full's RMSD by at most 3 mm either way; with
@@ -178,14 +180,14 @@ def test_courses_reading_sentences(courses):
         d = rmsd(t, ('five', 'imu'), 'undulating', v, 'full') - \
             rmsd(t, ('five', 'heights'), 'undulating', v, 'full')
         assert 0.0009 - 1e-9 <= d <= 0.0020 + 1e-9
-    # the terraces: five sensors below per_wing, three within 1.2 mm above it
+    # the terraces: five sensors below per_wing, three within 0.1 mm of it
     for v, (five, wing) in {8.0: (0.0354, 0.0428), 15.0: (0.0353, 0.0414),
                             26.0: (0.0540, 0.0548)}.items():
         assert rmsd(t, ('five', 'heights'), 'terraces', v, 'full') == five
         assert rmsd(t, ('five', 'heights'), 'terraces', v, 'per_wing') == wing
         d = rmsd(t, ('three', 'heights'), 'terraces', v, 'full') - \
             rmsd(t, ('three', 'heights'), 'terraces', v, 'per_wing')
-        assert 0.0 < d <= 0.0012 + 1e-9
+        assert abs(d) <= 0.0001 + 1e-9
     # 'with the field PSO's 1.25 (its column below) they were 0.0347, 0.0348 and 0.0414 m'
     pso = [r['field_pso'] for r in variants(text) if r['terrain'] == 'terraces']
     assert pso == [0.0347, 0.0348, 0.0414]
@@ -454,8 +456,8 @@ def tuning(repo):
 def test_tuning_three_sensor_layout_not_adopted(tuning, table, courses):
     """boom-field-tuning.md's three-sensor tuning: below per_wing on the undulating course
     at every speed (the figures quoted) and on the terraces, its tips below per_wing's;
-    1.3 mm above the defaults on the random field at 26 km/h; touching the ridge at 15 and
-    26 km/h where the defaults (boom-field-runs.md's table) do not."""
+    3.0 mm above --sensors three's full on the random field at 26 km/h; touching the ridge
+    at 15 and 26 km/h where --sensors three (boom-field-runs.md's table) does not."""
     text, defaults = tuning
     tuned = command_table(text, 'sprayer-boom-field --table --terrains undulating,terraces,'
                           'side_slope,random --runs 3 --target-m 0.7 --controller-params '
@@ -474,7 +476,7 @@ def test_tuning_three_sensor_layout_not_adopted(tuning, table, courses):
         [0.0299, 0.0288, 0.0311, 0.0310, 0.0305, 0.0315]
     d = one(tuned, terrain='random', kmh=26.0, controller='full')['rmsd'] - \
         one(defaults, terrain='random', kmh=26.0, controller='full')['rmsd']
-    assert d == pytest.approx(0.0013, abs=1e-9)
+    assert d == pytest.approx(0.0030, abs=1e-9)
     touched = [v for v in (8, 15, 26)
                if one(ridge, terrain='ridge', kmh=v, controller='full')['contacts'] > 0]
     assert touched == [15, 26]
@@ -484,8 +486,8 @@ def test_tuning_three_sensor_layout_not_adopted(tuning, table, courses):
 
 def test_tuning_three_sensor_relative_not_adopted(tuning, table, courses):
     """The relative three-sensor tuning: below per_wing on the undulating course and below
-    the defaults on both courses at 15 and 26 km/h, within 1 mm of per_wing on the random
-    field; touching the ridge at every speed, per_wing not at 8 and 15 km/h."""
+    --sensors three's full there, within 1 mm above per_wing on the random field; touching
+    the ridge at every speed, per_wing not at 8 and 15 km/h."""
     text, defaults = tuning
     tuned = command_table(text, 'sprayer-boom-field --table --terrains undulating,random '
                           '--speeds 15,26 --runs 3 --target-m 0.7 --controller-params '
@@ -498,7 +500,6 @@ def test_tuning_three_sensor_relative_not_adopted(tuning, table, courses):
         assert round(100 * (1 - full / wing)) == pct
         assert full < rmsd(courses[1], ('three', 'heights'), 'undulating', v, 'full')
         rand = one(tuned, terrain='random', kmh=v, controller='full')['rmsd']
-        assert rand < one(defaults, terrain='random', kmh=v, controller='full')['rmsd']
         assert 0.0 < rand - one(tuned, terrain='random', kmh=v,
                                 controller='per_wing')['rmsd'] <= 0.001 + 1e-9
     for v in (8, 15, 26):
@@ -571,21 +572,38 @@ def test_courses_wings_on_short_waves(courses):
     assert SENSOR_LAYOUTS['five'][1]['wing_gain_scale'] == 0.6
 
 
-def test_courses_three_sensors_never_below_per_wing(courses):
-    """'Taking them out (the roll at its floor, the lift behind the 3 s ground filter)
-    brings full to within 0.3 mm of per_wing on both courses, never below it': the printed
-    three-sensor variants; the defaults 4-9 % above on the undulating course."""
+def test_courses_three_sensors_at_per_wing(courses):
+    """'Three sensors at per_wing': the per-loop rows (the roll's cost on the undulating
+    course, the lift band's on the random field, the start's fix), full at per_wing on
+    every course of the 0.7 m table and below it on the ridge, the bound's figures."""
     import re
-    text, _ = courses
+    text, tables = courses
+    section = text[text.index('### Three sensors at per_wing'):
+                   text.index('## The five-sensor layout tuned')]
     rows = {m[1].strip(): [float(x) for x in m[2].split()] for m in re.finditer(
-        r'^  (per_wing|full(?:, [a-z0-9. ]+?)?) {2,}(0\.\d{4} 0\.\d{4} 0\.\d{4} 0\.\d{4})$',
-        text, re.M)}
-    assert set(rows) == {'per_wing', 'full', 'full, roll at 0.001', 'full, lift filter 3 s',
-                         'full, both'}
-    wing = rows['per_wing']
-    for name, r in rows.items():
-        assert all(a >= b for a, b in zip(r, wing)), name       # never below
-    assert all(0.0 <= a - b <= 0.0003 + 1e-9 for a, b in zip(rows['full, both'], wing))
-    assert all(1.04 <= a / b <= 1.09 for a, b in zip(rows['full'][2:], wing[2:]))
-    assert 'brings `full` to\n  within 0.3 mm of `per_wing` on both courses, never below it' \
-        in text
+        r'^(per_wing|full(?:, [a-z0-9. ()]+?)?) {2,}(0\.\d{4} 0\.\d{4} 0\.\d{4} 0\.\d{4})$',
+        section, re.M)}
+    assert set(rows) == {'per_wing', 'full', 'full, roll 0.05', 'full, band gain 0.02',
+                         'full, both (before)'}
+    assert rows['full'] == rows['per_wing']
+    roll = [round(a - b, 4) for a, b in zip(rows['full, roll 0.05'], rows['full'])]
+    assert roll == [0.0, 0.0, 0.0023, 0.0014] and 'cost 2.3 and 1.4 mm' in section
+    band = [round(a - b, 4) for a, b in zip(rows['full, band gain 0.02'], rows['full'])]
+    assert band == [0.0, 0.0001, 0.0, 0.0]
+    assert rows['full, both (before)'][:2] == [0.0245, 0.0261]
+    assert 'from 0.0261 and 0.0277 m to 0.0245 and 0.0261 m' in section
+    for r in rows_where(tables['three', 'heights'], controller='full'):
+        wing = one(tables['three', 'heights'], terrain=r['terrain'], kmh=r['kmh'],
+                   controller='per_wing')
+        assert abs(r['rmsd'] - wing['rmsd']) <= 1e-4 + 1e-9
+    ridge = command_table(section, 'sprayer-boom-field --table --terrains ridge --runs 3 '
+                          '--target-m 0.7 --sensors three', COURSES)
+    full, wing = ([one(ridge, terrain='ridge', kmh=v, controller=n)['rmsd']
+                   for v in (8.0, 15.0, 26.0)] for n in ('full', 'per_wing'))
+    assert full == [0.2260, 0.2205, 0.2661] and wing == [0.2358, 0.2294, 0.2828]
+    floors = {float(m[1]): [float(x) for x in m.groups()[1:]] for m in re.finditer(
+        r"^  (15|26) km/h: per_wing ([\d.]+) m, through the sensors, per_wing's frame "
+        r"([\d.]+) m, the frame on the tips' line ([\d.]+) m, the best roll \(every nozzle "
+        r"known\) ([\d.]+) m$", section, re.M)}
+    assert floors == {15.0: [0.0305, 0.0250, 0.0231, 0.0186],
+                      26.0: [0.0315, 0.0289, 0.0303, 0.0186]}

@@ -358,17 +358,17 @@ FIVE_FIELD_TUNED = {'kp': 0.598667271448791, 'ki': 0.9890602759582198,
 FIVE_WING_GAIN_SCALE = 0.6
 #: The three-sensor layout's settings (docs/boom-field-courses.md#three-sensors-at-per_wing):
 #: nothing of a deviation within the lift's and the roll's slow bands, and with the roll on
-#: the heights (:data:`LAYOUT_ROLL_SETTINGS`) the roll at its floor. Three sensors see the
-#: ground at the tips and the centre only, where per_wing's wings and the chassis already
-#: follow it: the lift's share within its band moved the whole boom for the wings to follow
-#: back, and the roll re-centring the wings' fold through the 0.15 Hz pendulum cost 1.5-2.5
-#: mm RMSD on the undulating course. Beyond the lift's band (a ridge, a riser) the lift
-#: acts at full gain.
+#: the heights the roll off (:data:`LAYOUT_ROLL_SETTINGS`). Three sensors see the ground at
+#: the tips and the centre only, where per_wing's wings and the chassis already follow it:
+#: the lift's share within its band moved the whole boom for the wings to follow back, and
+#: the roll re-centring the wings' fold through the 0.15 Hz pendulum cost 1.5-2.5 mm RMSD on
+#: the undulating course. Beyond the lift's band (a ridge, a riser) the lift acts at full
+#: gain.
 THREE_SET = {'band_gain': 0.0}
 #: A layout's settings for one roll sensing, over the layout's: the three-sensor roll on
-#: the heights at its floor (the IMUs' roll keeps its gain: it measures the frame against
-#: the slope, not the tips' fold).
-LAYOUT_ROLL_SETTINGS = {('three', 'heights'): {'roll_gain_scale': 0.001}}
+#: the heights off, its scale at the parameter's floor (the IMUs' roll keeps its gain: it
+#: measures the frame against the slope, not the tips' fold).
+LAYOUT_ROLL_SETTINGS = {('three', 'heights'): {'roll_gain_scale': 1e-4}}
 #: The sensor layouts [m] and the full controller's settings for each: 'three' (both tips
 #: and the centre, the default; THREE_SET) and 'five' (one more at each wing's middle, 6 m
 #: out; FIVE_HAND_SET with the field PSO's gains, the wings at FIVE_WING_GAIN_SCALE).
