@@ -361,7 +361,7 @@ FIVE_WING_GAIN_SCALE = 0.6
 #: the heights the roll off (:data:`LAYOUT_ROLL_SETTINGS`). Three sensors see the ground at
 #: the tips and the centre only, where per_wing's wings and the chassis already follow it:
 #: the lift's share within its band moved the whole boom for the wings to follow back, and
-#: the roll re-centring the wings' fold through the 0.15 Hz pendulum cost 1.5-2.5 mm RMSD on
+#: the roll re-centring the wings' fold through the 0.15 Hz pendulum cost 1.4-2.3 mm RMSD on
 #: the undulating course. Beyond the lift's band (a ridge, a riser) the lift acts at full
 #: gain.
 THREE_SET = {'band_gain': 0.0}
