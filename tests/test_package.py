@@ -16,6 +16,7 @@ from rclpy.parameter import Parameter
 
 from sprayer_control.boom.controller import BOOM_CONTROLLER_PARAMS
 from sprayer_control.boom.full_supervisor import FULL_BOOM_SUPERVISOR_PARAMS
+from sprayer_control.boom.layouts import layout_parameters
 from sprayer_control.common.params import defaults
 from sprayer_control.flow.supervisor import FLOW_SUPERVISOR_PARAMS
 from sprayer_control.nodes.boom_controller import BoomControllerNode
@@ -118,17 +119,23 @@ def test_invalid_startup_parameters_fail_with_a_reason(colcon_install, param, re
     assert 'Traceback' not in proc.stdout + proc.stderr
 
 
-@pytest.mark.parametrize('node_cls, specs, files', [
-    (FlowControllerNode, FLOW_SUPERVISOR_PARAMS, ['flow.yaml']),
-    (FlowPlantNode, FLOW_PLANT_PARAMS, ['flow.yaml', 'flow_sim.yaml']),
-    (BoomControllerNode, BOOM_CONTROLLER_PARAMS, ['boom.yaml']),
-    (BoomPlantNode, BOOM_PLANT_PARAMS, ['boom.yaml', 'boom_sim.yaml']),
-    (UltrasonicSensorNode, ULTRASONIC_PARAMS, ['boom_sim.yaml']),
-    (FullBoomControllerNode, FULL_BOOM_SUPERVISOR_PARAMS, ['full_boom.yaml']),
-    (FullBoomPlantNode, FULL_BOOM_PLANT_PARAMS, ['full_boom.yaml', 'full_boom_sim.yaml']),
+@pytest.mark.parametrize('node_cls, specs, files, layout', [
+    (FlowControllerNode, FLOW_SUPERVISOR_PARAMS, ['flow.yaml'], None),
+    (FlowPlantNode, FLOW_PLANT_PARAMS, ['flow.yaml', 'flow_sim.yaml'], None),
+    (BoomControllerNode, BOOM_CONTROLLER_PARAMS, ['boom.yaml'], None),
+    (BoomPlantNode, BOOM_PLANT_PARAMS, ['boom.yaml', 'boom_sim.yaml'], None),
+    (UltrasonicSensorNode, ULTRASONIC_PARAMS, ['boom_sim.yaml'], None),
+    (FullBoomControllerNode, FULL_BOOM_SUPERVISOR_PARAMS, ['full_boom.yaml'], 'three'),
+    (FullBoomControllerNode, FULL_BOOM_SUPERVISOR_PARAMS, ['full_boom_five.yaml'], 'five'),
+    (FullBoomPlantNode, FULL_BOOM_PLANT_PARAMS, ['full_boom.yaml', 'full_boom_sim.yaml'], None),
 ])
 def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
-        repo, node_cls, specs, files):
+        repo, node_cls, specs, files, layout):
+    """Each file loads, and sets the declarations' defaults; the full-boom controller's
+    files its sensor layout's settings over them (sprayer_control/boom/layouts.py)."""
+    expected = defaults(specs)
+    if layout:
+        expected.update(layout_parameters(layout))
     args = ['--ros-args']
     for f in files:
         args += ['--params-file', str(repo / 'config' / f)]
@@ -136,7 +143,7 @@ def test_default_yaml_loads_with_the_ros_parser_and_matches_the_declarations(
     rclpy.init(args=args, context=context, domain_id=pick_domain_id())
     try:
         node = node_cls(context=context)
-        for name, default in defaults(specs).items():
+        for name, default in expected.items():
             if default == ():
                 continue        # an empty list cannot be typed in a parameter file: unset
             value = node.get_parameter(name).value
