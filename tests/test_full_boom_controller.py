@@ -12,6 +12,7 @@ from sprayer_control.boom.full_controller import (FULL_BOOM_PARAMS, FullBoomCont
                                                   loop_configs, LOOPS, ModeDecomposition,
                                                   select_echo, sensitivity_factor)
 from sprayer_control.boom.full_supervisor import FullBoomSupervisor
+from sprayer_control.boom.layouts import layout_settings
 from sprayer_control.boom.model import LIFT_GAIN, PendulumSuspension, SEED_PID
 from sprayer_control.common.health import ERROR, OK, WARN
 from sprayer_control.common.params import defaults
@@ -665,3 +666,28 @@ def test_a_target_set_where_the_boom_stands_is_no_step_for_the_lift():
     stepped.set_target(0.9)
     banded = _drive(FullBoomController({'height_setpoint_m': 0.9}), heights, cylinders)
     assert np.abs(_drive(stepped, heights, cylinders)[:, 0] - banded[:, 0]).max() > 0.1
+
+
+@pytest.mark.parametrize('how', ['set_target', 'reconfigure'])
+def test_a_small_change_once_the_lift_regulates_is_the_lifts(how):
+    """Three sensors' settings (no gain within the slow bands): once the lift has regulated
+    at 0.7 m, the operator's 2.5 cm raise (a console's height step), set or reconfigured,
+    is a step for the lift: with the boom still at 0.7 m its valve opens to raise (more
+    than half the inner P's answer, kph 3.25 V/m, to a 2.5 cm cylinder error) and never
+    lowers. Taken as a target where the boom stands, the banded lift saw the 2.5 cm jump
+    of its fed height as a derivative kick and lowered (-0.46 V)."""
+    config = dict(layout_settings('three'), height_setpoint_m=0.7)
+    full = FullBoomController(config)
+    steps = 200
+    heights = np.full((2 * steps, 3), 0.7)
+    cylinders = np.zeros((2 * steps, 4))
+    before = _drive(full, heights[:steps], cylinders[:steps])
+    assert np.abs(before[-1]).max() < 1e-9          # at its target: every valve shut
+    if how == 'set_target':
+        full.set_target(0.725)
+    else:
+        full.apply(FullBoomController.prepare(dict(config, height_setpoint_m=0.725)))
+    assert full.target_m == 0.725
+    after = _drive(full, heights[steps:], cylinders[steps:])
+    assert after[0, 0] > 0.5 * 3.25 * 0.025
+    assert after[:, 0].min() >= 0.0

@@ -577,6 +577,7 @@ class FullBoomController(Reconfigurable):
         self._lift_settled_s = math.inf     # time within the settle band; inf: banded
         self._step_left_m = 0.0             # the target change the lift has still to make
         self._step_seen = True              # the lift has seen the last change
+        self._lift_started = False          # the lift has regulated on a reading
         self._manual_ref = [None] * 4
         self._override_since = [None] * 4   # the first control instant of the command [ns]
         self._override_events = [set() for _ in LOOPS]  # limits met since the last health
@@ -621,8 +622,10 @@ class FullBoomController(Reconfigurable):
         if tuple(tuning.config['sensor_y_m']) != tuple(self.config['sensor_y_m']) or \
                 tuning.config['canopy_window'] != self.config['canopy_window']:
             raise ValueError('sensor_y_m and canopy_window are read-only')
+        before = self.target_m
         for ctrl, t in zip(self.loops, tuning.loops):
             ctrl.apply(t)
+        self._target_changed(before)
         for cond in self.sensors:
             cond.reconfigure(tuning.rules)
         for cond in self.cylinders:
@@ -637,11 +640,16 @@ class FullBoomController(Reconfigurable):
         before = self.target_m
         for ctrl in self.loops:
             ctrl.set_setpoint(height_m)
-        if self.target_m != before:         # the operator's change: the lift takes it whole
+        self._target_changed(before)
+        return self.target_m
+
+    def _target_changed(self, before):
+        """A target now other than ``before`` [m] (set, or a reconfigured
+        ``height_setpoint_m``) is the operator's change: the lift takes it whole."""
+        if self.target_m != before:
             self._lift_settled_s = 0.0
             self._step_left_m += self.target_m - before
             self._step_seen = False
-        return self.target_m
 
     @property
     def target_m(self):
@@ -790,12 +798,13 @@ class FullBoomController(Reconfigurable):
         q = self._step_left_m
         if q and not math.isnan(lift):
             q = math.copysign(min(abs(q), max(0.0, -lift * math.copysign(1.0, q))), q)
-            if not self._step_seen and abs(q) <= c['lift_band_m']:
-                # What is left of the change when the lift first sees it is within its
-                # slow band (a target set where the boom stands: the sensors' noise and the
-                # ground): the wings take it, the lift stays banded. Linear for the settle
-                # time it would only answer the ground, and hold on the slow band for
-                # minutes what it took.
+            if not (self._step_seen or self._lift_started) and abs(q) <= c['lift_band_m']:
+                # Before the lift has regulated, what is left of the change when it first
+                # sees it is within its slow band (a target set where the boom stands: the
+                # sensors' noise and the ground): the wings take it, the lift stays banded.
+                # Linear for the settle time it would only answer the ground, and hold on
+                # the slow band for minutes what it took. Once it has regulated, a change
+                # is the operator's, however small: the lift makes it.
                 q, self._lift_settled_s = 0.0, LIFT_SETTLE_S
             self._step_seen = True
             self._step_left_m = q
@@ -843,6 +852,7 @@ class FullBoomController(Reconfigurable):
             raise_now = k != 1 and bool(np.any(close & serving_all[k]))
             steps.append(ctrl.step(h, cyl[k], max(float(age), 0.0), too_close=raise_now))
             self._stepped[k] = cyl[k] is not None
+            self._lift_started |= k == 0 and h is not None and cyl[k] is not None
         for k, (seen, s) in enumerate(zip(self._modes_seen, steps)):
             last_mode = self.last.steps[k].mode if self.last is not None else None
             if s.mode in self.episodes[LOOPS[k]] and s.mode != last_mode:
