@@ -5,7 +5,7 @@ sprayer_control/boom/layouts.py; the crossings of docs/boom-field-courses.md bui
 controller from the same settings (sprayer_sim.loops.boom_field.make_controller). Here the
 file, read as text, goes through the node's own supervisor and must give the controller the
 crossings measured, and the three-sensor file must not be the parameters' bare defaults
-(their band gain and roll cost 1.4-2.3 mm RMSD on the undulating course).
+(their roll on the heights cost 1.4-2.3 mm RMSD on the undulating course).
 """
 
 from pathlib import Path

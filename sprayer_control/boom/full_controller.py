@@ -37,11 +37,16 @@ The coupling between them is handled by :class:`ModeDecomposition`:
   slow by a band (:func:`banded`): a deviation within ±``lift_band_m`` (±``roll_band_m``)
   counts ``band_gain`` of itself (0.02), beyond it every further metre whole, so small
   deviations (the roughness the chassis and the wings already follow) barely move them and
-  large ones (a ridge, a slope) get the full loop; the loop still settles on its target.
-  A target change is the operator's, not the ground's: the lift takes it linearly until
-  2 s after it has made it (its deviation through zero), and the wings regulate to the target
-  less what the lift has still to make of the change (it only shrinks), so they do not
-  fold for it.
+  large ones (a ridge, a slope) get the full loop; with a band gain above 0 the loop still
+  settles on its target, slowly. At ``band_gain`` 0 (the three sensors' file,
+  config/full_boom.yaml) the band is a dead zone: the lift leaves the centre wherever it
+  is within ±``lift_band_m`` of the target once it is banded (the wings still hold the
+  tips). A target change is the operator's, not the ground's: the lift takes it linearly
+  until 2 s after it has made it (its deviation through zero), and the wings regulate to
+  the target less what the lift has still to make of the change (it only shrinks), so
+  they do not fold for it. Before the lift has regulated, a change whose rest is within
+  the lift's band when the lift first sees it is where the boom already stands: the wings
+  take it, the lift stays banded.
 * Decoupling: each loop's measurement is ``e = D d + P m``, with ``m`` the modes the
   cylinders' positions set (static kinematics) and ``P = I - D H`` for the lift and the
   roll (zero for the wings). If the sensors see ``d = H m + g`` (g: the ground's and
@@ -251,8 +256,9 @@ def sensitivity_factor(sensitivity):
 
 def banded(deviation_m, band_m, gain):
     """A deviation [m] through a slow band: within ±``band_m`` it counts ``gain`` of
-    itself, beyond it every further metre counts whole (continuous, odd, zero only at
-    zero, so a loop on it still settles on its target)."""
+    itself, beyond it every further metre counts whole (continuous and odd; with ``gain``
+    above 0 zero only at zero, so a loop on it still settles on its target; at 0 a dead
+    zone of ±``band_m``)."""
     inner = min(max(deviation_m, -band_m), band_m)
     return gain * inner + (deviation_m - inner)
 
