@@ -367,3 +367,46 @@ def test_a_switch_this_loop_commands_counts_at_the_instant_nearer_its_valves(
     sup.plan = Plan()
     _, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 4, latency_s)
     assert list(states) == [on] * first_three + [three] * (4 - first_three)
+
+
+@pytest.mark.parametrize('stamp_s, after, nozzles', [
+    (1.1, 'off', [0, 0, 0, 0]), (1.0, 'off', [0, 0, 0, 0]), (0.85, 'on', [14] * 4)])
+def test_without_anything_ahead_a_switch_counts_at_the_instant_nearer_its_valves(
+        stamp_s, after, nozzles):
+    # Valves of 0.45 s (not a whole number of the 0.3 s period), nothing known ahead (no
+    # plan, no map): the feedforward's fallback. The first section (4 nozzles) sprays;
+    # closing everything at 1.1 s (1.0 s) the valves close at 1.55 s (1.45 s), nearer the
+    # instant 1.5 s than 1.8 s: from this instant (1.2 s) on, none open at 1.5, 1.8, 2.1,
+    # 2.4 s, as the needs ahead count it with the same command planned. Opening the whole
+    # boom (14 nozzles) at 0.85 s the valves open at 1.3 s, nearer 1.2 s than 1.5 s: all
+    # 14 count from this instant. Counted at the instant after the switch, the closing
+    # would keep 4 open at 1.5 s and the opening 4 for this instant and every one ahead.
+    spec = load_sprayer('seed_rig')
+    sup = make_supervisor(sprayer_config(spec, section_latency_s=0.45), 'gpc_preview')
+    ts_s = spec.sample_time_s
+    ts = int(round(ts_s * 1e9))
+    one = (True, False, False, False)
+    states = (False,) * 4 if after == 'off' else (True,) * 4
+    told = []
+    set_context = sup.flow.controller.set_context
+
+    def spy(needs, nozzles, *args):
+        told.append(list(nozzles))
+        set_context(needs, nozzles, *args)
+
+    sup.flow.controller.set_context = spy
+    stamp = int(round(stamp_s * 1e9))
+    for k in (1, 2, 3, 4):
+        if (k - 1) * ts < stamp <= k * ts:
+            sup.on_sections(k * ts, stamp, states)
+        sup.on_sections(k * ts, k * ts, one if k * ts < stamp else states)
+        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
+        sup.control(k * ts)
+    assert told[-1][:4] == nozzles
+
+    # The section control's plan from this instant (the command already received), the
+    # whole boom reopened at 2.9 s (valves at 3.35 s, counted at 3.3 s) so that something
+    # sprays ahead.
+    sup.plan = SwitchPlan(4 * ts_s, states, [(2.9, (True,) * 4)])
+    _, ahead = sup.needs_ahead(4 * ts, 8.0, 200.0, 8, 0.45, lead=True)
+    assert [spec.layout.open_nozzles(s) for s in ahead] == nozzles + [nozzles[-1]] * 2 + [14] * 2

@@ -532,16 +532,13 @@ class RateSupervisor(Reconfigurable):
             return None
         ts = self.flow.config['sample_time_s']
         times = t_ns * 1e-9 + ts * np.arange(1, n + 1)
-        near_s = 0.5 * ts - 1e-6 if latency_s > 0.0 else 0.0
         speeds = states = rates = None
         if self.plan is not None:
             speeds = self.plan.speeds_kmh(times)
             # The section valves switch ``latency_s`` after the command, which goes out at
             # the first control instant at or after the planned switch: the section
-            # control's own (a plan of ``command_instants``), else this loop's. A switch
-            # between two instants counts at the nearer one (one on an instant, at that
-            # one).
-            commanded = times - latency_s + near_s
+            # control's own (a plan of ``command_instants``), else this loop's.
+            commanded = times - self.command_lead_s(latency_s)
             if latency_s > 0.0 and not getattr(self.plan, 'command_instants', False):
                 commanded = np.floor(commanded / ts + 1e-6) * ts
             states = self.plan.sections(commanded)
@@ -558,8 +555,7 @@ class RateSupervisor(Reconfigurable):
         if states is None:
             # Nothing planned: the commands stay as they are, and those already issued take
             # effect a latency after they went out.
-            states = [self.commanded_at(int(round((t - latency_s + near_s) * 1e9)))
-                      if t - latency_s + near_s <= t_ns * 1e-9 else self.states for t in times]
+            states = self.in_force(t_ns, range(1, n + 1), latency_s)
         if self.prescription is not None and self.pose is not None:
             # Ahead on the path: the heading held, at the planned (else the present) speeds.
             x, y, heading = self.pose
@@ -572,6 +568,25 @@ class RateSupervisor(Reconfigurable):
         rates = [rate] * n if rates is None else list(rates)
         flows = self.rate.future_flows(rates, speeds, states, lead)
         return None if flows is None else (flows, states)
+
+    def command_lead_s(self, latency_s):
+        """How long [s] before one of this loop's instants the commands in force then went
+        out at the latest, the valves switching ``latency_s`` [s] after their command: a
+        switch between two instants counts at the nearer one (midway, at the later; one on
+        an instant, at that one), the flow the valve is set for changing only at an
+        instant. Without latency, the command of the instant itself."""
+        return latency_s - (0.5 * self.flow.config['sample_time_s'] - 1e-6
+                            if latency_s > 0.0 else 0.0)
+
+    def in_force(self, t_ns, ahead, latency_s):
+        """The section states in force at the instants ``ahead`` (counts of this loop's
+        period after this instant ``t_ns`` [ns], 0 for this one; :meth:`command_lead_s`),
+        those commanded by now (:meth:`commanded_at`); one not commanded yet is taken as
+        the present one (:attr:`states`)."""
+        step_ns = int(round(self.flow.config['sample_time_s'] * 1e9))
+        lead_ns = int(round(self.command_lead_s(latency_s) * 1e9))
+        then = [t_ns + j * step_ns - lead_ns for j in ahead]
+        return [self.commanded_at(c) if c <= t_ns else self.states for c in then]
 
     def commanded_at(self, t_ns):
         """The section states commanded at ``t_ns`` [ns] (the last ones stamped at or before
@@ -631,16 +646,14 @@ class RateSupervisor(Reconfigurable):
             t_ns, speed_kmh, rate, n, c['section_latency_s'], lead=closed)
         layout = self.rate.layout
         if ahead is None:
-            now = self.commanded_at(t_ns - int(c['section_latency_s'] * 1e9))
             needs = np.full(n, target.flow_lpm if target.flow_lpm is not None else 0.0)
-            nozzles = np.full(n, layout.open_nozzles(now))
             if closed:
                 # Commanded closed, the valves still open for their latency: they close a
                 # latency after the command, not never.
-                step_ns = int(round(ts * 1e9))
-                nozzles = np.array([layout.open_nozzles(self.commanded_at(
-                    t_ns + j * step_ns - int(c['section_latency_s'] * 1e9)))
-                    for j in range(1, n + 1)])
+                states = self.in_force(t_ns, range(1, n + 1), c['section_latency_s'])
+            else:
+                states = self.in_force(t_ns, [0], c['section_latency_s']) * n
+            nozzles = np.array([layout.open_nozzles(s) for s in states])
         else:
             needs = ahead[0]
             nozzles = np.array([layout.open_nozzles(s) for s in ahead[1]])
