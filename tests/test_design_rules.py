@@ -29,6 +29,16 @@ def test_the_lambda_rule_gives_the_seed_its_own_lambda_back():
     assert SEED_KAPPA == pytest.approx(0.8537, abs=1e-4)
 
 
+@pytest.mark.parametrize('gain, factor', [(1.0, 1.0), (3.0, 0.25)])
+def test_the_lambda_rule_s_helper_scales_with_the_gain_squared_and_its_factor(gain, factor):
+    """The one λ rule the design, the retuning and plant_set_demo's grid use: the seed's own
+    horizons on the seed's model give its λ 1 back; a plant of gain g, g²; the retuning's
+    factor multiplies it."""
+    t = SEED_TUNING
+    lam = DesignRules().lam(scaled(SEED, gain), t.n2, t.nu, factor)
+    assert lam == pytest.approx(factor * gain ** 2 * t.lam, rel=1e-12)
+
+
 def test_the_seed_model_gets_nearly_the_seed_horizon():
     n2, reason = horizons(SEED)
     # answers from sample 4 (3 zeros of B, 1 of loop delay), then the 0.7608 mode decays

@@ -4,6 +4,7 @@ the plants refused whose own design meets them."""
 
 import ast
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -324,3 +325,18 @@ def test_the_tuning_grid_scores_a_tuning_as_the_retuning_does(monkeypatch):
     assert tried == 1 and ratio == pytest.approx(0.371, abs=0.001)
     assert (tuning.n2, tuning.nu, tuning.t) == (60, 1, pytest.approx((1.0, -0.99)))
     assert tuning.lam == pytest.approx(26523.6, rel=1e-5)
+
+
+def test_a_tuning_grid_with_no_stable_tuning_says_so(monkeypatch, capsys):
+    """Cut to one tuning of plant 92 whose own closed loop is unstable (N2 6, Nu 2, λ 2^-30
+    of the rule's: nearly a deadbeat law, it cancels the identified model's zero at 2.07,
+    which becomes a closed-loop pole): no tuning to report, said so and exit status 1, not
+    a crash on the missing tuning."""
+    monkeypatch.setattr(plant_set_demo, 'GRID', {'n1': (1,), 'nu': (2,), 'n2': (6,),
+                                                 'lambda_log2': (-30,), 't': ((),)})
+    assert plant_set_demo.tuning_grid(92)[1:] == (-math.inf, None)
+    with pytest.raises(SystemExit) as stop:
+        plant_set_demo.main(['--tuning-grid', '92'])
+    assert stop.value.code == 1
+    assert 'none of the 1 tunings on the grid gives plant 92 a stable loop' in \
+        capsys.readouterr().err

@@ -112,6 +112,12 @@ class DesignRules:
         if 1.0 not in self.lambda_factors or 1.0 not in self.n2_factors:
             raise ValueError('lambda_factors and n2_factors must hold 1 (the rules\' own)')
 
+    def lam(self, model, n2, nu, factor=1.0):
+        """The λ rule's weight for ``model`` (a :class:`~sprayer_control.flow.model.
+        PolyModel`) at horizon ``n2`` and ``nu`` moves [samples]: ``factor`` κ δ
+        mean(diag(H1ᵀH1)) (module docstring; ``factor`` the retuning's on it)."""
+        return factor * self.kappa * self.delta * _h1_energy(model, n2, nu)
+
 
 @dataclass(frozen=True)
 class CheckLimits:
@@ -364,7 +370,7 @@ class _Retuning:
     def tuning(self, values):
         nu, n2, factor, t1 = values
         nu = min(nu, n2)
-        lam = factor * self.rules.kappa * self.rules.delta * _h1_energy(self.model, n2, nu)
+        lam = self.rules.lam(self.model, n2, nu, factor)
         return GpcTuning(n2=n2, nu=nu, lam=lam, delta=self.rules.delta,
                          t=(1.0,) if t1 == 0.0 else (1.0, -t1))
 
@@ -445,8 +451,7 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
         raise ValueError(f'noise std must be >= 0 l/min, got {noise_std_lpm}')
     n2, n2_reason = horizons(model, rules)
     nu = min(rules.nu, n2)
-    energy = _h1_energy(model, n2, nu)
-    lam = rules.kappa * rules.delta * energy
+    lam, energy = rules.lam(model, n2, nu), _h1_energy(model, n2, nu)
     reasons = [n2_reason,
                f'Nu = {nu}, delta = {rules.delta:g} (seed 000)',
                f'lambda = {lam:.6g} = kappa {rules.kappa:.4f} x delta x mean diag(H1ᵀH1) '

@@ -30,7 +30,7 @@ from scipy.signal import lfilter
 from scipy.stats import chi2
 
 from sprayer_control.commissioning.design_rules import (
-    _h1_energy, check_design, CheckLimits, design_for, DesignRules)
+    check_design, CheckLimits, design_for, DesignRules)
 from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
 from sprayer_control.commissioning.experiment import ExperimentData
 from sprayer_control.commissioning.identification import (
@@ -295,7 +295,8 @@ def tuning_grid(k, seed=3, mix='issue', level=PLANT_SET_LEVEL, limits=CheckLimit
     """(tunings tried, the largest r* over the set's radius, its tuning) over :data:`GRID`
     for plant ``k`` (from 0) of ``seed``, identified in its own structure with an
     integrator known: whether any tuning, not only those the retuning climbs to, meets the
-    limits on its set (> 1)."""
+    limits on its set (> 1). With no tuning of the grid stable on the identified model,
+    (tried, -inf, None)."""
     plant, structure, _, data, _ = draw(seed, k, mix)
     integrating = bool(abs(sum(plant.a)) < 1e-9)
     structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
@@ -304,9 +305,8 @@ def tuning_grid(k, seed=3, mix='issue', level=PLANT_SET_LEVEL, limits=CheckLimit
     ellipsoid, rules, model = plant_ellipsoid(ident, level), DesignRules(), ident.model
     best, tried = (-math.inf, None), 0
     for n1, nu, n2, k2, roots in itertools.product(*GRID.values()):
-        lam = 2.0 ** k2 * rules.kappa * rules.delta * _h1_energy(model, n2, nu)
-        tuning = GpcTuning(n2=n2, nu=nu, lam=lam, delta=rules.delta, n1=n1,
-                           t=tuple(np.poly(roots)) if roots else (1.0,))
+        tuning = GpcTuning(n2=n2, nu=nu, lam=rules.lam(model, n2, nu, 2.0 ** k2),
+                           delta=rules.delta, n1=n1, t=tuple(np.poly(roots)) if roots else (1.0,))
         design = GpcDesign(model, tuning)
         tried += 1
         if not np.max(np.abs(design.closed_loop_poles())) < 1.0:
@@ -338,6 +338,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.tuning_grid is not None:
         tried, ratio, tuning = tuning_grid(args.tuning_grid, args.seed, args.mix, args.level)
+        if tuning is None:
+            p.exit(1, f'none of the {tried} tunings on the grid gives plant {args.tuning_grid} '
+                      f'a stable loop (on its identified model): no r* to report\n')
         print(json.dumps({'plant': args.tuning_grid, 'tunings': tried, 'largest_ratio': ratio,
                           'tuning': {'n1': tuning.n1, 'n2': tuning.n2, 'nu': tuning.nu,
                                      'lambda': tuning.lam, 't': list(tuning.t)}}, indent=1))
