@@ -227,22 +227,23 @@ def _output_error_cost(model, data, n):
 
 
 def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_the_lower_order():
-    """Plant 92 of seed 3 of issue 23's mix (the integrator, poles 0.944 and 0.361, delay
-    3, white meter noise), identified in its own structure with the integrator known (the
-    third pole at -0.58, a zero at 2.07): its own design meets the limits and the truth is
-    inside the set (0.25 of its radius), but the set, its covariance scaled x3.18, reaches
-    plants with a second root near 1 that a zero of B nearly cancels; the best tuning the
-    retuning reaches meets the phase margin only to 0.37 of the radius, and nothing is
-    written; no tuning of a grid of 4 800 reaches above 0.373 (docs/commissioning.md). The
-    ellipsoid is the first-order picture of what the record allows: the
-    plant it finds there simulates the record with 10.6 times the truth's squared error
-    (n log of the ratio 997, against the set's chi2_4 radius 9.49 x 3.18), so the record
-    rules it out. The third pole is what the record cannot place: over its own structure
-    and the lower orders at its delay the identification's rule (the fewest parameters
-    within 0.5 point of the best fit, residuals white) picks the integrator and one pole,
-    B of one coefficient, whose design is written with its own set, stable with the
-    third-order model, and meets the limits on the true plant; not on the third-order
-    set (0.27 of its radius), whose plant there the record holds nearer (26.6)."""
+    """Plant 92 of seed 3 of issue 23's mix (the integrator, poles 0.944 and 0.361, delay 3,
+    white meter noise), identified in its own structure with the integrator known (the slow
+    pole at 0.942, the fast pole 0.361 at -0.58, a zero at 2.07): its own design meets the
+    limits and the truth is inside the set (0.25 of its radius), but the set, its covariance
+    scaled x3.18, reaches plants whose two poles beside the integrator are a pair near 1
+    that a zero of B nearly cancels; the best tuning the retuning reaches meets the phase
+    margin only to 0.37 of the radius, and nothing is written; no tuning of a grid of 4 800
+    reaches above 0.373 (docs/commissioning.md). The ellipsoid is the first-order picture of
+    what the record allows: the plant it finds there simulates the record with 10.6 times
+    the truth's squared error (n log of the ratio 997, against the set's chi2_4 radius 9.49
+    x 3.18), so the record rules it out. The fast pole is what the record cannot place: over
+    its own structure and the lower orders at its delay the identification's rule (the
+    fewest parameters within 0.5 point of the best fit, residuals white) picks the
+    integrator and the slow pole (0.948), B of one coefficient, whose design is written with
+    its own set, stable with the third-order model, and meets the limits on the true plant;
+    not on the third-order set (0.27 of its radius), whose plant there the record holds
+    nearer (26.6)."""
     rng = np.random.default_rng(3)
     for _ in range(93):
         plant, structure, c = random_plant(rng, 'issue')
@@ -251,7 +252,11 @@ def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_th
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     assert ident.cov_scale == pytest.approx(3.18, abs=0.01)
-    assert np.min(np.abs(ident.model.poles() + 0.58)) < 0.005
+    # The poles beside the integrator: the slow one placed, the fast one not.
+    assert sorted(np.roots(np.polydiv(plant.a, [1.0, -1.0])[0])) == pytest.approx(
+        [0.361, 0.944], abs=5e-4)
+    assert sorted(np.roots(np.polydiv(ident.model.a, [1.0, -1.0])[0])) == pytest.approx(
+        [-0.58, 0.942], abs=5e-3)
     assert np.roots(np.trim_zeros(np.asarray(ident.model.b), 'f')) == pytest.approx(
         [2.07], abs=0.005)
     truth = plant.with_delay(1)
@@ -279,6 +284,8 @@ def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_th
     structures = own_and_lower_orders(s)
     lower = identify(data, structures=structures)
     assert lower.structure == Structure(2, 1, 5, 2, integrator=True)
+    assert np.roots(np.polydiv(lower.model.a, [1.0, -1.0])[0]) == pytest.approx(
+        [0.948], abs=5e-4)
     fits = {c.structure: c.fit_pct for c in lower.candidates}
     assert (lower.fit_pct, fits[s]) == pytest.approx((75.97, 76.32), abs=0.005)
     assert lower.fit_pct > max(fits.values()) - 0.5
