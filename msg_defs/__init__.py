@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import QuaternionStamped, TwistStamped
-from nav_msgs.msg import Odometry
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped
+from nav_msgs.msg import Odometry, Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
@@ -49,6 +49,11 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+#: Latched: reliable, transient local, keep last 1: a subscriber that starts later gets the
+#: last message published (a plan known once).
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: /clock: reliable, keep last 1 (rclpy's time source subscribes best effort, depth 1).
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
@@ -156,6 +161,14 @@ SECTION_PLAN = Topic(
     'and the states commanded then, each further row the time a change of the commands will '
     'be issued on sections/state (the valves switch a latency later) and the states commanded '
     'from then; layout.dim[0] "switches" (rows), dim[1] "time_and_states" (1 + N).')
+FIELD_GUIDANCE = Topic(
+    'field/guidance', Path, LATCHED_QOS, 'm; rad', 'once, latched (when the plan is known)',
+    'poses[i].pose.position.x/y; yaw of poses[i].pose.orientation',
+    'The guidance line: the planned path the vehicle follows (autosteer\'s: passes, turns, '
+    'headland legs) in driving order, in the map frame (header.frame_id map_frame_id). '
+    'section_controller reads the strips ahead along it while the vehicle is within '
+    'guidance_tolerance_m of it, else on the arc of the turn rate; an empty path removes '
+    'it. Published by field_drive.')
 VEHICLE_TWIST = Topic(
     'vehicle/twist', TwistStamped, SENSOR_QOS, 'm/s', 'at the speed sensor\'s rate',
     'twist.linear.x', 'Ground speed: twist.linear.x, forward in the vehicle frame (REP 103; '
@@ -284,7 +297,8 @@ CHASSIS_IMU = Topic(
 TOPICS = (FLOW_SETPOINT, FLOW_MEASURED, FLOW_VALVE_COMMAND, FLOW_TRUE, FLOW_PRESSURE,
           VALVE_POSITION,
           RATE_TARGET, RATE_BUMP, RATE_MANUAL, TANK_FILL, CONSOLE_COUNTERS,
-          SECTION_STATES, SECTION_OVERRIDE, SECTION_PLAN, VEHICLE_TWIST, VEHICLE_ODOMETRY,
+          SECTION_STATES, SECTION_OVERRIDE, SECTION_PLAN, FIELD_GUIDANCE, VEHICLE_TWIST,
+          VEHICLE_ODOMETRY,
           FALLBACK_SPEED, GNSS_FIX, GNSS_HEADING, GNSS_VELOCITY,
           BOOM_HEIGHT_SETPOINT, BOOM_HEIGHT, BOOM_CYLINDER, BOOM_VALVE_COMMAND, BOOM_TRUE_HEIGHT,
           FULL_BOOM_CYLINDERS, FULL_BOOM_VALVE_COMMANDS, BOOM_OVERRIDE, BOOM_FRAME_IMU,
@@ -546,6 +560,34 @@ def odometry_msg(stamp, frames, x_m, y_m, heading_rad, speed_m_s):
     odom.pose.pose.orientation.w = math.cos(heading_rad / 2.0)
     odom.twist.twist.linear.x = float(speed_m_s)
     return odom
+
+
+def guidance_path_msg(stamp, frame_id, points_xy):
+    """A ``field/guidance`` message: the path through ``points_xy`` [(x, y)] [m] in
+    ``frame_id``, each pose headed along its chord to the next (the last as the one
+    before)."""
+    msg = Path()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    pts = [(float(x), float(y)) for x, y in points_xy]
+    for k, (x, y) in enumerate(pts):
+        a, b = (pts[k], pts[k + 1]) if k + 1 < len(pts) else (pts[k - 1], pts[k])
+        heading = math.atan2(b[1] - a[1], b[0] - a[0]) if len(pts) > 1 else 0.0
+        pose = PoseStamped()
+        pose.pose.position.x, pose.pose.position.y = x, y
+        pose.pose.orientation.z = math.sin(heading / 2.0)
+        pose.pose.orientation.w = math.cos(heading / 2.0)
+        msg.poses.append(pose)
+    return msg
+
+
+def guidance_points(msg):
+    """(frame_id, [(x, y)] [m]) of a ``field/guidance`` message. Raises ValueError for a
+    position that is not finite."""
+    pts = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
+    if not all(math.isfinite(v) for p in pts for v in p):
+        raise ValueError(f'{FIELD_GUIDANCE.name}: a position that is not finite')
+    return msg.header.frame_id, pts
 
 
 def yaw_of(q):

@@ -13,6 +13,7 @@ import shapely.ops
 import msg_defs
 from sprayer_control.rate.controller import layout_from_config
 from sprayer_control.rate.coverage import boundary_from_geojson, CoverageMap
+from sprayer_control.rate.guidance import GuidancePath
 from sprayer_control.common.params import merged
 from sprayer_control.field.geodesy import LocalFrame
 from sprayer_control.rate.section_control import (pose_at, SECTION_CONTROL_PARAMS,
@@ -114,15 +115,29 @@ def test_the_section_controller_steps_at_its_default_period_as_in_the_field_run(
 def test_the_section_controller_switches_as_the_ros_free_core_on_the_same_poses(field_run):
     """Replayed into the ROS-free SectionControl with the node's timing (at instant t the
     pose stamped before t moved on to t by :func:`pose_at`, the operator's master switch
-    received before t), the commands are the node's at every step."""
+    received before t) and the guidance line field_drive published, the commands are the
+    node's at every step; without the guidance line they are not."""
     params = dict(field_run.params['section_controller'])
     params.pop('use_sim_time')
     params = merged(SECTION_CONTROL_PARAMS, params)
     layout = layout_from_config(params)
+    msgs = field_run.messages
+    (_, path), = msgs[msg_defs.FIELD_GUIDANCE.name]
+    frame, points = msg_defs.guidance_points(path)
+    assert frame == params['map_frame_id']
+    node, guided = _replay(field_run, params, layout, points)
+    assert node == guided
+    assert _replay(field_run, params, layout, None)[1] != node
+
+
+def _replay(field_run, params, layout, points):
+    """(the node's commands, the replay's), with the guidance line ``points`` or none."""
     coverage = CoverageMap.for_boundary(FIELD, params['coverage_resolution_m'], layout.width_m)
     core = SectionControl(layout, coverage, params['overlap_pct'],
                           params['section_open_latency_s'], params['section_close_latency_s'],
                           params['sample_time_s'], params['min_speed_kmh'])
+    if points is not None:
+        core.guidance = GuidancePath(points, params['guidance_tolerance_m'])
     msgs = field_run.messages
     odom = _by_stamp(msgs, msg_defs.VEHICLE_ODOMETRY)
     overrides = _by_stamp(msgs, msg_defs.SECTION_OVERRIDE)
@@ -144,7 +159,7 @@ def test_the_section_controller_switches_as_the_ros_free_core_on_the_same_poses(
         else:
             replay.append(core.hold(t_ns * 1e-9))
         node.append(msg_defs.section_states(msg, count))
-    assert node == replay
+    return node, replay
 
 
 def test_sections_close_off_the_field_and_open_over_unsprayed_ground(field_run):

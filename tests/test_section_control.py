@@ -504,3 +504,55 @@ def test_no_switch_is_commanded_back_before_its_valve_has_made_it(patch_m, close
         assert np.all((made - changes >= lat - 1e-9) & (made - changes <= lat + T + 1e-9)), i
         # Opened at the start; over a long patch closed and opened again.
         assert len(changes) == (3 if closes else 1), i
+
+
+class _Guide(Node):
+    def __init__(self, **kwargs):
+        super().__init__('guide', **kwargs)
+        self.path = msg_defs.publisher(self, msg_defs.FIELD_GUIDANCE)
+
+
+def test_the_node_takes_the_guidance_line_and_reads_the_strips_on_it(tmp_path):
+    """The guidance line published (latched) before the node starts reaches it: on the path
+    its health says it reads the strips on it, off it (beyond guidance_tolerance_m) that it
+    does not; a path in another frame is refused and the one it has kept; without one (the
+    other tests) it runs as before."""
+    from nav_msgs.msg import Odometry
+    boundary = tmp_path / 'field.geojson'
+    boundary.write_text(json.dumps(FIELD.__geo_interface__))
+    with SimGraph() as graph:
+        guide = graph.add(_Guide, sim_time=False)
+        guide.path.publish(msg_defs.guidance_path_msg(_time(0), 'map',
+                                                      [(0.0, 0.0), (50.0, 0.0)]))
+        rec = graph.record([msg_defs.DIAGNOSTICS])
+        node = graph.add(SectionControllerNode, sim_time=False,
+                         params={'boundary_file': str(boundary), 'sample_time_s': T,
+                                 'diagnostics_period_s': 0.1, 'guidance_tolerance_m': 0.5})
+        inj = graph.add(_Injector, sim_time=False)
+        status_name = msg_defs.SECTION_CONTROLLER_DIAGNOSTIC.status_name('/section_controller')
+
+        def guidance_reported(y_m, expected):
+            odom = Odometry()
+            odom.header.stamp = inj.get_clock().now().to_msg()
+            odom.header.frame_id, odom.child_frame_id = 'map', 'base_link'
+            odom.pose.pose.position.x, odom.pose.pose.position.y = 10.0, y_m
+            odom.pose.pose.orientation.w = 1.0
+            odom.twist.twist.linear.x = V
+            inj.odom.publish(odom)
+            msgs = rec.messages[msg_defs.DIAGNOSTICS.name]
+            for _, msg in msgs[-3:]:
+                for s in msg.status:
+                    values = {v.key: v.value for v in s.values}
+                    if s.name == status_name and values.get('guidance') == expected:
+                        return True
+            return False
+
+        graph.spin_until(lambda: guidance_reported(0.3, 'on the path'), 15.0)
+        graph.spin_until(lambda: guidance_reported(0.8, 'off the path'), 10.0)
+        guide.path.publish(msg_defs.guidance_path_msg(_time(0), 'odom',
+                                                      [(0.0, 0.8), (50.0, 0.8)]))
+        seen = len(rec.messages[msg_defs.DIAGNOSTICS.name])
+        graph.spin_until(lambda: len(rec.messages[msg_defs.DIAGNOSTICS.name]) > seen + 10,
+                         10.0)
+        graph.spin_until(lambda: guidance_reported(0.3, 'on the path'), 10.0)
+        assert node.supervisor.controller.guidance.points_xy[0, 1] == 0.0

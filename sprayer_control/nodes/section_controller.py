@@ -1,10 +1,12 @@
 """``section_controller``: automatic section control from the pose, the boundary and the coverage.
 
 Subscribes ``vehicle/odom`` (pose from ``map_frame_id`` to ``vehicle_frame_id`` and forward
-speed) and ``sections/override`` (the operator's on / off / automatic, per section or for
-all); publishes ``sections/state`` (the valve commands, each switch issued its valve's
-latency ahead) and ``sections/plan`` (the switches ahead, for the rate controller's preview)
-every ``sample_time_s``, and its health on ``/diagnostics``. The coverage map is restored
+speed), ``sections/override`` (the operator's on / off / automatic, per section or for
+all) and, if anyone publishes it, ``field/guidance`` (the planned path the vehicle follows:
+the strips ahead are read along it while the vehicle is on it); publishes
+``sections/state`` (the valve commands, each switch issued its valve's latency ahead) and
+``sections/plan`` (the switches ahead, for the rate controller's preview) every
+``sample_time_s``, and its health on ``/diagnostics``. The coverage map is restored
 from ``coverage_file`` at start-up and saved there periodically and when the node stops.
 Deactivated or shut down, it commands every section closed once. The policy is the ROS-free
 :class:`~sprayer_control.rate.section_control.SectionSupervisor`; parameters:
@@ -40,6 +42,7 @@ class SectionControllerNode(ControllerNode):
         super().__init__(self.NODE_NAME, **kwargs)
         self.subscribe(msg_defs.VEHICLE_ODOMETRY, self._on_odometry)
         self.subscribe(msg_defs.SECTION_OVERRIDE, self._on_override)
+        self.subscribe(msg_defs.FIELD_GUIDANCE, self._on_guidance)
         self._plan_pub = msg_defs.publisher(self, msg_defs.SECTION_PLAN)
         self.step_observers.append(self._publish_plan)
 
@@ -67,6 +70,14 @@ class SectionControllerNode(ControllerNode):
             self._warn.warn(f'ignored {msg_defs.SECTION_OVERRIDE.name}: {exc}')
             return
         self.supervisor.on_override(overrides)
+
+    def _on_guidance(self, msg):
+        try:
+            reason = self.supervisor.on_guidance(*msg_defs.guidance_points(msg))
+        except ValueError as exc:
+            reason = str(exc)
+        if reason is not None:
+            self._warn.warn(f'ignored {msg_defs.FIELD_GUIDANCE.name}: {reason}')
 
     def _publish_plan(self, step):
         self._plan_pub.publish(plan_message(step))

@@ -48,6 +48,7 @@ from sprayer_control.common.params import merged, ParamSpec, Reconfigurable
 from sprayer_control.flow.controller import FLOW_CONTROLLER_PARAMS
 from sprayer_control.rate.controller import RATE_PARAMS, layout_from_config
 from sprayer_control.rate.coverage import boundary_from_geojson, CoverageMap
+from sprayer_control.rate.guidance import GUIDANCE_TOLERANCE_M, GuidancePath
 from sprayer_control.rate.supervisor import INPUT_PARAMS, pose_rules, speed_rules
 
 #: Override modes of a section.
@@ -85,6 +86,10 @@ SECTION_CONTROL_PARAMS = tuple(_SHARED[n] for n in (
               'are issued this long ahead [s].', lo=0.0, hi=10.0),
     ParamSpec('min_speed_kmh', 1.0, 'Below this speed the sections hold their states (no '
               'look-ahead at a standstill) [km/h].', lo=0.0, hi=100.0),
+    ParamSpec('guidance_tolerance_m', GUIDANCE_TOLERANCE_M, 'With a guidance line (the '
+              'planned path the vehicle follows, field/guidance): the strips ahead are read '
+              'along it while the vehicle is within this of it (and heading its way), else '
+              'on the arc of the turn rate [m].', lo=0.0, hi=100.0),
     ParamSpec('plan_horizon_s', 6.0, 'How far ahead the planned switches (sections/plan) '
               'are computed [s].', lo=0.0, hi=60.0),
 )
@@ -184,6 +189,12 @@ class SectionControl:
         self._last = None
         #: The turn rate at the last step [rad/s] (from the last two poses).
         self.turn_rad_s = 0.0
+        #: The guidance line (:class:`~sprayer_control.rate.guidance.GuidancePath`), or
+        #: None: the strips ahead are read on it while the vehicle is on it.
+        self.guidance = None
+        #: The path ahead the last step read its strips on (a ``future``, see
+        #: :meth:`bad_fraction`), or None (the arc of the turn rate).
+        self.future = None
 
     @property
     def actual(self):
@@ -366,11 +377,15 @@ class SectionControl:
     def step(self, t_s, x_m, y_m, heading_rad, speed_m_s, future=None):
         """One control instant at ``t_s`` [s] at the boom centre (x, y) [m], heading [rad],
         speed [m/s]: the coverage is brought up to here, then the commands are decided
-        (on the arc of the turn rate since the last pose, or on the ``future`` path,
-        :meth:`bad_fraction`: the ideal's foresight) and issued. Returns the commanded
-        states."""
+        and issued: on the ``future`` path (:meth:`bad_fraction`: the ideal's foresight)
+        when given, else on the :attr:`guidance` line from the vehicle's projection onto
+        it while it is on it, else on the arc of the turn rate since the last pose.
+        Returns the commanded states."""
         self.turn_rad_s = self.yaw_rate(t_s, heading_rad)
         self.advance(t_s, x_m, y_m, heading_rad)
+        if future is None and self.guidance is not None:
+            future = self.guidance.future(x_m, y_m, heading_rad, speed_m_s)
+        self.future = future
         self.commanded = self.decide(x_m, y_m, heading_rad, speed_m_s,
                                      yaw_rate_rad_s=self.turn_rad_s, future=future)
         self.valves.command(self.commanded, t_s)
@@ -381,6 +396,7 @@ class SectionControl:
         operator's overrides still apply) and nothing is painted. Returns the commanded
         states."""
         self.break_track()
+        self.future = None
         self.valves.switch(t_s)
         self.commanded = tuple(c if m == 'auto' else m == 'on'
                                for c, m in zip(self.commanded, self.overrides))
@@ -391,14 +407,22 @@ class SectionControl:
         """The commands ahead as the rate loop's preview reads them: a :class:`SwitchPlan`
         from ``t_s`` with the states commanded now and each later change of the commands,
         at the control instant it will be issued (it takes effect a valve latency later),
-        over ``horizon_s`` [s]: those the look-ahead will issue on a straight line at this
-        speed, the coverage as it is now. Nothing changes here."""
+        over ``horizon_s`` [s]: those the look-ahead will issue at this speed on the path
+        the last step read its strips on (:attr:`future`) or else on the arc of its turn
+        rate, the coverage as it is now. Nothing changes here."""
         commanded = self.commanded
         switches = []
         n = int(math.floor(horizon_s / self.period_s + 1e-9))
         w = self.turn_rad_s
-        xs, ys, hs = _arc(x_m, y_m, heading_rad, speed_m_s, w,
-                          self.period_s * np.arange(1, n + 1))
+        path = self.future
+        if path is None:
+            xs, ys, hs = _arc(x_m, y_m, heading_rad, speed_m_s, w,
+                              self.period_s * np.arange(1, n + 1))
+            ahead = None
+        else:
+            xs, ys, hs = (np.asarray(a, dtype=float) for a in path(self.period_s
+                                                                   * np.arange(1, n + 1)))
+            ahead = (lambda taus: path(self.period_s + np.asarray(taus, dtype=float)))
         # When each section's pending switch takes effect (the dwell, as in step).
         due = [None if p is None else p[1] for p in self.valves.pending]
         # The rule along the arc once: the instants 1..n and those a switch looks past them
@@ -406,7 +430,7 @@ class SectionControl:
         moving = speed_m_s >= self.min_speed_m_s
         if moving and n:
             close, stay_closed = self.rule(xs[0], ys[0], hs[0], speed_m_s,
-                                           n + self._horizon(), w)
+                                           n + self._horizon(), w, ahead)
         for j in range(1, n + 1):
             t = t_s + j * self.period_s
             # The valves' switches due by then have taken effect before the step decides.
@@ -522,6 +546,8 @@ class SectionSupervisor(Reconfigurable):
         c.overlap_pct, c.period_s = config['overlap_pct'], config['sample_time_s']
         c.min_speed_m_s = config['min_speed_kmh'] / 3.6
         c.set_latencies(config['section_open_latency_s'], config['section_close_latency_s'])
+        if c.guidance is not None:
+            c.guidance.tolerance_m = config['guidance_tolerance_m']
         self.poses.reconfigure(pose_rules(config))
         self.speed.reconfigure(speed_rules(config))
         self._config = config
@@ -536,6 +562,23 @@ class SectionSupervisor(Reconfigurable):
         return (self.poses.offer(now_ns, stamp_ns, (float(x_m), float(y_m),
                                                     float(heading_rad)), source),
                 self.speed.offer(now_ns, stamp_ns, speed_m_s, source[1]))
+
+    def on_guidance(self, frame_id, points_xy):
+        """The guidance line: ``points_xy`` [(x, y)] [m] in ``frame_id``, which must be
+        ``map_frame_id``; an empty path removes it (the arc of the turn rate again). Returns
+        None when taken, else the reason it is refused."""
+        if not len(points_xy):
+            self.controller.guidance = None
+            return None
+        if frame_id != self._config['map_frame_id']:
+            return (f'guidance in frame {frame_id!r}, not the field\'s '
+                    f'{self._config["map_frame_id"]!r}')
+        try:
+            self.controller.guidance = GuidancePath(points_xy,
+                                                    self._config['guidance_tolerance_m'])
+        except ValueError as exc:
+            return str(exc)
+        return None
 
     def on_override(self, overrides):
         """{section index (0-based) or None for all: 'on' / 'off' / 'auto'}; 'all' first."""
@@ -588,6 +631,9 @@ class SectionSupervisor(Reconfigurable):
                   'actual': ''.join('1' if s else '0' for s in core.actual),
                   'overrides': ','.join(core.overrides), 'held_steps': w.get('held', 0),
                   'coverage_restored': self.restored,
+                  'guidance': ('none' if core.guidance is None else
+                               'on the path' if core.future is not None else
+                               'off the path'),
                   'field_ha': summary['field_m2'] / 1e4,
                   'sprayed_ha': summary['sprayed_m2'] / 1e4,
                   'skip_pct': summary['skip_pct'], 'overlap_pct': summary['overlap_pct']}

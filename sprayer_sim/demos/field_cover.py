@@ -25,7 +25,9 @@ the ideal section control's overlap and skip too. ``--ideal-step-s S`` decides t
 every S seconds (default :data:`~sprayer_sim.loops.field_run.IDEAL_STEP_S`; the run's own
 0.1 s: the foresight alone), ``--no-foresight`` reads its strips ahead as the automatic
 sections do (on the arc of the last turn rate: the step alone): what each part of the ideal
-takes off the automatic sections' overlap and skip.
+takes off the automatic sections' overlap and skip. ``--no-guidance``: the automatic
+sections without the drive's path as their guidance line (the strips ahead on the arc of
+the last turn rate).
 """
 
 import argparse
@@ -139,17 +141,19 @@ def meets_goal(overlap_pct, skip_pct, manual_overlap_pct):
 
 def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
                resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT, ideal=False,
-               ideal_step_s=IDEAL_STEP_S, foresight=True):
+               ideal_step_s=IDEAL_STEP_S, foresight=True, guidance=True):
     """The coverage goal on ``boundary`` for ``spec`` (a SprayerSpec): a dict of the field's
     area_ha, pond (it has an obstacle), overlap_pct and skip_pct (automatic sections),
     manual_overlap_pct, less_pct (the overlap less than the manual sections', %), meets,
     floor_pct (:func:`triangle_floor_m2`, % of the field), by_place (:func:`breakdown`)
     and with ``ideal`` ideal_overlap_pct and ideal_skip_pct (decided every ``ideal_step_s``
-    [s], with ``foresight`` on the drive's own path)."""
+    [s], with ``foresight`` on the drive's own path); ``guidance``: the automatic sections
+    with the drive's path as their guidance line."""
     args = (speed_kmh, rate_lha, resolution_m, overlap_pct)
     angle = pass_angle(boundary)
     width = spec.layout.width_m
-    auto = breakdown(boundary, section_coverage(boundary, spec, 'auto', *args), width, angle)
+    auto = breakdown(boundary, section_coverage(boundary, spec, 'auto', *args,
+                                                guidance=guidance), width, angle)
     manual = section_coverage(boundary, spec, 'manual', *args).summary()
     out = {'area_ha': boundary.area / 1e4, 'pond': len(boundary.interiors) > 0,
            'overlap_pct': auto['overlap_pct'], 'skip_pct': auto['skip_pct'],
@@ -161,7 +165,7 @@ def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
                                                   angle) / boundary.area}
     if ideal:
         s = section_coverage(boundary, spec, 'auto', *args, step_s=ideal_step_s,
-                             foresight=foresight).summary()
+                             foresight=foresight, guidance=guidance).summary()
         out['ideal_overlap_pct'], out['ideal_skip_pct'] = s['overlap_pct'], s['skip_pct']
     out['by_place'] = auto['by_place']
     return out
@@ -172,7 +176,8 @@ def _random(args, spec):
     for name, boundary in random_fields(args.random, args.seed):
         rows[name] = field_goal(boundary, spec, args.speed_kmh, args.rate_lha,
                                 args.resolution_m, args.overlap_pct, args.ideal,
-                                args.ideal_step_s, not args.no_foresight)
+                                args.ideal_step_s, not args.no_foresight,
+                                not args.no_guidance)
         if not args.json:
             r = rows[name]
             ideal = (f', ideal {r["ideal_overlap_pct"]:.3f} / {r["ideal_skip_pct"]:.3f} %'
@@ -202,6 +207,8 @@ def main(argv=None):
                    'decision step [s]')
     p.add_argument('--no-foresight', action='store_true', help='the ideal reads its strips '
                    'ahead on the arc of the last turn rate, as the automatic sections do')
+    p.add_argument('--no-guidance', action='store_true', help='the automatic sections '
+                   'without the drive\'s path as their guidance line')
     p.add_argument('--speed-kmh', type=float, default=12.0)
     p.add_argument('--rate-lha', type=float, default=200.0)
     p.add_argument('--overlap-pct', type=float, default=FIELD_OVERLAP_PCT)
@@ -229,7 +236,7 @@ def main(argv=None):
         boundary, spec, 'auto' if args.ideal else args.sections, args.speed_kmh,
         args.rate_lha, args.resolution_m, args.overlap_pct,
         step_s=args.ideal_step_s if args.ideal else None,
-        foresight=args.ideal and not args.no_foresight)
+        foresight=args.ideal and not args.no_foresight, guidance=not args.no_guidance)
     out = breakdown(boundary, coverage, spec.layout.width_m, pass_angle(boundary))
     if args.json:
         print(json.dumps(out, indent=1))

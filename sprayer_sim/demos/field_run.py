@@ -26,6 +26,8 @@ known-future ideal minus the controller), on the same drive, section commands an
 (ideal_plan_within_10_pct, ...) and the one that knows each switch from its command only
 (ideal_no_plan_...): what the planned switches can add at best.
 ``--no-section-plan``: the rate controller without the planned switches ahead;
+``--no-guidance``: the section control without the drive's path as its guidance line (the
+strips ahead on the arc of the last turn rate, a machine without autosteer);
 ``--overlap-pct``: the section control's setting (default 70, the node's). ``--out DIR``
 writes coverage.png, dose.png and the as-applied record as as_applied.geojson (WGS 84),
 as_applied.shp and the ISO-XML folder as_applied_taskdata/ (a local field is placed at
@@ -127,6 +129,9 @@ def main(argv=None):
                    help='the rate where no prescription says [l/ha]')
     p.add_argument('--no-section-plan', action='store_true',
                    help='the rate controller without the planned switches ahead')
+    p.add_argument('--no-guidance', action='store_true',
+                   help='the section control without the drive\'s path (the strips ahead '
+                   'on the arc of the last turn rate)')
     p.add_argument('--plan-ideal', action='store_true',
                    help='also the ideal re-planned over its horizon with and without the '
                    'planned switches (ideal_plan_*, ideal_no_plan_*; slower)')
@@ -154,7 +159,7 @@ def main(argv=None):
     kwargs = dict(sprayer=args.sprayer, speed_kmh=args.speed_kmh, seed=args.seed,
                   prescription=prescription, rate_lha=args.rate_lha,
                   section_plan=not args.no_section_plan, resolution_m=args.resolution_m,
-                  overlap_pct=args.overlap_pct)
+                  overlap_pct=args.overlap_pct, guidance=not args.no_guidance)
     run = run_field(boundary, sections=args.sections, ideal=True,
                     plan_ideal=args.plan_ideal, **kwargs)
     figures = dict(run.figures)

@@ -157,7 +157,8 @@ class FieldGraphRun:
 
 #: The topics :func:`run_field_graph` records.
 RECORDED = (msg_defs.VEHICLE_ODOMETRY, msg_defs.SECTION_STATES, msg_defs.SECTION_OVERRIDE,
-            msg_defs.FLOW_TRUE, msg_defs.FLOW_MEASURED, msg_defs.CONSOLE_COUNTERS)
+            msg_defs.FLOW_TRUE, msg_defs.FLOW_MEASURED, msg_defs.CONSOLE_COUNTERS,
+            msg_defs.FIELD_GUIDANCE)
 
 
 def run_field_graph(field_file='demo', sprayer='seed_rig', speed_kmh=12.0, duration_s=0.0,

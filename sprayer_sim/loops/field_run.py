@@ -29,6 +29,7 @@ from sprayer_control.common.params import defaults
 from sprayer_control.rate.application import flow_lpm
 
 from sprayer_control.rate.coverage import CoverageMap
+from sprayer_control.rate.guidance import GuidancePath
 from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS, SectionControl
 from sprayer_sim.loops.ideal import horizon_pass, ideal_passes
 from sprayer_sim.loops.rate_loop import (control_step, drive_pass, ideal_figures,
@@ -103,15 +104,22 @@ def section_step(core, drive, t_s, sections, foresight=False):
                      (lambda taus: drive.poses(t_s + taus).T) if foresight else None)
 
 
+def guide(core, drive, guidance=True):
+    """Give ``core`` (a SectionControl) the path ``drive`` follows as its guidance line
+    (``guidance``: a machine with autosteer; else none, the arc of the turn rate)."""
+    core.guidance = GuidancePath(drive.path_xy) if guidance else None
+
+
 def section_coverage(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0,
                      rate_lha=200.0, resolution_m=FIELD_RESOLUTION_M,
                      overlap_pct=FIELD_OVERLAP_PCT, angle_rad=None, step_s=None,
-                     foresight=False):
+                     foresight=False, guidance=True):
     """The coverage the sections paint on the field's plan, without the plant: what
     :func:`run_field` paints (the coverage is the section core's valve model, whatever the
     rate loop does), every :data:`SECTION_PERIOD_S` over the run's control instants when
     ``step_s`` is None; or every ``step_s`` [s], with ``foresight`` each section's strip
-    ahead read on the drive's own future path (:func:`ideal_coverage`). Returns the
+    ahead read on the drive's own future path (:func:`ideal_coverage`); ``guidance``: the
+    drive's path is the section control's guidance line (:func:`guide`). Returns the
     :class:`~sprayer_control.rate.coverage.CoverageMap`."""
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
     layout = spec.layout
@@ -121,6 +129,7 @@ def section_coverage(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12
     period = SECTION_PERIOD_S if step_s is None else float(step_s)
     core = SectionControl(layout, coverage, overlap_pct,
                           *spray_latencies_s(spec, rate_lha, speed_kmh), period)
+    guide(core, drive, guidance)
     if step_s is None:
         # The run's section instants: up to its last control instant.
         n = int(pass_instants(spec, drive) * to_ns(spec.sample_time_s) // to_ns(period))
@@ -151,7 +160,7 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
               prescription=None, rate_lha=200.0, controller='gpc_preview', section_plan=True,
               resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT,
               noise_std_lpm=PASS_NOISE_STD_LPM, angle_rad=None, ideal=False,
-              plan_ideal=False):
+              plan_ideal=False, guidance=True):
     """Spray the field ``boundary`` (a shapely Polygon in the local frame, holes:
     obstacles) [m] with ``sprayer`` (a shipped name, a YAML path or a SprayerSpec) at
     ``speed_kmh`` throughout, ``sections`` 'auto' or 'manual', the ``controller`` (a
@@ -164,7 +173,8 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     ideal_figures`); ``plan_ideal``: also the ideal re-planned at every instant over its
     horizon (:func:`~sprayer_sim.loops.ideal.horizon_pass`) with every planned switch known
     ('ideal_plan') and with each switch known from its command only ('ideal_no_plan'): what
-    the planned switches can add to the dose at best. Returns the :class:`FieldRun`."""
+    the planned switches can add to the dose at best; ``guidance``: the drive's path is the
+    section control's guidance line (:func:`guide`). Returns the :class:`FieldRun`."""
     if sections not in SECTION_MODES:
         raise ValueError(f'sections must be one of {SECTION_MODES}, got {sections!r}')
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
@@ -185,6 +195,7 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     core = SectionControl(layout, coverage, overlap_pct, spray_latencies_s(spec, rate_lha,
                                                                            speed_kmh)[0],
                           spec.section_close_latency_s, SECTION_PERIOD_S)
+    guide(core, drive, guidance)
     config = sprayer_config(spec, rate_lha)
     sup = make_supervisor(config, controller, prescription=prescription)
     plant = start_plant(spec, drive, rate_lha, speed_kmh, noise_std_lpm, seed)
@@ -237,7 +248,8 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
     rec = result.record
     figures = {
         'sprayer': spec.name, 'sections': sections, 'speed_kmh': float(speed_kmh),
-        'section_plan': bool(section_plan), 'controller': controller,
+        'section_plan': bool(section_plan), 'guidance': bool(guidance),
+        'controller': controller,
         'area_ha': summary['field_m2'] / 1e4,
         'overlap_pct': summary['overlap_pct'], 'skip_pct': summary['skip_pct'],
         'outside_pct': summary['outside_pct'],

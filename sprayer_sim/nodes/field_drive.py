@@ -13,7 +13,9 @@ headland lap's corner loop, a detour round an obstacle: ``MASTER_OFF_KINDS``) an
 automatic elsewhere, sent at the start and on each change, for the section controller's
 step after (``period_s`` ahead, plus the section valves' closing latency for off and the
 opening latency for on, off when all of that step's period lies on the piece). The section
-controller switches the sections from the pose; nothing here decides them otherwise.
+controller switches the sections from the pose; nothing here decides them otherwise. With
+``guidance`` the path it drives is published once at the start on ``field/guidance``
+(latched), the guidance line of a machine with autosteer.
 """
 
 
@@ -41,6 +43,8 @@ FIELD_DRIVE_PARAMS = (
     ParamSpec('master_switch', True, 'Switch every section off on sections/override across '
               'the transits, the corner loops and the detours (automatic elsewhere).',
               read_only=True),
+    ParamSpec('guidance', True, 'Publish the planned path on field/guidance (latched) at '
+              'the start: the vehicle steers along it, as with autosteer.', read_only=True),
     ParamSpec('map_frame_id', 'map', 'The odometry\'s header.frame_id: the field\'s local '
               'frame.', read_only=True),
     ParamSpec('vehicle_frame_id', 'base_link', 'The odometry\'s child_frame_id: the vehicle '
@@ -85,6 +89,10 @@ class FieldDriveNode(Node):
         self.create_timer(diagnostics_period_s(self), self._publish_diagnostics)
         self._t_s = 0.0
         self._frames = (values['map_frame_id'], values['vehicle_frame_id'])
+        if values['guidance']:
+            self._guidance_pub = msg_defs.publisher(self, msg_defs.FIELD_GUIDANCE)
+            self._guidance_pub.publish(msg_defs.guidance_path_msg(
+                self.get_clock().now().to_msg(), self._frames[0], self.drive.path_xy))
 
     def _on_timer(self):
         now = self.get_clock().now()

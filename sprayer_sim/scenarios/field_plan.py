@@ -411,6 +411,12 @@ class FieldDrive:
         self.zones = ()
         self.name = name
 
+    @property
+    def path_xy(self):
+        """The points the drive runs through in order, shape (n, 2) [m]: its guidance
+        line."""
+        return self._xy.copy()
+
     def poses(self, times_s):
         """(x_m, y_m, heading_rad) at each of ``times_s``, shape (m, 3)."""
         s = np.clip(np.asarray(times_s, dtype=float).reshape(-1) * self.v_m_s, 0.0,

@@ -1,0 +1,116 @@
+"""The guidance line: the planned path the vehicle follows (autosteer's), for the section
+control's look-ahead.
+
+ROS-free. A machine with autosteer drives a known path (the passes, the turns and the
+headland legs of its plan); the strip each section will sweep a latency ahead lies on that
+path, not on the arc of the turn rate read from the last two poses, which in a U-turn's
+entry or exit reads the curvature of where the vehicle was, not of where it goes.
+:class:`GuidancePath` projects the vehicle's pose onto the path and gives its poses ahead
+at the current speed (:meth:`GuidancePath.future`, the ``future`` of
+:meth:`~sprayer_control.rate.section_control.SectionControl.bad_fraction`); off the path
+(further than the cross-track tolerance, or heading another way) it gives None and the
+section control falls back to the arc.
+
+Frame: x east, y north [m], heading from x counter-clockwise [rad] (REP 103).
+"""
+
+import math
+
+import numpy as np
+
+#: The cross-track distance within which the vehicle is taken to be on the path [m]: a
+#: few times an RTK autosteer's error (a few cm), well under a section's width.
+GUIDANCE_TOLERANCE_M = 0.5
+#: The largest angle between the vehicle's heading and the path's there for the vehicle
+#: to be on it [rad]: a pass crossed by the headland lap at a point row is not taken for
+#: the lap (they cross at the row's angle, the continuity with the last projection
+#: decides between what is left).
+MAX_HEADING_ERROR_RAD = math.radians(45.0)
+
+
+class GuidancePath:
+    """A path ``points_xy`` (shape (n, 2), n >= 2, in driving order) [m], driven along its
+    polyline; ``tolerance_m``: the cross-track tolerance [m].
+
+    The heading along it is continuous: each chord's direction is the tangent at its
+    middle (as on a circle drawn by chords), interpolated linearly in the distance along
+    the path between the chords' middles; where a chord meets a longer one the ramp is
+    kept to half the shorter one's length either side of the vertex (a long straight keeps
+    its heading up to there).
+    """
+
+    def __init__(self, points_xy, tolerance_m=GUIDANCE_TOLERANCE_M):
+        pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+        if len(pts) < 2 or not np.all(np.isfinite(pts)):
+            raise ValueError(f'a guidance path needs at least 2 finite points, got {len(pts)}')
+        d = np.hypot(*np.diff(pts, axis=0).T)
+        pts = pts[np.concatenate(([True], d > 1e-9))]
+        if len(pts) < 2:
+            raise ValueError('a guidance path needs at least 2 distinct points')
+        self.tolerance_m = float(tolerance_m)
+        seg = np.diff(pts, axis=0)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        self._xy, self._seg, self._len = pts, seg, length
+        self._s = np.concatenate(([0.0], np.cumsum(length)))
+        self.length_m = float(self._s[-1])
+        self._chord_heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        # Two knots a chord, a_i in from each end: a_i half the shortest of the chord and
+        # its neighbours (on equal chords both knots at the middle).
+        nb = np.minimum(length, np.minimum(np.concatenate(([np.inf], length[:-1])),
+                                           np.concatenate((length[1:], [np.inf]))))
+        a = nb / 2.0
+        self._knot_s = np.column_stack((self._s[:-1] + a, self._s[1:] - a)).reshape(-1)
+        self._knot_h = np.repeat(self._chord_heading, 2)
+        self._last_s = None
+
+    @property
+    def points_xy(self):
+        """The path's points, shape (n, 2) [m]."""
+        return self._xy.copy()
+
+    def poses(self, s_m):
+        """(x, y, heading) arrays [m, m, rad] at the distances ``s_m`` along the path
+        (array) [m], held at its ends."""
+        s = np.clip(np.asarray(s_m, dtype=float), 0.0, self.length_m)
+        i = np.clip(np.searchsorted(self._s, s, side='right') - 1, 0, len(self._len) - 1)
+        f = (s - self._s[i]) / self._len[i]
+        x = self._xy[i, 0] + f * self._seg[i, 0]
+        y = self._xy[i, 1] + f * self._seg[i, 1]
+        return x, y, np.interp(s, self._knot_s, self._knot_h)
+
+    def project(self, x_m, y_m, heading_rad):
+        """The distance along the path [m] of the vehicle at (x, y) [m] heading
+        ``heading_rad``: its nearest point on a chord within the tolerance whose direction
+        is within :data:`MAX_HEADING_ERROR_RAD` of the heading (of several, the one nearest
+        the last projection along the path: where the path crosses itself the vehicle goes
+        on along the piece it was on); None when there is none (off the path)."""
+        p = np.array([x_m, y_m], dtype=float)
+        t = np.clip(np.einsum('ij,ij->i', p - self._xy[:-1], self._seg) / self._len ** 2,
+                    0.0, 1.0)
+        foot = self._xy[:-1] + t[:, None] * self._seg
+        dist = np.hypot(*(p - foot).T)
+        turn = np.abs(np.remainder(self._chord_heading - heading_rad + math.pi, math.tau)
+                      - math.pi)
+        ok = np.flatnonzero((dist <= self.tolerance_m) & (turn <= MAX_HEADING_ERROR_RAD))
+        if ok.size == 0:
+            self._last_s = None
+            return None
+        # Each stretch of consecutive chords near the vehicle is one pass of the path by
+        # it: its nearest point (a chord's end within the tolerance is not a pass).
+        runs = np.split(ok, np.flatnonzero(np.diff(ok) > 1) + 1)
+        best = np.array([r[np.argmin(dist[r])] for r in runs])
+        s = self._s[best] + t[best] * self._len[best]
+        k = (np.argmin(np.abs(s - self._last_s)) if self._last_s is not None
+             else np.argmin(dist[best]))
+        self._last_s = float(s[k])
+        return self._last_s
+
+    def future(self, x_m, y_m, heading_rad, speed_m_s):
+        """The vehicle's poses ahead on the path from its projection at the speed
+        ``speed_m_s`` [m/s]: a callable, times ahead [s] (array) -> (x, y, heading) arrays;
+        None when the vehicle is off the path (:meth:`project`)."""
+        s0 = self.project(x_m, y_m, heading_rad)
+        if s0 is None:
+            return None
+        v = float(speed_m_s)
+        return lambda taus: self.poses(s0 + v * np.asarray(taus, dtype=float))

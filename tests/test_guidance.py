@@ -1,0 +1,145 @@
+"""The guidance line: the vehicle's poses ahead on a planned path from its projection onto
+it, against the analytic ones on a straight and a half circle; off the path the section
+control reads the arc of its turn rate as without one; the field run with and without it."""
+
+import math
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from sprayer_control.rate.coverage import CoverageMap
+from sprayer_control.rate.guidance import GuidancePath
+from sprayer_control.rate.section_control import SectionControl
+from sprayer_sim.loops.field_run import (guide, section_coverage, SECTION_PERIOD_S,
+                                         section_step, spray_latencies_s)
+from sprayer_sim.loops.rate_loop import pass_instants
+from sprayer_sim.plants.sprayer import load_sprayer
+from sprayer_sim.scenarios.field_plan import FieldDrive, plan_field
+from sprayer_sim.scenarios.schedule import to_ns
+
+L, R = 30.0, 12.0            # the straight [m], the half circle's radius [m]
+CHORD = 0.5                  # the half circle's chords [m]
+V = 12.0 / 3.6               # [m/s]
+
+
+def _path(r=R):
+    """A straight east to (L, R - r), then a half circle of radius ``r`` to the left round
+    (L, R), drawn by chords of about CHORD (``r`` R: from (0, 0))."""
+    n = int(math.ceil(math.pi * r / CHORD))
+    phi = np.linspace(0.0, math.pi, n + 1)
+    arc = np.column_stack((L + r * np.sin(phi), R - r * np.cos(phi)))
+    return np.vstack(([0.0, R - r], arc)), math.pi / n
+
+
+def _analytic(s):
+    """(x, y, heading) at ``s`` along the straight and the half circle (array) [m]."""
+    phi = np.clip((s - L) / R, 0.0, None)
+    on_arc = s > L
+    x = np.where(on_arc, L + R * np.sin(phi), s)
+    y = np.where(on_arc, R - R * np.cos(phi), 0.0)
+    return x, y, np.where(on_arc, phi, 0.0)
+
+
+def test_the_poses_ahead_from_a_projection_are_the_analytic_ones():
+    """From a vehicle 0.2 m left of the straight 4 m before the half circle, heading 3 deg
+    off it, the poses 0 to 6 s ahead at 12 km/h (into the half circle, 16 m of it) lie
+    within the chords' sagitta and length error (2.6 mm and 1 mm here: 3 mm) of the
+    circle's, their heading within a quarter of a chord's turn (the ramp across the
+    straight's end) of its tangent; the arc of the turn rate read on the straight (0) puts
+    them metres off."""
+    pts, dphi = _path()
+    g = GuidancePath(pts, tolerance_m=0.5)
+    taus = np.linspace(0.0, 6.0, 61)
+    f = g.future(L - 4.0, 0.2, math.radians(3.0), V)
+    x, y, h = f(taus)
+    ax, ay, ah = _analytic(L - 4.0 + V * taus)
+    assert np.max(np.hypot(x - ax, y - ay)) < 3e-3
+    assert np.max(np.abs(h - ah)) < dphi / 4.0 + 1e-3
+    # Straight on, as the arc of a turn rate of 0: 16 m into the circle, metres off.
+    assert np.hypot(L - 4.0 + V * 6.0 - ax[-1], ay[-1]) > 5.0
+
+
+def test_off_the_path_or_heading_another_way_there_is_no_future():
+    pts, _ = _path()
+    g = GuidancePath(pts, tolerance_m=0.5)
+    assert g.future(10.0, 0.6, 0.0, V) is None          # 0.6 m off, beyond 0.5 m
+    assert g.future(10.0, 0.0, math.pi, V) is None      # on it, driving the other way
+    assert g.project(10.0, -0.4, 0.0) == pytest.approx(10.0)
+
+
+def test_the_projection_goes_on_along_the_piece_it_was_on():
+    """A straight of 0.5 m chords crossed at 20 deg by another straight of the path: driven
+    in steps of 0.33 m (12 km/h, 0.1 s) the projection is the distance driven, through the
+    chords' ends (an end within the tolerance is not the nearest point) and through the
+    crossing (the other straight is as near there, further along the path)."""
+    a = np.column_stack((np.arange(0.0, 40.01, 0.5), np.zeros(81)))
+    c, s = math.cos(math.radians(20.0)), math.sin(math.radians(20.0))
+    # On from (40, 0) round a loop and back across the first straight at x = 20.
+    back = np.array([[40.0, 10.0], [20.0 + 10.0 * c, 10.0 * s], [20.0 - 10.0 * c, -10.0 * s]])
+    g = GuidancePath(np.vstack((a, back)), tolerance_m=0.5)
+    for x in np.arange(0.1, 39.0, V * 0.1):
+        assert g.project(x, 0.0, 0.0) == pytest.approx(x)
+
+
+def _core(field, width_m=7.0):
+    from sprayer_control.rate.sections import BoomLayout
+    layout = BoomLayout((4, 3, 3, 4), 0.5)
+    coverage = CoverageMap.for_boundary(field, 0.25, layout.width_m)
+    return SectionControl(layout, coverage, 70.0, 0.3, 0.3, 0.1)
+
+
+def test_off_the_path_the_section_control_reads_the_arc_as_without_one():
+    """A core with a guidance line the vehicle is not on (1 m outside) commands what a core
+    without one commands at every step of a U-turn into ground sprayed before; on it the
+    strip ahead is read on the path."""
+    pts, _ = _path()
+    field = Polygon([(-10, -30), (60, -30), (60, 40), (-10, 40)])
+    cores = {name: _core(field) for name in ('none', 'off', 'on')}
+    cores['off'].guidance = GuidancePath(_path(R + 1.0)[0], tolerance_m=0.5)
+    cores['on'].guidance = GuidancePath(pts, tolerance_m=0.5)
+    g = GuidancePath(pts)
+    for k in range(int(g.length_m / (V * 0.1))):
+        x, y, h = (float(v[0]) for v in g.poses([k * V * 0.1]))
+        states = {n: c.step(k * 0.1, x, y, h, V) for n, c in cores.items()}
+        assert states['off'] == states['none']
+        assert cores['off'].future is None and cores['on'].future is not None
+    assert np.array_equal(cores['off'].coverage.counts, cores['none'].coverage.counts)
+
+
+#: A field with a pond turned by about 10 degrees to the passes (tests/test_field_cover.py).
+POND = Polygon([(0, 0), (120, 0), (120, 90), (0, 90)],
+               [[(50, 40), (62, 38), (64, 50), (52, 52)]])
+
+
+def test_the_field_run_reads_the_strips_ahead_on_the_drives_path():
+    """field_24m on the pond field: with the drive's path as the guidance line every step
+    reads its strips on it (the poses ahead are the drive's own), and the coverage differs
+    from the one without, which reads the arc of the turn rate; without, none does."""
+    spec = load_sprayer('field_24m')
+    layout = spec.layout
+    drive = FieldDrive(plan_field(POND, layout.width_m), 12.0, layout.count)
+    runs = {}
+    for guidance in (True, False):
+        coverage = CoverageMap.for_boundary(POND, 0.5, layout.width_m)
+        core = SectionControl(layout, coverage, 70.0,
+                              *spray_latencies_s(spec, 200.0, 12.0), SECTION_PERIOD_S)
+        guide(core, drive, guidance)
+        taus = np.array([0.0, 0.5, 1.0])
+        # The run's section instants (section_coverage's).
+        n = int(pass_instants(spec, drive) * to_ns(spec.sample_time_s)
+                // to_ns(SECTION_PERIOD_S))
+        for k in range(1, n + 1):
+            t = k * to_ns(SECTION_PERIOD_S) * 1e-9
+            section_step(core, drive, t, 'auto')
+            if guidance:
+                x, y, _ = core.future(taus)
+                ref = drive.poses(t + taus)
+                assert np.max(np.hypot(x - ref[:, 0], y - ref[:, 1])) < 1e-6, t
+            else:
+                assert core.future is None
+        runs[guidance] = coverage
+    assert np.array_equal(runs[False].counts,
+                          section_coverage(POND, spec, 'auto', guidance=False).counts)
+    assert np.array_equal(runs[True].counts, section_coverage(POND, spec, 'auto').counts)
+    assert not np.array_equal(runs[True].counts, runs[False].counts)
