@@ -117,10 +117,14 @@ def test_cli_reads_local_and_wgs84_and_writes_the_files(tmp_path, capsys):
         args = ['--field', str(path), '--sections', 'manual', '--json']
         if name == 'local':
             args += ['--out', str(tmp_path / 'out'), '--plan-ideal']
+        else:
+            args += ['--no-guidance']
         assert cli.main(args) == 0
         out[name] = json.loads(capsys.readouterr().out)
     assert out['wgs84']['area_ha'] == pytest.approx(out['local']['area_ha'], rel=0.01)
     assert out['local']['saved_l'] == 0.0 and out['local']['prescription'] is False
+    # With the drive's path as the guidance line by default; --no-guidance without.
+    assert out['local']['guidance'] is True and out['wgs84']['guidance'] is False
     for key in ('area_ha', 'overlap_pct', 'skip_pct', 'volume_l', 'within_10_pct',
                 'dose_cv_pct', 'saved_l', 'ideal_within_10_pct', 'ideal_dose_cv_pct',
                 'ideal_preview_within_10_pct', 'ideal_preview_dose_cv_pct', 'gap_10_pts',

@@ -38,11 +38,17 @@ def test_the_tables_hold_every_run(page):
         no = rows[(sprayer, 'auto', 'no')]
         for key in ('overlap %', 'skip %', 'ideal overlap %', 'ideal skip %', 'switches'):
             assert auto[key] == no[key]
-        # The ideal is not beaten on both: the automatic sections' switches, each within half
-        # a period's travel of the edge either side, overlap less only where they skip more.
+        # On the guidance line the automatic sections come within 0.03 points of the ideal's
+        # overlap and skip on both fields.
         for r in (auto, check[sprayer]):
-            assert r['ideal overlap %'] <= r['overlap %'] or r['ideal skip %'] <= r['skip %']
-        assert auto['ideal overlap %'] <= auto['overlap %']
+            for key in ('overlap %', 'skip %'):
+                assert abs(r[key] - r[f'ideal {key}']) <= 0.03, (sprayer, key)
+    # ... on seed_rig's demo field a little under both.
+    auto = rows[('seed_rig', 'auto', 'yes')]
+    assert auto['overlap %'] < auto['ideal overlap %'] and auto['skip %'] < auto['ideal skip %']
+    flat = ' '.join(page[0].split())
+    assert ('they come within 0.03 points of the ideal\'s overlap and skip on both fields (the '
+            'tables below), on seed_rig\'s demo field a little under both') in flat
 
 
 def _meets(r):
@@ -218,6 +224,60 @@ def test_the_random_fields_tables_and_their_verdict(page):
     assert said == (sum(m for _, m in met['seed_rig']),
                     sum(m for p, m in met['field_24m'] if not p),
                     sum(m for p, m in met['field_24m'] if p))
+    missed = [r for r in pipe_table(section, 'field_24m:') if r['met'] == 'no']
+    flat = ' '.join(text.split())
+    said = _numbers(r'On the (\d) it misses its skip is within the goal \(([\d.]+) to '
+                    r'([\d.]+) %\) but its overlap is ([\d.]+) to ([\d.]+) %', flat)
+    assert said == (len(missed), min(r['skip %'] for r in missed),
+                    max(r['skip %'] for r in missed), min(r['overlap %'] for r in missed),
+                    max(r['overlap %'] for r in missed))
+    assert all(r['skip %'] <= 0.5 < r['overlap %'] for r in missed)
+    seed = pipe_table(section, 'seed_rig:')
+    said = _numbers(r'meet it with room \(([\d.]+) to ([\d.]+) % overlap\)', flat)
+    assert said == (min(r['overlap %'] for r in seed), max(r['overlap %'] for r in seed))
+
+
+def test_the_guidance_line_against_the_arc(page):
+    """The guidance table: its 70 % columns with the guidance line are the sprayers' tables;
+    the counts of the sentence are the cells' (the goal with the manual overlap of the
+    sprayers' tables); the guidance line overlaps no more anywhere and skips more on the 3
+    cells said; no one setting meets the goal on all 8 for both."""
+    text = page[0]
+    section = text[text.index('## Fields no test has seen'):]
+    main = {sp: {r['field']: r for r in pipe_table(section, f'{sp}:')} for sp in SPRAYERS}
+    rows = pipe_table(section, 'The guidance line against the arc')
+    assert [r['field'] for r in rows] == list(main['field_24m'])
+    counts, more_skip = {}, 0
+    met_at = {}
+    for sp in SPRAYERS:
+        for pct in (70, 65):
+            guided, arc = f'{sp} at {pct}', f'{sp} at {pct} without'
+            for column in (guided, arc):
+                ok = [c[0] <= 2.0 and c[1] <= 0.5
+                      and c[0] <= 0.4 * main[sp][r['field']]['manual overlap %']
+                      for r in rows for c in [r[column]]]
+                counts[column] = sum(ok)
+                met_at[column] = all(ok)
+            for r in rows:
+                assert r[guided][0] <= r[arc][0], (sp, pct, r['field'])
+                more_skip += r[guided][1] > r[arc][1]
+                if pct == 70:
+                    m = main[sp][r['field']]
+                    assert r[guided] == (m['overlap %'], m['skip %'])
+    flat = ' '.join(text.split())
+    said = _numbers(r'The goal is met on (\d), (\d), (\d) and (\d) of the 8 fields in these '
+                    r'columns on seed_rig, on (\d), (\d), (\d) and (\d) on field_24m', flat)
+    assert said == tuple(counts[f'{sp} at {pct}{w}'] for sp in SPRAYERS for pct in (70, 65)
+                         for w in ('', ' without'))
+    assert 'skips less on all but 3 of the 32' in flat and more_skip == 3
+    for pct in (70, 65):
+        for w in ('', ' without'):
+            assert not (met_at[f'seed_rig at {pct}{w}'] and met_at[f'field_24m at {pct}{w}'])
+    r01 = next(r for r in rows if r['field'] == 'random 0-1 (pond)')['field_24m at 65']
+    assert f'at 65 it skips {r01[1]:.3f} % on random 0-1' in flat and r01[1] > 0.5
+    over = [r['field'] for r in rows if r['field_24m at 70'][0] > 2.0]
+    assert 'at 70 field_24m overlaps past 2 % on 3 pond fields' in flat
+    assert len(over) == 3 and all(f.endswith('(pond)') for f in over)
 
 
 def test_the_random_fields_at_other_settings(page):
@@ -281,8 +341,12 @@ def test_the_pond_fields_ideal_apart(page):
     section = text[text.index('## Fields no test has seen'):]
     ideal = {r['field']: r['at 65'] for r in pipe_table(
         section, 'decided every 0.02 s), at the three settings')}
-    rows = pipe_table(section, 'The ideal\'s two parts')
+    rows = pipe_table(section, 'two parts apart, on the 4 with a pond at 65')
     assert [r['field'] for r in rows] == list(ideal)
+    guided = {r['field']: r for r in pipe_table(section, 'The guidance line against the arc')}
+    for r in rows:
+        assert r['without guidance at 65'] == guided[r['field']]['field_24m at 65 without']
+        assert r['guidance at 65'] == guided[r['field']]['field_24m at 65']
 
     def met(cell):
         return cell[0] <= 2.0 and cell[1] <= 0.5
@@ -294,6 +358,14 @@ def test_the_pond_fields_ideal_apart(page):
     assert 'The foresight alone meets the goal on all 4; the 0.02 s step alone on none' in flat
     lo, hi = _numbers(r'on none \(it skips ([\d.]+) to ([\d.]+) %\)', flat)
     assert (lo, hi) == (min(r['step'][1] for r in rows), max(r['step'][1] for r in rows))
-    auto = [r['field'] for r in rows if met(r['automatic at 65'])]
-    assert auto == ['random 0-3 (pond)', 'random 0-7 (pond)']
-    assert 'and on 2 of the 4\nwith one: random 0-1 overlaps' in text
+    arc = [r['field'] for r in rows if met(r['without guidance at 65'])]
+    assert arc == ['random 0-3 (pond)', 'random 0-7 (pond)']
+    assert 'on 2 of the 4 with one: random 0-1 overlaps' in flat
+    line = [r['field'] for r in rows if met(r['guidance at 65'])]
+    assert line == ['random 0-3 (pond)', 'random 0-5 (pond)', 'random 0-7 (pond)']
+    assert 'meet it on 3 of the 4 with a pond, random 0-1 skipping' in flat
+    r01 = rows[0]
+    assert r01['field'] == 'random 0-1 (pond)'
+    said = _numbers(r'enough on random 0-1 for ([\d.]+) % of skip against the foresight\'s '
+                    r'([\d.]+) %', flat)
+    assert said == (r01['guidance at 65'][1], r01['foresight'][1])

@@ -8,8 +8,10 @@ the coverage file and the health for the node.
 
 **Rule.** A section's *strip ahead* is the rectangle its width sweeps over one control period
 from where its nozzles will be once a switch issued now takes effect, moved on by half a
-period: ``v · (τ + T/2)`` ahead for a close, ``v · (τ - T/2)`` for an open, on the arc of the
-current heading and turn rate at the current speed v, τ the valve's closing or opening
+period: ``v · (τ + T/2)`` ahead for a close, ``v · (τ - T/2)`` for an open, at the current
+speed v along the guidance line (:class:`~sprayer_control.rate.guidance.GuidancePath`, the
+planned path) while the vehicle is on it, else on the arc of the current heading and turn
+rate, τ the valve's closing or opening
 latency, T the control period. Across the section, the share of its width over sprayed area
 or outside the boundary is ``f``; the strip is *bad* when ``f > overlap_pct`` at every
 station along it. An open section closes when its closing strip is bad (and, if the opening
