@@ -82,7 +82,7 @@ def test_the_projection_goes_on_along_the_piece_it_was_on():
         assert g.project(x, 0.0, 0.0) == pytest.approx(x)
 
 
-def _core(field, width_m=7.0):
+def _core(field):
     from sprayer_control.rate.sections import BoomLayout
     layout = BoomLayout((4, 3, 3, 4), 0.5)
     coverage = CoverageMap.for_boundary(field, 0.25, layout.width_m)
@@ -143,3 +143,32 @@ def test_the_field_run_reads_the_strips_ahead_on_the_drives_path():
                           section_coverage(POND, spec, 'auto', guidance=False).counts)
     assert np.array_equal(runs[True].counts, section_coverage(POND, spec, 'auto').counts)
     assert not np.array_equal(runs[True].counts, runs[False].counts)
+
+
+def test_the_switches_ahead_are_read_on_the_path():
+    """Before a half circle that runs out of the field (its boundary 6 m past the straight's
+    end, the circle reaching 12 m past it): the switches planned from a pose on the straight
+    along the guidance line are the commands then issued on the way round; without the line
+    (straight on, as the turn rate on the straight reads) the plan does not see them."""
+    pts, _ = _path()
+    field = Polygon([(-10, -10), (L + 6.0, -10), (L + 6.0, 40), (-10, 40)])
+    plans, issued = {}, {}
+    g = GuidancePath(pts)
+    k0, n = int((L - 3.0) / (V * 0.1)), 60
+    for guided in (True, False):
+        core = _core(field)
+        if guided:
+            core.guidance = GuidancePath(pts)
+        before, changes = None, []
+        for k in range(k0 + n + 1):
+            x, y, h = (float(v[0]) for v in g.poses([k * V * 0.1]))
+            states = core.step(k * 0.1, x, y, h, V)
+            if k == k0:
+                plans[guided] = core.plan(k * 0.1, x, y, h, V, n * 0.1)
+            elif k > k0 and states != before:
+                changes.append((pytest.approx(k * 0.1), states))
+            before = states
+        issued[guided] = changes
+    assert issued[True] and not all(issued[True][0][1])     # a section closes in the turn
+    assert plans[True].switches == issued[True]
+    assert plans[False].switches != issued[False]
