@@ -56,7 +56,7 @@ def _painted_extent(coverage, y):
 
 
 @pytest.mark.parametrize('open_s, close_s', [(0.3, 0.3), (0.6, 0.3), (0.3, 0.9)])
-def test_switches_land_within_one_period_of_travel_of_the_boundary(open_s, close_s):
+def test_switches_land_within_half_a_period_of_travel_of_the_boundary(open_s, close_s):
     """Straight across a field at 12 km/h: each switch is issued its latency ahead (the
     command flips v * latency before the edge, give or take half a control period's travel
     v * T / 2), and the spray starts and stops within v * T / 2 of the west and the east
@@ -82,8 +82,10 @@ def test_switches_land_within_one_period_of_travel_of_the_boundary(open_s, close
 
 def test_the_switches_are_centred_on_the_edge_over_the_control_periods_phase():
     """A decision every T reaches an edge up to a period after the boom does: from ten
-    starts spread over one period's travel, each switch (where the boom is when the valve
-    has made it: its position at the command plus v times the latency) lands within
+    starts spread evenly over one period's travel (each in the middle of its tenth, so that
+    the errors' mean is that of the uniform phase, 0, and not the grid's bias), each
+    switch (where the boom is when the valve has made it: its position at the command plus
+    v times the latency) lands within
     v * T / 2 of the edge either side, on average on it (the phase is uniform: the mean of
     U[-v T / 2, v T / 2) is 0; a rule that looks the latency ahead, not half a period
     further, lands a close v * T / 2 late and an open v * T / 2 early on average)."""
@@ -91,7 +93,7 @@ def test_the_switches_are_centred_on_the_edge_over_the_control_periods_phase():
     errors = {True: [], False: []}
     for k in range(10):
         core = _core(open_s=open_s, close_s=close_s)
-        log, _ = _drive(core, -10.0 + k * V * T / 10.0, 60.0)
+        log, _ = _drive(core, -10.0 + (k + 0.5) * V * T / 10.0, 60.0)
         for (_, _, before, _), (_, x, after, _) in zip(log, log[1:]):
             if after[0] != before[0]:
                 edge, lat = (0.0, open_s) if after[0] else (50.0, close_s)

@@ -22,7 +22,8 @@ nozzles do; the whole period's strip from ``v · τ`` would land every close in
 [edge, edge + v · T) and every open in (edge - v · T, edge], overlap at each switch, v · T / 2
 on average. Moved on by half a period it lands each in [edge - v · T / 2, edge + v · T / 2):
 on average on the edge, a quarter of the overlap left and as much skip as overlap, v · T / 8
-each (docs/section-control.md).
+each (docs/section-control.md); an open valve faster than T / 2 is looked at from the boom
+itself, its opens in (edge - v · (T - τ), edge + v · τ].
 
 **Valves.** The commanded states switch after each valve's latency (a command back before
 then cancels, as :meth:`sprayer_sim.plants.sprayer.SprayerPlant.command_sections` does); the

@@ -82,9 +82,10 @@ def set_modes(core, drive, t_s, period_s, sections):
     switch is not cancelled by the next step looking a shorter latency ahead).
     ``sections`` 'manual': the operator, on where the boom will be over a spraying piece;
     'auto': off where the master switch is off over all of the period that step decides
-    (``period_s`` from the look-ahead), else automatic. Like the sections' own rule the
-    error is on the sprayed side: the valves close within v · period_s after a master-off
-    piece begins and open within v · period_s before it ends."""
+    (``period_s`` from the look-ahead), else automatic. Its error is on the sprayed side
+    (the sections' own rule is centred on the edge, this is not): the valves close within
+    v · period_s after a master-off piece begins and open within v · period_s before it
+    ends."""
     for i, actual in enumerate(core.actual):
         ahead = t_s + core.lookahead_s[not actual]
         if sections == 'manual':
