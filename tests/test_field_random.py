@@ -95,7 +95,7 @@ def test_the_ideal_without_its_two_parts_is_the_automatic_sections(capsys):
     """``field_goal``'s ideal decided every 0.1 s (the run's section period) without the
     foresight is the automatic sections themselves: the same overlap; its skip no more
     (the ideal drives the plan to its end, the run to its last rate instant). A step that
-    is not > 0 is refused by the command."""
+    is not > 0 is refused by the command, and so are the ideal's flags without --ideal."""
     small = Polygon([(0, 0), (50, 0), (62, 30), (0, 30)])
     r = field_goal(small, load_sprayer('seed_rig'), ideal=True, ideal_step_s=0.1,
                    foresight=False)
@@ -103,3 +103,6 @@ def test_the_ideal_without_its_two_parts_is_the_automatic_sections(capsys):
     assert 0.0 < r['ideal_skip_pct'] <= r['skip_pct']
     assert field_cover_main(['--random', '1', '--ideal', '--ideal-step-s', '0']) == 2
     assert '--ideal-step-s must be > 0' in capsys.readouterr().err
+    for flags in (['--ideal-step-s', '0.1'], ['--no-foresight']):
+        assert field_cover_main(['--random', '1'] + flags) == 2
+        assert 'they need --ideal' in capsys.readouterr().err

@@ -203,10 +203,11 @@ def main(argv=None):
     p.add_argument('--sections', choices=SECTION_MODES, default='auto')
     p.add_argument('--ideal', action='store_true', help='the ideal section control (the '
                    f'drive\'s own path, every {IDEAL_STEP_S} s)')
-    p.add_argument('--ideal-step-s', type=float, default=IDEAL_STEP_S, help='the ideal\'s '
-                   'decision step [s]')
-    p.add_argument('--no-foresight', action='store_true', help='the ideal reads its strips '
-                   'ahead on the arc of the last turn rate, as the automatic sections do')
+    p.add_argument('--ideal-step-s', type=float, default=None, help='with --ideal, the '
+                   f'ideal\'s decision step [s] (default {IDEAL_STEP_S})')
+    p.add_argument('--no-foresight', action='store_true', help='with --ideal, the ideal '
+                   'reads its strips ahead on the arc of the last turn rate, as the '
+                   'automatic sections do')
     p.add_argument('--no-guidance', action='store_true', help='the automatic sections '
                    'without the drive\'s path as their guidance line')
     p.add_argument('--speed-kmh', type=float, default=12.0)
@@ -221,6 +222,11 @@ def main(argv=None):
     try:
         if not args.speed_kmh > 0.0:
             raise ValueError(f'--speed-kmh must be > 0, got {args.speed_kmh:g}')
+        if not args.ideal and (args.ideal_step_s is not None or args.no_foresight):
+            raise ValueError('--ideal-step-s and --no-foresight set the ideal: they need '
+                             '--ideal')
+        if args.ideal_step_s is None:
+            args.ideal_step_s = IDEAL_STEP_S
         if not args.ideal_step_s > 0.0:
             raise ValueError(f'--ideal-step-s must be > 0, got {args.ideal_step_s:g}')
         if args.random < 0:
