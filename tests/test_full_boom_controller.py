@@ -661,11 +661,17 @@ def test_a_target_set_where_the_boom_stands_is_no_step_for_the_lift():
     assert told.set_target(0.7) == 0.7
     np.testing.assert_array_equal(_drive(told, heights, cylinders), reference)
     # A step the boom has to make (0.2 m up) is still the lift's, linear: its commands are
-    # not those of a lift banded from the start at the new target.
+    # those of a linear lift (lift_band_m 0), and so are a controller's started at 0.9 m
+    # with the boom 0.2 m below (a start beyond the band is a step too; banded from the
+    # start, its valve was off the linear lift's by more than 0.1 V).
     stepped = FullBoomController({'height_setpoint_m': 0.7})
     stepped.set_target(0.9)
-    banded = _drive(FullBoomController({'height_setpoint_m': 0.9}), heights, cylinders)
-    assert np.abs(_drive(stepped, heights, cylinders)[:, 0] - banded[:, 0]).max() > 0.1
+    linear = _drive(FullBoomController({'height_setpoint_m': 0.9, 'lift_band_m': 0.0}),
+                    heights, cylinders)
+    started = _drive(FullBoomController({'height_setpoint_m': 0.9}), heights, cylinders)
+    np.testing.assert_allclose(_drive(stepped, heights, cylinders)[:, 0], linear[:, 0],
+                               rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(started[:, 0], linear[:, 0], rtol=0.0, atol=1e-12)
 
 
 @pytest.mark.parametrize('how', ['set_target', 'reconfigure'])
@@ -691,3 +697,54 @@ def test_a_small_change_once_the_lift_regulates_is_the_lifts(how):
     after = _drive(full, heights[steps:], cylinders[steps:])
     assert after[0, 0] > 0.5 * 3.25 * 0.025
     assert after[:, 0].min() >= 0.0
+
+
+def _drive_from(full, start, heights, steps):
+    """:func:`_drive` from control instant ``start`` on, the sensors at ``heights`` (n,)
+    and the cylinders at 0 for ``steps`` instants; the commands (steps, 4) [V]."""
+    out = []
+    for k in range(start + 1, start + steps + 1):
+        t = k * TS_NS
+        for i, h in enumerate(heights):
+            full.on_echoes(i, t - 1, t - 1, float(h))
+        full.on_cylinders(t - 1, t - 1, [0.0] * 4)
+        out.append(full.control(t).voltages_v)
+    return np.array(out)
+
+
+def test_a_target_change_kicks_no_loop_it_does_not_move():
+    """Three sensors' settings, every loop at rest at 0.7 m (every valve shut); a 2.5 cm
+    raise is the lift's: the roll (its deviation a tilt, banded) and the wings (regulating
+    to the target less what the lift has still to make) are fed heights that move with
+    the target and their deviations that do not, so their valves stay shut. Their
+    derivative on the fed height saw the change as a step of the boom (a kick: the
+    wings' valves at -0.046 V)."""
+    full = FullBoomController(dict(layout_settings('three'), height_setpoint_m=0.7))
+    before = _drive_from(full, 0, [0.7] * 3, 200)
+    assert np.abs(before[-1]).max() < 1e-9
+    full.set_target(0.725)
+    after = _drive_from(full, 200, [0.7] * 3, 200)
+    assert after[0, 0] > 0.5 * 3.25 * 0.025                # the lift raises
+    np.testing.assert_allclose(after[:, 1:], 0.0, rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize('change', [{'lift_band_m': 0.0}, {'band_gain': 1.0}])
+def test_a_band_reconfigured_is_bumpless(change):
+    """The centre 2.5 cm above its target, within the lift's band at no gain (the lift at
+    rest on it, its valve shut): a band reconfigured away (no band, or its gain 1) makes
+    the lift linear without a jump of its valve (the integrator takes the proportional
+    term's jump, the derivative's memory the fed height's), then the integrator brings it
+    down. Before, the valve jumped to 0.76 V (the P answer to 2.5 cm and a derivative
+    kick)."""
+    config = dict(layout_settings('three'), height_setpoint_m=0.7)
+    full = FullBoomController(config)
+    before = _drive_from(full, 0, [0.7, 0.725, 0.7], 200)
+    assert np.abs(before[-1, 0]) < 1e-9
+    full.reconfigure(change)
+    after = _drive_from(full, 200, [0.7, 0.725, 0.7], 300)
+    assert abs(after[0, 0]) < 1e-9
+    # Then the integrator's ramp: kph 3.25 V/m x ki 2.5 /s (the seed's 0.25 x Gb(0), the
+    # lift's scaling) x 2.5 cm: 2 mV per 10 ms instant.
+    assert np.abs(np.diff(after[:, 0])).max() == pytest.approx(3.25 * 2.5 * 0.01 * 0.025,
+                                                               rel=0.01)
+    assert after[-1, 0] < -0.01                             # then it lowers

@@ -297,6 +297,17 @@ class BoomController(Reconfigurable):
         self.cylinder_ref_m = -math.inf          # none: a hold starts from the cylinder
         self.mode = 'released'
 
+    def shift_measurement(self, delta_m, proportional=False):
+        """The height this loop is fed moves by ``delta_m`` [m] between two steps by a
+        change of what it is fed, not of the boom: the derivative's memory moves with it
+        (no derivative kick), and with ``proportional`` the integrator takes over the
+        proportional term's jump (the reference does not jump)."""
+        if self._y_prev is None or not math.isfinite(delta_m):
+            return
+        self._y_prev += delta_m
+        if proportional:
+            self._i += self.tuning.kp * delta_m
+
     def set_setpoint(self, height_m):
         """Set the target height [m], clamped to [min_setpoint_m, max_setpoint_m]; return it.
 

@@ -41,12 +41,18 @@ The coupling between them is handled by :class:`ModeDecomposition`:
   settles on its target, slowly. At ``band_gain`` 0 (the three sensors' file,
   config/full_boom.yaml) the band is a dead zone: the lift leaves the centre wherever it
   is within ±``lift_band_m`` of the target once it is banded (the wings still hold the
-  tips). A target change is the operator's, not the ground's: the lift takes it linearly
-  until 2 s after it has made it (its deviation through zero), and the wings regulate to
-  the target less what the lift has still to make of the change (it only shrinks), so
-  they do not fold for it. Before the lift has regulated, a change whose rest is within
-  the lift's band when the lift first sees it is where the boom already stands: the wings
-  take it, the lift stays banded.
+  tips). So the lift is linear whenever the boom has been moved off its target by
+  anything but the ground, until it has settled (its deviation, low-passed over 2 s,
+  within ±1 mm for 2 s: :data:`LIFT_SETTLE_S`): after a target change, the end of an
+  operator's override of the lift, and a start beyond the band from the target. A target
+  change (or such a start) is the operator's, not the ground's: the wings regulate to the
+  target less what the lift has still to make of the change (it only shrinks, to 0 once
+  the lift's deviation has been through zero), so they do not fold for it. Before the lift
+  has regulated, a change whose rest is within the lift's band when the lift first sees it
+  is where the boom already stands: the wings take it, the lift stays banded. A loop's
+  fed height that moves with the target but not with the boom (the roll's, a banded
+  lift's, a wing's while the lift makes the change) moves its derivative's memory with
+  it: no derivative kick.
 * Decoupling: each loop's measurement is ``e = D d + P m``, with ``m`` the modes the
   cylinders' positions set (static kinematics) and ``P = I - D H`` for the lift and the
   roll (zero for the wings). If the sensors see ``d = H m + g`` (g: the ground's and
@@ -144,11 +150,16 @@ OVERRIDES = tuple(OVERRIDE_RATES)
 PRIORITIES = ((0,), (1,), (2, 3))
 #: The sensitivity setting's middle and its gain doubling span.
 SENSITIVITY_MID, SENSITIVITY_DOUBLING = 5, 4.0
-#: After a target change the lift is linear until LIFT_SETTLE_S [s] after it has made it
-#: (its deviation first through zero): its overshoot settled, its integrator holds the
-#: cylinder where the target needs it, and what the band then takes away is the
-#: proportional and derivative answer to the noise and the ground.
+#: After a target change (an override's end, a start away from the target) the lift is
+#: linear until it has settled: its deviation, low-passed over LIFT_SETTLE_FILTER_S [s]
+#: (the sensors' noise out), within ±LIFT_SETTLE_M [m] for LIFT_SETTLE_S [s]. Then its
+#: integrator holds the cylinder where the target needs it, and what the band takes away
+#: is the proportional and derivative answer to the noise and the ground. At band gain 0
+#: what is left when it turns banded stays (a dead zone): 2 s after the deviation's first
+#: zero crossing left the overshoot's swing, 8 mm of a 0.1 m step.
 LIFT_SETTLE_S = 2.0
+LIFT_SETTLE_FILTER_S = 2.0
+LIFT_SETTLE_M = 0.001
 
 #: Roll per metre of roll cylinder [rad/m] of the full-boom plant's default pendulum:
 #: k / ((k + m g l) r) = 1e4 / ((1e4 + 628 * 9.81 * 0.5) * 0.5).
@@ -584,6 +595,12 @@ class FullBoomController(Reconfigurable):
         self._step_left_m = 0.0             # the target change the lift has still to make
         self._step_seen = True              # the lift has seen the last change
         self._lift_started = False          # the lift has regulated on a reading
+        self._lift_mean = None              # its low-passed deviation while settling [m]
+        self._lift_banded = False           # the lift was banded at the last instant
+        # Since the last instant: the target's change [m] and the slow bands' settings
+        # before a reconfiguration (None: unchanged), for the loops' bumpless rebase.
+        self._target_jump = 0.0
+        self._bands_before = None
         self._manual_ref = [None] * 4
         self._override_since = [None] * 4   # the first control instant of the command [ns]
         self._override_events = [set() for _ in LOOPS]  # limits met since the last health
@@ -624,14 +641,19 @@ class FullBoomController(Reconfigurable):
 
     def apply(self, tuning):
         """Switch to a prepared :class:`FullBoomTuning` between two steps, bumplessly (each
-        loop's BoomController.apply); the sensor layout is read-only."""
+        loop's BoomController.apply; new slow bands move what the lift and the roll are
+        fed, which their integrators and derivatives take over at the next instant:
+        :meth:`_rebase`); the sensor layout is read-only."""
         if tuple(tuning.config['sensor_y_m']) != tuple(self.config['sensor_y_m']) or \
                 tuning.config['canopy_window'] != self.config['canopy_window']:
             raise ValueError('sensor_y_m and canopy_window are read-only')
         before = self.target_m
+        bands = _bands(self.config)
         for ctrl, t in zip(self.loops, tuning.loops):
             ctrl.apply(t)
         self._target_changed(before)
+        if _bands(tuning.config) != bands and self._bands_before is None:
+            self._bands_before = bands
         for cond in self.sensors:
             cond.reconfigure(tuning.rules)
         for cond in self.cylinders:
@@ -653,7 +675,8 @@ class FullBoomController(Reconfigurable):
         """A target now other than ``before`` [m] (set, or a reconfigured
         ``height_setpoint_m``) is the operator's change: the lift takes it whole."""
         if self.target_m != before:
-            self._lift_settled_s = 0.0
+            self._settle()
+            self._target_jump += self.target_m - before
             self._step_left_m += self.target_m - before
             self._step_seen = False
 
@@ -768,6 +791,10 @@ class FullBoomController(Reconfigurable):
         for k in (range(4) if loop == 'all' else [LOOPS.index(loop)]):
             if command is None:
                 self._manual_ref[k] = None
+                if k == 0 and self._override[k] is not None:
+                    # The operator left the boom off its target: the lift's to make
+                    # up, linear until it has settled, as after a target change.
+                    self._settle()
             self._override[k] = command
             self._override_since[k] = None
 
@@ -798,6 +825,14 @@ class FullBoomController(Reconfigurable):
         modes = dec.modes(heights - target, valid, cylinder_modes)
         fed = modes.copy()          # what the loops regulate: the slow loops' banded
         lift = modes[0]
+        q_before = self._step_left_m - self._target_jump    # the last instant's
+        if not (self._lift_started or math.isnan(lift) or self._step_left_m) and \
+                self._step_seen and 0.0 < c['lift_band_m'] < abs(lift):
+            # The boom starts beyond the lift's slow band from the target (the node's
+            # target from its file, the boom where it was left): a change the lift makes,
+            # as the operator's.
+            self._step_left_m, self._step_seen = -float(lift), False
+            self._settle()
         # The wings leave a target change to the lift: they regulate to the target less
         # what the lift has still to make of it, which only shrinks, to 0 (the lift's
         # overshoot is the wings' again).
@@ -816,15 +851,20 @@ class FullBoomController(Reconfigurable):
             self._step_left_m = q
         if q:
             fed[2:] = dec.modes(heights - target + q, valid, cylinder_modes)[2:]
-        if not (q or math.isnan(lift)) and self._lift_settled_s < LIFT_SETTLE_S:
-            self._lift_settled_s += self.loops[0].tuning.sample_time_s
+        if self._lift_settled_s < LIFT_SETTLE_S:
+            self._settling(None if q else lift)
         fed[0] = self._lift_filtered(fed[0], cylinder_modes[0], target)
+        slow = fed[:2].copy()               # the lift's and the roll's before their bands
+        lift_banded = self._lift_settled_s >= LIFT_SETTLE_S
         for k, band in ((0, c['lift_band_m']), (1, c['roll_band_m'])):
-            if not math.isnan(fed[k]) and (k or self._lift_settled_s >= LIFT_SETTLE_S):
+            if not math.isnan(fed[k]) and (k or lift_banded):
                 fed[k] = banded(fed[k], band, c['band_gain'])
         imu_roll = self.imu_roll_mode(t_ns)
         if imu_roll is not None:            # the IMUs' roll, linear: no band
-            modes[1] = fed[1] = imu_roll
+            modes[1] = fed[1] = slow[1] = imu_roll
+        rebase = self._rebase(fed, slow, lift_banded, imu_roll is not None, q_before,
+                              heights, valid, cylinder_modes)
+        self._lift_banded = lift_banded
         # A loop's height age: its newest serving sensor's (the roll: the older side's).
         serving_all = dec.serving_all
         configured = dec.configured()
@@ -834,6 +874,8 @@ class FullBoomController(Reconfigurable):
             if self._override[k] is not None and (self._override_expired(k, t_ns) or
                                                   self._at_floor(k, heights, valid)):
                 self._override[k] = self._manual_ref[k] = None
+                if k == 0:
+                    self._settle()
             if self._override[k] is not None:
                 steps.append(self._manual(k, cyl[k], target))
                 continue
@@ -853,6 +895,9 @@ class FullBoomController(Reconfigurable):
             else:
                 age = ages[serving_all[k]].min()
             h = None if math.isnan(fed[k]) else target + float(fed[k])
+            if rebase is not None:
+                ctrl.shift_measurement(float(rebase[0][k]))
+                ctrl.shift_measurement(float(rebase[1][k]), proportional=True)
             # Too close: the lift and a wing raise at once for a sensor they serve (the
             # roll has no up: it goes on with the sensors left, or holds).
             raise_now = k != 1 and bool(np.any(close & serving_all[k]))
@@ -871,6 +916,62 @@ class FullBoomController(Reconfigurable):
         self.last = FullBoomStep(np.array([s.voltage_v for s in steps]), tuple(steps), modes,
                                  valid, tuple(self._override))
         return self.last
+
+    def _rebase(self, fed, slow, lift_banded, imu_roll, q_before, heights, valid,
+                cylinder_modes):
+        """After a target change or a reconfiguration of the slow bands, what of each
+        loop's fed height's jump since the last instant is theirs, not the boom's: None
+        if neither, else ``(by_target, by_bands)`` (4,) [m] each, the heights the loops
+        are fed now less those the last instant's target (and wings' share of the change,
+        ``q_before``) and bands would give on the same measurements. The first moves the
+        loops' derivative memory (a banded roll's or lift's fed height, or a wing's while
+        the lift makes the change, moves with the target: a derivative kick), the second
+        also their integrators (bumpless, as ``apply`` promises: at band gain 0 a lift
+        2.5 cm off made linear otherwise moved its reference by its whole P answer)."""
+        jump, bands = self._target_jump, self._bands_before
+        self._target_jump, self._bands_before = 0.0, None
+        if not jump and bands is None:
+            return None
+        c = self.config
+        lift_band, roll_band, gain = bands or _bands(c)
+        by_target, by_bands = np.zeros(4), np.zeros(4)
+        # The last instant's target and shares on this instant's measurements: the lift's
+        # and the wings' deviations larger by the change, the roll's (a tilt) the same.
+        old = slow + (jump, 0.0)
+        old_lift = banded(old[0], lift_band, gain) if self._lift_banded else old[0]
+        old_roll = old[1] if imu_roll else banded(old[1], roll_band, gain)
+        if bands is not None:       # the new bands on the same deviations, the same state
+            new_lift = banded(old[0], c['lift_band_m'], c['band_gain']) \
+                if self._lift_banded else old[0]
+            new_roll = old[1] if imu_roll else \
+                banded(old[1], c['roll_band_m'], c['band_gain'])
+            by_bands[:2] = (new_lift - old_lift, new_roll - old_roll)
+        if jump:
+            by_target[:2] = jump + fed[:2] - (old_lift, old_roll) - by_bands[:2]
+            wings = self.tuning.decomposition.modes(heights - self.target_m + jump +
+                                                    q_before, valid, cylinder_modes)[2:]
+            by_target[2:] = jump + fed[2:] - wings
+        return np.nan_to_num(by_target), np.nan_to_num(by_bands)
+
+    def _settle(self):
+        """The lift linear from now until it has settled (:meth:`_settling`)."""
+        self._lift_settled_s, self._lift_mean = 0.0, None
+
+    def _settling(self, lift_m):
+        """One control instant of the lift's settling on its deviation ``lift_m`` [m]
+        (unbanded; NaN or None: not observed, or a change still to make, which starts it
+        again): its time within ±:data:`LIFT_SETTLE_M`, low-passed, counts towards
+        :data:`LIFT_SETTLE_S`, any instant outside starts the count again."""
+        if lift_m is None or math.isnan(lift_m):
+            self._settle()
+            return
+        ts = self.loops[0].tuning.sample_time_s
+        a = math.exp(-ts / LIFT_SETTLE_FILTER_S)
+        mean = lift_m if self._lift_mean is None else \
+            a * self._lift_mean + (1.0 - a) * lift_m
+        self._lift_mean = mean
+        self._lift_settled_s = self._lift_settled_s + ts if abs(mean) <= LIFT_SETTLE_M \
+            else 0.0
 
     def _lift_filtered(self, lift_m, cylinder_m, target_m):
         """The lift's deviation [m] with its ground's part low-passed (first order,
@@ -1053,6 +1154,12 @@ class FullBoomController(Reconfigurable):
             level = max(p[0] for p in problems)
             message = '; '.join(p[1] for p in problems if p[0] == level)
         return Health(level, message, values)
+
+
+def _bands(config):
+    """The slow bands' settings of a configuration: (lift_band_m, roll_band_m,
+    band_gain)."""
+    return config['lift_band_m'], config['roll_band_m'], config['band_gain']
 
 
 def _unmeasured(ctrl, target):
