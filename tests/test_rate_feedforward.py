@@ -215,6 +215,20 @@ def test_with_every_section_closed_the_valve_is_set_for_the_planned_opening():
     assert f['within_10_pct'] >= f['ideal_preview_within_10_pct'] - 0.5
 
 
+class _SwitchingPlan:
+    """A plan of the section states ``before`` until ``switch_s`` [s], ``after`` from then,
+    and no speeds."""
+
+    def __init__(self, switch_s, before, after):
+        self.switch_s, self.before, self.after = switch_s, before, after
+
+    def speeds_kmh(self, times_s):
+        return None
+
+    def sections(self, times_s):
+        return [self.before if t < self.switch_s - 1e-6 else self.after for t in times_s]
+
+
 def test_a_command_issued_at_this_instant_is_the_plans_to_tell():
     # A section command reaches the loop at its next instant (inputs stamped before the
     # instant); the planned switches, handed over now, hold the command issued at this
@@ -227,16 +241,7 @@ def test_a_command_issued_at_this_instant_is_the_plans_to_tell():
     ts = int(round(ts_s * 1e9))
     on, three = (True,) * 4, (True, True, True, False)
 
-    class Plan:
-        """The commands: every section until 3 Ts, the first three from then."""
-
-        def speeds_kmh(self, times_s):
-            return None
-
-        def sections(self, times_s):
-            return [on if t < 3 * ts_s - 1e-6 else three for t in times_s]
-
-    sup.plan = Plan()
+    sup.plan = _SwitchingPlan(3 * ts_s, on, three)    # every section until 3 Ts
     for k in (1, 2, 3):
         sup.on_sections(k * ts, k * ts, on if k < 3 else three)
         sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
@@ -351,20 +356,11 @@ def test_a_switch_this_loop_commands_counts_at_the_instant_nearer_its_valves(
     ts = int(round(ts_s * 1e9))
     on, three = (True,) * 4, (True, True, True, False)
 
-    class Plan:
-        """Every section until 1.0 s, the first three from then."""
-
-        def speeds_kmh(self, times_s):
-            return None
-
-        def sections(self, times_s):
-            return [on if t < 1.0 - 1e-9 else three for t in times_s]
-
     for k in (1, 2, 3):
         sup.on_sections(k * ts, k * ts, on)
         sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
         sup.control(k * ts)
-    sup.plan = Plan()
+    sup.plan = _SwitchingPlan(1.0, on, three)          # every section until 1.0 s
     _, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 4, latency_s)
     assert list(states) == [on] * first_three + [three] * (4 - first_three)
 
