@@ -215,6 +215,22 @@ def test_with_every_section_closed_the_valve_is_set_for_the_planned_opening():
     assert f['within_10_pct'] >= f['ideal_preview_within_10_pct'] - 0.5
 
 
+ON, THREE = (True,) * 4, (True, True, True, False)
+
+
+def _seed_rig_after_three_instants():
+    """The seed rig's preview supervisor after three instants with every section on at
+    8 km/h: (its spec, the supervisor, its sample time [ns])."""
+    spec = load_sprayer('seed_rig')
+    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
+    ts = int(round(spec.sample_time_s * 1e9))
+    for k in (1, 2, 3):
+        sup.on_sections(k * ts, k * ts, ON)
+        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
+        sup.control(k * ts)
+    return spec, sup, ts
+
+
 class _SwitchingPlan:
     """A plan of the section states ``before`` until ``switch_s`` [s], ``after`` from then,
     and no speeds."""
@@ -327,15 +343,8 @@ def test_a_switch_between_the_instants_counts_at_the_nearer_one(after_s, first):
     # rig's valves follow 0.3 s later, at 1.3 s (1.4 s), between the next two instants
     # (1.2 s, 1.5 s): the flow the valve is set for changes at the nearer one, 1.2 s
     # (1.5 s), not always at the later one.
-    spec = load_sprayer('seed_rig')
-    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
-    ts_s = spec.sample_time_s
-    ts = int(round(ts_s * 1e9))
-    on, three = (True,) * 4, (True, True, True, False)
-    for k in (1, 2, 3):
-        sup.on_sections(k * ts, k * ts, on)
-        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
-        sup.control(k * ts)
+    spec, sup, ts = _seed_rig_after_three_instants()
+    ts_s, on, three = spec.sample_time_s, ON, THREE
     sup.plan = SwitchPlan(3 * ts_s, on, [(3 * ts_s + after_s, three)])
     _, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 3, spec.section_open_latency_s)
     assert list(states) == [on if first == 'on' else three, three, three]
@@ -350,19 +359,10 @@ def test_a_switch_this_loop_commands_counts_at_the_instant_nearer_its_valves(
     # (0.5 s) 1.8 s; valves of a whole number of periods switch on an instant, 1.5 s
     # (0.3 s) and 1.8 s (0.6 s). Rounded down to the grid before the latency, 0.4 s
     # valves would count at 1.8 s.
-    spec = load_sprayer('seed_rig')
-    sup = make_supervisor(sprayer_config(spec), 'gpc_preview')
-    ts_s = spec.sample_time_s
-    ts = int(round(ts_s * 1e9))
-    on, three = (True,) * 4, (True, True, True, False)
-
-    for k in (1, 2, 3):
-        sup.on_sections(k * ts, k * ts, on)
-        sup.on_speed(k * ts, k * ts, 8.0 / 3.6)
-        sup.control(k * ts)
-    sup.plan = _SwitchingPlan(1.0, on, three)          # every section until 1.0 s
+    _, sup, ts = _seed_rig_after_three_instants()
+    sup.plan = _SwitchingPlan(1.0, ON, THREE)          # every section until 1.0 s
     _, states = sup.needs_ahead(3 * ts, 8.0, 200.0, 4, latency_s)
-    assert list(states) == [on] * first_three + [three] * (4 - first_three)
+    assert list(states) == [ON] * first_three + [THREE] * (4 - first_three)
 
 
 @pytest.mark.parametrize('stamp_s, after, nozzles', [
