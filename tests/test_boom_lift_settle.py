@@ -8,7 +8,8 @@ banded."""
 import numpy as np
 import pytest
 
-from sprayer_sim.loops.boom_field import make_boom, make_controller
+from sprayer_sim.loops.boom_field import (Crossing, field_surface, make_boom, make_controller,
+                                          STEP_S)
 from sprayer_sim.loops.full_boom_loop import simulate_full_boom
 
 #: The centre's offset from its target, settled, that the tests allow [m]: half a
@@ -55,3 +56,29 @@ def test_a_start_away_from_the_target_is_the_lifts(config):
     centre, target = _centre(30.0, config=config)
     assert target == 1.0
     assert centre == pytest.approx(1.0, abs=SETTLED_M)
+
+
+def _random_field_rmsd_after(targets, start_m, after_s=20.0, duration_s=35.0):
+    """The nozzles' RMSD [m] from the last target after ``after_s`` [s] on the random field
+    (seed 0, 15 km/h) with the three sensors' full controller, the boom started at
+    ``start_m`` [m]."""
+    surface = field_surface('random', 0)
+    boom = make_boom(0, start_m)
+    crossing = Crossing(surface, 15.0, duration_s, boom)
+    ctrl = make_controller('full', boom.sensor_y_m)
+    tr = simulate_full_boom(ctrl, boom, duration_s, plant_period_s=STEP_S, targets=targets,
+                            mount=crossing.mount, ground=crossing.ground)
+    late = tr.plant['t_s'] > after_s
+    target = targets[max(targets)]
+    return float(np.sqrt(np.mean((tr.plant['nozzle_m'][late] - target) ** 2)))
+
+
+def test_on_rough_ground_a_target_change_ends_in_the_band():
+    """On the random field the lift's low-passed deviation keeps the ground's slow part
+    and need never stay within a millimetre: after a 1.0 -> 0.9 m change at 8 s the lift
+    settles linearly for at most LIFT_SETTLE_MAX_S, and from 20 s on the nozzles are as
+    near the target as a crossing banded at 0.9 m from the start (within 0.5 mm). Linear
+    for good, they were 4 mm further off."""
+    changed = _random_field_rmsd_after({0.0: 1.0, 8.0: 0.9}, 1.0)
+    banded = _random_field_rmsd_after({0.0: 0.9}, 0.9)
+    assert changed <= banded + 0.0005

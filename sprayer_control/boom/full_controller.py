@@ -43,7 +43,8 @@ The coupling between them is handled by :class:`ModeDecomposition`:
   is within ±``lift_band_m`` of the target once it is banded (the wings still hold the
   tips). So the lift is linear whenever the boom has been moved off its target by
   anything but the ground, until it has settled (its deviation, low-passed over 2 s,
-  within ±1 mm for 2 s: :data:`LIFT_SETTLE_S`): after a target change, the end of an
+  within ±1 mm for 2 s: :data:`LIFT_SETTLE_S`; at most 10 s, :data:`LIFT_SETTLE_MAX_S`,
+  on rough ground): after a target change, the end of an
   operator's override of the lift, and a start beyond the band from the target. A target
   change (or such a start) is the operator's, not the ground's: the wings regulate to the
   target less what the lift has still to make of the change (it only shrinks, to 0 once
@@ -160,6 +161,11 @@ SENSITIVITY_MID, SENSITIVITY_DOUBLING = 5, 4.0
 LIFT_SETTLE_S = 2.0
 LIFT_SETTLE_FILTER_S = 2.0
 LIFT_SETTLE_M = 0.001
+#: The longest the lift settles linearly [s] (observed instants, the change made): on rough
+#: ground the low-passed deviation keeps the ground's slow part, may never stay within
+#: LIFT_SETTLE_M, and a linear lift answering the ground cost 4 mm RMSD on the random field
+#: at 15 km/h after a 0.1 m target change.
+LIFT_SETTLE_MAX_S = 10.0
 
 #: Roll per metre of roll cylinder [rad/m] of the full-boom plant's default pendulum:
 #: k / ((k + m g l) r) = 1e4 / ((1e4 + 628 * 9.81 * 0.5) * 0.5).
@@ -596,6 +602,7 @@ class FullBoomController(Reconfigurable):
         self._step_seen = True              # the lift has seen the last change
         self._lift_started = False          # the lift has regulated on a reading
         self._lift_mean = None              # its low-passed deviation while settling [m]
+        self._lift_linear_s = 0.0           # its time settling linearly, observed [s]
         self._lift_banded = False           # the lift was banded at the last instant
         # Since the last instant: the target's change [m] and the slow bands' settings
         # before a reconfiguration (None: unchanged), for the loops' bumpless rebase.
@@ -955,17 +962,22 @@ class FullBoomController(Reconfigurable):
 
     def _settle(self):
         """The lift linear from now until it has settled (:meth:`_settling`)."""
-        self._lift_settled_s, self._lift_mean = 0.0, None
+        self._lift_settled_s, self._lift_mean, self._lift_linear_s = 0.0, None, 0.0
 
     def _settling(self, lift_m):
         """One control instant of the lift's settling on its deviation ``lift_m`` [m]
         (unbanded; NaN or None: not observed, or a change still to make, which starts it
         again): its time within ±:data:`LIFT_SETTLE_M`, low-passed, counts towards
-        :data:`LIFT_SETTLE_S`, any instant outside starts the count again."""
+        :data:`LIFT_SETTLE_S`, any instant outside starts the count again; after
+        :data:`LIFT_SETTLE_MAX_S` of such instants it has settled whatever the count."""
         if lift_m is None or math.isnan(lift_m):
             self._settle()
             return
         ts = self.loops[0].tuning.sample_time_s
+        self._lift_linear_s += ts
+        if self._lift_linear_s >= LIFT_SETTLE_MAX_S:
+            self._lift_settled_s = LIFT_SETTLE_S
+            return
         a = math.exp(-ts / LIFT_SETTLE_FILTER_S)
         mean = lift_m if self._lift_mean is None else \
             a * self._lift_mean + (1.0 - a) * lift_m
