@@ -517,8 +517,9 @@ class _Guide(Node):
 def test_the_node_takes_the_guidance_line_and_reads_the_strips_on_it(tmp_path):
     """The guidance line published (latched) before the node starts reaches it: on the path
     its health says it reads the strips on it, off it (beyond guidance_tolerance_m) that it
-    does not; a path in another frame is refused and the one it has kept; without one (the
-    other tests) it runs as before."""
+    does not; a path in another frame is refused and the one it has kept, also after a
+    cleanup and a configure (it is not sent again); without one (the other tests) it runs
+    as before."""
     from nav_msgs.msg import Odometry
     boundary = tmp_path / 'field.geojson'
     boundary.write_text(json.dumps(FIELD.__geo_interface__))
@@ -557,4 +558,11 @@ def test_the_node_takes_the_guidance_line_and_reads_the_strips_on_it(tmp_path):
         graph.spin_until(lambda: len(rec.messages[msg_defs.DIAGNOSTICS.name]) > seen + 10,
                          10.0)
         graph.spin_until(lambda: guidance_reported(0.3, 'on the path'), 10.0)
+        assert node.supervisor.controller.guidance.points_xy[0, 1] == 0.0
+        # Designed again (cleanup, configure): the latched path, sent once, is kept.
+        node.trigger_deactivate()
+        node.trigger_cleanup()
+        node.trigger_configure()
+        node.trigger_activate()
+        assert node.supervisor.controller.guidance is not None
         assert node.supervisor.controller.guidance.points_xy[0, 1] == 0.0

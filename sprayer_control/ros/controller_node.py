@@ -18,6 +18,7 @@ The control timer has its own callback group: under :func:`~sprayer_control.ros.
 designs and measures a new one; a lock makes the switch, and every input, atomic.
 """
 
+from collections import deque
 import threading
 import time
 
@@ -25,6 +26,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.qos import DurabilityPolicy
 
 import msg_defs
 from sprayer_control.common.clock import ClockWatch
@@ -36,6 +38,9 @@ from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s, 
 
 #: Wall time without a control step before the node reports its clock on wall time [s].
 CLOCK_SILENCE_S = 2.0
+#: The last messages of each latched topic (transient local) a node keeps, to hand a
+#: supervisor designed again after a cleanup in their order (their publishers send once).
+LATCHED_KEPT = 8
 
 
 class ControllerNode(LifecycleNode):
@@ -67,6 +72,7 @@ class ControllerNode(LifecycleNode):
         autostart = values.pop('autostart')
         self.supervisor = self.controller = None
         self._waiting = {}
+        self._latched = {}          # each latched topic's last messages: (callback, msg)
         self._binding = ParamBinding(self, self.SPECS, values, self.SUPERVISOR.prepare,
                                      self._apply)
         #: Callables called with a StepRecord after every control instant.
@@ -120,6 +126,12 @@ class ControllerNode(LifecycleNode):
             self.supervisor = self.SUPERVISOR(self._binding.values,
                                               self.get_clock().now().nanoseconds)
             self.controller = self.supervisor.controller
+            # The latched topics' last messages in their order (a supervisor designed
+            # again after a cleanup: their publishers do not send them again; one refused
+            # leaves the one before in force), then what has waited.
+            for kept in self._latched.values():
+                for callback, msg in kept:
+                    callback(msg)
             waiting, self._waiting = self._waiting, {}
             for callback, msg in waiting.values():
                 callback(msg)
@@ -217,14 +229,20 @@ class ControllerNode(LifecycleNode):
         """Subscribe ``topic`` (msg_defs; ``name``: under another namespace, as
         :func:`msg_defs.subscription`) with ``callback`` run under the node's lock. Before
         the node is configured the newest message of each topic is kept and handed over
-        when it is (a setpoint sent to a waiting controller is not lost)."""
+        when it is (a setpoint sent to a waiting controller is not lost); a latched
+        topic's last :data:`LATCHED_KEPT` are handed, in order, to every supervisor
+        designed."""
         key = name or topic.name
+        latched = topic.qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
 
         def locked(msg):
             with self._lock:
-                if self.supervisor is None:
+                if latched:             # sent once: a supervisor designed again needs it
+                    self._latched.setdefault(key, deque(maxlen=LATCHED_KEPT)).append(
+                        (callback, msg))
+                if self.supervisor is None and not latched:
                     self._waiting[key] = (callback, msg)
-                else:
+                elif self.supervisor is not None:
                     callback(msg)
         return msg_defs.subscription(self, topic, locked, name)
 
