@@ -566,3 +566,15 @@ def test_the_node_takes_the_guidance_line_and_reads_the_strips_on_it(tmp_path):
         node.trigger_activate()
         assert node.supervisor.controller.guidance is not None
         assert node.supervisor.controller.guidance.points_xy[0, 1] == 0.0
+
+
+def test_the_guidance_health_says_held_while_the_pose_is_lost(tmp_path):
+    """With a guidance line and no pose the sections hold: the health's guidance says so,
+    not 'off the path' (the vehicle may be on it)."""
+    boundary = tmp_path / 'field.geojson'
+    boundary.write_text(json.dumps(FIELD.__geo_interface__))
+    sup = SectionSupervisor({'boundary_file': str(boundary), 'sample_time_s': T})
+    assert sup.on_guidance('map', [(0.0, 0.0), (50.0, 0.0)]) is None
+    t_ns = int(1e9)
+    assert sup.control(t_ns).held
+    assert sup.health(t_ns).values['guidance'] == 'held: no pose'

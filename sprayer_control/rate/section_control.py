@@ -635,7 +635,8 @@ class SectionSupervisor(Reconfigurable):
                   'overrides': ','.join(core.overrides), 'held_steps': w.get('held', 0),
                   'coverage_restored': self.restored,
                   'guidance': ('none' if core.guidance is None else
-                               'on the path' if core.future is not None else
+                               'held: no pose' if self.last is not None and self.last.held
+                               else 'on the path' if core.future is not None else
                                'off the path'),
                   'field_ha': summary['field_m2'] / 1e4,
                   'sprayed_ha': summary['sprayed_m2'] / 1e4,
