@@ -95,7 +95,8 @@ def test_the_ideal_without_its_two_parts_is_the_automatic_sections(capsys):
     """``field_goal``'s ideal decided every 0.1 s (the run's section period) without the
     foresight is the automatic sections themselves: the same overlap; its skip no more
     (the ideal drives the plan to its end, the run to its last rate instant). A step that
-    is not > 0 is refused by the command, and so are the ideal's flags without --ideal."""
+    is not > 0 is refused by the command, and so are the ideal's flags without --ideal and
+    --no-guidance with the ideal's foresight, which it does not read."""
     small = Polygon([(0, 0), (50, 0), (62, 30), (0, 30)])
     r = field_goal(small, load_sprayer('seed_rig'), ideal=True, ideal_step_s=0.1,
                    foresight=False)
@@ -106,3 +107,5 @@ def test_the_ideal_without_its_two_parts_is_the_automatic_sections(capsys):
     for flags in (['--ideal-step-s', '0.1'], ['--no-foresight']):
         assert field_cover_main(['--random', '1'] + flags) == 2
         assert 'they need --ideal' in capsys.readouterr().err
+    assert field_cover_main(['--random', '1', '--no-guidance', '--ideal']) == 2
+    assert '--no-guidance with --ideal needs --no-foresight' in capsys.readouterr().err

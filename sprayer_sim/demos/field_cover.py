@@ -225,6 +225,9 @@ def main(argv=None):
         if not args.ideal and (args.ideal_step_s is not None or args.no_foresight):
             raise ValueError('--ideal-step-s and --no-foresight set the ideal: they need '
                              '--ideal')
+        if args.no_guidance and args.ideal and not args.no_foresight:
+            raise ValueError('--no-guidance with --ideal needs --no-foresight: the ideal '
+                             'reads its strips ahead on the drive\'s own path')
         if args.ideal_step_s is None:
             args.ideal_step_s = IDEAL_STEP_S
         if not args.ideal_step_s > 0.0:
