@@ -44,16 +44,17 @@ def _analytic(s):
 def test_the_poses_ahead_from_a_projection_are_the_analytic_ones():
     """From a vehicle 0.2 m left of the straight 4 m before the half circle, heading 3 deg
     off it, the poses 0 to 6 s ahead at 12 km/h (into the half circle, 16 m of it) lie
-    within the chords' sagitta and length error (2.6 mm and 1 mm here: 3 mm) of the
-    circle's, their heading within a quarter of a chord's turn (the ramp across the
-    straight's end) of its tangent; the arc of the turn rate read on the straight (0) puts
-    them metres off."""
+    0.2 m left of the path (the circle of radius R - 0.2 m on the turn) within the chords'
+    sagitta and length error (2.6 mm and 1 mm here: 3 mm), their heading within a quarter
+    of a chord's turn (the ramp across the straight's end) of its tangent; the arc of the
+    turn rate read on the straight (0) puts them metres off."""
     pts, dphi = _path()
     g = GuidancePath(pts, tolerance_m=0.5)
     taus = np.linspace(0.0, 6.0, 61)
     f = g.future(L - 4.0, 0.2, math.radians(3.0), V)
     x, y, h = f(taus)
     ax, ay, ah = _analytic(L - 4.0 + V * taus)
+    ax, ay = ax - 0.2 * np.sin(ah), ay + 0.2 * np.cos(ah)
     assert np.max(np.hypot(x - ax, y - ay)) < 3e-3
     assert np.max(np.abs(h - ah)) < dphi / 4.0 + 1e-3
     # Straight on, as the arc of a turn rate of 0: 16 m into the circle, metres off.
@@ -172,3 +173,14 @@ def test_the_switches_ahead_are_read_on_the_path():
     assert issued[True] and not all(issued[True][0][1])     # a section closes in the turn
     assert plans[True].switches == issued[True]
     assert plans[False].switches != issued[False]
+
+
+def test_a_cross_track_offset_is_kept_along_the_path():
+    """0.3 m right of a 30 m line the poses ahead stay 0.3 m right of it (they were put on
+    the line, the strips ahead up to the tolerance sideways of the nozzles), held at its
+    end, where the vehicle stops."""
+    g = GuidancePath([(0.0, 0.0), (30.0, 0.0)])
+    x, y, h = g.future(20.0, -0.3, 0.0, 3.0)(np.array([0.0, 1.0, 2.0, 5.0]))
+    np.testing.assert_allclose(x, [20.0, 23.0, 26.0, 30.0])
+    np.testing.assert_allclose(y, -0.3)
+    np.testing.assert_allclose(h, 0.0)

@@ -70,7 +70,7 @@ class GuidancePath:
 
     def poses(self, s_m):
         """(x, y, heading) arrays [m, m, rad] at the distances ``s_m`` along the path
-        (array) [m], held at its ends."""
+        (array) [m], held at its ends (the plan's end is where the vehicle stops)."""
         s = np.clip(np.asarray(s_m, dtype=float), 0.0, self.length_m)
         i = np.clip(np.searchsorted(self._s, s, side='right') - 1, 0, len(self._len) - 1)
         f = (s - self._s[i]) / self._len[i]
@@ -106,11 +106,19 @@ class GuidancePath:
         return self._last_s
 
     def future(self, x_m, y_m, heading_rad, speed_m_s):
-        """The vehicle's poses ahead on the path from its projection at the speed
-        ``speed_m_s`` [m/s]: a callable, times ahead [s] (array) -> (x, y, heading) arrays;
-        None when the vehicle is off the path (:meth:`project`)."""
+        """The vehicle's poses ahead along the path from its projection at the speed
+        ``speed_m_s`` [m/s], at its cross-track offset there (left > 0, kept along the
+        path's normal: the autosteer's line followed parallel): a callable, times ahead
+        [s] (array) -> (x, y, heading) arrays; None when the vehicle is off the path
+        (:meth:`project`)."""
         s0 = self.project(x_m, y_m, heading_rad)
         if s0 is None:
             return None
+        px, py, ph = self.poses(s0)
+        offset = float((y_m - py) * math.cos(ph) - (x_m - px) * math.sin(ph))
         v = float(speed_m_s)
-        return lambda taus: self.poses(s0 + v * np.asarray(taus, dtype=float))
+
+        def ahead(taus):
+            x, y, h = self.poses(s0 + v * np.asarray(taus, dtype=float))
+            return x - offset * np.sin(h), y + offset * np.cos(h), h
+        return ahead
