@@ -578,3 +578,26 @@ def test_the_guidance_health_says_held_while_the_pose_is_lost(tmp_path):
     t_ns = int(1e9)
     assert sup.control(t_ns).held
     assert sup.health(t_ns).values['guidance'] == 'held: no pose'
+
+
+@pytest.mark.parametrize('open_s, close_s', [(0.3, 0.3), (0.6, 0.3), (0.3, 0.9), (0.45, 0.3)])
+def test_the_rule_reads_each_strip_once_and_decides_as_on_both_sets(open_s, close_s):
+    """The rule's close and stay-closed, read on one set of strips where the opening's and
+    the closing's are a whole number of periods apart, are those of the two sets read
+    apart (the module's rule), at instants before, across and after the west edge and a
+    half-sprayed strip."""
+    core = _core(open_s=open_s, close_s=close_s)
+    _drive(core, -10.0, 20.0)
+    steps = 12
+    lat = core.strips_ahead_s()
+    thr = core.overlap_pct / 100.0
+    for x in (-3.0, -1.0, 0.0, 10.0, 18.0, 49.0):
+        pose = (x, 0.0, 0.0, V)
+        j = T * np.arange(steps)
+        bad_close = core.bad_fraction(*pose, lat[False] + j) > thr
+        bad_open = core.bad_fraction(*pose, lat[True] + j) > thr
+        close = bad_close & (bad_open if lat[True] > lat[False] else True)
+        stay = bad_open | (bad_close if lat[False] > lat[True] else False)
+        got_close, got_stay = core.rule(*pose, steps)
+        np.testing.assert_array_equal(got_close, close)
+        np.testing.assert_array_equal(got_stay, stay)

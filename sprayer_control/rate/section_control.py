@@ -300,9 +300,17 @@ class SectionControl:
         thr = self.overlap_pct / 100.0
         pose = (x_m, y_m, heading_rad, speed_m_s)
         j = self.period_s * np.arange(steps)
-        if lat[True] == lat[False]:
-            bad_close = self.bad_fraction(*pose, lat[False] + j, yaw_rate_rad_s, future) > thr
-            bad_open = bad_close
+        apart = (lat[False] - lat[True]) / self.period_s
+        m = int(round(apart))
+        if abs(apart - m) < 1e-9:
+            # The two strips a whole number of periods apart (equal latencies: the half
+            # period each way puts them one apart): one set of strips, each read once.
+            first = min(lat[True], lat[False])
+            bad = self.bad_fraction(*pose, first + self.period_s * np.arange(steps + abs(m)),
+                                    yaw_rate_rad_s, future) > thr
+            close_from, open_from = (m, 0) if m >= 0 else (0, -m)
+            bad_close = bad[close_from:close_from + steps]
+            bad_open = bad[open_from:open_from + steps]
         else:
             both = self.bad_fraction(*pose, np.concatenate((lat[False] + j, lat[True] + j)),
                                      yaw_rate_rad_s, future) > thr
