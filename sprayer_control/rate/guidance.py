@@ -51,6 +51,7 @@ class GuidancePath:
         seg = np.diff(pts, axis=0)
         length = np.hypot(seg[:, 0], seg[:, 1])
         self._xy, self._seg, self._len = pts, seg, length
+        self._starts, self._len2 = pts[:-1], length ** 2     # each projection's chords
         self._s = np.concatenate(([0.0], np.cumsum(length)))
         self.length_m = float(self._s[-1])
         self._chord_heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
@@ -85,9 +86,8 @@ class GuidancePath:
         the last projection along the path: where the path crosses itself the vehicle goes
         on along the piece it was on); None when there is none (off the path)."""
         p = np.array([x_m, y_m], dtype=float)
-        t = np.clip(np.einsum('ij,ij->i', p - self._xy[:-1], self._seg) / self._len ** 2,
-                    0.0, 1.0)
-        foot = self._xy[:-1] + t[:, None] * self._seg
+        t = np.clip(np.einsum('ij,ij->i', p - self._starts, self._seg) / self._len2, 0.0, 1.0)
+        foot = self._starts + t[:, None] * self._seg
         dist = np.hypot(*(p - foot).T)
         turn = np.abs(np.remainder(self._chord_heading - heading_rad + math.pi, math.tau)
                       - math.pi)
