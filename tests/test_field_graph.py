@@ -18,10 +18,10 @@ from sprayer_control.common.params import merged
 from sprayer_control.field.geodesy import LocalFrame
 from sprayer_control.rate.section_control import (pose_at, SECTION_CONTROL_PARAMS,
                                                   SectionControl)
-from sprayer_sim.harness.field_graph import (CONSUMERS, DDS_ANNOUNCEMENT_PERIOD_S,
-                                             DISCOVERY_DELAY_S, field_graph_params,
-                                             run_field_graph)
+from sprayer_sim.harness.field_graph import (CONSUMERS, DISCOVERY_DELAY_S,
+                                             field_graph_params, run_field_graph)
 from sprayer_sim.loops.field_run import SECTION_PERIOD_S, spray_latencies_s
+from sprayer_sim.nodes.sim_clock import DDS_ANNOUNCEMENT_PERIOD_S
 from sprayer_sim.nodes.field_drive import field_drive
 from sprayer_sim.plants.sprayer import load_sprayer
 from sprayer_sim.scenarios.field_plan import FieldDrive, pass_strips, plan_field

@@ -26,8 +26,7 @@ import msg_defs
 from sprayer_sim.loops.field_run import FIELD_RESOLUTION_M, SECTION_PERIOD_S, spray_latencies_s
 from sprayer_sim.loops.rate_loop import sprayer_config
 from sprayer_sim.nodes.field_drive import field_drive
-# (DDS_ANNOUNCEMENT_PERIOD_S for the tests that hold DISCOVERY_DELAY_S against it.)
-from sprayer_sim.nodes.sim_clock import DDS_ANNOUNCEMENT_PERIOD_S, DISCOVERY_DELAY_S  # noqa
+from sprayer_sim.nodes.sim_clock import DISCOVERY_DELAY_S
 from sprayer_sim.plants.sprayer import load_sprayer
 
 #: The nodes of the graph, in the order they are started (the clock last).

@@ -75,23 +75,22 @@ def spray_latencies_s(spec, rate_lha, speed_kmh):
     return spec.section_open_latency_s + refill_s, spec.section_close_latency_s
 
 
-def set_modes(core, drive, t_s, period_s, sections):
+def set_modes(core, drive, t_s, sections):
     """The overrides of the step at ``t_s`` [s] on ``core`` (a SectionControl), section by
     section, each looked ahead by the switch its valve would make next (closing if it is
     open, opening if not: a section whose open is pending keeps the opening latency, so a
     switch is not cancelled by the next step looking a shorter latency ahead).
     ``sections`` 'manual': the operator, on where the boom will be over a spraying piece;
     'auto': off where the master switch is off over all of the period that step decides
-    (``period_s`` from the look-ahead), else automatic. Its error is on the sprayed side
+    (the core's period from the look-ahead), else automatic. Its error is on the sprayed side
     (the sections' own rule is centred on the edge, this is not): the valves close within
-    v · period_s after a master-off piece begins and open within v · period_s before it
-    ends."""
+    v · period after a master-off piece begins and open within v · period before it ends."""
     for i, actual in enumerate(core.actual):
         ahead = t_s + core.lookahead_s[not actual]
         if sections == 'manual':
             mode = 'on' if drive.spray_at(ahead) else 'off'
         else:
-            mode = 'off' if drive.master_off_over(ahead, period_s) else 'auto'
+            mode = 'off' if drive.master_off_over(ahead, core.period_s) else 'auto'
         core.set_override(i, mode)
 
 
@@ -100,7 +99,7 @@ def section_step(core, drive, t_s, sections, foresight=False):
     (:func:`set_modes`) and the step (``foresight``: the strips ahead on the drive's own
     path). Returns the commanded states."""
     x, y, h = drive.pose(t_s)
-    set_modes(core, drive, t_s, core.period_s, sections)
+    set_modes(core, drive, t_s, sections)
     return core.step(t_s, x, y, h, drive.v_m_s,
                      (lambda taus: drive.poses(t_s + taus).T) if foresight else None)
 
