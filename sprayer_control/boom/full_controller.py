@@ -838,7 +838,7 @@ class FullBoomController(Reconfigurable):
             # The boom starts beyond the lift's slow band from the target (the node's
             # target from its file, the boom where it was left): a change the lift makes,
             # as the operator's.
-            self._step_left_m, self._step_seen = -float(lift), False
+            self._step_left_m = -float(lift)
             self._settle()
         # The wings leave a target change to the lift: they regulate to the target less
         # what the lift has still to make of it, which only shrinks, to 0 (the lift's
