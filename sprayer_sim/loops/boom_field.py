@@ -57,8 +57,7 @@ import numpy as np
 
 from sprayer_control.boom.full_controller import FullBoomController, LOOPS
 from sprayer_control.boom.layouts import (  # noqa: F401 (the harness's names for them)
-    FIVE_FIELD_TUNED, FIVE_HAND_SET, FIVE_WING_GAIN_SCALE, LAYOUT_ROLL_SETTINGS,
-    layout_settings, LIFT_GROUND_FILTER_S, SENSOR_LAYOUTS, THREE_SET, WIDTH_FIT_END_SHARE)
+    FIVE_FIELD_TUNED, FIVE_HAND_SET, FIVE_WING_GAIN_SCALE, layout_settings, SENSOR_LAYOUTS)
 from sprayer_control.boom.model import BoomHydraulics
 from sprayer_control.boom.per_wing_controller import PerWingController
 from sprayer_sim.field.surface import IsoRoughness, Ridge, SideSlope, Terraces, undulations
@@ -334,9 +333,9 @@ def make_controller(name, sensor_y_m, limits=BoomHydraulics(), roll_sensing='hei
                     layout='three', controller_config=None):
     """The controller of a :data:`CONTROLLERS` name for a boom's sensors [m], knowing the
     hydraulic ``limits`` (a BoomHydraulics); the full controller's ``roll_sensing``, its
-    settings for a :data:`SENSOR_LAYOUTS` ``layout`` (and :data:`LAYOUT_ROLL_SETTINGS`' for
-    the layout and ``roll_sensing``) and over them ``controller_config`` (FULL_BOOM_PARAMS
-    values by name, e.g. a tuning's)."""
+    settings for a :data:`SENSOR_LAYOUTS` ``layout`` (:func:`layout_settings`, with the
+    roll sensing's) and over them ``controller_config`` (FULL_BOOM_PARAMS values by name,
+    e.g. a tuning's)."""
     if name == 'full':
         settings = layout_settings(layout, roll_sensing)
         settings.update(controller_config or {},
