@@ -150,7 +150,7 @@ def watch(namespace, out, ready):
         s['state_n'] += 1
 
     def on_diagnostics(msg):
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = msg_defs.stamp_ns(msg) / 1e9
         for st in msg.status:
             level = int.from_bytes(st.level, 'little') if isinstance(st.level, bytes) \
                 else int(st.level)
