@@ -861,14 +861,12 @@ class FullBoomController(Reconfigurable):
         if self._lift_settled_s < LIFT_SETTLE_S:
             self._settling(None if q else lift)
         fed[0] = self._lift_filtered(fed[0], cylinder_modes[0], target)
-        slow = fed[:2].copy()               # the lift's and the roll's before their bands
-        lift_banded = self._lift_settled_s >= LIFT_SETTLE_S
-        for k, band in ((0, c['lift_band_m']), (1, c['roll_band_m'])):
-            if not math.isnan(fed[k]) and (k or lift_banded):
-                fed[k] = banded(fed[k], band, c['band_gain'])
         imu_roll = self.imu_roll_mode(t_ns)
         if imu_roll is not None:            # the IMUs' roll, linear: no band
-            modes[1] = fed[1] = slow[1] = imu_roll
+            modes[1] = fed[1] = imu_roll
+        slow = fed[:2].copy()               # the lift's and the roll's before their bands
+        lift_banded = self._lift_settled_s >= LIFT_SETTLE_S
+        fed[:2] = _slow_banded(slow, _bands(c), lift_banded, imu_roll is not None)
         rebase = self._rebase(fed, slow, lift_banded, imu_roll is not None, q_before,
                               heights, valid, cylinder_modes)
         self._lift_banded = lift_banded
@@ -940,21 +938,15 @@ class FullBoomController(Reconfigurable):
         if not jump and bands is None:
             return None
         c = self.config
-        lift_band, roll_band, gain = bands or _bands(c)
         by_target, by_bands = np.zeros(4), np.zeros(4)
         # The last instant's target and shares on this instant's measurements: the lift's
         # and the wings' deviations larger by the change, the roll's (a tilt) the same.
         old = slow + (jump, 0.0)
-        old_lift = banded(old[0], lift_band, gain) if self._lift_banded else old[0]
-        old_roll = old[1] if imu_roll else banded(old[1], roll_band, gain)
+        old_fed = _slow_banded(old, bands or _bands(c), self._lift_banded, imu_roll)
         if bands is not None:       # the new bands on the same deviations, the same state
-            new_lift = banded(old[0], c['lift_band_m'], c['band_gain']) \
-                if self._lift_banded else old[0]
-            new_roll = old[1] if imu_roll else \
-                banded(old[1], c['roll_band_m'], c['band_gain'])
-            by_bands[:2] = (new_lift - old_lift, new_roll - old_roll)
+            by_bands[:2] = _slow_banded(old, _bands(c), self._lift_banded, imu_roll) - old_fed
         if jump:
-            by_target[:2] = jump + fed[:2] - (old_lift, old_roll) - by_bands[:2]
+            by_target[:2] = jump + fed[:2] - old_fed - by_bands[:2]
             wings = self.tuning.decomposition.modes(heights - self.target_m + jump +
                                                     q_before, valid, cylinder_modes)[2:]
             by_target[2:] = jump + fed[2:] - wings
@@ -1172,6 +1164,16 @@ def _bands(config):
     """The slow bands' settings of a configuration: (lift_band_m, roll_band_m,
     band_gain)."""
     return config['lift_band_m'], config['roll_band_m'], config['band_gain']
+
+
+def _slow_banded(slow, bands, lift_banded, imu_roll):
+    """The lift's and the roll's fed deviations [m] (2,) from their deviations ``slow``
+    (2,) through the slow bands ``bands`` (:func:`_bands`): the lift's only once it is
+    banded (``lift_banded``), the roll's unless it is the IMUs' (``imu_roll``: linear);
+    NaN passes."""
+    lift_band, roll_band, gain = bands
+    return np.array([banded(slow[0], lift_band, gain) if lift_banded else slow[0],
+                     slow[1] if imu_roll else banded(slow[1], roll_band, gain)])
 
 
 def _unmeasured(ctrl, target):
