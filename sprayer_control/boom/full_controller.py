@@ -797,13 +797,18 @@ class FullBoomController(Reconfigurable):
             raise ValueError(f'loop must be one of {LOOPS} or all, got {loop!r}')
         for k in (range(4) if loop == 'all' else [LOOPS.index(loop)]):
             if command is None:
-                self._manual_ref[k] = None
-                if k == 0 and self._override[k] is not None:
-                    # The operator left the boom off its target: the lift's to make
-                    # up, linear until it has settled, as after a target change.
-                    self._settle()
+                self._end_override(k)
             self._override[k] = command
             self._override_since[k] = None
+
+    def _end_override(self, k):
+        """Loop ``k`` automatic again (the operator's release, the floor, the time limit):
+        it engages from the reference the operator left."""
+        if k == 0 and self._override[k] is not None:
+            # The operator left the boom off its target: the lift's to make up, linear
+            # until it has settled, as after a target change.
+            self._settle()
+        self._override[k] = self._manual_ref[k] = None
 
     # --- the control instant ------------------------------------------------------------
 
@@ -878,9 +883,7 @@ class FullBoomController(Reconfigurable):
         for k, ctrl in enumerate(self.loops):
             if self._override[k] is not None and (self._override_expired(k, t_ns) or
                                                   self._at_floor(k, heights, valid)):
-                self._override[k] = self._manual_ref[k] = None
-                if k == 0:
-                    self._settle()
+                self._end_override(k)
             if self._override[k] is not None:
                 steps.append(self._manual(k, cyl[k], target))
                 continue
