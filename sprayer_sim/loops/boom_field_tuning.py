@@ -36,12 +36,13 @@ import numpy as np
 from sprayer_control.boom.coupled_tuning import (CoupledBoomModel, CoupledEvaluator,
                                                  default_start, TUNED)
 from sprayer_control.boom.full_controller import FULL_BOOM_PARAMS
+from sprayer_control.boom.layouts import layout_settings
 from sprayer_control.common.params import merged
 from sprayer_control.boom.model import BoomHydraulics
 from sprayer_control.boom.tuning import PsoSettings, swarm
 from sprayer_sim.loops.boom_field import (Crossing, default_duration_s, field_surface,
-                                          make_boom, run_crossing, SENSOR_LAYOUTS,
-                                          SENSOR_NOISE_M, TUNING_STARTS)
+                                          make_boom, run_crossing, SENSOR_NOISE_M,
+                                          TUNING_STARTS)
 
 #: The field tuning's bounds of :data:`~sprayer_control.boom.coupled_tuning.TUNED`: seed
 #: 001's for ki and kd, kp to 1 (with the seed's 2, 128 of the 160 gain sets of the
@@ -102,14 +103,18 @@ class FieldCost:
     def linear_stable(self, params):
         """Whether the coupled linear model's closed loop is stable under ``params`` (over
         the layout's settings) with its outer gains as set and times ``gain_margin``."""
-        c = merged(FULL_BOOM_PARAMS, dict(SENSOR_LAYOUTS[self.layout][1],
-                                          **(self.settings or {}), **params))
+        # The settings the crossings' controller runs (run_crossing): the layout's with its
+        # roll sensing's, these, the gain set, on the layout's sensors.
+        layout = layout_settings(self.layout, self.roll_sensing)
+        c = dict(layout, **(self.settings or {}))
+        c.update(params, sensor_y_m=layout['sensor_y_m'])
+        c = merged(FULL_BOOM_PARAMS, c)
         # The model of what the controller measures: its sensors, ground fit, the fit's
         # end share and the lift's ground filter, built once for each.
         key = tuple(c[n] for n in MODEL_PARAMS)
         if self._model is None or self._model[0] != key:
-            self._model = (key, CoupledEvaluator(CoupledBoomModel.from_config(
-                dict(c, sensor_y_m=SENSOR_LAYOUTS[self.layout][0])), n_points=2))
+            self._model = (key, CoupledEvaluator(CoupledBoomModel.from_config(c),
+                                                 n_points=2))
         for f in sorted({1.0, float(self.gain_margin)}):
             a, _, _ = self._model[1].closed_loop(
                 c['kp'] * f, c['ki'] * f, c['kd'] * f, c['roll_gain_scale'],
