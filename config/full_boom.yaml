@@ -30,6 +30,8 @@
     lift_ground_filter_s: 0.0
     # The lift's ground filter drops the ground's fast part (what its low-pass removes) only within ± this; beyond it, every further metre passes at once (a ridge, a riser) [m].
     lift_ground_band_m: 1.0
+    # The lift's and the wings' lowering speed limited to this share of their flow's (a lowering restrictor: the command, and the anti-windup with it, bounded there; the roll and raising keep the flow's) [-] (1: the flow's; with no hydraulic limits none).
+    lowering_share: 1.0
     # Slow band of the roll, as lift_band_m, in metres of the roll mode at the tip [m] (the wings take a small tilt).
     roll_band_m: 0.15
     # Share of a deviation within its slow band that the lift and roll loops see [-] (1: no band).

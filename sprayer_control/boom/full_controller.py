@@ -104,7 +104,7 @@ automatic again. Both, and a loop not tracking its target (BoomController's
 ``not_tracking``), are WARNs on /diagnostics.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 
 import numpy as np
@@ -216,6 +216,10 @@ FULL_BOOM_PARAMS = (
     ParamSpec('lift_ground_band_m', 1.0, 'The lift\'s ground filter drops the ground\'s '
               'fast part (what its low-pass removes) only within ± this; beyond it, every '
               'further metre passes at once (a ridge, a riser) [m].', lo=0.0, hi=10.0),
+    ParamSpec('lowering_share', 1.0, 'The lift\'s and the wings\' lowering speed limited '
+              'to this share of their flow\'s (a lowering restrictor: the command, and the '
+              'anti-windup with it, bounded there; the roll and raising keep the flow\'s) '
+              '[-] (1: the flow\'s; with no hydraulic limits none).', lo=0.05, hi=1.0),
     ParamSpec('roll_band_m', 0.15, 'Slow band of the roll, as lift_band_m, in metres of '
               'the roll mode at the tip [m] (the wings take a small tilt).', lo=0.0, hi=2.0),
     ParamSpec('band_gain', 0.02, 'Share of a deviation within its slow band that the lift '
@@ -535,8 +539,9 @@ def loop_configs(config):
         loop = dict(base, kp=base['kp'] * scale, ki=base['ki'] * scale, kd=base['kd'] * scale)
         if limits is not None:      # the plant's limits: the loop's real saturation
             cyl = limits.cylinders[k]
+            lowering = 1.0 if name == 'roll' else c['lowering_share']
             loop.update(cylinder_speed_up_m_s=cyl.speed_up_m_s,
-                        cylinder_speed_down_m_s=cyl.speed_down_m_s,
+                        cylinder_speed_down_m_s=lowering * cyl.speed_down_m_s,
                         stroke_min_m=cyl.stroke_min_m, stroke_max_m=cyl.stroke_max_m)
         else:
             loop.update(stroke_min_m=c['cylinder_min_m'], stroke_max_m=c['cylinder_max_m'])
@@ -909,7 +914,8 @@ class FullBoomController(Reconfigurable):
             # Too close: the lift and a wing raise at once for a sensor they serve (the
             # roll has no up: it goes on with the sensors left, or holds).
             raise_now = k != 1 and bool(np.any(close & serving_all[k]))
-            steps.append(ctrl.step(h, cyl[k], max(float(age), 0.0), too_close=raise_now))
+            steps.append(self._restricted(k, ctrl.step(h, cyl[k], max(float(age), 0.0),
+                                                       too_close=raise_now)))
             self._stepped[k] = cyl[k] is not None
             self._lift_started |= k == 0 and h is not None and cyl[k] is not None
         for k, (seen, s) in enumerate(zip(self._modes_seen, steps)):
@@ -924,6 +930,20 @@ class FullBoomController(Reconfigurable):
         self.last = FullBoomStep(np.array([s.voltage_v for s in steps]), tuple(steps), modes,
                                  valid, tuple(self._override))
         return self.last
+
+    def _restricted(self, k, step):
+        """Loop ``k``'s step with its command bounded at the lowering restrictor's speed
+        (``lowering_share`` below 1: the lift and the wings lower at most at that share of
+        the flow's speed, which their anti-windup already takes as their limit)."""
+        ctrl = self.loops[k]
+        if k == 1 or self.config['lowering_share'] >= 1.0 or \
+                ctrl.tuning.cylinder_speed_down_m_s <= 0.0:
+            return step
+        lo = ctrl.tuning.command_limits_v[0]
+        if step.voltage_v >= lo:
+            return step
+        ctrl.voltage_v = lo
+        return replace(step, voltage_v=lo, saturated=True, limit=step.limit or 'speed')
 
     def _rebase(self, fed, slow, lift_banded, imu_roll, q_before, heights, valid,
                 cylinder_modes):
