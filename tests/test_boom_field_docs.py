@@ -607,3 +607,28 @@ def test_courses_three_sensors_at_per_wing(courses):
         r"known\) ([\d.]+) m$", section, re.M)}
     assert floors == {15.0: [0.0305, 0.0250, 0.0231, 0.0186],
                       26.0: [0.0315, 0.0289, 0.0303, 0.0186]}
+
+
+def test_courses_random_field_slow_loops_have_nothing_to_take(courses):
+    """'On the random field the slow loops have nothing to take either': the lift on the
+    centre's deviation at once 0.8, 1.5 and 2.3 mm below per_wing, low-passed over 0.3 s
+    +0.2, +0.1 and -0.2 mm, over 1 s 0.1-0.4 mm above; the best lift and roll
+    0.0175-0.0198 m."""
+    import re
+    text, _ = courses
+    section = text[text.index('* **On the random field the slow loops have nothing'):
+                   text.index('## The five-sensor layout tuned')]
+    rows = {float(m[1]): [float(x) for x in m.groups()[1:]] for m in re.finditer(
+        r"^  (8|15|26) km/h: per_wing ([\d.]+) m, the lift on the centre's deviation "
+        r"([\d.]+) m, low-passed 0\.3 s ([\d.]+) m, 1 s ([\d.]+) m, the best lift and roll "
+        r"\(every nozzle known\) ([\d.]+) m$", section, re.M)}
+    assert sorted(rows) == [8.0, 15.0, 26.0]
+
+    def mm(k):              # column k less per_wing's [mm], at 8, 15, 26 km/h
+        return [round(1e3 * (rows[v][k] - rows[v][0]), 1) for v in (8.0, 15.0, 26.0)]
+    assert mm(1) == [-0.8, -1.5, -2.3] and 'take 0.8, 1.5 and 2.3 mm off' in section
+    assert mm(2) == [0.2, 0.1, -0.2]
+    assert 'adds 0.2 and 0.1 mm at 8 and 15 km/h and takes 0.2 mm at 26 km/h' in section
+    assert min(mm(3)) == 0.1 and max(mm(3)) == 0.4 and 'adds 0.1-0.4 mm' in section
+    best = [rows[v][4] for v in (8.0, 15.0, 26.0)]
+    assert (min(best), max(best)) == (0.0175, 0.0198) and '(0.0175-0.0198 m)' in section
