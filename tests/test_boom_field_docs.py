@@ -632,3 +632,30 @@ def test_courses_random_field_slow_loops_have_nothing_to_take(courses):
     assert min(mm(3)) == 0.1 and max(mm(3)) == 0.4 and 'adds 0.1-0.4 mm' in section
     best = [rows[v][4] for v in (8.0, 15.0, 26.0)]
     assert (min(best), max(best)) == (0.0175, 0.0198) and '(0.0175-0.0198 m)' in section
+
+
+def test_courses_lowering_share_trades_the_terraces_for_the_ridge(courses):
+    """'Not done', the ridge with five sensors: at half the flow's lowering speed the ridge
+    at 1 m stays 0.037 and 0.161 m off (26, 15 km/h), 0.85 and 0.7 still touch at 26
+    km/h; the terraces at 26 km/h 0.1086 against 0.0540 m (0.0769 at 0.85), twice
+    per_wing's 0.0548 m (the courses' table); the ridge's RMSD 0.2697 to 0.3379 m; at
+    0.7 m every share touches."""
+    import re
+    text, tables = courses
+    rows = {}
+    for m in re.finditer(r'^  lowering_share ([\d.]+): (.+)$', text, re.M):
+        rows[float(m[1])] = {(t, float(v), float(h)): (float(a), float(b)) for t, v, h, a, b in
+                             re.findall(r'(\w+) (\d+) km/h ([\d.]+) m: ([\d.]+) / (-?[\d.]+)',
+                                        m[2])}
+    assert sorted(rows) == [0.5, 0.7, 0.85, 1.0]
+    half = rows[0.5]
+    assert half['ridge', 26.0, 1.0][1] == 0.037 and half['ridge', 15.0, 1.0][1] == 0.161
+    assert rows[0.85]['ridge', 26.0, 1.0][1] < 0 and rows[0.7]['ridge', 26.0, 1.0][1] < 0
+    assert rows[1.0]['ridge', 26.0, 1.0][1] < 0 and rows[1.0]['ridge', 15.0, 1.0][1] < 0
+    assert (half['terraces', 26.0, 0.7][0], rows[1.0]['terraces', 26.0, 0.7][0],
+            rows[0.85]['terraces', 26.0, 0.7][0]) == (0.1086, 0.0540, 0.0769)
+    wing = rmsd(tables, ('five', 'heights'), 'terraces', 26.0, 'per_wing')
+    assert wing == 0.0548 and 1.9 < half['terraces', 26.0, 0.7][0] / wing < 2.1
+    assert (rows[1.0]['ridge', 26.0, 1.0][0], half['ridge', 26.0, 1.0][0]) == (0.2697, 0.3379)
+    assert all(r['ridge', 26.0, 0.7][1] < 0 for r in rows.values())
+    assert 'terraces at 26 km/h come to 0.1086 m RMSD against 0.0540 m, twice' in text
