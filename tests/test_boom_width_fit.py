@@ -169,3 +169,17 @@ def test_field_cost_checks_the_model_of_the_controller_it_scores():
                            settings={'lift_ground_filter_s': 0.0})
     assert unfiltered.linear_stable(lag) and not unfiltered.linear_stable(share)
     assert np.isfinite(unfiltered(lag)) and unfiltered.unstable == 0
+
+
+def test_the_three_sensor_tuning_starts_from_the_roll_the_crossings_run():
+    """Three sensors on the heights run the roll off (LAYOUT_ROLL_SETTINGS: 1e-4, below
+    FIELD_LOWER's 0.001 floor): the tuning starts there (it started from the default 0.05,
+    the settings of no shipped layout), the search box holds it, and the start's cost is
+    the shipped controller's crossing; the IMUs' roll keeps its gain."""
+    assert layout_start('three')['roll_gain_scale'] == 1e-4
+    assert layout_start('three', 'imu')['roll_gain_scale'] == 0.05
+    cost = FieldCost(('random',), (15.0,), (10,), 0.7, 'three', duration_s=1.0)
+    result = tune_field(cost, PsoSettings(particles=2, iterations=1), seed=0)
+    assert result.start['roll_gain_scale'] == 1e-4
+    want = run_field('random', 15.0, 'full', 10, duration_s=1.0, target_m=0.7).scores.rmsd_m
+    assert result.start_cost == pytest.approx(want, rel=1e-12)

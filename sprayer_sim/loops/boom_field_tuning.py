@@ -36,7 +36,7 @@ import numpy as np
 from sprayer_control.boom.coupled_tuning import (CoupledBoomModel, CoupledEvaluator,
                                                  default_start, TUNED)
 from sprayer_control.boom.full_controller import FULL_BOOM_PARAMS
-from sprayer_control.boom.layouts import layout_settings
+from sprayer_control.boom.layouts import LAYOUT_ROLL_SETTINGS, layout_settings
 from sprayer_control.common.params import merged
 from sprayer_control.boom.model import BoomHydraulics
 from sprayer_control.boom.tuning import PsoSettings, swarm
@@ -197,12 +197,16 @@ class FieldTuningResult:
     wall_s: float
 
 
-def layout_start(layout='five'):
+def layout_start(layout='five', roll_sensing='heights'):
     """The gains a layout's tuning starts from, {name: value} of TUNED: the controller's
     defaults under the layout's :data:`~sprayer_sim.loops.boom_field.TUNING_STARTS` (the
-    hand-set ones, not a previous tuning's: the command reproduces)."""
+    hand-set ones, not a previous tuning's: the command reproduces) and its roll sensing's
+    :data:`~sprayer_control.boom.layouts.LAYOUT_ROLL_SETTINGS` (three sensors on the
+    heights: the roll off, 1e-4, as the crossings run it)."""
     start = default_start()
-    start.update({k: float(v) for k, v in TUNING_STARTS[layout].items() if k in TUNED})
+    roll = LAYOUT_ROLL_SETTINGS.get((layout, roll_sensing), {})
+    for settings in (TUNING_STARTS[layout], roll):
+        start.update({k: float(v) for k, v in settings.items() if k in TUNED})
     return start
 
 
@@ -210,16 +214,19 @@ def tune_field(cost, settings=FIELD_PSO, seed=0, start=None, lower=FIELD_LOWER,
                upper=FIELD_UPPER, progress=None):
     """Minimise ``cost`` (a :class:`FieldCost`) over TUNED by seed 001's swarm of
     ``settings`` (a PsoSettings: particles, iterations, c1, c2, inertia; its bounds are not
-    used), within ``lower`` / ``upper``, from ``start`` (default :func:`layout_start` of
-    the cost's layout; particle 0 of the first swarm); velocities clamped to each
-    coordinate's range. Reproducible for a ``seed``. ``progress``: optional
-    ``(iteration, best cost)`` callback."""
+    used), within ``lower`` / ``upper`` (``lower`` widened to hold the layout's start,
+    :func:`layout_start`: the three-sensor roll's 1e-4 lies below FIELD_LOWER's 0.001),
+    from ``start`` (default the layout's start; particle 0 of the first swarm);
+    velocities clamped to each coordinate's range. Reproducible for a ``seed``.
+    ``progress``: optional ``(iteration, best cost)`` callback."""
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     if lo.shape != (len(TUNED),) or hi.shape != lo.shape or np.any(lo >= hi) or \
             np.any(lo < 0):
         raise ValueError(f'bounds must be {len(TUNED)} values ({", ".join(TUNED)}) with '
                          f'0 <= lower < upper, got {lower}, {upper}')
-    start = dict(layout_start(cost.layout), **(start or {}))
+    own = layout_start(cost.layout, cost.roll_sensing)
+    lo = np.minimum(lo, [own[n] for n in TUNED])
+    start = dict(own, **(start or {}))
     x0 = np.array([start[n] for n in TUNED], float)
     if np.any(x0 < lo) or np.any(x0 > hi):
         raise ValueError(f'the start {start} lies outside the bounds {lower}, {upper}')
