@@ -224,8 +224,8 @@ def main(argv=None):
                    'docs/boom-field-controller.md); default heights')
     p.add_argument('--sensors', default='three', choices=tuple(SENSOR_LAYOUTS),
                    help='the height sensors: three (both tips and the centre) or five (one '
-                   'more at each wing\'s middle, 6 m out; the full controller\'s wings at '
-                   '2.5 times the gain, its roll at 0.02, its lift linear); default three')
+                   'more at each wing\'s middle, 6 m out; the full controller on the field '
+                   'PSO\'s gains, its wings at 0.6 times them, layouts.py); default three')
     p.add_argument('--json', action='store_true', help='print the figures as JSON')
     p.add_argument('--table', action='store_true',
                    help='every controller on the --terrains at 8, 15 and 26 km/h (in a '
