@@ -184,3 +184,73 @@ def test_a_cross_track_offset_is_kept_along_the_path():
     np.testing.assert_allclose(x, [20.0, 23.0, 26.0, 30.0])
     np.testing.assert_allclose(y, -0.3)
     np.testing.assert_allclose(h, 0.0)
+
+
+def test_the_windowed_projection_is_the_whole_paths():
+    """Poses along the demo field's plan for field_24m (passes, turns, headland laps, the
+    point row and the obstacle's detour), each near the drive's pose a step on (up to 0.7 m
+    sideways, beyond the tolerance at times; the heading up to 60 deg off, beyond 45 deg at
+    times) and now and then at a random time (a jump): the projection searched in a window
+    round the last one is the whole path's every time, None included."""
+    from sprayer_sim.demos.field_run import load_field
+    spec = load_sprayer('field_24m')
+    drive = FieldDrive(plan_field(load_field('demo')[0], spec.layout.width_m), 12.0,
+                       spec.layout.count)
+    window = GuidancePath(drive.path_xy)
+    whole = GuidancePath(drive.path_xy, window_m=math.inf)
+    rng = np.random.default_rng(7)
+    t, got, ref = 0.0, [], []
+    for _ in range(3000):
+        t = rng.uniform(0.0, drive.duration_s) if rng.random() < 0.01 else t + 0.3
+        x, y, h = drive.pose(t)
+        off = rng.uniform(-0.7, 0.7)
+        x, y = x - off * math.sin(h), y + off * math.cos(h)
+        h += math.radians(rng.uniform(-60.0, 60.0) if rng.random() < 0.1
+                          else rng.normal(0.0, 5.0))
+        got.append(window.project(x, y, h))
+        ref.append(whole.project(x, y, h))
+    assert got == ref
+    on = sum(s is not None for s in ref)
+    assert 2000 < on < 3000
+
+
+def test_with_no_last_projection_the_nearest_then_the_first_along_the_path():
+    """Two stretches of a path 0.5 m apart, both driven east (a loop between them): with no
+    last projection a pose midway between them projects onto the first along the path, one
+    nearer the second onto the second; from a projection on the second, the midway pose
+    stays on it."""
+    loop = [(0.0, 0.0), (40.0, 0.0), (40.0, 10.0), (-10.0, 10.0), (-10.0, 0.5), (40.0, 0.5)]
+    second = 40.0 + 10.0 + 50.0 + 9.5 + 10.0       # (0, 0.5) along the path [m]
+    for window_m in (math.inf, 10.0):
+        assert GuidancePath(loop, window_m=window_m).project(20.0, 0.25, 0.0) == 20.0
+        g = GuidancePath(loop, window_m=window_m)
+        assert g.project(20.0, 0.3, 0.0) == pytest.approx(second + 20.0)
+        assert g.project(20.5, 0.25, 0.0) == pytest.approx(second + 20.5)
+
+
+def _east(x0, x1, y, step=1.0):
+    return [(x, y) for x in np.arange(x0, x1 + 1e-9, step)]
+
+
+def test_a_window_answer_that_may_not_be_the_whole_paths_is_not_taken():
+    """Two jumps whose nearest projection in the window is not the whole path's: (1) from
+    the end of a path of 1 m chords north to a pose on a long pass left 50 m back along the
+    path, while the path further on (outside the window) comes by it 45.6 m on; (2) from a
+    second leg to a bend at the end of the first leg: the bend's chord, the window's first,
+    is near the pose, and the first leg's last straight chord, just outside the window, is
+    nearer it. Both answers are the whole
+    path's."""
+    north = [(100.0, y) for y in np.arange(1.0, 10.01, 1.0)]
+    west = [(x, 10.0) for x in np.arange(99.0, 87.99, -1.0)]
+    path = [(0.0, 0.0), (100.0, 0.0)] + north + west + [(58.0, 0.4), (70.0, 0.4)]
+    ahead = 110.0 + 12.0 + math.hypot(30.0, 9.6) + 2.0       # (60, 0.4) along it [m]
+    for window_m in (10.0, math.inf):
+        g = GuidancePath(path, window_m=window_m)
+        assert g.project(100.0, 9.9, math.pi / 2.0) == pytest.approx(109.9)
+        assert g.project(60.0, 0.2, 0.0) == pytest.approx(ahead)
+    path = _east(0.0, 9.5, 0.0, 0.5) + [(10.0, 0.5)] + _east(0.0, 40.0, 1.0, 5.0)
+    for window_m in (10.0, math.inf):
+        g = GuidancePath(path, window_m=window_m)
+        assert g.project(1.0, 1.0, 0.0) == pytest.approx(9.5 + math.hypot(0.5, 0.5)
+                                                         + math.hypot(10.0, 0.5) + 1.0)
+        assert g.project(9.45, 0.1, math.radians(20.0)) == pytest.approx(9.45)

@@ -26,11 +26,17 @@ GUIDANCE_TOLERANCE_M = 0.5
 #: the lap (they cross at the row's angle, the continuity with the last projection
 #: decides between what is left).
 MAX_HEADING_ERROR_RAD = math.radians(45.0)
+#: How far along the path either side of the last projection :meth:`GuidancePath.project`
+#: searches first by default [m]: many section steps' travel (0.33 m at 12 km/h and
+#: 0.1 s), so the whole path is searched only at the start, after a jump or off the path.
+WINDOW_M = 10.0
 
 
 class GuidancePath:
     """A path ``points_xy`` (shape (n, 2), n >= 2, in driving order) [m], driven along its
-    polyline; ``tolerance_m``: the cross-track tolerance [m].
+    polyline; ``tolerance_m``: the cross-track tolerance [m]; ``window_m``: how far along
+    the path either side of the last projection :meth:`project` searches first [m]
+    (``math.inf``: the whole path every time, the same answers).
 
     The heading along it is continuous: each chord's direction is the tangent at its
     middle (as on a circle drawn by chords), interpolated linearly in the distance along
@@ -39,7 +45,7 @@ class GuidancePath:
     its heading up to there).
     """
 
-    def __init__(self, points_xy, tolerance_m=GUIDANCE_TOLERANCE_M):
+    def __init__(self, points_xy, tolerance_m=GUIDANCE_TOLERANCE_M, window_m=WINDOW_M):
         pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
         if len(pts) < 2 or not np.all(np.isfinite(pts)):
             raise ValueError(f'a guidance path needs at least 2 finite points, got {len(pts)}')
@@ -47,7 +53,7 @@ class GuidancePath:
         pts = pts[np.concatenate(([True], d > 1e-9))]
         if len(pts) < 2:
             raise ValueError('a guidance path needs at least 2 distinct points')
-        self.tolerance_m = float(tolerance_m)
+        self.tolerance_m, self.window_m = float(tolerance_m), float(window_m)
         seg = np.diff(pts, axis=0)
         length = np.hypot(seg[:, 0], seg[:, 1])
         self._xy, self._seg, self._len = pts, seg, length
@@ -84,26 +90,61 @@ class GuidancePath:
         ``heading_rad``: its nearest point on a chord within the tolerance whose direction
         is within :data:`MAX_HEADING_ERROR_RAD` of the heading (of several, the one nearest
         the last projection along the path: where the path crosses itself the vehicle goes
-        on along the piece it was on); None when there is none (off the path)."""
+        on along the piece it was on; with no last projection, at the start or after one
+        off the path, the nearest to the vehicle, on a tie the first along the path); None
+        when there is none (off the path).
+
+        From a last projection the chords within ``window_m`` along the path of it are
+        searched first; their answer is taken when it is the whole path's (nothing near
+        the vehicle cut by the window's ends, and it nearer the last projection than any
+        chord outside the window), else the whole path is searched."""
         p = np.array([x_m, y_m], dtype=float)
-        t = np.clip(np.einsum('ij,ij->i', p - self._starts, self._seg) / self._len2, 0.0, 1.0)
-        foot = self._starts + t[:, None] * self._seg
-        dist = np.hypot(*(p - foot).T)
-        turn = np.abs(np.remainder(self._chord_heading - heading_rad + math.pi, math.tau)
+        n = len(self._len)
+        lo, hi = 0, n
+        if self._last_s is not None:
+            # The chords within window_m and one more either side (the window's end chords
+            # lie beyond window_m: a long pass's chord is its middle, not its end).
+            lo = max(int(np.searchsorted(self._s, self._last_s - self.window_m,
+                                         side='right')) - 2, 0)
+            hi = min(int(np.searchsorted(self._s, self._last_s + self.window_m)) + 2, n)
+        s = self._nearest(p, heading_rad, lo, hi)
+        if s is None and (lo, hi) != (0, n):
+            s = self._nearest(p, heading_rad, 0, n)
+        self._last_s = s
+        return s
+
+    def _nearest(self, p, heading_rad, lo, hi):
+        """:meth:`project`'s answer [m] for the position ``p`` (shape (2,)) [m] searched on
+        the chords ``lo`` to ``hi`` - 1; None when there is none on them, or, on a part of
+        the path, when it may not be the whole path's."""
+        sl = slice(lo, hi)
+        starts, seg = self._starts[sl], self._seg[sl]
+        t = np.clip(np.einsum('ij,ij->i', p - starts, seg) / self._len2[sl], 0.0, 1.0)
+        dist = np.hypot(*(p - (starts + t[:, None] * seg)).T)
+        turn = np.abs(np.remainder(self._chord_heading[sl] - heading_rad + math.pi, math.tau)
                       - math.pi)
         ok = np.flatnonzero((dist <= self.tolerance_m) & (turn <= MAX_HEADING_ERROR_RAD))
-        if ok.size == 0:
-            self._last_s = None
+        whole = lo == 0 and hi == len(self._len)
+        if ok.size == 0 or (not whole and ((lo > 0 and ok[0] == 0)
+                                           or (hi < len(self._len) and ok[-1] == hi - lo - 1))):
+            # None near the vehicle, or a stretch of chords near it cut by the window.
             return None
         # Each stretch of consecutive chords near the vehicle is one pass of the path by
         # it: its nearest point (a chord's end within the tolerance is not a pass).
         runs = np.split(ok, np.flatnonzero(np.diff(ok) > 1) + 1)
         best = np.array([r[np.argmin(dist[r])] for r in runs])
-        s = self._s[best] + t[best] * self._len[best]
-        k = (np.argmin(np.abs(s - self._last_s)) if self._last_s is not None
-             else np.argmin(dist[best]))
-        self._last_s = float(s[k])
-        return self._last_s
+        s = self._s[lo + best] + t[best] * self._len[lo + best]
+        if self._last_s is None:
+            return float(s[np.argmin(dist[best])])
+        gap = np.abs(s - self._last_s)
+        k = int(np.argmin(gap))
+        # A chord outside the window is at least this far along the path from the last
+        # projection.
+        if not whole and not (gap[k] < min(self._last_s - self._s[lo] if lo > 0 else np.inf,
+                                           self._s[hi] - self._last_s if hi < len(self._len)
+                                           else np.inf)):
+            return None
+        return float(s[k])
 
     def future(self, x_m, y_m, heading_rad, speed_m_s):
         """The vehicle's poses ahead along the path from its projection at the speed
