@@ -582,12 +582,9 @@ def guidance_path_msg(stamp, frame_id, points_xy):
 
 
 def guidance_points(msg):
-    """(frame_id, [(x, y)] [m]) of a ``field/guidance`` message. Raises ValueError for a
-    position that is not finite."""
-    pts = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
-    if not all(math.isfinite(v) for p in pts for v in p):
-        raise ValueError(f'{FIELD_GUIDANCE.name}: a position that is not finite')
-    return msg.header.frame_id, pts
+    """(frame_id, [(x, y)] [m]) of a ``field/guidance`` message, as they are (the guidance
+    line refuses a path that is not finite, as the pose's conditioner a pose)."""
+    return msg.header.frame_id, [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
 
 
 def yaw_of(q):

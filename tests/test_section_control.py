@@ -580,6 +580,22 @@ def test_the_guidance_health_says_held_while_the_pose_is_lost(tmp_path):
     assert sup.health(t_ns).values['guidance'] == 'held: no pose'
 
 
+def test_a_guidance_line_that_is_not_finite_is_refused_by_the_core_with_the_point(tmp_path):
+    """The message's points are handed on as they are; the guidance line refuses a path with
+    a point that is not finite, saying which, and the line kept before stays."""
+    boundary = tmp_path / 'field.geojson'
+    boundary.write_text(json.dumps(FIELD.__geo_interface__))
+    sup = SectionSupervisor({'boundary_file': str(boundary), 'sample_time_s': T})
+    assert sup.on_guidance('map', [(0.0, 0.0), (50.0, 0.0)]) is None
+    msg = msg_defs.guidance_path_msg(_time(0), 'map', [(0.0, 1.0), (20.0, math.nan),
+                                                       (50.0, 1.0)])
+    frame, points = msg_defs.guidance_points(msg)
+    assert frame == 'map' and len(points) == 3 and math.isnan(points[1][1])
+    reason = sup.on_guidance(frame, points)
+    assert reason is not None and 'finite' in reason and 'point 1' in reason
+    assert sup.controller.guidance.points_xy[0, 1] == 0.0
+
+
 @pytest.mark.parametrize('open_s, close_s', [(0.3, 0.3), (0.6, 0.3), (0.3, 0.9), (0.45, 0.3)])
 def test_the_rule_reads_each_strip_once_and_decides_as_on_both_sets(open_s, close_s):
     """The rule's close and stay-closed, read on one set of strips where the opening's and

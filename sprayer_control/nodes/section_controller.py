@@ -72,10 +72,7 @@ class SectionControllerNode(ControllerNode):
         self.supervisor.on_override(overrides)
 
     def _on_guidance(self, msg):
-        try:
-            reason = self.supervisor.on_guidance(*msg_defs.guidance_points(msg))
-        except ValueError as exc:
-            reason = str(exc)
+        reason = self.supervisor.on_guidance(*msg_defs.guidance_points(msg))
         if reason is not None:
             self._warn.warn(f'ignored {msg_defs.FIELD_GUIDANCE.name}: {reason}')
 

@@ -47,8 +47,12 @@ class GuidancePath:
 
     def __init__(self, points_xy, tolerance_m=GUIDANCE_TOLERANCE_M, window_m=WINDOW_M):
         pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
-        if len(pts) < 2 or not np.all(np.isfinite(pts)):
-            raise ValueError(f'a guidance path needs at least 2 finite points, got {len(pts)}')
+        if len(pts) < 2:
+            raise ValueError(f'a guidance path needs at least 2 points, got {len(pts)}')
+        bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
+        if bad.size:
+            raise ValueError(f'a guidance path\'s points must be finite: point {bad[0]} is '
+                             f'({pts[bad[0], 0]}, {pts[bad[0], 1]})')
         d = np.hypot(*np.diff(pts, axis=0).T)
         pts = pts[np.concatenate(([True], d > 1e-9))]
         if len(pts) < 2:
