@@ -208,13 +208,12 @@ class FeedforwardFlowController(FlowController):
         self.delay = int(c['model_delay'])
         #: The position estimate (0-1), the correction [l/min], the map's flow less the
         #: correction over the last intervals (what the meter should read, before its lag),
-        #: each interval's pieces (at the piece's start, at its end [l/min], its share of
-        #: the interval), and the open nozzles over the interval from now (the most).
+        #: each interval's pieces (at the piece's start, at its end [l/min], and the meter's
+        #: lag over it, :meth:`_piece`).
         self.position = position0
         self.correction_lpm = 0.0
         self._predicted = deque(maxlen=self.delay + int(8 * meter_lag_s /
                                                         c['sample_time_s']) + 4)
-        self._nozzles_now = None
         #: The open nozzles over the interval from now: ((from fraction, count), ...).
         self._pieces = None
         self._needs = self._nozzles = None
@@ -239,7 +238,25 @@ class FeedforwardFlowController(FlowController):
         if nozzles_now is not None:
             self._pieces = (tuple((float(f), float(n)) for f, n in nozzles_now)
                             if np.ndim(nozzles_now) else ((0.0, float(nozzles_now)),))
-            self._nozzles_now = max(n for _, n in self._pieces)
+
+    @property
+    def _nozzles_now(self):
+        """The most nozzles open over the interval from now (None before the first)."""
+        return None if self._pieces is None else max(n for _, n in self._pieces)
+
+    def _piece(self, a, b, f):
+        """A booked piece: the flow ``a`` at its start and ``b`` at its end [l/min] over
+        the share ``f`` of an interval, with the meter's lag over it, computed once: the
+        decay ``e_f`` of the meter's state and ``c_f``, the ramp's share of it (a ramp
+        from a to b leaves the state at ``b + (state - a) e_f - (b - a) c_f``)."""
+        lag, ts = self.meter_lag_s, self.config['sample_time_s']
+        if f < 1.0:
+            e_f = math.exp(-f * ts / lag) if lag > 0.0 else 0.0
+            c_f = lag / (f * ts) * (1.0 - e_f) if lag > 0.0 else 0.0
+        else:
+            e_f = math.exp(-ts / lag) if lag > 0.0 else 0.0
+            c_f = lag / ts * (1.0 - e_f)
+        return a, b, e_f, c_f
 
     def _expected_reading(self):
         """What the meter should read now if the map were right: M[F(x) - q_c], the meter's
@@ -247,29 +264,19 @@ class FeedforwardFlowController(FlowController):
         the section switches between them."""
         if not self._predicted:
             return None
-        e = math.exp(-self.config['sample_time_s'] / self.meter_lag_s) \
-            if self.meter_lag_s > 0.0 else 0.0
-        c = self.meter_lag_s / self.config['sample_time_s'] * (1.0 - e)
         state = self._predicted[0][0][0]
         # The reading now is the meter's state ``delay`` intervals back: the intervals
         # after it are not needed.
         for pieces in itertools.islice(self._predicted,
                                        max(len(self._predicted) - self.delay, 1)):
-            for a, b, f in pieces:
-                if f < 1.0:
-                    e_f = math.exp(-f * self.config['sample_time_s'] / self.meter_lag_s) \
-                        if self.meter_lag_s > 0.0 else 0.0
-                    c_f = (self.meter_lag_s / (f * self.config['sample_time_s']) * (1.0 - e_f)
-                           if self.meter_lag_s > 0.0 else 0.0)
-                else:
-                    e_f, c_f = e, c
+            for a, b, e_f, c_f in pieces:
                 state = b + (state - a) * e_f - (b - a) * c_f
         return float(state)
 
     def _record(self, start, nozzles_next):
         """Book the interval to the next instant: the valve from ``start`` to its position
         then, with the nozzles open over it; ``nozzles_next`` opens from then."""
-        pieces = (((0.0, nozzles_next),) if self._nozzles_now is None else self._pieces)
+        pieces = ((0.0, nozzles_next),) if self._pieces is None else self._pieces
         flow = self.feedforward.map.flow
         booked = []
         for i, (f0, n) in enumerate(pieces):
@@ -279,10 +286,10 @@ class FeedforwardFlowController(FlowController):
             # With every section closed nothing flows, whatever the map's error; the valve
             # moves evenly over the interval.
             error = self.correction_lpm if n > 0 else 0.0
-            booked.append((flow(start + f0 * (self.position - start), n) - error,
-                           flow(start + f1 * (self.position - start), n) - error, f1 - f0))
+            booked.append(self._piece(flow(start + f0 * (self.position - start), n) - error,
+                                      flow(start + f1 * (self.position - start), n) - error,
+                                      f1 - f0))
         self._predicted.append(tuple(booked))
-        self._nozzles_now = nozzles_next
         self._pieces = ((0.0, nozzles_next),)
 
     def _closed_until_ahead(self):
@@ -307,8 +314,7 @@ class FeedforwardFlowController(FlowController):
                 self.gpc.stop(0.0)
                 self._duty = 0.0
                 if nozzles_next <= 0:
-                    self._predicted.append(((0.0, 0.0, 1.0),))
-                    self._nozzles_now = nozzles_next
+                    self._predicted.append((self._piece(0.0, 0.0, 1.0),))
                     self._pieces = ((0.0, nozzles_next),)
                 return FlowStep(0.0, 'hold_no_setpoint' if setpoint_lpm is None else
                                 'hold_no_measurement', setpoint_lpm, flow_lpm)
@@ -357,7 +363,8 @@ class FeedforwardFlowController(FlowController):
                     # reopened before the meter has settled (a headland turn) is not read
                     # as the map's error.
                     self._predicted.clear()
-                    self._predicted.append(((float(flow_lpm), float(flow_lpm), 1.0),))
+                    self._predicted.append((self._piece(float(flow_lpm), float(flow_lpm),
+                                                        1.0),))
             else:
                 self._tracking = True
                 result = self.gpc.step(0.0, deviation)
