@@ -20,7 +20,8 @@ from sprayer_control.rate.section_control import (pose_at, SECTION_CONTROL_PARAM
                                                   SectionControl)
 from sprayer_sim.harness.field_graph import (CONSUMERS, DISCOVERY_DELAY_S,
                                              field_graph_params, run_field_graph)
-from sprayer_sim.loops.field_run import SECTION_PERIOD_S, spray_latencies_s
+from sprayer_sim.loops.field_run import (guide, SECTION_PERIOD_S, section_step,
+                                         spray_latencies_s)
 from sprayer_sim.nodes.sim_clock import DDS_ANNOUNCEMENT_PERIOD_S
 from sprayer_sim.nodes.field_drive import field_drive
 from sprayer_sim.plants.sprayer import load_sprayer
@@ -300,6 +301,41 @@ def test_the_master_switch_is_off_across_the_transit_and_the_corner_loops(field_
     assert len(off) >= 3 * len(spans) and len(first_pass) >= 3
     assert not any(any(s) for s in off)
     assert all(all(s) for s in first_pass)
+
+
+def test_the_master_switch_looks_ahead_as_the_field_run(field_run):
+    """field_drive's master look-ahead is the ROS-free field run's section core's (an
+    opening by its valve's 0.3 s and its line's 0.3 s refill on the seed rig at 200 l/ha and
+    12 km/h, a closing by its valve's 0.3 s), and the section steps its sections/override
+    messages are for (a period after each) are the ROS-free run's on the same drive (after
+    the first, at the start): each back to automatic at the step the run's sections are,
+    each off at the step the run's last section is or up to the difference of the two
+    look-aheads after (a section the run's core had closed already looks ahead by the
+    opening). With the valve's latency alone for an opening, each back to automatic was
+    0.3 s late."""
+    spec = load_sprayer('seed_rig')
+    layout = spec.layout
+    core = SectionControl(layout, CoverageMap.for_boundary(FIELD, 0.5, layout.width_m), 70.0,
+                          *spray_latencies_s(spec, 200.0, SPEED_KMH), SECTION_PERIOD_S)
+    node = field_run.nodes['field_drive']
+    assert node.lookahead_s == core.lookahead_s == pytest.approx({True: 0.6, False: 0.3})
+    drive = FieldDrive(plan_field(FIELD, layout.width_m), SPEED_KMH, layout.count)
+    guide(core, drive)
+    period_ns = int(round(SECTION_PERIOD_S * 1e9))
+    free, off = [], None
+    for k in range(1, int(drive.duration_s / SECTION_PERIOD_S) + 1):
+        section_step(core, drive, k * period_ns * 1e-9, 'auto')
+        now = all(m == 'off' for m in core.overrides)
+        if now != off and (now or all(m == 'auto' for m in core.overrides)):
+            off = now
+            free.append((k * period_ns, 'off' if off else 'auto'))
+    sent = [(t_ns + period_ns, msg_defs.section_overrides(m, layout.count)[None])
+            for t_ns, m in field_run.messages[msg_defs.SECTION_OVERRIDE.name]]
+    assert [m for _, m in sent] == [m for _, m in free] == ['auto'] + ['off', 'auto'] * 4
+    spread_ns = (core.lookahead_s[True] - core.lookahead_s[False]) * 1e9 + 1.0
+    # After the first, sent at the node's first tick.
+    for (t_node, mode), (t_free, _) in zip(sent[1:], free[1:]):
+        assert (t_node == t_free if mode == 'auto' else 0 <= t_node - t_free <= spread_ns)
 
 
 def test_a_wgs84_field_is_handed_to_the_controllers_in_the_drives_local_frame(tmp_path):

@@ -95,7 +95,8 @@ def field_graph_params(field_file='demo', sprayer='seed_rig', speed_kmh=12.0, wo
     span = math.floor(span / ts + 1e-9) * ts
     params = {
         'field_drive': {'sprayer': sprayer, 'field_file': field_file,
-                        'speed_kmh': float(speed_kmh), 'period_s': section_period_s},
+                        'speed_kmh': float(speed_kmh), 'rate_lha': float(rate_lha),
+                        'period_s': section_period_s},
         'section_controller': sections,
         'rate_controller': rate,
         'sprayer_plant': {'sprayer': sprayer, 'initial_sections_open': False,

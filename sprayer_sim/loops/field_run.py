@@ -75,6 +75,16 @@ def spray_latencies_s(spec, rate_lha, speed_kmh):
     return spec.section_open_latency_s + refill_s, spec.section_close_latency_s
 
 
+def master_off(drive, t_s, lookahead_s, is_open, period_s):
+    """True where the master switch is off for a section step at ``t_s`` [s] of ``drive``
+    (a FieldDrive): off where it is off over all of the step's period ``period_s`` [s] from
+    the look-ahead of the switch the valves would make next, ``lookahead_s[not is_open]``
+    ({True: opening, False: closing} [s], :func:`spray_latencies_s`; ``is_open``: the valves
+    are open, so the next switch closes them). The ROS-free run's rule for each section
+    (:func:`set_modes`) and field_drive's master switch for all of them."""
+    return drive.master_off_over(t_s + lookahead_s[not is_open], period_s)
+
+
 def set_modes(core, drive, t_s, sections):
     """The overrides of the step at ``t_s`` [s] on ``core`` (a SectionControl), section by
     section, each looked ahead by the switch its valve would make next (closing if it is
@@ -86,11 +96,11 @@ def set_modes(core, drive, t_s, sections):
     (the sections' own rule is centred on the edge, this is not): the valves close within
     v · period after a master-off piece begins and open within v · period before it ends."""
     for i, actual in enumerate(core.actual):
-        ahead = t_s + core.lookahead_s[not actual]
         if sections == 'manual':
-            mode = 'on' if drive.spray_at(ahead) else 'off'
+            mode = 'on' if drive.spray_at(t_s + core.lookahead_s[not actual]) else 'off'
         else:
-            mode = 'off' if drive.master_off_over(ahead, core.period_s) else 'auto'
+            mode = ('off' if master_off(drive, t_s, core.lookahead_s, actual, core.period_s)
+                    else 'auto')
         core.set_override(i, mode)
 
 

@@ -11,8 +11,11 @@ driven at ``speed_kmh`` (:class:`~sprayer_sim.scenarios.field_plan.FieldDrive`).
 section off while the boom will be on a master-off piece (a transit across the field, a
 headland lap's corner loop, a detour round an obstacle: ``MASTER_OFF_KINDS``) and
 automatic elsewhere, sent at the start and on each change, for the section controller's
-step after (``period_s`` ahead, plus the section valves' closing latency for off and the
-opening latency for on, off when all of that step's period lies on the piece). The section
+step after: ``period_s`` ahead, plus the ROS-free field run's look-ahead (its
+:func:`~sprayer_sim.loops.field_run.master_off` with
+:func:`~sprayer_sim.loops.field_run.spray_latencies_s`: the closing valves' latency for
+off, the opening valves' and their lines' refill at ``rate_lha`` for on), off when all of
+that step's period lies on the piece. The section
 controller switches the sections from the pose; nothing here decides them otherwise. With
 ``guidance`` the path it drives is published once at the start on ``field/guidance``
 (latched), the guidance line of a machine with autosteer.
@@ -24,11 +27,12 @@ from rclpy.node import Node
 import msg_defs
 from sprayer_control.common.health import Health, OK
 from sprayer_control.common.params import defaults, ParamSpec
-from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS
+from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS, ValveModel
 from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
+from sprayer_sim.loops.field_run import master_off, spray_latencies_s
 from sprayer_sim.plants.sprayer import load_sprayer
 from sprayer_sim.scenarios.field_plan import FieldDrive, plan_field
 
@@ -43,6 +47,10 @@ FIELD_DRIVE_PARAMS = (
     ParamSpec('master_switch', True, 'Switch every section off on sections/override across '
               'the transits, the corner loops and the detours (automatic elsewhere).',
               read_only=True),
+    ParamSpec('rate_lha', 200.0, 'The rate the master switch\'s look-ahead is taken at: an '
+              'opening looked ahead by the section valves\' latency and the refill of their '
+              'lines at the flow a nozzle passes at this rate and speed_kmh, as the section '
+              'controller\'s [l/ha].', lo=1.0, hi=2000.0, read_only=True),
     ParamSpec('guidance', True, 'Publish the planned path on field/guidance (latched) at '
               'the start: the vehicle steers along it, as with autosteer.', read_only=True),
     ParamSpec('map_frame_id', 'map', 'The odometry\'s header.frame_id: the field\'s local '
@@ -77,7 +85,13 @@ class FieldDriveNode(Node):
         values = declare_specs(self, FIELD_DRIVE_PARAMS)
         spec = load_sprayer(values['sprayer'])
         self.drive, _, _ = field_drive(values['field_file'], spec, values['speed_kmh'])
-        self._latency = {True: spec.section_open_latency_s, False: spec.section_close_latency_s}
+        #: The master switch's look-ahead of an opening (True) and a closing (False) [s].
+        self.lookahead_s = dict(zip((True, False), spray_latencies_s(
+            spec, values['rate_lha'], values['speed_kmh'])))
+        #: The valves as the master switch has them, switched a look-ahead after the
+        #: section controller's step that carries each change; closed at the start, as the
+        #: section controller's.
+        self._valves = ValveModel((False,), self.lookahead_s[True], self.lookahead_s[False])
         self._master = values['master_switch']
         self._period_s = values['period_s']
         #: The master switch sent last: True on (automatic), False off, None not yet sent.
@@ -100,15 +114,17 @@ class FieldDriveNode(Node):
         self._t_s = t
         d = self.drive
         if self._master:
-            # For the section controller's next step (a period on), which decides the
-            # valves from a latency on for a period: off when all of that period is on a
-            # master-off piece (a transit, a corner loop, a detour), as the ROS-free field
-            # run's set_modes: the valves close within a period's travel after the piece
-            # begins and open within one before it ends (the sprayed side).
-            ahead = t + self._period_s + self._latency[self.master_on is False]
-            on = not d.master_off_over(ahead, self._period_s)
+            # For the section controller's next step (a period on), by the ROS-free field
+            # run's rule: the valves close within a period's travel after a master-off piece
+            # begins and open within one before it ends (the sprayed side), looked ahead by
+            # the switch they make next (a pending one keeps its look-ahead, so the next
+            # step does not undo it with a shorter one).
+            step_s = t + self._period_s
+            on = not master_off(d, step_s, self.lookahead_s, self._valves.switch(t)[0],
+                                self._period_s)
             if on != self.master_on:
                 self.master_on = on
+                self._valves.command((on,), step_s)
                 self._override_pub.publish(msg_defs.section_override_msg(
                     now.to_msg(), {None: None if on else False}))
         self._odom_pub.publish(msg_defs.odometry_msg(
