@@ -319,22 +319,32 @@ class SectionControl:
         stay_closed = bad_open | (bad_close if lat[False] > lat[True] else False)
         return close, stay_closed
 
-    def _choose(self, close, stay_closed, commanded, pending):
-        """The automatic states from the rule's ``close`` and ``stay_closed`` now (row 0)
-        and at the instants after (rows 1..): a section with a switch ``pending`` keeps its
-        command (the dwell); a switch the rule would take back before its valve has made
-        it (within :meth:`_within` instants) is not commanded (the valve would not make
-        it)."""
-        auto = []
+    def _choices(self, close, stay_closed, rows):
+        """(keep_open, reopen), bool arrays of shape (rows, sections), from the rule's
+        ``close`` and ``stay_closed`` (row r an instant, the rows after it the instants
+        after): at each of the first ``rows`` instants whether an open section stays open
+        (unless the rule closes it then and keeps it closed at every instant its closing is
+        still pending at, :meth:`_within`) and a closed one opens (unless the rule keeps it
+        closed then or closes it at any instant its opening is still pending at): a switch
+        the rule would take back before its valve has made it is not commanded (the valve
+        would not make it)."""
+        r = np.arange(rows)
+
+        def later(a, w):
+            # At each instant r, how many of the w instants after it are True.
+            c = np.concatenate((np.zeros((1, a.shape[1]), dtype=int), np.cumsum(a, axis=0)))
+            return c[r + 1 + w] - c[r + 1]
         n_close, n_open = self._within(False), self._within(True)
-        for i, on in enumerate(commanded):
-            if pending[i]:
-                auto.append(bool(on))
-            elif on:
-                auto.append(not (close[0, i] and stay_closed[1:n_close + 1, i].all()))
-            else:
-                auto.append(bool(not stay_closed[0, i] and not close[1:n_open + 1, i].any()))
-        return tuple(auto)
+        keep_open = ~(close[:rows] & (later(stay_closed, n_close) == n_close))
+        reopen = ~stay_closed[:rows] & (later(close, n_open) == 0)
+        return keep_open, reopen
+
+    @staticmethod
+    def _choose(keep_open, reopen, commanded, pending):
+        """The automatic states at an instant from its row of :meth:`_choices` (lists of
+        bool): a section with a switch ``pending`` keeps its command (the dwell)."""
+        return tuple(bool(on) if waits else (k if on else o)
+                     for on, waits, k, o in zip(commanded, pending, keep_open, reopen))
 
     def decide(self, x_m, y_m, heading_rad, speed_m_s, commanded=None, yaw_rate_rad_s=0.0,
                future=None, pending=None):
@@ -350,7 +360,8 @@ class SectionControl:
         else:
             close, stay_closed = self.rule(x_m, y_m, heading_rad, speed_m_s,
                                            self._horizon() + 1, yaw_rate_rad_s, future)
-            auto = self._choose(close, stay_closed, commanded, pending)
+            keep_open, reopen = self._choices(close, stay_closed, 1)
+            auto = self._choose(keep_open[0].tolist(), reopen[0].tolist(), commanded, pending)
         return tuple(a if m == 'auto' else m == 'on' for a, m in zip(auto, self.overrides))
 
     # --- the control instant -------------------------------------------------------------
@@ -442,11 +453,12 @@ class SectionControl:
         if moving and n:
             close, stay_closed = self.rule(xs[0], ys[0], hs[0], speed_m_s,
                                            n + self._horizon(), w, ahead)
+            keep_open, reopen = (a.tolist() for a in self._choices(close, stay_closed, n))
         for j in range(1, n + 1):
             t = t_s + j * self.period_s
             # The valves' switches due by then have taken effect before the step decides.
             pending = tuple(d is not None and d > t + 1e-12 for d in due)
-            auto = (self._choose(close[j - 1:], stay_closed[j - 1:], commanded, pending)
+            auto = (self._choose(keep_open[j - 1], reopen[j - 1], commanded, pending)
                     if moving else commanded)
             states = tuple(a if m == 'auto' else m == 'on'
                            for a, m in zip(auto, self.overrides))
