@@ -111,3 +111,17 @@ def test_the_strips_union_keeps_every_strip():
     in_union = shapely.contains_xy(union, x, y)
     assert not np.any(in_any & ~in_union)
     assert not np.any(in_union & ~in_any)
+
+
+def test_the_detours_go_round_the_obstacle_on_the_passes_keep_out():
+    """On the demo field a 24 m boom's passes through the pond end on the headland track's
+    hole (the pond grown by 12 m, mitred): each detour between a pass's pieces goes round
+    the pond on it, at least half a width off the pond (before: the ends not on the round
+    keep-out the detour looked for, a straight line across the pond)."""
+    field = read_boundary(DEMO_FIELD).polygon
+    pond = Polygon(field.interiors[0])
+    detours = [p for p in plan_field(field, 24.0) if p.kind == 'detour']
+    assert len(detours) >= 2
+    for p in detours:
+        assert LineString(p.points).distance(pond) >= 12.0 - 1e-6
+        assert len(p.points) > 2

@@ -296,7 +296,11 @@ def plan_field(boundary, width_m, angle_rad=None):
     origin = (0.0, 0.0)
     turn = (lambda g: affinity.rotate(g, -angle, origin=origin, use_radians=True))
     local, local_outer = turn(inner), turn(outer)
-    local_track = turn(track.difference(keep_out))
+    # The passes end where their centre meets the keep-out on the headland's track (the
+    # obstacle's hole in it grown by half a width, mitred, unioned with the round keep-out):
+    # the detours between their pieces go round on that ring.
+    track_clear = track.difference(keep_out)
+    local_track = turn(track_clear)
     _, ymin, _, ymax = local_outer.bounds
     lines, y = [], ymin + half
     while y - half < ymax - 1e-6:
@@ -329,7 +333,7 @@ def plan_field(boundary, width_m, angle_rad=None):
     for k, segs in enumerate(passes):
         for j, seg in enumerate(segs):
             if j:
-                way = _detour(inner, segs[j - 1][-1], seg[0])
+                way = _detour(track_clear, segs[j - 1][-1], seg[0])
                 if way is None:
                     way = _line(segs[j - 1][-1], seg[0])
                 pieces.append(Piece(way, False, 'detour'))
