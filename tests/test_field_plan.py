@@ -8,8 +8,10 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 from sprayer_control.rate.farm_files import read_boundary
-from sprayer_sim.scenarios.field_plan import (DEMO_FIELD, FieldDrive, pass_angle, pass_strips,
-                                              plan_field)
+from sprayer_sim.plants.sprayer import load_sprayer
+from sprayer_sim.scenarios.field_plan import (DEMO_FIELD, FieldDrive, pass_angle, pass_angle_for,
+                                              pass_angles, pass_strips, plan_field,
+                                              planned_coverage)
 
 RECT = Polygon([(0, 0), (100, 0), (100, 50), (0, 50)])
 
@@ -125,3 +127,24 @@ def test_the_detours_go_round_the_obstacle_on_the_passes_keep_out():
     for p in detours:
         assert LineString(p.points).distance(pond) >= 12.0 - 1e-6
         assert len(p.points) > 2
+
+
+def test_the_pass_direction_is_the_plans_with_least_overlap():
+    """A 200 m x 102 m field, field_24m's six 4 m sections: along x (the longest side, the
+    old rule) the inner area (inset 24 m) is 54 m across, passes at y = 36, 60 and 84; the
+    last one's boom spans 72 to 96 m, its section over 76 to 80 m half over the headland
+    (from 78 m) sprays under the 70 % rule: 2 m x 152 m = 304 m² twice, by hand. Along y the
+    inner area is 152 m across, 6 widths and two sections: every section edge on the
+    headland's, nothing twice. The choice is along y."""
+    rect = Polygon([(0, 0), (200, 0), (200, 102), (0, 102)])
+    layout = load_sprayer('field_24m').layout
+    over = {a: planned_coverage(rect, plan_field(rect, 24.0, a), layout).summary()
+            ['overlap_pct'] * rect.area / 100.0 for a in pass_angles(rect)}
+    assert sorted(over) == pytest.approx([0.0, math.pi / 2, math.pi, 3 * math.pi / 2])
+    assert over[0.0] == pytest.approx(304.0, abs=1.0)
+    assert over[math.pi / 2] == pytest.approx(0.0, abs=1e-9)
+    assert pass_angle_for(rect, layout) == pytest.approx(math.pi / 2)
+    assert pass_angle(rect) == 0.0
+    # A tie keeps the longest side's: at 100 m every direction's edges fall on the headland's.
+    square = Polygon([(0, 0), (200, 0), (200, 100), (0, 100)])
+    assert pass_angle_for(square, layout) == 0.0

@@ -1,6 +1,8 @@
 """Made-up fields no test has seen (sprayer_sim/scenarios/random_fields.py), the triangles'
 floor of 4 m sections (field_cover.triangle_floor_m2) by hand, and the goal's verdict."""
 
+import math
+
 import pytest
 from shapely.geometry import Polygon
 
@@ -56,6 +58,11 @@ def test_the_triangles_floor_by_hand():
     135.167: (26 + 111.167) · 4 / 8 = 68.583 m²."""
     rect = Polygon([(0, 0), (200, 0), (200, 100), (0, 100)])
     assert triangle_floor_m2(rect, 24.0, 4.0, 0.0) == pytest.approx(76.0, abs=1e-6)
+    # Passes along y, the first one on the direction's right: against the inner area's east
+    # side; its west side is 52 m along them, its north and south sides square: 26 m².
+    assert triangle_floor_m2(rect, 24.0, 4.0, math.pi / 2) == pytest.approx(26.0, abs=1e-6)
+    # The other way round the first pass lies against the west side.
+    assert triangle_floor_m2(rect, 24.0, 4.0, 3 * math.pi / 2) == pytest.approx(26.0, abs=1e-6)
     pond = Polygon(rect.exterior, [[(90, 40), (110, 40), (110, 60), (90, 60)]])
     assert triangle_floor_m2(pond, 24.0, 4.0, 0.0) == pytest.approx(144.0, abs=1e-6)
     trapezoid = Polygon([(0, 0), (200, 0), (150, 100), (0, 100)])

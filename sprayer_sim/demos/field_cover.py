@@ -42,7 +42,7 @@ from sprayer_sim.demos.field_run import load_field
 from sprayer_sim.loops.field_run import (FIELD_OVERLAP_PCT, FIELD_RESOLUTION_M,
                                          IDEAL_STEP_S, SECTION_MODES, section_coverage)
 from sprayer_sim.plants.sprayer import known_sprayers, load_sprayer
-from sprayer_sim.scenarios.field_plan import longest_side, pass_angle
+from sprayer_sim.scenarios.field_plan import default_angle, pass_angle_for
 from sprayer_sim.scenarios.random_fields import random_fields
 
 #: The coverage goal (issue 24): overlap and skip at most these [% of the field], and the
@@ -103,31 +103,36 @@ def breakdown(boundary, coverage, width_m, angle_rad):
 
 def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None):
     """What sections of ``section_m`` [m] cannot avoid where they cross ground sprayed before
-    at an angle θ to the passes (at ``angle_rad``, default :func:`pass_angle`): a triangle
-    of s² / (2 tan θ) between the first and the last nozzle's crossing, L sin θ / s
-    crossings along a side of length L, s L |cos θ| / 2 in all, of which the 50 % rule
-    sprays a quarter twice and leaves a quarter dry: s L |cos θ| / 8 each of skip and
-    overlap [m²], over the sides of the inner area (the boundary inset by a boom width
-    ``width_m``, mitred) but the one the first pass lies against (the longest side's, a
-    width in: no pass crosses it), and over the sides of each obstacle's lap (grown by a
+    at an angle θ to the passes (at ``angle_rad``, oriented as :func:`plan_field` takes it,
+    default :func:`default_angle`): a triangle of s² / (2 tan θ) between the first and the
+    last nozzle's crossing, L sin θ / s crossings along a side of length L, s L |cos θ| / 2
+    in all, of which the 50 % rule sprays a quarter twice and leaves a quarter dry:
+    s L |cos θ| / 8 each of skip and overlap [m²], over the sides of the inner area (the
+    boundary inset by a boom width ``width_m``, mitred) but the one the first pass lies
+    against (along the passes at the bottom of the part they cover, on the direction's
+    right: no pass crosses it), and over the sides of each obstacle's lap (grown by a
     width, mitred). At an overlap setting p the triangles' skip is (1 - p)² / 0.25 and
     their overlap p² / 0.25 of this."""
-    angle = pass_angle(boundary) if angle_rad is None else float(angle_rad)
-    longest = shapely.LineString(longest_side(boundary))
+    angle = default_angle(boundary) if angle_rad is None else float(angle_rad)
     inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
     # A field with a neck narrower than two widths falls apart in parts there.
-    rings = [part.exterior for part in getattr(inner, 'geoms', [inner]) if not part.is_empty]
-    parts = len(rings)
+    parts = [part for part in getattr(inner, 'geoms', [inner]) if not part.is_empty]
+    covered = max(range(len(parts)), key=lambda j: parts[j].area)
+    rings = [part.exterior for part in parts]
     rings += [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
               for h in boundary.interiors]
+    # Across the passes (to their left) [m]: the first pass at the covered part's least.
+    c, s = math.cos(angle), math.sin(angle)
+    bottom = min(-s * x + c * y for x, y in rings[covered].coords)
     total = 0.0
     for j, ring in enumerate(rings):
         pts = np.asarray(ring.coords)
         for p, q in zip(pts[:-1], pts[1:]):
             d = q - p
             theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
-            first = (j < parts and abs(math.sin(theta)) < 1e-9 and abs(
-                longest.distance(shapely.Point((p + q) / 2.0)) - width_m) < 1e-6)
+            mid = (p + q) / 2.0
+            first = (j == covered and abs(math.sin(theta)) < 1e-9
+                     and abs(-s * mid[0] + c * mid[1] - bottom) < 1e-6)
             if not first:
                 total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0
     return total
@@ -150,7 +155,7 @@ def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
     [s], with ``foresight`` on the drive's own path); ``guidance``: the automatic sections
     with the drive's path as their guidance line."""
     args = (speed_kmh, rate_lha, resolution_m, overlap_pct)
-    angle = pass_angle(boundary)
+    angle = pass_angle_for(boundary, spec.layout, overlap_pct)
     width = spec.layout.width_m
     auto = breakdown(boundary, section_coverage(boundary, spec, 'auto', *args,
                                                 guidance=guidance), width, angle)
@@ -246,7 +251,8 @@ def main(argv=None):
         args.rate_lha, args.resolution_m, args.overlap_pct,
         step_s=args.ideal_step_s if args.ideal else None,
         foresight=args.ideal and not args.no_foresight, guidance=not args.no_guidance)
-    out = breakdown(boundary, coverage, spec.layout.width_m, pass_angle(boundary))
+    out = breakdown(boundary, coverage, spec.layout.width_m,
+                    pass_angle_for(boundary, spec.layout, args.overlap_pct))
     if args.json:
         print(json.dumps(out, indent=1))
         return 0

@@ -36,7 +36,7 @@ from sprayer_sim.loops.rate_loop import (control_step, drive_pass, ideal_figures
                                          make_supervisor, pass_instants, PASS_NOISE_STD_LPM,
                                          PassNeed, sprayer_config, start_plant)
 from sprayer_sim.plants.sprayer import load_sprayer, SprayerSpec
-from sprayer_sim.scenarios.field_plan import FieldDrive, plan_field
+from sprayer_sim.scenarios.field_plan import FieldDrive, plan_for
 from sprayer_sim.scenarios.schedule import to_ns
 
 #: Section modes of a field run.
@@ -123,7 +123,7 @@ def section_coverage(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12
     :class:`~sprayer_control.rate.coverage.CoverageMap`."""
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
     layout = spec.layout
-    drive = FieldDrive(plan_field(boundary, layout.width_m, angle_rad), speed_kmh,
+    drive = FieldDrive(plan_for(boundary, layout, overlap_pct, angle_rad), speed_kmh,
                        layout.count)
     coverage = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
     period = SECTION_PERIOD_S if step_s is None else float(step_s)
@@ -188,7 +188,7 @@ def run_field(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0, see
                          f'period {spec.sample_time_s:g} s less the section period '
                          f'{SECTION_PERIOD_S:g} s: the field run would switch them late')
     layout = spec.layout
-    drive = FieldDrive(plan_field(boundary, layout.width_m, angle_rad), speed_kmh,
+    drive = FieldDrive(plan_for(boundary, layout, overlap_pct, angle_rad), speed_kmh,
                        layout.count, rate_lha=rate_lha)
     need = PassNeed(spec, drive, rate_lha, prescription)
     coverage = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)

@@ -30,7 +30,7 @@ from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
 from sprayer_control.ros.runner import run
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import FieldDrive, plan_field
+from sprayer_sim.scenarios.field_plan import FieldDrive, plan_for
 
 FIELD_DRIVE_PARAMS = (
     ParamSpec('sprayer', 'seed_rig', 'Sprayer file whose boom the field is planned for: a '
@@ -62,7 +62,7 @@ def field_drive(field_file, spec, speed_kmh):
     from sprayer_sim.demos.field_run import load_field
     boundary, prescription, _ = load_field(field_file)
     layout = spec.layout
-    return (FieldDrive(plan_field(boundary, layout.width_m), speed_kmh, layout.count),
+    return (FieldDrive(plan_for(boundary, layout), speed_kmh, layout.count),
             boundary, prescription)
 
 

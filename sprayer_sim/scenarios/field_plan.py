@@ -41,6 +41,7 @@ schedule) for :func:`sprayer_sim.loops.rate_loop.drive_pass`.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 import os
 
@@ -51,6 +52,8 @@ from shapely.geometry import LineString, Point
 from shapely.ops import substring
 
 from sprayer_control.rate.application import KMH_PER_MS
+from sprayer_control.rate.coverage import CoverageMap
+from sprayer_control.rate.section_control import OVERLAP_PCT
 
 #: The shipped demo field (made up): a GeoJSON Polygon in local metres with an obstacle.
 DEMO_FIELD = os.path.join(os.path.dirname(__file__), 'fields', 'demo_field.geojson')
@@ -61,6 +64,12 @@ DEMO_PRESCRIPTION = os.path.join(os.path.dirname(__file__), 'fields',
 CURVE_STEP_M = 0.5
 #: The precision grid of the strips' union (:func:`pass_strips`) [m].
 UNION_GRID_M = 1e-3
+#: The raster the pass directions are compared on (:func:`planned_coverage`) [m]: the field
+#: run's.
+PLANNED_RESOLUTION_M = 0.5
+#: The pieces :func:`planned_coverage` sprays: the straights (the master switch is off on
+#: the loops, the detours and the transits; a U-turn's boom is over the headland).
+PLANNED_KINDS = ('headland', 'extension', 'pass')
 
 
 #: Pieces on which the master switch is off whatever the sections would do: the transits
@@ -183,6 +192,14 @@ def pass_angle(boundary):
     return math.atan2(q[1] - p[1], q[0] - p[0]) % math.pi
 
 
+def default_angle(boundary):
+    """The passes' direction :func:`plan_field` takes by default [rad], in [0, 2π): along the
+    boundary's longest side (:func:`pass_angle`), turned so the first pass lies against it
+    (on the direction's right)."""
+    angle = pass_angle(boundary)
+    return (angle + math.pi) % math.tau if _above(boundary, angle) else angle
+
+
 def _above(boundary, angle_rad):
     """True when the boundary's longest side lies above the field seen along
     ``angle_rad`` (its left, turned by -angle: at the top)."""
@@ -281,11 +298,9 @@ def plan_field(boundary, width_m, angle_rad=None):
                                     lap[0].points[0], _unit(lap[0], start=True)), False,
                             'transit'))
         pieces += lap
-    angle = pass_angle(boundary) if angle_rad is None else float(angle_rad)
-    if angle_rad is None and _above(boundary, angle):
-        # The first pass lies against the longest side (flush with its lap), the last one,
-        # which overlaps the headland by what is left over, on the far side.
-        angle += math.pi
+    # By default the first pass lies against the longest side (flush with its lap), the
+    # last one, which overlaps the headland by what is left over, on the far side.
+    angle = default_angle(boundary) if angle_rad is None else float(angle_rad)
     # The passes' centre lines run over the boundary inset by a width, less half a width
     # round each obstacle (the boom clears it; the band between is the obstacle's lap,
     # sprayed already, where the sections close over it).
@@ -377,6 +392,115 @@ def pass_strips(pieces, width_m, kinds=None):
     return shapely.union_all([ln.buffer(width_m / 2.0, cap_style='flat',
                                         join_style='mitre') for ln in lines],
                              grid_size=UNION_GRID_M)
+
+
+def planned_coverage(boundary, pieces, layout, overlap_pct=OVERLAP_PCT,
+                     resolution_m=PLANNED_RESOLUTION_M, step_m=0.25):
+    """What the sections' rule leaves on the plan ``pieces`` over ``boundary``, without the
+    drive's timing: along each straight (:data:`PLANNED_KINDS`, in driving order) every
+    ``step_m`` [m], a section of ``layout`` (a BoomLayout) sprays where less than
+    ``overlap_pct`` [%] of its width (read every ``step_m`` across) lies over ground sprayed
+    by the pieces before or outside the field, as the rule's ideal switches it
+    (sprayer_control.rate.section_control; no latency, no control period). Returns the
+    :class:`~sprayer_control.rate.coverage.CoverageMap` at ``resolution_m`` [m]: its overlap
+    is within about a tenth of the ideal section control's on the random fields and ranks
+    pass directions as it does (docs/field-run.md), in a fraction of a second."""
+    cov = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
+    g, w = cov.grid, layout.width_m
+    # Section edges across the boom, right (negative) to left [m].
+    edges = np.cumsum([0.0] + [layout.section_width_m(j) for j in range(layout.count)][::-1])
+    edges -= w / 2.0
+    per = np.maximum(1, np.round(np.diff(edges) / step_m).astype(int))
+    across = np.concatenate([lo + (np.arange(n) + 0.5) * (hi - lo) / n
+                             for lo, hi, n in zip(edges[:-1], edges[1:], per)])
+    starts = np.concatenate(([0], np.cumsum(per)[:-1]))
+    xc = g.x0_m + (np.arange(g.nx) + 0.5) * g.resolution_m
+    yc = g.y0_m + (np.arange(g.ny) + 0.5) * g.resolution_m
+    for p in pieces:
+        if p.kind not in PLANNED_KINDS or len(p.points) != 2 or p.length_m < 1e-6:
+            continue
+        a, length = p.points[0], p.length_m
+        u = (p.points[1] - a) / length
+        n = np.array([-u[1], u[0]])
+        m = int(math.ceil(length / step_m))
+        t = (np.arange(m) + 0.5) * length / m
+        px = a[0] + t[:, None] * u[0] + across[None, :] * n[0]
+        py = a[1] + t[:, None] * u[1] + across[None, :] * n[1]
+        row, col, inside = g.cells(px, py)
+        bad = ~inside | (cov.counts[row, col] > 0) | ~cov.in_field[row, col]
+        sprays = np.add.reduceat(bad, starts, axis=1) / per < overlap_pct / 100.0
+        # The cells whose centres lie on a spraying section's stretch, as CoverageMap.sweep
+        # counts them.
+        box = np.array([a + c * n for c in (-w / 2.0, w / 2.0)]
+                       + [p.points[1] + c * n for c in (-w / 2.0, w / 2.0)])
+        c0, c1 = np.searchsorted(xc, [box[:, 0].min(), box[:, 0].max()])
+        r0, r1 = np.searchsorted(yc, [box[:, 1].min(), box[:, 1].max()])
+        if c0 >= c1 or r0 >= r1:
+            continue
+        x, y = np.meshgrid(xc[c0:c1] - a[0], yc[r0:r1] - a[1])
+        along, side = x * u[0] + y * u[1], x * n[0] + y * n[1]
+        hit = (along >= 0.0) & (along < length) & (side >= -w / 2.0) & (side < w / 2.0)
+        k = np.clip((along / length * m).astype(int), 0, m - 1)
+        j = np.clip(np.searchsorted(edges, side, side='right') - 1, 0, layout.count - 1)
+        hit &= sprays[k, j]
+        block = cov.counts[r0:r1, c0:c1]
+        block[hit & (block < 255)] += 1
+    return cov
+
+
+def pass_angles(boundary):
+    """The pass directions :func:`pass_angle_for` compares [rad], in [0, 2π), the first
+    pass on the right of the direction (:func:`plan_field`): the default's
+    (:func:`default_angle`) first, then along each side of the boundary with the field on its
+    left (the first pass against that side where it is the field's edge there), then along
+    each side of each obstacle both ways."""
+    out = [default_angle(boundary)]
+    ring = np.asarray(boundary.exterior.coords)
+    if not shapely.LinearRing(ring).is_ccw:
+        ring = ring[::-1]
+    for p, q in zip(ring[:-1], ring[1:]):
+        out.append(math.atan2(q[1] - p[1], q[0] - p[0]) % math.tau)
+    for hole in boundary.interiors:
+        h = np.asarray(hole.coords)
+        for p, q in zip(h[:-1], h[1:]):
+            a = math.atan2(q[1] - p[1], q[0] - p[0])
+            out += [a % math.tau, (a + math.pi) % math.tau]
+    unique = []
+    for a in out:
+        if all(abs(math.remainder(a - b, math.tau)) > 1e-9 for b in unique):
+            unique.append(a)
+    return unique
+
+
+@functools.lru_cache(maxsize=32)
+def _best_angle(wkb, layout, overlap_pct):
+    boundary = shapely.from_wkb(wkb)
+    best = None
+    for a in pass_angles(boundary):
+        cov = planned_coverage(boundary, plan_field(boundary, layout.width_m, a), layout,
+                               overlap_pct)
+        over = cov.summary()['overlap_pct']
+        if best is None or over < best[0] - 1e-9:
+            best = (over, a)
+    return best[1]
+
+
+def pass_angle_for(boundary, layout, overlap_pct=OVERLAP_PCT):
+    """The direction of the passes [rad] (oriented, as :func:`plan_field` takes it) for a
+    boom of ``layout`` (a BoomLayout) and the rule at ``overlap_pct`` [%]: of
+    :func:`pass_angles`, the one whose plan leaves the least overlap by
+    :func:`planned_coverage` (the default's on a tie), as a planner's swath angle is chosen
+    by the cost of its plan (Fields2Cover's brute force over the angle): what a section
+    cannot avoid is set by the angle the passes cross ground sprayed before at, round the
+    obstacles as at the headland, and by where the passes' edges fall on it."""
+    return _best_angle(shapely.to_wkb(boundary), layout, float(overlap_pct))
+
+
+def plan_for(boundary, layout, overlap_pct=OVERLAP_PCT, angle_rad=None):
+    """The plan (:func:`plan_field`) over ``boundary`` for a boom of ``layout``, the passes at
+    ``angle_rad`` [rad] (None: :func:`pass_angle_for` at ``overlap_pct``)."""
+    angle = pass_angle_for(boundary, layout, overlap_pct) if angle_rad is None else angle_rad
+    return plan_field(boundary, layout.width_m, angle)
 
 
 class FieldDrive:
