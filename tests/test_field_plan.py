@@ -129,6 +129,25 @@ def test_the_detours_go_round_the_obstacle_on_the_passes_keep_out():
         assert len(p.points) > 2
 
 
+def test_the_drive_turns_at_the_curves_rate_not_in_steps():
+    """On a U-turn's half circle of 12 m (a 24 m boom) at 12 km/h the heading turns at
+    v / r = 0.278 rad/s between any two poses, 0.1 s apart as the section control reads
+    them (before: each 0.5 m chord held its own heading, 0 or 0.41 rad/s)."""
+    rect = Polygon([(0, 0), (200, 0), (200, 100), (0, 100)])
+    pieces = plan_field(rect, 24.0)
+    drive = FieldDrive(pieces, 12.0, 6)
+    k = [p.kind for p in pieces].index('turn')
+    s0 = sum(p.length_m for p in pieces[:k])
+    t = np.arange((s0 + 1.0) / drive.v_m_s, (s0 + pieces[k].length_m - 1.0) / drive.v_m_s, 0.1)
+    rate = np.diff(drive.poses(t)[:, 2]) / 0.1
+    assert np.allclose(np.abs(rate), (12.0 / 3.6) / 12.0, rtol=1e-3)
+    # On the straights the heading is the pass's.
+    mid = [j for j, p in enumerate(pieces) if p.kind == 'pass'][1]
+    assert pieces[mid].points[1, 0] < pieces[mid].points[0, 0]
+    s1 = sum(p.length_m for p in pieces[:mid]) + 50.0
+    assert drive.pose(s1 / drive.v_m_s)[2] % math.tau == pytest.approx(math.pi)
+
+
 def test_the_pass_direction_is_the_plans_with_least_overlap():
     """A 200 m x 102 m field, field_24m's six 4 m sections: along x (the longest side, the
     old rule) the inner area (inset 24 m) is 54 m across, passes at y = 36, 60 and 84; the

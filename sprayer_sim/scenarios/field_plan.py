@@ -553,8 +553,31 @@ class FieldDrive:
         f = (s - self._s[i]) / np.maximum(self._s[i + 1] - self._s[i], 1e-12)
         x = self._xy[i, 0] + f * (self._xy[i + 1, 0] - self._xy[i, 0])
         y = self._xy[i, 1] + f * (self._xy[i + 1, 1] - self._xy[i, 1])
-        # The heading of the segment the point is on (straight between points).
-        return np.column_stack((x, y, self._heading[i]))
+        return np.column_stack((x, y, self._headings(s, i)))
+
+    def _headings(self, s, i):
+        """The vehicle's heading [rad] at ``s`` along the path [m] on segment ``i``: the
+        segment's own, turned on to the next one's across a window round each point (half
+        the shorter of the two segments, at most half of :data:`CURVE_STEP_M`): on a curve's
+        chords it is the tangent at each chord's middle and turns at the curve's rate in
+        between, as a vehicle steers it, not in steps at its points."""
+        h = self._heading[:-1]
+        seg = np.diff(self._s)
+        # The window either side of each inner point j (between segments j - 1 and j).
+        win = np.zeros(len(self._s))
+        win[1:-1] = np.minimum(np.minimum(seg[:-1], seg[1:]) / 2.0, CURVE_STEP_M / 2.0)
+        out = h[i].copy()
+        into = s - self._s[i]
+        near = (i > 0) & (into < win[i])
+        j = i[near]
+        w = win[j]
+        out[near] = h[j - 1] + (h[j] - h[j - 1]) * (into[near] + w) / (2.0 * w)
+        left = self._s[i + 1] - s
+        near = (i + 1 < len(seg)) & (left < win[i + 1]) & ~near
+        j = i[near] + 1
+        w = win[j]
+        out[near] = h[j - 1] + (h[j] - h[j - 1]) * (w - left[near]) / (2.0 * w)
+        return out
 
     def pose(self, t_s):
         """(x_m, y_m, heading_rad) at ``t_s``."""
