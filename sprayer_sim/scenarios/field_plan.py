@@ -12,14 +12,16 @@ counter-clockwise [rad] (REP 103).
   reaches the corner of the band it sprays (:func:`_reach`: w/2 at a right angle, further
   at an acute corner of the field); between legs a corner loop (a cubic Bézier curve from
   the end of one leg, tangent to both, its last w/2 straight onto the next leg).
-* *Passes*: lines w apart along the direction of the boundary's longest side, the first
+* *Passes*: lines w apart along the direction of the boundary's longest side (or the one
+  :func:`plan_for` chooses, :func:`pass_angle_for`: the side of the boundary or of an
+  obstacle whose plan leaves the least overlap to the sections), the first
   w/2 inside the inner area (the boundary inset by w) on that side, flush with its lap, and
   the last one at its width too
   (its outer side over the headland). A pass runs wherever any part of its boom is over the
   inner area (:func:`_pass_reach`: at a point row on past the centre's crossing until its
   trailing side has left it); its centre keeps w/2 off each obstacle, so it runs into the
   obstacle's lap and is cut there, going round the obstacle on that keep-out between its
-  pieces.
+  pieces (the headland track's hole round it, the obstacle grown by w/2, mitred).
 * *Turns*: between passes a U-turn, straight on to the later of the two ends, a half circle
   of half the distance between the passes, back to the next pass's start.
 
@@ -64,6 +66,9 @@ DEMO_PRESCRIPTION = os.path.join(os.path.dirname(__file__), 'fields',
 CURVE_STEP_M = 0.5
 #: The precision grid of the strips' union (:func:`pass_strips`) [m].
 UNION_GRID_M = 1e-3
+#: A turn from one segment of the path to the next up to this is a curve's, which the
+#: drive's heading turns on across (:meth:`FieldDrive.poses`); beyond, a corner [rad].
+SMOOTH_TURN_RAD = math.pi / 4.0
 #: The raster the pass directions are compared on (:func:`planned_coverage`) [m]: the field
 #: run's.
 PLANNED_RESOLUTION_M = 0.5
@@ -402,9 +407,9 @@ def planned_coverage(boundary, pieces, layout, overlap_pct=OVERLAP_PCT,
     ``overlap_pct`` [%] of its width (read every ``step_m`` across) lies over ground sprayed
     by the pieces before or outside the field, as the rule's ideal switches it
     (sprayer_control.rate.section_control; no latency, no control period). Returns the
-    :class:`~sprayer_control.rate.coverage.CoverageMap` at ``resolution_m`` [m]: its overlap
-    is within about a tenth of the ideal section control's on the random fields and ranks
-    pass directions as it does (docs/field-run.md), in a fraction of a second."""
+    :class:`~sprayer_control.rate.coverage.CoverageMap` at ``resolution_m`` [m], in a
+    fraction of a second on a field of a few hectares: what :func:`pass_angle_for`
+    compares the directions by."""
     cov = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
     g, w = cov.grid, layout.width_m
     # Section edges across the boom, right (negative) to left [m].
@@ -557,15 +562,20 @@ class FieldDrive:
 
     def _headings(self, s, i):
         """The vehicle's heading [rad] at ``s`` along the path [m] on segment ``i``: the
-        segment's own, turned on to the next one's across a window round each point (half
-        the shorter of the two segments, at most half of :data:`CURVE_STEP_M`): on a curve's
-        chords it is the tangent at each chord's middle and turns at the curve's rate in
-        between, as a vehicle steers it, not in steps at its points."""
+        segment's own, turned on to the next one's across a window round each point of a
+        curve (half the shorter of the two segments, at most half of :data:`CURVE_STEP_M`):
+        on a curve's chords it is the tangent at each chord's middle and turns at the
+        curve's rate in between, as a vehicle steers it, not in steps at its points. At a
+        corner of the path (a turn of more than :data:`SMOOTH_TURN_RAD` from one segment to
+        the next: a pass's end onto a detour) the heading stays the segment's: turned on
+        across it, it would point away from both (off the guidance line, which takes a
+        heading within 45° of its chord)."""
         h = self._heading[:-1]
         seg = np.diff(self._s)
         # The window either side of each inner point j (between segments j - 1 and j).
         win = np.zeros(len(self._s))
         win[1:-1] = np.minimum(np.minimum(seg[:-1], seg[1:]) / 2.0, CURVE_STEP_M / 2.0)
+        win[1:-1][np.abs(np.diff(h)) > SMOOTH_TURN_RAD] = 0.0
         out = h[i].copy()
         into = s - self._s[i]
         near = (i > 0) & (into < win[i])
