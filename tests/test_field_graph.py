@@ -24,7 +24,7 @@ from sprayer_sim.loops.field_run import SECTION_PERIOD_S, spray_latencies_s
 from sprayer_sim.nodes.sim_clock import DDS_ANNOUNCEMENT_PERIOD_S
 from sprayer_sim.nodes.field_drive import field_drive
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import FieldDrive, pass_strips, plan_field
+from sprayer_sim.scenarios.field_plan import FieldDrive, pass_strips, plan_for
 
 #: A small field (local metres): a rectangle with a slanted east edge, the point rows.
 FIELD = shapely.Polygon([(0.0, 0.0), (40.0, 0.0), (52.0, 24.0), (0.0, 24.0)])
@@ -86,7 +86,7 @@ def _strips_ahead(field_run, layout, ts):
 
 def test_the_graph_drives_the_whole_field_in_lock_step(field_run):
     spec = load_sprayer('seed_rig')
-    drive = FieldDrive(plan_field(FIELD, spec.layout.width_m), SPEED_KMH, spec.layout.count)
+    drive = FieldDrive(plan_for(FIELD, spec.layout), SPEED_KMH, spec.layout.count)
     ts = spec.sample_time_s
     assert field_run.missed == 0
     assert field_run.sim_s == pytest.approx(np.floor(drive.duration_s / ts) * ts, abs=1e-6)
@@ -173,7 +173,7 @@ def test_sections_close_off_the_field_and_open_over_unsprayed_ground(field_run):
     v = SPEED_KMH / 3.6
     inner, outer = FIELD.buffer(-0.75), FIELD.buffer(0.75)
     # The first headland leg's span of time [s]: nothing is sprayed ahead of it yet.
-    pieces = plan_field(FIELD, layout.width_m)
+    pieces = plan_for(FIELD, layout)
     k = [p.kind for p in pieces].index('headland')
     start_m = sum(p.length_m for p in pieces[:k])
     first_leg = (start_m / v, (start_m + pieces[k].length_m) / v)
@@ -225,7 +225,7 @@ def test_sections_close_over_the_headland_and_passes_already_sprayed(field_run):
     v = SPEED_KMH / 3.6
     lat = field_run.params['section_controller']
     ahead_s = max(lat['section_open_latency_s'], lat['section_close_latency_s'])
-    pieces = plan_field(FIELD, layout.width_m)
+    pieces = plan_for(FIELD, layout)
     ends_s = np.cumsum([p.length_m for p in pieces]) / v
     on_s = max([s * 1e-9 for s, m in _by_stamp(field_run.messages, msg_defs.SECTION_OVERRIDE)
                 if msg_defs.section_overrides(m, layout.count)[None] == 'auto'], default=0.0)
@@ -271,7 +271,7 @@ def test_the_master_switch_is_off_across_the_transit_and_the_corner_loops(field_
     and the first pass opens again."""
     spec = load_sprayer('seed_rig')
     v, ts = SPEED_KMH / 3.6, spec.sample_time_s
-    pieces = plan_field(FIELD, spec.layout.width_m)
+    pieces = plan_for(FIELD, spec.layout)
     ends_s = np.cumsum([p.length_m for p in pieces]) / v
     starts_s = np.concatenate(([0.0], ends_s[:-1]))
     # The stretches of consecutive master-off pieces [s].
