@@ -9,6 +9,7 @@ from sprayer_control.rate.farm_files import read_boundary
 from sprayer_sim.demos.field_cover import triangle_floor_m2
 from sprayer_sim.plants.sprayer import load_sprayer
 from sprayer_sim.scenarios.field_plan import DEMO_FIELD
+from sprayer_sim.scenarios.random_fields import random_fields
 
 from tests.doc_tables import pipe_table
 
@@ -237,135 +238,33 @@ def test_the_random_fields_tables_and_their_verdict(page):
     assert said == (min(r['overlap %'] for r in seed), max(r['overlap %'] for r in seed))
 
 
-def test_the_guidance_line_against_the_arc(page):
-    """The guidance table: its 70 % columns with the guidance line are the sprayers' tables;
-    the counts of the sentence are the cells' (the goal with the manual overlap of the
-    sprayers' tables); the guidance line overlaps no more anywhere and skips more on the 3
-    cells said; no one setting meets the goal on all 8 for both."""
+def test_the_held_out_fields_tables_and_their_verdict(page):
+    """Seed 1's fields (the direction's rule never looked at them): each row's `less %` and
+    `met` from its own figures, the verdict's counts from the `met` columns."""
     text = page[0]
     section = text[text.index('## Fields no test has seen'):]
-    main = {sp: {r['field']: r for r in pipe_table(section, f'{sp}:')} for sp in SPRAYERS}
-    rows = pipe_table(section, 'The guidance line against the arc')
-    assert [r['field'] for r in rows] == list(main['field_24m'])
-    counts, more_skip = {}, 0
-    met_at = {}
-    for sp in SPRAYERS:
-        for pct in (70, 65):
-            guided, arc = f'{sp} at {pct}', f'{sp} at {pct} without'
-            for column in (guided, arc):
-                ok = [c[0] <= 2.0 and c[1] <= 0.5
-                      and c[0] <= 0.4 * main[sp][r['field']]['manual overlap %']
-                      for r in rows for c in [r[column]]]
-                counts[column] = sum(ok)
-                met_at[column] = all(ok)
-            for r in rows:
-                assert r[guided][0] <= r[arc][0], (sp, pct, r['field'])
-                more_skip += r[guided][1] > r[arc][1]
-                if pct == 70:
-                    m = main[sp][r['field']]
-                    assert r[guided] == (m['overlap %'], m['skip %'])
-    flat = ' '.join(text.split())
-    said = _numbers(r'The goal is met on (\d), (\d), (\d) and (\d) of the 8 fields in these '
-                    r'columns on seed_rig, on (\d), (\d), (\d) and (\d) on field_24m', flat)
-    assert said == tuple(counts[f'{sp} at {pct}{w}'] for sp in SPRAYERS for pct in (70, 65)
-                         for w in ('', ' without'))
-    assert 'skips less on all but 3 of the 32' in flat and more_skip == 3
-    for pct in (70, 65):
-        for w in ('', ' without'):
-            assert not (met_at[f'seed_rig at {pct}{w}'] and met_at[f'field_24m at {pct}{w}'])
-    r01 = next(r for r in rows if r['field'] == 'random 0-1 (pond)')['field_24m at 65']
-    assert f'at 65 it skips {r01[1]:.3f} % on random 0-1' in flat and r01[1] > 0.5
-    over = [r['field'] for r in rows if r['field_24m at 70'][0] > 2.0]
-    assert 'at 70 field_24m overlaps past 2 % on 3 pond fields' in flat
-    assert len(over) == 3 and all(f.endswith('(pond)') for f in over)
-
-
-def test_the_random_fields_at_other_settings(page):
-    """The 70 % column is the field_24m table's; the counts of the sentence are the cells'
-    (the goal on each, with the manual overlap of the field_24m table)."""
-    text = page[0]
-    section = text[text.index('## Fields no test has seen'):]
-    main = {r['field']: r for r in pipe_table(section, 'field_24m:')}
-    rows = pipe_table(section, 'field_24m at other settings')
-    assert [r['field'] for r in rows] == list(main)
-    met, pond = {}, {}
-    for j, column in enumerate(('overlap / skip % at 50', 'at 60', 'at 70')):
-        ok = []
+    met = {}
+    for sprayer in SPRAYERS:
+        rows = pipe_table(section, f'{sprayer}, seed 1:')
+        assert [r['field'].split(' (')[0] for r in rows] == [f'random 1-{k}' for k in range(8)]
         for r in rows:
-            over, skip = r[column]
-            m = main[r['field']]
-            if column == 'at 70':
-                assert (over, skip) == (m['overlap %'], m['skip %'])
-            ok.append((r['field'].endswith('(pond)'),
-                       over <= 2.0 and skip <= 0.5 and over <= 0.4 * m['manual overlap %']))
-        met[j], pond[j] = sum(o for _, o in ok), sum(o for p, o in ok if p)
-    said = _numbers(r'The goal is met on (\d), (\d) and (\d) of the 8 fields at 50, 60 and 70 %, '
-                    r'on (\d), (\d) and (\d) of the 4 with a pond', ' '.join(text.split()))
-    assert said == (met[0], met[1], met[2], pond[0], pond[1], pond[2])
+            assert r['less %'] == round(100.0 * (1.0 - r['overlap %'] / r['manual overlap %']))
+            meets = r['overlap %'] <= 2.0 and r['skip %'] <= 0.5 and r['less %'] >= 60.0
+            assert (r['met'] == 'yes') == meets, (sprayer, r['field'])
+        met[sprayer] = sum(r['met'] == 'yes' for r in rows)
+    said = _numbers(r'On the 8 fields of seed 1 seed_rig meets the goal on (\d) and field_24m '
+                    r'on (\d)', ' '.join(text.split()))
+    assert said == (met['seed_rig'], met['field_24m'])
 
 
-def test_the_pond_fields_ideal_at_60_65_and_70(page):
-    """The ideal's table on the pond fields against its sentence: met on 3 at 65 (the
-    ranges said; the fourth skips past the goal by the amount said), on none at 60 (the
-    skip range said), and on random 0-3 and 0-5 at 70."""
-    text = page[0]
-    rows = pipe_table(text[text.index('## Fields no test has seen'):],
-                      'decided every 0.02 s), at the three settings')
-    assert len(rows) == 4 and all(r['field'].endswith('(pond)') for r in rows)
-
-    def met(cell):
-        return cell[0] <= 2.0 and cell[1] <= 0.5
-    at65 = [r['at 65'] for r in rows if met(r['at 65'])]
-    missed = [r for r in rows if not met(r['at 65'])]
-    assert len(at65) == 3 and [r['field'] for r in missed] == ['random 0-1 (pond)']
-    assert not any(met(r['ideal overlap / skip % at 60']) for r in rows)
-    at70 = [r['field'] for r in rows if met(r['at 70'])]
-    assert at70 == ['random 0-3 (pond)', 'random 0-5 (pond)']
-    flat = ' '.join(text.split())
-    said = _numbers(r'met on 3 of the 4 at 65 \(([\d.]+) to ([\d.]+) % overlap, ([\d.]+) to '
-                    r'([\d.]+) % skip; random 0-1 skips ([\d.]+) %, ([\d.]+) points past it\), '
-                    r'on none at 60 \(their skip ([\d.]+) to ([\d.]+) %\)', flat)
-    at60 = [r['ideal overlap / skip % at 60'][1] for r in rows]
-    skip = missed[0]['at 65'][1]
-    assert said == pytest.approx((min(c[0] for c in at65), max(c[0] for c in at65),
-                                  min(c[1] for c in at65), max(c[1] for c in at65), skip,
-                                  skip - 0.5, min(at60), max(at60)), abs=1e-9)
-
-
-def test_the_pond_fields_ideal_apart(page):
-    """The automatic sections, the ideal's two parts and the ideal at 65 on the pond fields:
-    the ideal column is the ideal's table's, and the sentence's verdicts are the cells'
-    (the foresight alone meets the goal on all 4, the step alone on none, the automatic
-    sections on the 2 the field_24m text names)."""
+def test_the_chosen_direction_is_not_the_least_floor(page):
+    """The floor at the chosen direction (the field_24m table's) against the floor along
+    the longest side (computed from the field): the sentence's figures."""
     text = page[0]
     section = text[text.index('## Fields no test has seen'):]
-    ideal = {r['field']: r['at 65'] for r in pipe_table(
-        section, 'decided every 0.02 s), at the three settings')}
-    rows = pipe_table(section, 'two parts apart, on the 4 with a pond at 65')
-    assert [r['field'] for r in rows] == list(ideal)
-    guided = {r['field']: r for r in pipe_table(section, 'The guidance line against the arc')}
-    for r in rows:
-        assert r['without guidance at 65'] == guided[r['field']]['field_24m at 65 without']
-        assert r['guidance at 65'] == guided[r['field']]['field_24m at 65']
-
-    def met(cell):
-        return cell[0] <= 2.0 and cell[1] <= 0.5
-    for r in rows:
-        assert r['ideal'] == ideal[r['field']]
-    assert all(met(r['foresight']) for r in rows)
-    assert not any(met(r['step']) for r in rows)
-    flat = ' '.join(text.split())
-    assert 'The foresight alone meets the goal on all 4; the 0.02 s step alone on none' in flat
-    lo, hi = _numbers(r'on none \(it skips ([\d.]+) to ([\d.]+) %\)', flat)
-    assert (lo, hi) == (min(r['step'][1] for r in rows), max(r['step'][1] for r in rows))
-    arc = [r['field'] for r in rows if met(r['without guidance at 65'])]
-    assert arc == ['random 0-3 (pond)', 'random 0-7 (pond)']
-    assert 'on 2 of the 4 with one: random 0-1 overlaps' in flat
-    line = [r['field'] for r in rows if met(r['guidance at 65'])]
-    assert line == ['random 0-3 (pond)', 'random 0-5 (pond)', 'random 0-7 (pond)']
-    assert 'meet it on 3 of the 4 with a pond, random 0-1 skipping' in flat
-    r01 = rows[0]
-    assert r01['field'] == 'random 0-1 (pond)'
-    said = _numbers(r'enough on random 0-1 for ([\d.]+) % of skip against the foresight\'s '
-                    r'([\d.]+) %', flat)
-    assert said == (r01['guidance at 65'][1], r01['foresight'][1])
+    row = next(r for r in pipe_table(section, 'field_24m:') if r['field'] == 'random 0-1 (pond)')
+    field = random_fields(2, 0)[1][1]
+    longest = 100.0 * triangle_floor_m2(field, 24.0, 4.0) / field.area
+    said = _numbers(r'random 0-1: ([\d.]+) % against ([\d.]+) % along the\s+longest side',
+                    section)
+    assert said == (row['floor %'], round(longest, 3)) and said[0] > said[1]
