@@ -268,7 +268,7 @@ def test_the_master_switch_is_off_across_the_transit_and_the_corner_loops(field_
     """field_drive switches every section off on sections/override for each stretch of
     master-off pieces (the headland lap's corner loops and the transit to the first pass:
     the plan's MASTER_OFF_KINDS) and back to automatic after it: every section is commanded
-    closed while the boom, a valve latency on, is on one (give or take a control period),
+    closed while the boom, the master's look-ahead on, is on one (give or take a control period),
     and the first pass opens again."""
     spec = load_sprayer('seed_rig')
     v, ts = SPEED_KMH / 3.6, spec.sample_time_s
@@ -290,11 +290,13 @@ def test_the_master_switch_is_off_across_the_transit_and_the_corner_loops(field_
     assert modes == ['auto'] + ['off', 'auto'] * len(spans)
     first = [j for j, p in enumerate(pieces) if p.kind == 'pass'][0]
     off, first_pass = [], []
+    ahead = field_run.nodes['field_drive'].lookahead_s
     for t_ns, msg in field_run.messages[msg_defs.SECTION_STATES.name]:
-        # Where the boom is when a command issued now has switched the valves.
-        t = t_ns * 1e-9 + spec.section_close_latency_s
+        # Where the boom is when a command issued now has closed the valves, and when one
+        # would have opened them (the opening's look-ahead: the valve and its line's refill).
+        t, t_open = t_ns * 1e-9 + ahead[False], t_ns * 1e-9 + ahead[True]
         states = msg_defs.section_states(msg, spec.layout.count)
-        if any(t0 + ts < t < t1 - ts for t0, t1 in spans):
+        if any(t0 + ts < t and t_open < t1 - ts for t0, t1 in spans):
             off.append(states)
         elif ends_s[first - 1] + ts < t < ends_s[first] - 2.0:
             first_pass.append(states)
@@ -319,7 +321,7 @@ def test_the_master_switch_looks_ahead_as_the_field_run(field_run):
                           *spray_latencies_s(spec, 200.0, SPEED_KMH), SECTION_PERIOD_S)
     node = field_run.nodes['field_drive']
     assert node.lookahead_s == core.lookahead_s == pytest.approx({True: 0.6, False: 0.3})
-    drive = FieldDrive(plan_field(FIELD, layout.width_m), SPEED_KMH, layout.count)
+    drive = FieldDrive(plan_for(FIELD, layout), SPEED_KMH, layout.count)
     guide(core, drive)
     period_ns = int(round(SECTION_PERIOD_S * 1e9))
     free, off = [], None
