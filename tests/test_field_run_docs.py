@@ -1,5 +1,6 @@
 """docs/field-run.md: the goals' sentences checked against the page's tables."""
 
+import math
 import os
 import re
 
@@ -8,19 +9,25 @@ import pytest
 from sprayer_control.rate.farm_files import read_boundary
 from sprayer_sim.demos.field_cover import triangle_floor_m2
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import DEMO_FIELD
+from sprayer_sim.scenarios.field_plan import DEMO_FIELD, pass_angle_for
 from sprayer_sim.scenarios.random_fields import random_fields
 
 from tests.doc_tables import pipe_table
 
 PAGE = os.path.join(os.path.dirname(__file__), '..', 'docs', 'field-run.md')
+CHECK_FIELD = os.path.join(os.path.dirname(__file__), '..', 'sprayer_sim', 'scenarios',
+                           'fields', 'check_field.geojson')
 SPRAYERS = ('seed_rig', 'field_24m')
+
+
+def page_text():
+    with open(PAGE, encoding='utf-8') as f:
+        return f.read()
 
 
 @pytest.fixture(scope='module')
 def page():
-    with open(PAGE, encoding='utf-8') as f:
-        text = f.read()
+    text = page_text()
     rows = pipe_table(text, 'Measured: the demo field')
     check = pipe_table(text, 'A field no test runs')
     return (text, {(r['sprayer'], r['sections'], r['plan']): r for r in rows},
@@ -44,12 +51,13 @@ def test_the_tables_hold_every_run(page):
         for r in (auto, check[sprayer]):
             for key in ('overlap %', 'skip %'):
                 assert abs(r[key] - r[f'ideal {key}']) <= 0.03, (sprayer, key)
-    # ... on seed_rig's demo field a little under both.
-    auto = rows[('seed_rig', 'auto', 'yes')]
-    assert auto['overlap %'] < auto['ideal overlap %'] and auto['skip %'] < auto['ideal skip %']
+    # ... on the demo field under its overlap on both sprayers.
+    for sprayer in SPRAYERS:
+        auto = rows[(sprayer, 'auto', 'yes')]
+        assert auto['overlap %'] < auto['ideal overlap %'], sprayer
     flat = ' '.join(page[0].split())
     assert ('they come within 0.03 points of the ideal\'s overlap and skip on both fields (the '
-            'tables below), on seed_rig\'s demo field a little under both') in flat
+            'tables below), on the demo field under its overlap on both sprayers') in flat
 
 
 def _meets(r):
@@ -70,6 +78,9 @@ def test_the_goals_sentences(page):
     flat = ' '.join(text.split())
     i50 = _numbers(r"At 50 field_24m's ideal skips ([\d.]+) % of the demo field", flat)[0]
     assert i50 > 0.5 > demo['field_24m']['ideal skip %']
+    # ... and the automatic sections at 50 close to it, past the goal too.
+    auto50 = _numbers(r'sections switched every 0.1 s skip ([\d.]+) %', flat)[0]
+    assert auto50 > 0.5 and auto50 == pytest.approx(i50, abs=0.03)
     assert 'met on both\n  sprayers on both fields' in text and 'at `overlap_pct` 70' in text
     less = {s: 100.0 * (1.0 - demo[s]['overlap %'] / rows[(s, 'manual', 'yes')]['overlap %'])
             for s in SPRAYERS}
@@ -84,16 +95,16 @@ def test_the_goals_sentences(page):
     assert all(g < 3.0 for g in gain.values())
     m = re.search(r'not met on\s+either \(([\d.]+) points on seed_rig, ([\d.]+) on field_24m\)',
                   text)
-    assert m and (float(m[1]), float(m[2])) == (round(gain['seed_rig'], 1),
-                                                round(gain['field_24m'], 1))
-    # Automatic sections: fewer points within ±10 % than manual, switching 2.5 to 4 times as
+    assert m and (float(m[1]), float(m[2])) == (round(gain['seed_rig'], 2),
+                                                round(gain['field_24m'], 2))
+    # Automatic sections: fewer points within ±10 % than manual, switching 2 to 3.5 times as
     # often.
-    assert re.search(r'switch\s+two and a half to four times as\s+often as the manual ones, and '
-                     r'land\s+fewer points', text)
+    assert re.search(r'switch\s+two to three and a half times as\s+often as the manual ones, '
+                     r'and land\s+fewer points', text)
     for s in SPRAYERS:
         auto, manual = rows[(s, 'auto', 'yes')], rows[(s, 'manual', 'yes')]
         assert auto['within ±10 %'] < manual['within ±10 %']
-        assert 2.5 <= auto['switches'] / manual['switches'] <= 4.05
+        assert 2.0 <= auto['switches'] / manual['switches'] <= 3.5
     # The operator's whole-boom switches skip less at the corners, the point rows and the
     # pond on field_24m.
     assert 'The operator\'s whole-boom switches skip less there' in text
@@ -106,7 +117,7 @@ def test_the_plans_gain_on_the_seed_rigs_cv(page):
     yes, no = rows[('seed_rig', 'auto', 'yes')], rows[('seed_rig', 'auto', 'no')]
     m = re.search(r'lands\s+([\d.]+)\s+points\s+more\s+within\s+±10\s+%\s+and\s+a\s+dose\s+CV\s+'
                   r'of\s+([\d.]+)\s+%\s+against\s+([\d.]+)\s+%\s+without\s+it', text)
-    assert m and float(m[1]) == round(yes['within ±10 %'] - no['within ±10 %'], 1)
+    assert m and float(m[1]) == round(yes['within ±10 %'] - no['within ±10 %'], 2)
     assert (float(m[2]), float(m[3])) == (yes['dose CV %'], no['dose CV %'])
     assert yes['within ±10 %'] > no['within ±10 %']
     assert yes['dose CV %'] < no['dose CV %']
@@ -118,14 +129,49 @@ def test_the_triangles_4_m_sections_cannot_avoid(page):
     spec = load_sprayer('field_24m')
     section_m = spec.layout.section_width_m(0)
     assert (spec.layout.width_m, section_m) == (24.0, 4.0)
-    tri = triangle_floor_m2(field, 24.0, section_m)
-    m = re.search(r'that is (\d+) m² each of skip and\s+overlap, ([\d.]+) % of the field', text)
+    # At the direction the run's plan takes (pass_angle_for), the first pass against its side.
+    tri = triangle_floor_m2(field, 24.0, section_m, pass_angle_for(field, spec.layout))
+    m = re.search(r'that is (\d+) m² each of skip and overlap, ([\d.]+) % of the\s+field', text)
     assert m and (int(m[1]), float(m[2])) == (round(tri), round(100.0 * tri / field.area, 2))
-    # The ideal's skip at the 50 % rule is that floor, to a tenth of it; at 70 it is less.
-    ideal = _numbers(r"at the 50 % rule field_24m's ideal skips ([\d.]+) %",
-                     ' '.join(text.split()))[0]
-    assert ideal == pytest.approx(100.0 * tri / field.area, rel=0.1)
-    assert page[1][('field_24m', 'auto', 'yes')]['ideal skip %'] < ideal
+    # At the 50 % rule the plan takes its own direction; its ideal skips more than the
+    # triangles' floor there, and at 70 less.
+    angle50 = pass_angle_for(field, spec.layout, 50.0)
+    at50 = triangle_floor_m2(field, 24.0, section_m, angle50)
+    # The directions the sentences name: the west side's (south, the first pass against it)
+    # at 70 and along the pond's west side (from its north-west corner) at 50.
+    assert math.degrees(pass_angle_for(field, spec.layout)) == pytest.approx(270.0)
+    pond = list(field.interiors[0].coords)
+    west = min(zip(pond[:-1], pond[1:]), key=lambda pq: pq[0][0] + pq[1][0])
+    assert angle50 == pytest.approx(math.atan2(west[1][1] - west[0][1],
+                                               west[1][0] - west[0][0]) % math.tau)
+    flat = ' '.join(text.split())
+    floor50, ideal = _numbers(r"where the triangles are ([\d.]+) % of the field each, and "
+                              r"field_24m's ideal skips ([\d.]+) %, more than that floor", flat)
+    assert floor50 == round(100.0 * at50 / field.area, 2) and ideal > floor50 > 0.5
+    said = _numbers(r"At 50 field_24m's ideal skips ([\d.]+) % of the demo field", flat)
+    assert said == (ideal,)
+    assert _numbers(r"at the 50 % rule field_24m's ideal overlaps [\d.]+ % and skips ([\d.]+) % "
+                    r"of the demo field, above the triangles' ([\d.]+) % each", flat) == (
+                        ideal, floor50)
+    row = page[1][('field_24m', 'auto', 'yes')]
+    assert row['ideal skip %'] < ideal
+    assert _numbers(r"at 70, the default, field_24m's ideal overlaps ([\d.]+) % and skips "
+                    r"([\d.]+) %", flat) == (row['ideal overlap %'], row['ideal skip %'])
+
+
+def test_the_check_fields_directions():
+    """The sides the check field's passes run along, as the page names them."""
+    field = read_boundary(CHECK_FIELD).polygon
+    ring = list(field.exterior.coords)
+    sides = {name: math.atan2(q[1] - p[1], q[0] - p[0]) % math.tau
+             for name, (p, q) in zip(('south', 'east', 'north', 'west'),
+                                     zip(ring[:-1], ring[1:]))}
+    for sprayer, side in (('field_24m', 'south'), ('seed_rig', 'east')):
+        angle = pass_angle_for(field, load_sprayer(sprayer).layout)
+        assert math.remainder(angle - sides[side], math.pi) == pytest.approx(0.0, abs=1e-9)
+    text = ' '.join(page_text().split())
+    assert ("`pass_angle_for` runs field_24m's passes along the south side, the seed rig's "
+            "along the east one") in text
 
 
 def test_the_places_sum_to_the_tables(page):
@@ -138,6 +184,12 @@ def test_the_places_sum_to_the_tables(page):
         for j, key in enumerate(('overlap %', 'skip %')):
             total = sum(c[j] for c in cells)
             assert total == pytest.approx(rows[row][key], abs=0.006), (column, key)
+    # The operator's overlap at the corners and round the pond, of its total.
+    manual = {r['place']: r['field_24m manual'][0] for r in places}
+    said = _numbers(r"twice: ([\d.]+) % and ([\d.]+) % of field_24m's ([\d.]+) % overlap are at "
+                    r"the corners and round the pond", ' '.join(text.split()))
+    assert said == (manual['corners'], manual['obstacle'],
+                    rows[('field_24m', 'manual', 'yes')]['overlap %'])
     ideal = [r['field_24m ideal'] for r in places]
     for j, key in enumerate(('ideal overlap %', 'ideal skip %')):
         total = sum(c[j] for c in ideal)
