@@ -199,6 +199,7 @@ class Candidate:
     noise_std_lpm: float
     residuals_ok: bool
     model: PolyModel = field(default=None, compare=False, repr=False)
+    fit: object = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -243,7 +244,8 @@ class Identification:
     Box-Jenkins structure's noise denominator D from z^0 and its std ((1.0,) otherwise: C
     is then the ARMAX's, the noise C / A); cov_scale: the factor (>= 1) by which the
     validation part finds ``cov`` optimistic (:func:`validation_scale`), which
-    :func:`plant_set` applies.
+    :func:`plant_set` applies; record: the record's (flow, duty) arrays, shape (n,) each,
+    from which :func:`plant_ellipsoid` scores plants by their cost on it.
     """
 
     model: PolyModel
@@ -263,6 +265,7 @@ class Identification:
     d: tuple = (1.0,)
     std_d: tuple = (0.0,)
     cov_scale: float = 1.0
+    record: tuple = field(default=None, compare=False, repr=False)
 
     def as_params(self):
         """The flow_controller parameters of the model."""
@@ -986,7 +989,7 @@ def identify(data, na_max=NA_MAX, nb_max=NB_MAX, delay_max=DELAY_MAX, nc=None,
         fit = fit_percent(y[n_est:], y_sim) if y_sim is not None and np.all(
             np.isfinite(y_sim)) else -np.inf
         scored.append(Candidate(s, fit, float(np.std(e)), tests[s].ok,
-                                _model_of(f, data.sample_time_s)))
+                                _model_of(f, data.sample_time_s), f))
         if progress is not None:
             progress(len(scored), len(structures))
     scored.sort(key=lambda c: -c.fit_pct)
@@ -1019,7 +1022,7 @@ def identify(data, na_max=NA_MAX, nb_max=NB_MAX, delay_max=DELAY_MAX, nc=None,
         std_c=(0.0,) + tuple(std[s.na + s.nb:s.na + s.nb + s.nc]), candidates=tuple(scored),
         structure=s, n_estimation=n_est, n_validation=y.size - n_est,
         duty0_pct=f.duty0, cov=cov, d=d, std_d=std_d,
-        cov_scale=validation_scale(f, y, u, n_est))
+        cov_scale=validation_scale(f, y, u, n_est), record=(y, u))
 
 
 #: The plant set's confidence level and its number of random points (besides the 2 p ends
@@ -1060,12 +1063,166 @@ def plant_set(ident, level=PLANT_SET_LEVEL, draws=PLANT_SET_DRAWS, seed=0):
     return out
 
 
-def plant_ellipsoid(ident, level=PLANT_SET_LEVEL):
+def plant_ellipsoid(ident, level=PLANT_SET_LEVEL, structure=None):
     """The :class:`~sprayer_control.commissioning.parameter_ellipsoid.ParameterEllipsoid`
     of the plants the record allows: the ``level`` confidence ellipsoid of the estimate
     [a1.., beta..] whose boundary :func:`plant_set` samples (covariance
-    :attr:`Identification.cov` times :attr:`Identification.cov_scale`), all of it."""
-    return ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, level)
+    :attr:`Identification.cov` times :attr:`Identification.cov_scale`), all of it, with the
+    record's cost of its plants (:class:`RecordLikelihood`) by which the check cuts away
+    the parts the record rules out. ``structure``: that of another candidate of ``ident``
+    (:func:`alternatives`): its own estimate, covariance and scale."""
+    if structure is None or structure == ident.structure:
+        fit = next((c.fit for c in ident.candidates if c.structure == ident.structure), None)
+        model, cov, scale = ident.model, ident.cov, ident.cov_scale
+    else:
+        chosen = next(c for c in ident.candidates if c.structure == structure)
+        fit, model = chosen.fit, chosen.model
+        k = structure.na + structure.nb
+        cov = fit.cov[:k, :k] if fit.plant is None else fit.plant[2]
+        y, u = ident.record
+        scale = validation_scale(fit, y, u, ident.n_estimation)
+    record = None
+    if ident.record is not None and fit is not None:
+        y, u = ident.record
+        n = ident.n_estimation
+        record = RecordLikelihood.of(fit, y[:n], u[:n], scale)
+    return ParameterEllipsoid.of(model, scale * cov, level, record=record)
+
+
+def holds(larger, smaller):
+    """Whether structure ``larger`` holds every plant of ``smaller``: the same delay and
+    known integrator, at least its na and nb."""
+    return (larger.nk == smaller.nk and larger.integrator == smaller.integrator
+            and larger.na >= smaller.na and larger.nb >= smaller.nb and larger != smaller
+            and not larger.box_jenkins and not smaller.box_jenkins)
+
+
+def plant_sets(ident, level=PLANT_SET_LEVEL):
+    """[ParameterEllipsoid]: the chosen structure's set (:func:`plant_ellipsoid`) and the
+    sets of the candidates that fit as well (:func:`alternatives`) and hold it
+    (:func:`holds`): the parsimony rule picked the lower order, and the larger structure
+    the record cannot tell from it allows plants the lower order's set does not (plant 69
+    of plant_set_demo's narrow mix: the lower order's design misses its gain margin on the
+    truth, which lies in the larger structure's set)."""
+    label = {c.structure.label(): c.structure for c in ident.candidates}
+    larger = [label[name] for name, _ in alternatives(ident)
+              if holds(label[name], ident.structure)]
+    return [plant_ellipsoid(ident, level)] + [plant_ellipsoid(ident, level, s)
+                                              for s in larger]
+
+
+#: Levenberg-Marquardt's budget of residual evaluations for the noise model of one plant
+#: (:class:`RecordLikelihood`).
+PROFILE_EVALUATIONS = 200
+
+
+@dataclass(frozen=True)
+class RecordLikelihood:
+    """The record's prediction-error cost of a plant θ = [a1.., beta..] of one structure,
+    against the estimate's: ``radius2(θ) = N log(V(θ) / V(θ̂)) / scale``, V the sum of
+    the one-step errors' squares on the estimation part with the noise model at its best
+    for that plant (C and the initial state of 1/C fitted again; C = A for output error,
+    none for ARX), N their number, ``scale`` the covariance scale (>= 1,
+    :func:`validation_scale`). N log(V / V̂) is the likelihood ratio statistic of Gaussian
+    one-step errors, asymptotically chi2_p at the true plant (Ljung, System
+    Identification, 2nd ed. 1999, ch. 9; its profile over the noise model: the noise
+    parameters are nuisance parameters), and to second order about θ̂ it is the
+    confidence ellipsoid's ``(θ - θ̂)ᵀ Cov⁻¹ (θ - θ̂)``: the plants whose radius2 is within
+    chi2_p(level) are those the record allows, of which the ellipsoid is the first-order
+    picture (the prediction-error uncertainty set of Bombois et al., Automatica 37(10),
+    2001, is that ellipsoid).
+
+    structure: the fit's (a known integrator's A whole, on the record itself); y, u: the
+    estimation part (u less the operating duty), shape (n,); start: [c1.., zi..] of the
+    estimate; cost: V(θ̂), the lowest found (the estimate's noise model fitted again)."""
+
+    structure: Structure
+    y: np.ndarray = field(repr=False)
+    u: np.ndarray = field(repr=False)
+    start: np.ndarray = field(repr=False)
+    scale: float = 1.0
+    cost: float = np.inf
+
+    @classmethod
+    def of(cls, fit, y, u, scale=1.0):
+        """The cost of ``fit``'s structure on the estimation part (y, u: shape (n,), u
+        the recorded duty); None for a Box-Jenkins fit (its plant's noise model is C / D,
+        not scored here)."""
+        if fit.plant is not None:
+            return None
+        s = fit.structure
+        start = np.concatenate([[] if s.output_error else fit.c[1:], fit.zi])
+        out = cls(s, np.asarray(y, float), np.asarray(u, float) - fit.duty0, start,
+                  float(scale))
+        cost = out.profile(np.concatenate([fit.a[1:], fit.beta]))[0]
+        return cls(s, out.y, out.u, start, float(scale), cost)
+
+    def _full(self, theta, z):
+        s = self.structure
+        k = s.na + s.nb
+        c = theta[:s.na] if s.output_error else z[:s.nc]
+        return np.concatenate([theta[:k], c, z[len(z) - s.nc:] if s.nc else []])
+
+    def profile(self, theta):
+        """(V, e, x): the lowest cost of plant ``theta`` over the noise model (from the
+        estimate's and, when C can hold it, C = A pulled inside, white meter noise's), the
+        one-step errors, shape (N,), and the whole parameter vector [a.., beta.., c..,
+        zi..] (C inside the unit circle)."""
+        s, theta = self.structure, np.asarray(theta, float)
+        if s.nc == 0:
+            e = _residuals(theta, self.y, self.u, s)
+            return float(e @ e), e, theta
+        starts = [self.start]
+        if not s.output_error and s.nc >= s.na:
+            a = np.zeros(s.nc + 1)
+            a[:s.na + 1] = np.concatenate([[1.0], theta[:s.na]])
+            starts.append(np.concatenate([_stable(a * 0.999 ** np.arange(a.size))[1:],
+                                          np.zeros(s.nc)]))
+        # The noise model's columns of the Jacobian: C's and the initial state's (the
+        # state's alone when C is A's).
+        first = s.na + s.nb + (s.nc if s.output_error else 0)
+        lags = _lags(self.y, self.u, s)
+        best = (np.inf, None, None)
+
+        def residuals(z):
+            return _residuals(_invertible(self._full(theta, z), s), self.y, self.u, s)
+
+        def jacobian(z):
+            return _jacobian(_invertible(self._full(theta, z), s), self.y, self.u, s,
+                             lags=lags)[:, first:]
+        for z0 in starts:
+            # Scored with C's roots reflected inside: the predictor that runs (_lm).
+            with np.errstate(all='ignore'):
+                z = leastsq(residuals, np.asarray(z0, float), Dfun=jacobian,
+                            ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE,
+                            maxfev=PROFILE_EVALUATIONS, full_output=True)[0]
+            for found in (z, z0):
+                with np.errstate(all='ignore'):
+                    x = _invertible(self._full(theta, found), s)
+                    e = _residuals(x, self.y, self.u, s)
+                v = float(e @ e)
+                if np.isfinite(v) and v < best[0]:
+                    best = (v, e, x)
+        return best
+
+    def radius2(self, theta):
+        """``N log(V(θ) / V(θ̂)) / scale`` (>= 0; inf where no predictor runs)."""
+        v, e, _ = self.profile(theta)
+        if not np.isfinite(v):
+            return np.inf
+        return max(0.0, e.size * float(np.log(v / self.cost)) / self.scale)
+
+    def gradient(self, theta):
+        """d radius2 / d θ, shape (na + nb,): ``N / (scale V) 2 eᵀ de/dθ`` with the noise
+        model at its best for θ (which its own gradient leaves out)."""
+        s = self.structure
+        v, e, x = self.profile(theta)
+        j = _jacobian(x, self.y, self.u, s)
+        k = s.na + s.nb
+        jt = j[:, :k].copy()
+        if s.output_error:
+            jt[:, :s.na] += j[:, k:k + s.na]
+        return e.size / (self.scale * v) * 2.0 * (e @ jt)
 
 
 #: A root of A this far outside the unit circle is unstable (an integrator put on the

@@ -47,7 +47,7 @@ identification scores those -inf: the record does not allow them); a sampled set
 them, the bound does not, and is conservative by that much.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 import itertools
 import math
 
@@ -79,7 +79,12 @@ class ParameterEllipsoid:
     (na + nb, p), the covariance's square root on its range (p its rank); radius:
     sqrt(chi2_p(level)); delay, sample_time_s: those of the model (B from z^0 is
     ``(0, b1, ..)`` behind ``delay`` samples); level: the confidence; cuts: the half-spaces
-    in θ the set is cut to (:func:`plant_cuts`; in x: :meth:`cut_in_x`)."""
+    in θ the set is cut to (:func:`plant_cuts`, and those :func:`check_allowed` learns
+    from the record; in x: :meth:`cut_in_x`); record: the record's cost of a plant (an
+    object with ``radius2(θ)``, the likelihood ratio in the units of radius², and
+    ``gradient(θ)``, its gradient, shape (len(θ),):
+    :class:`~sprayer_control.commissioning.identification.RecordLikelihood`), None for the
+    ellipsoid alone."""
 
     theta: np.ndarray
     axes: np.ndarray
@@ -89,12 +94,14 @@ class ParameterEllipsoid:
     sample_time_s: float
     level: float
     cuts: tuple = ()
+    record: object = field(default=None, repr=False, compare=False)
 
     @classmethod
-    def of(cls, model, cov, level, cut=True):
+    def of(cls, model, cov, level, cut=True, record=None):
         """The ``level`` ellipsoid of ``model`` (a PolyModel, the estimate) with the
         covariance ``cov`` of [a1.., b1..] (already scaled); ``cut``: cut to the plants
-        that can be stable and sampled flow plants (:func:`plant_cuts`)."""
+        that can be stable and sampled flow plants (:func:`plant_cuts`); ``record``: the
+        record's cost of its plants (the class docstring)."""
         cov = np.asarray(cov, float)
         values, vectors = np.linalg.eigh(0.5 * (cov + cov.T))
         keep = values > 1e-12 * max(float(np.max(values)), 1e-300)
@@ -108,7 +115,7 @@ class ParameterEllipsoid:
         na = len(model.a) - 1
         return cls(theta=theta, axes=axes, radius=radius, na=na, delay=model.delay,
                    sample_time_s=model.sample_time_s, level=float(level),
-                   cuts=plant_cuts(theta, axes, na) if cut else ())
+                   cuts=plant_cuts(theta, axes, na) if cut else (), record=record)
 
     def cut_in_x(self):
         """(normals, offsets): the cuts as ``normals x >= offsets`` in x, shapes (J, p) and
@@ -204,6 +211,7 @@ class EllipsoidCheck:
     w_rad_s: float
     plant: object
     set_radius: float
+    record_radius: float = math.nan
 
     @property
     def passed(self):
@@ -214,10 +222,17 @@ class EllipsoidCheck:
         if self.passed:
             return None
         level = self.radius / self.set_radius
+        record = '' if math.isnan(self.record_radius) else (
+            f', which the record allows: its cost on the record puts it at '
+            f'{self.record_radius / self.set_radius:.2f} times the radius'
+            if self.record_radius <= self.set_radius else
+            f'; its cost on the record puts it at {self.record_radius / self.set_radius:.2f} '
+            f'times the radius, outside, but the check makes no further cut (at most '
+            f'{RECORD_CUTS})')
         return (f'the {self.limit} is reached at {self.w_rad_s:.3g} rad/s by a plant at '
                 f'{level:.2f} times the set\'s radius (A = '
                 f'{[round(v, 6) for v in self.plant.a]}, B = '
-                f'{[float(f"{v:.6g}") for v in self.plant.b]})')
+                f'{[float(f"{v:.6g}") for v in self.plant.b]}){record}')
 
 
 def _responses(ell, psf, w):
@@ -236,37 +251,55 @@ def _responses(ell, psf, w):
     return num0, den0, dnum, dden
 
 
-def _with_cuts(r0, t, k, offsets, nn):
+def _with_cuts(r0, t, k, offsets, nn, rank):
     """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
     the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (...)), t = N x0 (..., J),
-    k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,); J <= 2. With the cuts S
-    active the solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``,
-    δ = e_S - t_S, and ``N x = t + k_·S k_SS⁻¹ δ``; the smallest that meets the other cuts
-    is the minimum (a convex problem: it is one of them). nn = N Nᵀ (J, J) scales the
-    test of a degenerate k (a cut the equations fix, as A(-1) at Nyquist: it is met by
-    every solution or by none, and is no active set)."""
+    k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,). With the cuts S active the
+    solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``, δ = e_S - t_S,
+    and ``N x = t + k_·S k_SS⁻¹ δ``; the smallest that meets the other cuts is the minimum
+    (a convex problem: it is one of them). At most ``rank`` (the free dimensions of x)
+    cuts are active at once. nn = N Nᵀ (J, J) scales the test of a degenerate k_SS (a cut
+    the equations fix, as A(-1) at Nyquist: it is met by every solution or by none, and is
+    no active set)."""
     j = offsets.size
+    if not j:
+        return r0
     tol = 1e-9 * (1.0 + np.abs(offsets))
-    best = np.where(np.all(t >= offsets - tol, axis=-1), r0, np.inf) if j else r0
+    feasible = np.all(t >= offsets - tol, axis=-1)
+    out = np.where(feasible, r0, np.inf)
+    # Where the free solution meets the cuts it is the minimum: the active sets are
+    # solved for the others alone.
+    where = np.nonzero(~feasible)
+    r0, t, k = r0[where], t[where], k[where]
+    best = np.full(r0.shape, np.inf)
+    norm = np.sqrt(np.diag(nn))
     with np.errstate(divide='ignore', invalid='ignore'):
-        for i in range(j):
-            d = offsets[i] - t[..., i]
-            kii = k[..., i, i]
-            r2 = r0 + d * d / kii
-            ok = (kii > 1e-9 * nn[i, i]) & (d > 0)
-            for other in range(j):
-                if other != i:
-                    ok &= t[..., other] + k[..., other, i] * d / kii >= offsets[other] \
-                        - tol[other]
-            best = np.where(ok & (r2 < best), r2, best)
-        if j == 2:
-            d0, d1 = offsets[0] - t[..., 0], offsets[1] - t[..., 1]
-            k00, k01, k11 = k[..., 0, 0], k[..., 0, 1], k[..., 1, 1]
-            det = k00 * k11 - k01 * k01
-            r2 = r0 + (k11 * d0 * d0 - 2.0 * k01 * d0 * d1 + k00 * d1 * d1) / det
-            ok = (k00 > 1e-9 * nn[0, 0]) & (det > 1e-9 * nn[0, 0] * nn[1, 1])
-            best = np.where(ok & (r2 >= r0) & (r2 < best), r2, best)
-    return best
+        for size in range(1, min(j, rank) + 1):
+            for act in itertools.combinations(range(j), size):
+                act = list(act)
+                kss = k[..., act, :][..., :, act] / np.outer(norm[act], norm[act])
+                d = (offsets[act] - t[..., act]) / norm[act]
+                if size == 1:
+                    ok = kss[..., 0, 0] > 1e-9
+                    w = d / np.where(ok, kss[..., 0, 0], 1.0)[..., None]
+                elif size == 2:
+                    det = kss[..., 0, 0] * kss[..., 1, 1] - kss[..., 0, 1] ** 2
+                    ok = (kss[..., 0, 0] > 1e-9) & (det > 1e-9)
+                    det = np.where(ok, det, 1.0)
+                    w = np.stack([kss[..., 1, 1] * d[..., 0] - kss[..., 0, 1] * d[..., 1],
+                                  kss[..., 0, 0] * d[..., 1] - kss[..., 0, 1] * d[..., 0]],
+                                 axis=-1) / det[..., None]
+                else:
+                    ok = np.linalg.det(kss) > 1e-9 ** (size - 1)
+                    safe = np.where(ok[..., None, None], kss, np.eye(size))
+                    w = np.linalg.solve(safe, d[..., None])[..., 0]
+                r2 = r0 + np.sum(d * w, axis=-1)
+                moved = t + np.einsum('...ja,...a->...j', k[..., :, act], w / norm[act])
+                rest = [i for i in range(j) if i not in act]
+                ok &= np.all(moved[..., rest] >= offsets[rest] - tol[rest], axis=-1)
+                best = np.where(ok & (r2 < best), r2, best)
+    out[where] = best
+    return out
 
 
 def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
@@ -294,7 +327,8 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
         vr = (c[..., None] * qr - b[..., None] * qi) / det[..., None]
         vi = (a[..., None] * qi - b[..., None] * qr) / det[..., None]
         k = nn - (qr[..., :, None] * vr[..., None, :] + qi[..., :, None] * vi[..., None, :])
-        full = _with_cuts(r0, t, k, offsets, nn)
+        rank = dnum.shape[-1]
+        full = _with_cuts(r0, t, k, offsets, nn, rank - 2)
         # R Rᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation
         # u_r Re + u_i Im, if the other holds already.
         u_r, u_i = np.sqrt(a / s), np.where(b < 0.0, -1.0, 1.0) * np.sqrt(c / s)
@@ -302,7 +336,7 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
         q1 = u_r[..., None] * qr + u_i[..., None] * qi
         t1 = q1 * (rhs1 / s)[..., None]
         k1 = nn - q1[..., :, None] * q1[..., None, :] / s[..., None, None]
-        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets, nn)
+        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets, nn, rank - 1)
         across = np.abs(gr * u_i - gi * u_r)
     one = np.where(across <= 1e-9 * (np.abs(g0) + 1e-300), one, np.inf)
     r2 = np.where(~(det > 1e-12 * s * s), one, full)
@@ -366,3 +400,58 @@ def check_ellipsoid(design, ell, limits, points=GRID_POINTS):
             best, w_best, j_best = value, w_i, j
     plant = ell.model(_nearest(ell, psf, w_best, complex(edge[j_best])))
     return EllipsoidCheck(best, str(which[j_best]), w_best, plant, ell.radius)
+
+
+#: The most cuts :func:`check_allowed` adds to a set from the record.
+RECORD_CUTS = 3
+#: The boundary's position on the segment from the estimate, to this fraction of it.
+BOUNDARY_TOL = 1e-3
+
+
+def record_cut(ell, theta):
+    """The half-space ``c θ >= e`` (a cut of :func:`plant_cuts`' form) tangent to the
+    record's region ``radius2 <= radius²`` where the segment from the estimate to the
+    plant ``theta`` (shape (len(θ),), outside the region) leaves it, its normal the
+    gradient of the record's cost there: the region lies on its side where it is convex
+    (as its second-order picture, the ellipsoid, is). The crossing is placed to
+    :data:`BOUNDARY_TOL` of the segment on its far side (the cut keeps that much more).
+    None when the cost does not rise across the crossing towards ``theta``."""
+    r2 = ell.radius ** 2
+    d = np.asarray(theta, float) - ell.theta
+
+    def over(t):
+        return ell.record.radius2(ell.theta + t * d) - r2
+    lo, hi = 0.0, 1.0
+    while hi - lo > BOUNDARY_TOL:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if over(mid) <= 0.0 else (lo, mid)
+    boundary = ell.theta + hi * d
+    g = np.asarray(ell.record.gradient(boundary), float)
+    if not (g @ d > 0.0 and np.all(np.isfinite(g))):
+        return None
+    return ('the record', -g, float(-g @ boundary))
+
+
+def check_allowed(design, ell, limits, points=GRID_POINTS):
+    """(the :class:`EllipsoidCheck` of ``design`` over the plants of ``ell`` the record
+    allows, the set with the cuts it learnt): the nearest plant on the limits
+    (:func:`check_ellipsoid`) is scored on the record (``ell.record``); one the record
+    rules out (radius2 above the set's radius²) is cut away with the part of the set
+    beyond the tangent plane of the record's region (:func:`record_cut`) and the check
+    runs again, until the nearest plant is one the record allows (the design misses, the
+    check's ``record_radius`` says where the record puts it), none is left (passed), or
+    the set has :data:`RECORD_CUTS` cuts from the record. Without ``ell.record``, the
+    ellipsoid alone. The cuts hold for every design (they are the record's): a retuning
+    passes the set returned to the next check."""
+    check = check_ellipsoid(design, ell, limits, points)
+    while not check.passed and ell.record is not None and check.plant is not None:
+        theta = np.concatenate([check.plant.a[1:], check.plant.b[1:]])
+        rho = math.sqrt(ell.record.radius2(theta))
+        learnt = sum(name == 'the record' for name, _, _ in ell.cuts)
+        cut = record_cut(ell, theta) if rho > ell.radius and learnt < RECORD_CUTS \
+            else None
+        if cut is None:
+            return replace(check, record_radius=rho), ell
+        ell = replace(ell, cuts=ell.cuts + (cut,))
+        check = check_ellipsoid(design, ell, limits, points)
+    return check, ell

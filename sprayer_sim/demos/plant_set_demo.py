@@ -31,10 +31,11 @@ from scipy.stats import chi2
 
 from sprayer_control.commissioning.design_rules import (
     check_design, CheckLimits, design_for, DesignRules)
-from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
+from sprayer_control.commissioning.parameter_ellipsoid import check_allowed
 from sprayer_control.commissioning.experiment import ExperimentData
 from sprayer_control.commissioning.identification import (
-    alternatives, candidate_structures, identify, plant_ellipsoid, PLANT_SET_LEVEL, Structure)
+    alternatives, candidate_structures, identify, plant_ellipsoid, plant_sets, PLANT_SET_LEVEL,
+    Structure)
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos.identify_demo import closed_loop_test
@@ -238,7 +239,7 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
         out['truth_inside_set'] += inside
         out['truth_inside_set_integrating'] += int(inside and integrating)
         truth = plant.with_delay(1)
-        for key, ellipsoid in (('model', None), ('set', plant_ellipsoid(ident, level))):
+        for key, ellipsoid in (('model', None), ('set', plant_sets(ident, level))):
             made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
                               alternatives=others, ellipsoid=ellipsoid)
             if made.check.passed:
@@ -275,7 +276,7 @@ def _written_from_a_lower_order(out, data, structure, truth, noise, limits, leve
     out['lower_order'] += 1
     made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
                       alternatives=alternatives(ident),
-                      ellipsoid=plant_ellipsoid(ident, level))
+                      ellipsoid=plant_sets(ident, level))
     if not made.check.passed:
         return False
     out['lower_written'] += 1
@@ -311,7 +312,7 @@ def tuning_grid(k, seed=3, mix='issue', level=PLANT_SET_LEVEL, limits=CheckLimit
         tried += 1
         if not np.max(np.abs(design.closed_loop_poles())) < 1.0:
             continue
-        on_set = check_ellipsoid(design, ellipsoid, limits)
+        on_set, ellipsoid = check_allowed(design, ellipsoid, limits)
         ratio = on_set.radius / on_set.set_radius
         if ratio > best[0]:
             best = (ratio, tuning)
