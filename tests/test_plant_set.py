@@ -20,8 +20,8 @@ from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos import plant_set_demo
 from sprayer_sim.demos.plant_set_demo import (
-    _written_from_a_lower_order, draw, draws, own_and_lower_orders, random_plant, record, sweep,
-    truth_inside)
+    _written_from_a_lower_order, draw, draws, integrating, own_and_lower_orders, random_plant,
+    record, sweep, truth_inside)
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
@@ -102,7 +102,7 @@ def test_the_covariance_scale_is_about_one_where_the_covariance_is_right():
             ident = identify(data, structures=[structure])
         except ValueError:
             continue
-        scales[abs(sum(plant.a)) < 1e-9].append(ident.cov_scale)
+        scales[integrating(plant)].append(ident.cov_scale)
     assert np.median(scales[False]) < 1.2
     assert max(scales[True]) > 3.0
 
@@ -113,7 +113,7 @@ def test_the_estimate_of_an_integrating_plant_is_the_minimum_the_truth_leads_to(
     estimate end at the same cost; before, the search crossed the circle with C (1.046)
     and the reflection at the end left the estimate at 5498 against 4814, a1 0.96 off."""
     plant, structure, _, data, _ = draw(3, 22)
-    assert abs(sum(plant.a)) < 1e-9
+    assert integrating(plant)
     n = int(round(ESTIMATION_SHARE * data.flow_lpm.size))
     y, u = np.asarray(data.flow_lpm[:n], float), np.asarray(data.duty_pct[:n], float)
     truth = plant.with_delay(1)
@@ -136,7 +136,7 @@ def test_a_known_integrator_s_estimate_is_the_minimum_the_truth_leads_to():
     also from the output-error fit of the integrated record (C tied to A' (1 - z^-1)) it
     ends within 2 of that minimum, the truth inside the set's 95 % ellipsoid."""
     plant, structure, _, data, _ = draw(3, 65)
-    assert abs(sum(plant.a)) < 1e-9
+    assert integrating(plant)
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     inside, dist = truth_inside(ident, plant)
@@ -165,8 +165,7 @@ def test_the_issue_mix_spans_issue_23_s_plants_and_its_records_stay_bounded():
     seen = {'na': set(), 'nb': set(), 'delay': set(), 'nc': set()}
     for i in range(60):
         plant, structure, c = random_plant(rng, 'issue')
-        integrating = abs(sum(plant.a)) < 1e-9
-        seen['na'].add(len(plant.a) - 1 - integrating)
+        seen['na'].add(len(plant.a) - 1 - integrating(plant))
         seen['nb'].add(len(plant.b) - 1)
         seen['delay'].add(plant.delay)
         if c is not None:
@@ -248,7 +247,7 @@ def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_th
     for _ in range(93):
         plant, structure, c = random_plant(rng, 'issue')
         data, noise = record(plant, rng, 'issue', c)
-    assert abs(sum(plant.a)) < 1e-9 and plant.delay == 3 and c is None
+    assert integrating(plant) and plant.delay == 3 and c is None
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     assert ident.cov_scale == pytest.approx(3.18, abs=0.01)

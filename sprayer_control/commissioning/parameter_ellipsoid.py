@@ -403,7 +403,7 @@ def check_ellipsoid(design, ell, limits, points=GRID_POINTS):
 
 
 #: The most cuts :func:`check_allowed` adds to a set from the record.
-RECORD_CUTS = 3
+RECORD_CUTS = 6
 #: The boundary's position on the segment from the estimate, to this fraction of it.
 BOUNDARY_TOL = 1e-3
 

@@ -54,6 +54,11 @@ MIXES = {'issue': {'na': (1, 3), 'nb': (1, 3), 'delay': (0, 4), 'snr_db': (10.0,
                     'samples': (400, 900), 'coloured': False, 'stable_gain': False}}
 
 
+def integrating(plant):
+    """Whether ``plant`` (a PolyModel) has A(1) = 0: the plunger's integrator."""
+    return bool(abs(sum(plant.a)) < 1e-9)
+
+
 def random_plant(rng, mix='narrow'):
     """(plant, structure): a plant of ``na`` poles in (0.3, 0.95), ``nb`` B coefficients,
     ``delay`` samples of delay (ranges of :data:`MIXES`), with the plunger's integrator
@@ -64,16 +69,16 @@ def random_plant(rng, mix='narrow'):
     m = MIXES[mix]
     ranges = np.array([m['na'], m['nb'], m['delay']])
     na, nb, d = (int(v) for v in rng.integers(ranges[:, 0], ranges[:, 1] + 1))
-    integrating = bool(rng.random() < 0.4)
+    plunger = bool(rng.random() < 0.4)
     poles = rng.uniform(0.3, 0.95, na)
-    a = np.poly(np.append(poles, 1.0) if integrating else poles)
-    b = rng.uniform(0.2, 1.0, nb) * (0.05 if integrating else 0.5)
+    a = np.poly(np.append(poles, 1.0) if plunger else poles)
+    b = rng.uniform(0.2, 1.0, nb) * (0.05 if plunger else 0.5)
     plant = PolyModel(tuple(a), (0.0,) + tuple(b), d, TS)
     c = None
     if m['coloured'] and rng.random() < 0.5:
         c = tuple(np.atleast_1d(np.poly(rng.uniform(-0.5, 0.8, int(rng.integers(0, 3))))))
-    nc = na + integrating if c is None else len(c) - 1
-    return plant, Structure(na + integrating, nb, d + 2, nc), c
+    nc = na + plunger if c is None else len(c) - 1
+    return plant, Structure(na + plunger, nb, d + 2, nc), c
 
 
 def _closed_loop(plant, kp, dither, e, c):
@@ -121,15 +126,14 @@ def record(plant, rng, mix='narrow', c=None):
     the noise std returned is that of the meter noise, or of e."""
     m = MIXES[mix]
     n = int(rng.integers(*m['samples']))
-    integrating = abs(sum(plant.a)) < 1e-9
-    if integrating and c is None:
+    if integrating(plant) and c is None:
         kp = stable_gain(plant) if m['stable_gain'] else 0.3 / float(np.sum(plant.b))
         data, clean = closed_loop_test(model=plant, noise_std_lpm=0.0, setpoint_lpm=0.0,
                                        kp=kp, duration_s=n * TS,
                                        seed=int(rng.integers(1 << 30)), dither_pct=10.0,
                                        hold=2)
         u = data.duty_pct
-    elif integrating:
+    elif integrating(plant):
         dither = 10.0 * np.repeat(rng.integers(0, 2, n // 2 + 1) * 2.0 - 1.0, 2)[:n]
         kp = stable_gain(plant)
         clean, u_clean = _closed_loop(plant, kp, dither, np.zeros(n + 1), None)
@@ -221,8 +225,8 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
            'refused_good_after_lower_plants': [], 'identified_lower_order': 0}
     for k, (plant, structure, _, data, noise) in enumerate(
             itertools.islice(draws(seed, mix), plants)):
-        integrating = bool(abs(sum(plant.a)) < 1e-9)
-        if known_integrator and integrating:
+        plant_integrates = integrating(plant)
+        if known_integrator and plant_integrates:
             structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
                                   integrator=True)
         try:
@@ -235,9 +239,9 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
         own = ident.structure == structure
         out['identified_lower_order'] += not own
         inside = own and truth_inside(ident, plant, level)[0]
-        out['identified_integrating'] += integrating
+        out['identified_integrating'] += plant_integrates
         out['truth_inside_set'] += inside
-        out['truth_inside_set_integrating'] += int(inside and integrating)
+        out['truth_inside_set_integrating'] += int(inside and plant_integrates)
         truth = plant.with_delay(1)
         for key, ellipsoid in (('model', None), ('set', plant_sets(ident, level))):
             made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
@@ -248,14 +252,14 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
                 if not check.passed:
                     out[f'missed_{key}'] += 1
                     if key == 'set':
-                        out['missed_set_integrating'] += integrating
+                        out['missed_set_integrating'] += plant_integrates
                         out['missed_set_how'].append('; '.join(check.failures))
             elif key == 'set':
                 out['refused_set'] += 1
                 good = design_for(truth, noise, limits=limits).check.passed
                 if good:
                     out['refused_good_set'] += 1
-                    out['refused_good_set_integrating'] += integrating
+                    out['refused_good_set_integrating'] += plant_integrates
                     out['refused_good_set_plants'].append(k)
                 rescued = not lower_orders and _written_from_a_lower_order(
                     out, data, structure, truth, noise, limits, level)
@@ -299,9 +303,8 @@ def tuning_grid(k, seed=3, mix='issue', level=PLANT_SET_LEVEL, limits=CheckLimit
     limits on its set (> 1). With no tuning of the grid stable on the identified model,
     (tried, -inf, None)."""
     plant, structure, _, data, _ = draw(seed, k, mix)
-    integrating = bool(abs(sum(plant.a)) < 1e-9)
     structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
-                          integrator=integrating)
+                          integrator=integrating(plant))
     ident = identify(data, structures=[structure])
     ellipsoid, rules, model = plant_ellipsoid(ident, level), DesignRules(), ident.model
     best, tried = (-math.inf, None), 0
