@@ -1152,10 +1152,51 @@ class RecordLikelihood:
             return None
         s = fit.structure
         start = np.concatenate([[] if s.output_error else fit.c[1:], fit.zi])
-        out = cls(s, np.asarray(y, float), np.asarray(u, float) - fit.duty0, start,
-                  float(scale))
-        cost = out.profile(np.concatenate([fit.a[1:], fit.beta]))[0]
-        return cls(s, out.y, out.u, start, float(scale), cost)
+        y, u = np.asarray(y, float), np.asarray(u, float) - fit.duty0
+        theta = np.concatenate([fit.a[1:], fit.beta])
+        out = cls(s, y, u, start, float(scale))
+        k = s.na + s.nb
+        values, vectors = np.linalg.eigh(0.5 * (fit.cov + fit.cov.T)[:k, :k])
+        basis = vectors[:, values > 1e-12 * max(float(np.max(values)), 1e-300)]
+        return cls(s, y, u, start, float(scale), out._minimum(theta, basis))
+
+    def _minimum(self, theta, basis):
+        """The lowest cost of the plants ``theta + basis v`` (basis: shape (len(θ), p),
+        the covariance's range: a known integrator's A(1) = 0 kept) over v and the noise
+        model, from the estimate: the fit's search spends its budget and stops short of
+        the minimum by more than the cost's curvature across a small part of the set,
+        and V(θ̂) is the log ratio's zero."""
+        s, p = self.structure, basis.shape[1]
+        first = s.na + s.nb + (s.nc if s.output_error else 0)
+        lags = _lags(self.y, self.u, s)
+
+        def full(v):
+            return _invertible(self._full(theta + basis @ v[:p], v[p:]), s)
+
+        def residuals(v):
+            return _residuals(full(v), self.y, self.u, s)
+
+        def jacobian(v):
+            j = _jacobian(full(v), self.y, self.u, s, lags=lags)
+            return np.column_stack([self._theta_columns(j) @ basis, j[:, first:]])
+        v0 = np.concatenate([np.zeros(p), self.start])
+        with np.errstate(all='ignore'):
+            v = leastsq(residuals, v0, Dfun=jacobian, ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE,
+                        maxfev=PROFILE_EVALUATIONS, full_output=True)[0]
+            e = residuals(v)
+        found = float(e @ e)
+        here = self.profile(theta)[0]
+        return min(here, found) if np.isfinite(found) else here
+
+    def _theta_columns(self, j):
+        """d e / d θ from the Jacobian of [a.., beta.., c.., zi..]: C tied to A for output
+        error."""
+        s = self.structure
+        k = s.na + s.nb
+        jt = j[:, :k].copy()
+        if s.output_error:
+            jt[:, :s.na] += j[:, k:k + s.na]
+        return jt
 
     def _full(self, theta, z):
         s = self.structure
@@ -1217,11 +1258,7 @@ class RecordLikelihood:
         model at its best for θ (which its own gradient leaves out)."""
         s = self.structure
         v, e, x = self.profile(theta)
-        j = _jacobian(x, self.y, self.u, s)
-        k = s.na + s.nb
-        jt = j[:, :k].copy()
-        if s.output_error:
-            jt[:, :s.na] += j[:, k:k + s.na]
+        jt = self._theta_columns(_jacobian(x, self.y, self.u, s))
         return e.size / (self.scale * v) * 2.0 * (e @ jt)
 
 
