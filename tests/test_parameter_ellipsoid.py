@@ -10,7 +10,7 @@ from sprayer_control.commissioning.design_rules import check_design, CheckLimits
 from sprayer_control.commissioning.identification import (
     identify, plant_ellipsoid, plant_set, Structure)
 from sprayer_control.commissioning.parameter_ellipsoid import (
-    _radii, _responses, check_ellipsoid, ParameterEllipsoid)
+    _radii, _responses, check_allowed, check_ellipsoid, ParameterEllipsoid, record_cut)
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
 from sprayer_control.flow.psf import PsfStructure
@@ -62,13 +62,20 @@ def test_the_nearest_plant_is_on_the_limit_and_every_nearer_plant_meets_them():
     assert not check_design(made.design, beyond, limits=limits).passed
 
 
-def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it():
+def _theta(plant):
+    return np.concatenate([plant.a[1:], plant.b[1:]])
+
+
+def test_a_plant_between_the_sampled_points_is_caught_and_judged_by_the_record():
     """Plant 63 of plant_set_demo's narrow mix, seed 3 (an integrator and two complex
     poles), identified with its integrator known. The sampled check (2p + 8 points of the
     95 % set) wrote N2 20, λ 7738.42, T 1 - 0.9 z^-1: it meets the limits on every sampled
-    point, yet a plant inside the set (0.87 of its radius in the bound's direction, taken
-    here at the set's edge) misses the gain margin. The bound retunes to a design that
-    meets the limits on that plant and on every sampled point."""
+    point, yet a plant of the ellipsoid (0.87 of its radius in the bound's direction, taken
+    here at the set's edge) misses the gain margin. Both are plants the record rules out:
+    their cost on the record puts them at 1.62 and 2.03 times the radius (the truth at
+    0.80); with the set cut where the record rules its plants out the same design meets
+    the limits on every plant left (check_allowed). The retuning writes a design that meets
+    them on the cut set, and on every sampled point but those the record rules out."""
     plant, structure, _, data, _ = draw(3, 63)
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
@@ -83,10 +90,16 @@ def test_a_plant_between_the_sampled_points_is_caught_and_the_retune_covers_it()
     assert bound.limit == 'gain margin'
     edge = ell.model(_x(ell, bound.plant) * ell.radius / bound.radius * 0.999)
     assert not check_design(sampled, edge).passed
+    rho = [np.sqrt(ell.record.radius2(_theta(m))) / ell.radius
+           for m in (bound.plant, edge, plant.with_delay(1))]
+    assert rho == pytest.approx([1.62, 2.03, 0.80], abs=0.01)
+    allowed, cut = check_allowed(sampled, ell, CheckLimits())
+    assert allowed.passed and len(cut.cuts) > len(ell.cuts)
     made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
     assert made.check.passed
-    assert check_design(made.design, edge).passed
-    assert all(check_design(made.design, p).passed for _, p in points)
+    assert check_allowed(made.design, ell, CheckLimits())[0].passed
+    missed = [p for _, p in points if not check_design(made.design, p).passed]
+    assert all(ell.record.radius2(_theta(p)) > ell.radius ** 2 for p in missed)
 
 
 @pytest.fixture(scope='module')
@@ -170,3 +183,37 @@ def test_a_limit_of_zero_asks_for_no_margin_and_what_is_no_margin_is_refused(nar
     for bad in ((-1.0, 2.0, 0.4), (30.0, 0.5, 0.4), (30.0, 2.0, math.nan), (math.nan, 2, 0.4)):
         with pytest.raises(ValueError, match='margin limit'):
             CheckLimits(*bad)
+
+
+@pytest.mark.parametrize('k', [0, 2])
+def test_the_record_s_cost_is_the_ellipsoid_to_second_order(k):
+    """Plants 0 and 2 of the narrow mix, seed 3 (stable, ARMAX with C of A's order): the
+    record's cost of a plant, N log(V / V̂) over the covariance scale with the noise model
+    fitted again (RecordLikelihood), is the ellipsoid's squared distance ||x||² to within
+    5 % at 0.5 and 1, 7 % at 2 (of the radius 3.08), in 12 random directions; its gradient is the
+    central difference quotient's (cosine 1 - 1e-6); the tangent cut (record_cut) of a
+    plant at 2.5 times the radius keeps the estimate, drops the plant, and passes through
+    the record's boundary (its cost there the radius² to 2 %, the bisection's step)."""
+    plant, structure, _, data, _ = draw(3, k)
+    ident = identify(data, structures=[structure])
+    ell = plant_ellipsoid(ident)
+    rec, rng = ell.record, np.random.default_rng(1)
+    for size in (0.5, 1.0, 2.0):
+        for _ in range(4):
+            z = rng.standard_normal(ell.rank)
+            x = size * z / np.linalg.norm(z)
+            assert rec.radius2(ell.theta + ell.axes @ x) / (x @ x) == pytest.approx(
+                1.0, abs=0.05 if size < 2.0 else 0.07)
+    theta = ell.theta + ell.axes @ x
+    g = rec.gradient(theta)
+    h = 1e-3 * np.max(np.abs(theta))
+    fd = np.array([(rec.radius2(theta + h * e) - rec.radius2(theta - h * e)) / (2 * h)
+                   for e in np.eye(theta.size)])
+    assert fd @ g / np.linalg.norm(fd) / np.linalg.norm(g) > 1.0 - 1e-6
+    far = ell.theta + ell.axes @ (2.5 * ell.radius * z / np.linalg.norm(z))
+    name, c, e = record_cut(ell, far)
+    assert c @ ell.theta > e and c @ far < e
+    # The plane's point on the segment: where the record's cost crosses the radius².
+    t = (e - c @ ell.theta) / (c @ (far - ell.theta))
+    assert rec.radius2(ell.theta + t * (far - ell.theta)) / ell.radius ** 2 == \
+        pytest.approx(1.0, abs=0.02)

@@ -9,19 +9,18 @@ import math
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
-from scipy.signal import lfilter
 from scipy.stats import chi2
 
 from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.identification import (
     _invertible, _residuals, alternatives, ESTIMATION_SHARE, fit_structure, identify,
-    plant_ellipsoid, plant_set, Structure)
-from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
-from sprayer_control.flow.model import PolyModel
+    plant_ellipsoid, plant_set, plant_sets, Structure)
+from sprayer_control.commissioning.parameter_ellipsoid import (
+    check_allowed, check_ellipsoid, ParameterEllipsoid)
+from sprayer_control.flow.gpc import GpcDesign
 from sprayer_sim.demos import plant_set_demo
 from sprayer_sim.demos.plant_set_demo import (
-    _written_from_a_lower_order, draw, draws, integrating, own_and_lower_orders, random_plant,
-    record, sweep, truth_inside)
+    draw, draws, integrating, own_and_lower_orders, random_plant, record, sweep, truth_inside)
 
 
 def test_the_set_covers_the_truth_and_keeps_bad_designs_from_being_written():
@@ -211,43 +210,23 @@ def test_the_documented_sweep_table_is_what_its_sentences_say(repo):
     assert 'one design of the narrow mix\'s 100 is written that misses on its plant' in text
 
 
-def _output_error_cost(model, data, n):
-    """Sum of squares over the first n rows of the reading less ``model``'s simulated
-    reading (the plant's output one sample late), its free response from rest and a constant
-    fitted by least squares: the cost of the white meter noise the plant was recorded with."""
-    y, u = np.asarray(data.flow_lpm[:n], float), np.asarray(data.duty_pct[:n], float)
-    a = np.asarray(model.a)
-    sim = np.concatenate([[0.0], lfilter(model.numerator, a, u)[:-1]])
-    free = [lfilter([1.0], a, np.eye(1, n, k).ravel()) for k in range(a.size - 1)]
-    m = np.column_stack(free + [np.ones(n)])
-    r = y - sim
-    e = r - m @ np.linalg.lstsq(m, r, rcond=None)[0]
-    return float(e @ e)
-
-
-def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_the_lower_order():
+def test_the_plant_the_ellipsoid_refused_is_written_where_the_record_rules_its_plants_out():
     """Plant 92 of seed 3 of issue 23's mix (the integrator, poles 0.944 and 0.361, delay 3,
     white meter noise), identified in its own structure with the integrator known (the slow
-    pole at 0.942, the fast pole 0.361 at -0.58, a zero at 2.07): its own design meets the
-    limits and the truth is inside the set (0.25 of its radius), but the set, its covariance
-    scaled x3.18, reaches plants whose two poles beside the integrator are a pair near 1
-    that a zero of B nearly cancels; the best tuning the retuning reaches meets the phase
-    margin only to 0.37 of the radius, and nothing is written; no tuning of a grid of 4 800
-    reaches above 0.373 (docs/commissioning.md). The ellipsoid is the first-order picture of
-    what the record allows: the plant it finds there simulates the record with 10.6 times
-    the truth's squared error (n log of the ratio 997, against the set's chi2_4 radius 9.49
-    x 3.18), so the record rules it out. The fast pole is what the record cannot place: over
-    its own structure and the lower orders at its delay the identification's rule (the
-    fewest parameters within 0.5 point of the best fit, residuals white) picks the
-    integrator and the slow pole (0.948), B of one coefficient, whose design is written with
-    its own set, stable with the third-order model, and meets the limits on the true plant;
-    not on the third-order set (0.27 of its radius), whose plant there the record holds
-    nearer (26.6)."""
-    rng = np.random.default_rng(3)
-    for _ in range(93):
-        plant, structure, c = random_plant(rng, 'issue')
-        data, noise = record(plant, rng, 'issue', c)
-    assert integrating(plant) and plant.delay == 3 and c is None
+    pole at 0.942, the fast pole 0.361 at -0.58, a zero at 2.07; covariance scaled x3.18):
+    its own design meets the limits. Over the 95 % ellipsoid alone nothing was written: it
+    reaches plants whose two poles beside the integrator are a pair near 1 that a zero of
+    B nearly cancels (A' roots 0.988 +- 0.025j, B's zero at 0.98), and the best tuning
+    meets the phase margin only to 0.37 of the radius. The record rules that plant out:
+    its prediction-error cost on the record puts it at 1.74 times the radius (the truth at
+    0.46). With the set cut where the record rules its plants out the retuning writes N2
+    60, Nu 3, T 1 - 0.95 z^-1, which meets the limits on the true plant (phase margin
+    48.02°, gain margin 3.86, modulus margin 0.667); the nearest plant of the ellipsoid on
+    which it misses (0.34 of the radius) is one the record rules out (1.44), and of 600
+    random plants of the ellipsoid (within its cuts) every one the record allows meets the
+    limits with it."""
+    plant, structure, _, data, noise = draw(3, 92, 'issue')
+    assert integrating(plant) and plant.delay == 3
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=[s])
     assert ident.cov_scale == pytest.approx(3.18, abs=0.01)
@@ -261,54 +240,46 @@ def test_the_plant_the_issue_mix_refuses_in_its_own_structure_is_written_from_th
     truth = plant.with_delay(1)
     assert design_for(truth, noise).check.passed
     ell = plant_ellipsoid(ident)
-    assert ell.mahalanobis(truth) / ell.radius == pytest.approx(0.25, abs=0.01)
-    made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
-    assert not made.check.passed
-    failure = made.check.failures[-1]
+    alone = ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, 0.95)
+    refused = design_for(ident.model, ident.noise_std_lpm, ellipsoid=alone)
+    assert not refused.check.passed
+    failure = refused.check.failures[-1]
     assert 'the phase margin is reached' in failure and 'at 0.37 times' in failure
     a = failure[failure.index('(A = ') + 5:failure.index('], B')] + ']'
     b = failure[failure.index('B = ') + 4:failure.index(']);') + 1]
     a, b = np.array(ast.literal_eval(a)), np.array(ast.literal_eval(b))
     inner = np.roots(np.polydiv(a, [1.0, -1.0])[0])
-    zero = np.roots(np.trim_zeros(b, 'f'))
     assert np.allclose(sorted(inner, key=np.imag), [0.988 - 0.025j, 0.988 + 0.025j],
                        atol=2e-3)
-    assert zero == pytest.approx([0.98], abs=5e-3)
-    nearest = PolyModel(tuple(a), tuple(b), truth.delay, truth.sample_time_s)
-    n = ident.n_estimation
-    ratio = _output_error_cost(nearest, data, n) / _output_error_cost(truth, data, n)
-    assert ratio == pytest.approx(10.6, abs=0.1)
-    assert n * np.log(ratio) == pytest.approx(997.0, abs=3.0)
-    assert ident.cov_scale * chi2.ppf(0.95, ell.rank) == pytest.approx(30.2, abs=0.05)
-    structures = own_and_lower_orders(s)
-    lower = identify(data, structures=structures)
-    assert lower.structure == Structure(2, 1, 5, 2, integrator=True)
-    assert np.roots(np.polydiv(lower.model.a, [1.0, -1.0])[0]) == pytest.approx(
-        [0.948], abs=5e-4)
-    fits = {c.structure: c.fit_pct for c in lower.candidates}
-    assert (lower.fit_pct, fits[s]) == pytest.approx((75.97, 76.32), abs=0.005)
-    assert lower.fit_pct > max(fits.values()) - 0.5
-    assert lower.whiteness.ok and s.label() in dict(alternatives(lower))
-    written = design_for(lower.model, lower.noise_std_lpm, alternatives=alternatives(lower),
-                         ellipsoid=plant_ellipsoid(lower))
-    assert written.check.passed and written.tuning.n2 == 60
-    assert written.tuning.t == pytest.approx((1.0, -0.9))
-    on_truth = check_design(written.design, truth, noise)
+    assert np.roots(np.trim_zeros(b, 'f')) == pytest.approx([0.98], abs=5e-3)
+
+    def rho(theta):
+        return np.sqrt(ell.record.radius2(theta)) / ell.radius
+    assert rho(np.concatenate([a[1:], b[1:]])) == pytest.approx(1.74, abs=0.01)
+    assert rho(np.concatenate([truth.a[1:], truth.b[1:]])) == pytest.approx(0.46, abs=0.01)
+    made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
+    assert made.check.passed
+    assert (made.tuning.n2, made.tuning.nu, made.tuning.t) == (60, 3, pytest.approx(
+        (1.0, -0.95)))
+    on_truth = check_design(made.design, truth, noise)
     assert on_truth.passed
     assert (on_truth.phase_margin_deg, on_truth.gain_margin, on_truth.modulus_margin) == \
-        pytest.approx((44.8, 2.83, 0.57), abs=0.005)
-    # Not a design the third-order set passes: its gain margin is reached at 0.27 of the
-    # radius, by a plant (poles 0.938 and 0.330, a zero at 1.92) the record holds nearer.
-    on_own = check_ellipsoid(written.design, ell, CheckLimits())
-    assert on_own.limit == 'gain margin'
-    assert on_own.radius / on_own.set_radius == pytest.approx(0.27, abs=0.005)
-    inner = np.roots(np.polydiv(np.asarray(on_own.plant.a), [1.0, -1.0])[0])
-    assert sorted(inner.real) == pytest.approx([0.330, 0.938], abs=2e-3)
-    assert n * np.log(_output_error_cost(on_own.plant, data, n)
-                      / _output_error_cost(truth, data, n)) == pytest.approx(26.6, abs=0.1)
-    out = {'lower_order': 0, 'lower_written': 0, 'lower_missed': 0}
-    assert _written_from_a_lower_order(out, data, s, truth, noise, CheckLimits(), 0.95)
-    assert out == {'lower_order': 1, 'lower_written': 1, 'lower_missed': 0}
+        pytest.approx((48.02, 3.86, 0.667), abs=0.005)
+    nearest = check_ellipsoid(made.design, alone, CheckLimits())
+    assert nearest.radius / nearest.set_radius == pytest.approx(0.34, abs=0.005)
+    assert rho(np.concatenate([nearest.plant.a[1:], nearest.plant.b[1:]])) == \
+        pytest.approx(1.44, abs=0.01)
+    rng = np.random.default_rng(0)
+    normals, offsets = alone.cut_in_x()
+    allowed = 0
+    for _ in range(600):
+        z = rng.standard_normal(alone.rank)
+        x = z / np.linalg.norm(z) * alone.radius * rng.uniform() ** (1.0 / alone.rank)
+        m = alone.model(x)
+        if np.all(normals @ x >= offsets) and rho(np.concatenate([m.a[1:], m.b[1:]])) <= 1:
+            allowed += 1
+            assert check_design(made.design, m).passed
+    assert allowed > 50
 
 
 def test_the_lower_orders_are_the_grid_s_at_the_structure_s_delay():
@@ -323,14 +294,56 @@ def test_the_lower_orders_are_the_grid_s_at_the_structure_s_delay():
 
 def test_the_tuning_grid_scores_a_tuning_as_the_retuning_does(monkeypatch):
     """The grid of plant_set_demo --tuning-grid on plant 92 of seed 3 cut to the tuning the
-    retuning ends at (N2 60, Nu 1, λ x 1/64 of the rule's, T 1 - 0.99 z^-1): the same r*
-    over the radius, 0.37, as the retuning's failure sentence."""
+    retuning over the ellipsoid alone ended at (N2 60, Nu 1, λ x 1/64 of the rule's, T
+    1 - 0.99 z^-1): scored with the record's cuts, as the retuning scores it
+    (check_allowed), 0.74 of the radius, where it misses on a plant the record allows."""
     monkeypatch.setattr(plant_set_demo, 'GRID', {'n1': (1,), 'nu': (1,), 'n2': (60,),
                                                  'lambda_log2': (-6,), 't': ((0.99,),)})
     tried, ratio, tuning = plant_set_demo.tuning_grid(92)
-    assert tried == 1 and ratio == pytest.approx(0.371, abs=0.001)
+    assert tried == 1 and ratio == pytest.approx(0.740, abs=0.001)
     assert (tuning.n2, tuning.nu, tuning.t) == (60, 1, pytest.approx((1.0, -0.99)))
     assert tuning.lam == pytest.approx(26523.6, rel=1e-5)
+    plant, structure, _, data, _ = draw(3, 92, 'issue')
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=[s])
+    check, _ = check_allowed(GpcDesign(ident.model, tuning), plant_ellipsoid(ident),
+                             CheckLimits())
+    assert check.radius / check.set_radius == pytest.approx(ratio, rel=1e-9)
+    assert check.record_radius <= check.set_radius
+
+
+def test_a_design_is_checked_on_the_larger_structure_that_fits_as_well():
+    """Plant 69 of the narrow mix, seed 3 (the integrator and a pole, B of two
+    coefficients, delay 3), identified over its own structure and the lower orders: the
+    rule picks B of one coefficient (fit 87.46 %), its own structure fitting as well
+    (87.46 %). Designed with the lower order's set alone the design written (N2 16, T
+    1 - 0.9 z^-1) misses its gain margin on the true plant (1.98), which lies in the larger
+    structure's set (0.47 of its radius), on which that design reaches the limits at 0.12
+    of the radius. With the larger structure's set as well (plant_sets) the retuning
+    writes T 1 - 0.95 z^-1, which meets the limits on the true plant."""
+    plant, structure, _, data, noise = draw(3, 69)
+    assert integrating(plant)
+    s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
+    ident = identify(data, structures=own_and_lower_orders(s))
+    assert ident.structure == Structure(2, 1, 5, 2, integrator=True)
+    assert [label for label, _ in alternatives(ident)] == [s.label()]
+    truth = plant.with_delay(1)
+    lower_alone = design_for(ident.model, ident.noise_std_lpm,
+                             alternatives=alternatives(ident),
+                             ellipsoid=plant_ellipsoid(ident))
+    assert lower_alone.check.passed
+    assert lower_alone.tuning.t == pytest.approx((1.0, -0.9))
+    missed = check_design(lower_alone.design, truth, noise)
+    assert missed.failures == ('gain margin 1.98 below 2',)
+    sets = plant_sets(ident)
+    assert len(sets) == 2
+    assert sets[1].mahalanobis(truth) / sets[1].radius == pytest.approx(0.47, abs=0.01)
+    on_larger = check_ellipsoid(lower_alone.design, sets[1], CheckLimits())
+    assert on_larger.radius / on_larger.set_radius == pytest.approx(0.12, abs=0.005)
+    made = design_for(ident.model, ident.noise_std_lpm, alternatives=alternatives(ident),
+                      ellipsoid=sets)
+    assert made.check.passed and made.tuning.t == pytest.approx((1.0, -0.95))
+    assert check_design(made.design, truth, noise).passed
 
 
 def test_a_tuning_grid_with_no_stable_tuning_says_so(monkeypatch, capsys):

@@ -45,6 +45,25 @@ the estimate. Otherwise this is
 the whole ellipsoid, the plants with a root outside the unit circle included (the
 identification scores those -inf: the record does not allow them); a sampled set drops
 them, the bound does not, and is conservative by that much.
+
+The plants the record allows are those whose prediction-error cost on the record is
+within the chi-square bound of the minimum, ``N log(V(θ) / V(θ̂)) <= k chi2_p(LEVEL)``
+(the likelihood ratio of Gaussian one-step errors, the noise model fitted again for each
+plant; k the covariance's scale; Ljung, System Identification, 2nd ed. 1999, ch. 9), of
+which the ellipsoid is the second-order picture about θ̂ (the prediction-error
+uncertainty set of Bombois, Gevers, Scorletti and Anderson, Automatica 37(10), 2001). Where
+the cost rises faster than its second-order picture (a near-cancelling pole and zero, a
+pole the record cannot place) the ellipsoid reaches plants the record rules out, and a
+design that meets the limits on every plant the record allows is refused.
+:func:`check_allowed` scores the nearest plant on the limits on the record; one the
+record rules out is cut away with the part of the set beyond the plane tangent to the
+record's region where the segment from θ̂ to it leaves the region (:func:`record_cut`),
+and the bound runs again over the ellipsoid with its cuts (the minimum-norm solution with
+each set of active cuts, at most :data:`RECORD_CUTS` from the record), until the nearest
+plant is one the record allows (the design misses) or none is left (it meets the limits
+on every plant of the set the record does not rule out). The tangent planes bound the
+region where it is convex, as its second-order picture is; the set is not widened where
+the record's region reaches past the ellipsoid.
 """
 
 from dataclasses import dataclass, field, replace
@@ -256,48 +275,52 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
     the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (...)), t = N x0 (..., J),
     k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,). With the cuts S active the
     solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``, δ = e_S - t_S,
-    and ``N x = t + k_·S k_SS⁻¹ δ``; the smallest that meets the other cuts is the minimum
-    (a convex problem: it is one of them). At most ``rank`` (the free dimensions of x)
-    cuts are active at once. nn = N Nᵀ (J, J) scales the test of a degenerate k_SS (a cut
-    the equations fix, as A(-1) at Nyquist: it is met by every solution or by none, and is
-    no active set)."""
+    and ``N x = t + k_·S k_SS⁻¹ δ``; with the cuts of a pair alone the smallest is the
+    least of x0, each cut active alone and both active that meets the pair (a convex
+    problem: it is one of them). The minimum over all the cuts is at least each pair's
+    (fewer cuts), and is the largest of them when at most two cuts are active at the
+    solution (a pair that holds them has the same solution): with more, that largest is
+    below the minimum, and r* is conservative by that much. ``rank``: the free dimensions of x (no
+    pair is active with fewer than 2). nn = N Nᵀ (J, J) scales the test of a degenerate
+    k_SS (a cut the equations fix, as A(-1) at Nyquist: it is met by every solution or by
+    none, and is no active set)."""
     j = offsets.size
     if not j:
         return r0
     tol = 1e-9 * (1.0 + np.abs(offsets))
-    feasible = np.all(t >= offsets - tol, axis=-1)
+    met = t >= offsets - tol                                            # (..., J)
+    feasible = np.all(met, axis=-1)
     out = np.where(feasible, r0, np.inf)
-    # Where the free solution meets the cuts it is the minimum: the active sets are
-    # solved for the others alone.
+    # Where the free solution meets the cuts it is the minimum.
     where = np.nonzero(~feasible)
-    r0, t, k = r0[where], t[where], k[where]
-    best = np.full(r0.shape, np.inf)
+    r0, t, k, met = r0[where], t[where], k[where], met[where]
     norm = np.sqrt(np.diag(nn))
     with np.errstate(divide='ignore', invalid='ignore'):
-        for size in range(1, min(j, rank) + 1):
-            for act in itertools.combinations(range(j), size):
-                act = list(act)
-                kss = k[..., act, :][..., :, act] / np.outer(norm[act], norm[act])
-                d = (offsets[act] - t[..., act]) / norm[act]
-                if size == 1:
-                    ok = kss[..., 0, 0] > 1e-9
-                    w = d / np.where(ok, kss[..., 0, 0], 1.0)[..., None]
-                elif size == 2:
-                    det = kss[..., 0, 0] * kss[..., 1, 1] - kss[..., 0, 1] ** 2
-                    ok = (kss[..., 0, 0] > 1e-9) & (det > 1e-9)
-                    det = np.where(ok, det, 1.0)
-                    w = np.stack([kss[..., 1, 1] * d[..., 0] - kss[..., 0, 1] * d[..., 1],
-                                  kss[..., 0, 0] * d[..., 1] - kss[..., 0, 1] * d[..., 0]],
-                                 axis=-1) / det[..., None]
-                else:
-                    ok = np.linalg.det(kss) > 1e-9 ** (size - 1)
-                    safe = np.where(ok[..., None, None], kss, np.eye(size))
-                    w = np.linalg.solve(safe, d[..., None])[..., 0]
-                r2 = r0 + np.sum(d * w, axis=-1)
-                moved = t + np.einsum('...ja,...a->...j', k[..., :, act], w / norm[act])
-                rest = [i for i in range(j) if i not in act]
-                ok &= np.all(moved[..., rest] >= offsets[rest] - tol[rest], axis=-1)
-                best = np.where(ok & (r2 < best), r2, best)
+        d = (offsets - t) / norm                                        # (m, J)
+        kn = k / (norm[:, None] * norm[None, :])
+        diag = np.diagonal(kn, axis1=-2, axis2=-1)                      # (m, J)
+        one_ok = (diag > 1e-9) & (rank >= 1)
+        w = d / np.where(one_ok, diag, 1.0)
+        r1 = np.where(one_ok, r0[:, None] + d * w, np.inf)              # (m, J)
+        # moved[..., i, l]: cut l's value with cut i active alone.
+        moved = t[:, None, :] + k * (w / norm)[:, :, None]
+        moved_met = moved >= offsets - tol
+        if j == 1:
+            best = np.where(one_ok[:, 0], r1[:, 0], np.inf)
+        else:
+            best = np.full(r0.shape, -np.inf)
+        for a, b in itertools.combinations(range(j), 2):
+            det = diag[:, a] * diag[:, b] - kn[:, a, b] ** 2
+            ok = (rank >= 2) & one_ok[:, a] & (det > 1e-9)
+            det = np.where(ok, det, 1.0)
+            wa = (diag[:, b] * d[:, a] - kn[:, a, b] * d[:, b]) / det
+            wb = (diag[:, a] * d[:, b] - kn[:, a, b] * d[:, a]) / det
+            both = np.where(ok, r0 + d[:, a] * wa + d[:, b] * wb, np.inf)
+            pair = np.where(met[:, a] & met[:, b], r0, np.inf)
+            pair = np.minimum(pair, np.where(moved_met[:, a, b], r1[:, a], np.inf))
+            pair = np.minimum(pair, np.where(moved_met[:, b, a], r1[:, b], np.inf))
+            pair = np.minimum(pair, both)
+            best = np.maximum(best, pair)
     out[where] = best
     return out
 
