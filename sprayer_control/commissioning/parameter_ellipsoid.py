@@ -279,11 +279,12 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
     least of x0, each cut active alone and both active that meets the pair (a convex
     problem: it is one of them). The minimum over all the cuts is at least each pair's
     (fewer cuts), and is the largest of them when at most two cuts are active at the
-    solution (a pair that holds them has the same solution): with more, that largest is
-    below the minimum, and r* is conservative by that much. ``rank``: the free dimensions of x (no
-    pair is active with fewer than 2). nn = N Nᵀ (J, J) scales the test of a degenerate
-    k_SS (a cut the equations fix, as A(-1) at Nyquist: it is met by every solution or by
-    none, and is no active set)."""
+    solution (a pair that holds them has the same solution), which a point with at most
+    two active that meets every cut then reaches; where none does, more are active, and
+    the larger active sets are solved there alone (up to ``rank`` at once). ``rank``: the
+    free dimensions of x (no pair is active with fewer than 2). nn = N Nᵀ (J, J) scales
+    the test of a degenerate k_SS (a cut the equations fix, as A(-1) at Nyquist: it is met
+    by every solution or by none, and is no active set)."""
     j = offsets.size
     if not j:
         return r0
@@ -305,10 +306,9 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
         # moved[..., i, l]: cut l's value with cut i active alone.
         moved = t[:, None, :] + k * (w / norm)[:, :, None]
         moved_met = moved >= offsets - tol
-        if j == 1:
-            best = np.where(one_ok[:, 0], r1[:, 0], np.inf)
-        else:
-            best = np.full(r0.shape, -np.inf)
+        alone = np.where(one_ok[:, 0], r1[:, 0], np.inf)
+        best = alone if j == 1 else np.full(r0.shape, -np.inf)
+        upper = best.copy() if j == 1 else np.full(r0.shape, np.inf)
         for a, b in itertools.combinations(range(j), 2):
             det = diag[:, a] * diag[:, b] - kn[:, a, b] ** 2
             ok = (rank >= 2) & one_ok[:, a] & (det > 1e-9)
@@ -321,7 +321,31 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
             pair = np.minimum(pair, np.where(moved_met[:, b, a], r1[:, b], np.inf))
             pair = np.minimum(pair, both)
             best = np.maximum(best, pair)
-    out[where] = best
+            # The same candidates that meet every cut: points of the whole problem.
+            moved_ab = t + (np.einsum('mj,m->mj', k[:, :, a], wa / norm[a])
+                            + np.einsum('mj,m->mj', k[:, :, b], wb / norm[b]))
+            up = np.where(np.all(moved_met[:, a], axis=-1), r1[:, a], np.inf)
+            up = np.minimum(up, np.where(np.all(moved_met[:, b], axis=-1), r1[:, b], np.inf))
+            up = np.minimum(up, np.where(np.all(moved_ab >= offsets - tol, axis=-1), both,
+                                         np.inf))
+            upper = np.minimum(upper, up)
+        # Where no point with at most two cuts active reaches the pairs' bound, more are
+        # active at the minimum: the larger active sets there.
+        open_ = np.nonzero(upper > best * (1.0 + 1e-9) + 1e-300)[0]
+        for size in range(3, min(j, rank) + 1):
+            if not open_.size:
+                break
+            for act in itertools.combinations(range(j), size):
+                act = list(act)
+                kss = kn[open_][:, act][:, :, act]
+                ok = np.linalg.det(kss) > 1e-9 ** (size - 1)
+                safe = np.where(ok[:, None, None], kss, np.eye(size))
+                wv = np.linalg.solve(safe, d[open_][:, act, None])[..., 0]
+                r2 = r0[open_] + np.sum(d[open_][:, act] * wv, axis=-1)
+                mv = t[open_] + np.einsum('mja,ma->mj', k[open_][:, :, act], wv / norm[act])
+                ok &= np.all(mv >= offsets - tol, axis=-1)
+                upper[open_] = np.where(ok & (r2 < upper[open_]), r2, upper[open_])
+    out[where] = upper
     return out
 
 
