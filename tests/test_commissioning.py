@@ -178,11 +178,13 @@ def test_the_documented_ten_records_are_what_the_page_says(repo):
 
 def test_the_set_retunes_seed_3_on_the_whole_cut_set(tmp_path):
     """Seed 3 of the seed rig's ten records: the estimate has a root at -0.90 (A(-1) =
-    0.33), the integrator and 0.685. The rules' design (N2 14, λ 0.188) reaches the gain
-    margin on a plant inside the 95 % set; the retuning's N2 18, λ 0.590 meets the limits
-    on all of it, cut at the estimate's A(-1) (uncut, the set reaches a plant with a root at
-    -1, whose gain margin no tuning meets at Nyquist), and on every sampled point; its steps
-    are within issue 23's 1.2 of the exact linearisation's design by the same rules."""
+    0.33), the integrator and 0.685. The rules' design (N2 14, λ 0.188, T 1 - 0.9 z^-1)
+    reaches the gain margin on a plant inside the 95 % set, one the record allows (its cost
+    on the record puts it at 0.89 of the radius); the retuning's T 1 - 0.95 z^-1 (N2 and λ
+    the rules') meets the limits on all of it, cut at the estimate's A(-1) (uncut, the set
+    reaches a plant with a root at -1, whose gain margin no tuning meets at Nyquist), and
+    on every sampled point; its steps are within issue 23's 1.2 of the exact
+    linearisation's design by the same rules."""
     run = commission_sprayer('seed_rig', 15.0, str(tmp_path / 'seed3.csv'),
                              noise_std_lpm=0.1, seed=3)
     ident, made = run.identification, run.commissioning
@@ -192,8 +194,11 @@ def test_the_set_retunes_seed_3_on_the_whole_cut_set(tmp_path):
     assert rules_own.tuning.n2 == 14 and rules_own.check.passed
     missed = check_ellipsoid(rules_own.design, ell, CheckLimits())
     assert not missed.passed and missed.limit == 'gain margin'
-    assert made.check.passed and (made.tuning.n2, made.tuning.nu) == (18, 3)
-    assert made.tuning.lam == pytest.approx(0.5904, rel=1e-3)
+    theta = np.concatenate([missed.plant.a[1:], missed.plant.b[1:]])
+    assert np.sqrt(ell.record.radius2(theta)) / ell.radius == pytest.approx(0.89, abs=0.01)
+    assert made.check.passed and (made.tuning.n2, made.tuning.nu) == (14, 3)
+    assert made.tuning.lam == pytest.approx(0.1876, rel=1e-3)
+    assert made.tuning.t == pytest.approx((1.0, -0.95))
     assert check_ellipsoid(made.design, ell, CheckLimits()).passed
     uncut = check_ellipsoid(made.design, ParameterEllipsoid.of(
         ident.model, ident.cov_scale * ident.cov, 0.95, cut=False), CheckLimits())

@@ -217,7 +217,8 @@ def test_the_plant_the_ellipsoid_refused_is_written_where_the_record_rules_its_p
     its own design meets the limits. Over the 95 % ellipsoid alone nothing was written: it
     reaches plants whose two poles beside the integrator are a pair near 1 that a zero of
     B nearly cancels (A' roots 0.988 +- 0.025j, B's zero at 0.98), and the best tuning
-    meets the phase margin only to 0.37 of the radius. The record rules that plant out:
+    meets the phase margin only to 0.37 of the radius (the truth at 0.25). The record
+    rules that plant out:
     its prediction-error cost on the record puts it at 1.74 times the radius (the truth at
     0.46). With the set cut where the record rules its plants out the retuning writes N2
     60, Nu 3, T 1 - 0.95 z^-1, which meets the limits on the true plant (phase margin
@@ -257,6 +258,7 @@ def test_the_plant_the_ellipsoid_refused_is_written_where_the_record_rules_its_p
         return np.sqrt(ell.record.radius2(theta)) / ell.radius
     assert rho(np.concatenate([a[1:], b[1:]])) == pytest.approx(1.74, abs=0.01)
     assert rho(np.concatenate([truth.a[1:], truth.b[1:]])) == pytest.approx(0.46, abs=0.01)
+    assert alone.mahalanobis(truth) / alone.radius == pytest.approx(0.25, abs=0.01)
     made = design_for(ident.model, ident.noise_std_lpm, ellipsoid=ell)
     assert made.check.passed
     assert (made.tuning.n2, made.tuning.nu, made.tuning.t) == (60, 3, pytest.approx(
