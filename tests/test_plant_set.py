@@ -182,32 +182,31 @@ def test_the_issue_mix_spans_issue_23_s_plants_and_its_records_stay_bounded():
 
 def test_the_documented_sweep_table_is_what_its_sentences_say(repo):
     """docs/commissioning.md's 100-plant table: no design written with the set misses on
-    its plant in the plant's own structure; the plants refused whose own design meets the
-    limits are 1 at 95 %, 2 at 99 %, 1 with a free pole and 2 on the narrow mix, each then
-    written from a lower order that meets them on the plant, none refused either way; with
-    every plant identified by the rule over the lower orders the narrow mix has one miss,
-    as the sentences after it say."""
+    its plant, in the plant's own structure or with every plant identified over the lower
+    orders; the plants refused whose own design meets the limits are none at 95 %, 1 at
+    99 %, 1 with a free pole and 1 on the narrow mix, none of them then written from a
+    lower order; with every plant identified over the lower orders the narrow mix refuses
+    one, as the sentences after it say."""
     doc = (repo / 'docs' / 'commissioning.md').read_text()
     rows = [[c.strip() for c in line.strip('|').split('|')] for line in doc.splitlines()
             if line.startswith(('| issue', '| narrow'))]
     sets = {(r[0], r[1], r[2]): r for r in rows if 'set' in r[2]}
     assert len(sets) == 6 and all(len(r) == 10 for r in rows)
+    assert all(r[6] == '0' for r in sets.values())
     own = {k: r for k, r in sets.items() if 'lower' not in k[0]}
-    assert len(own) == 4 and all(r[6] == '0' and r[9] == '0' for r in own.values())
-    refused = {k: int(r[7]) for k, r in own.items()}
-    assert refused == {('issue', 'known', 'the 95 % set'): 1,
-                       ('issue', 'known', 'the 99 % set'): 2,
-                       ('issue', 'free pole', 'the 95 % set'): 1,
-                       ('narrow', 'known', 'the 95 % set'): 2}
-    assert all(r[8] == f'{r[7]} (0)' for r in own.values())
+    refused = {k: (int(r[7]), r[8], int(r[9])) for k, r in own.items()}
+    assert refused == {('issue', 'known', 'the 95 % set'): (0, '0 (0)', 0),
+                       ('issue', 'known', 'the 99 % set'): (1, '0 (0)', 1),
+                       ('issue', 'free pole', 'the 95 % set'): (1, '0 (0)', 1),
+                       ('narrow', 'known', 'the 95 % set'): (1, '0 (0)', 1)}
     lower = {k[0]: r for k, r in sets.items() if 'lower' in k[0]}
-    assert {k: (r[6], r[7]) for k, r in lower.items()} == {
-        'issue, lower orders': ('0', '0'), 'narrow, lower orders': ('1', '0')}
+    assert {k: (r[6], r[7], r[9]) for k, r in lower.items()} == {
+        'issue, lower orders': ('0', '0', '0'), 'narrow, lower orders': ('0', '1', '1')}
     text = ' '.join(doc.split())
-    assert ('in their own structure the set refuses one plant at 95 % (two at 99 %, one '
-            'with a free pole, two on the narrow mix)') in text
-    assert 'so that none is refused either way' in text
-    assert 'one design of the narrow mix\'s 100 is written that misses on its plant' in text
+    assert ('in their own structure the set refuses none at 95 % with the integrator known '
+            '(one at 99 %, one with a free pole, one on the narrow mix)') in text
+    assert 'so that these three are refused either way' in text
+    assert 'No design written with the set misses its limits on its plant' in text
 
 
 def test_the_plant_the_ellipsoid_refused_is_written_where_the_record_rules_its_plants_out():
