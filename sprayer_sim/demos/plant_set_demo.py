@@ -13,11 +13,13 @@ design (the rules on the true plant) meets its limits. A plant the set refuses i
 structure is identified again as ``sprayer-identify`` would at its delay, over its own
 structure and the lower orders (:func:`own_and_lower_orders`: the fewest parameters that fit
 as well, the identification's rule), and, where that is a lower order, designed from it
-with its own set and the stability check with the others that fit as well; those written
-are checked on the true plant as well. ``--level`` sets the plant set's confidence;
-``--free-integrator`` identifies the integrating plants with a free pole;
-``--lower-orders`` identifies every plant over its own structure and the lower orders;
-``--tuning-grid K`` tries a grid of tunings on plant K's set (:func:`tuning_grid`).
+with its own set, the sets of the larger structures that fit as well
+(:func:`~sprayer_control.commissioning.identification.plant_sets`) and the stability check
+with the others that fit as well; those written are checked on the true plant as well.
+``--level`` sets the plant set's confidence; ``--free-integrator`` identifies the
+integrating plants with a free pole; ``--lower-orders`` identifies every plant over its own
+structure and the lower orders; ``--tuning-grid K`` tries a grid of tunings on plant K's
+set (:func:`tuning_grid`).
 """
 
 import argparse
@@ -299,8 +301,9 @@ GRID = {'n1': (1, 5), 'nu': (1, 2, 3), 'n2': (20, 30, 40, 60),
 def tuning_grid(k, seed=3, mix='issue', level=PLANT_SET_LEVEL, limits=CheckLimits()):
     """(tunings tried, the largest r* over the set's radius, its tuning) over :data:`GRID`
     for plant ``k`` (from 0) of ``seed``, identified in its own structure with an
-    integrator known: whether any tuning, not only those the retuning climbs to, meets the
-    limits on its set (> 1). With no tuning of the grid stable on the identified model,
+    integrator known, each scored on the set with the record's cuts as the retuning scores
+    it (:func:`check_allowed`): whether any tuning, not only those the retuning climbs to,
+    meets the limits on its set (> 1). With no tuning of the grid stable on the identified model,
     (tried, -inf, None)."""
     plant, structure, _, data, _ = draw(seed, k, mix)
     structure = Structure(structure.na, structure.nb, structure.nk, structure.nc,
