@@ -162,21 +162,18 @@ def test_the_commissioned_design_is_within_1_2_of_the_exact_designs_by_the_same_
 
 
 def test_the_documented_ten_records_are_what_the_page_says(repo):
-    """docs/commissioning.md's ten-record table: 8 of the seed rig's designs written
-    (seeds 4 and 5 refused) and 10 of the field sprayer's, every ratio of a written design
-    within 1.2, as its sentences say."""
+    """docs/commissioning.md's ten-record table: every design written and every ratio of
+    both sprayers within 1.2, as its sentences say."""
     doc = (repo / 'docs' / 'commissioning.md').read_text()
     rows = [line.split() for line in doc.splitlines()
             if line.startswith(('seed_rig ', 'field_24m ')) and len(line.split()) == 13
             and line.split()[7] in ('yes', 'no')]
     assert len(rows) == 20
-    refused = [(r[0], r[2]) for r in rows if r[7] != 'yes']
-    assert refused == [('seed_rig', '4'), ('seed_rig', '5')]
-    written = [r for r in rows if r[7] == 'yes']
-    assert max(float(v) for r in written for v in r[11:13]) <= 1.2
-    for name, count in (('seed_rig', 8), ('field_24m', 10)):
-        worst = max(float(v) for r in written if r[0] == name for v in r[11:13])
-        assert f'{name}: {count} of 10 written, largest IAE ratio {worst:.3f}' in doc
+    assert all(r[7] == 'yes' for r in rows)
+    assert max(float(v) for r in rows for v in r[11:13]) <= 1.2
+    for name in ('seed_rig', 'field_24m'):
+        worst = max(float(v) for r in rows if r[0] == name for v in r[11:13])
+        assert f'{name}: 10 of 10 written, largest IAE ratio {worst:.3f}' in doc
 
 
 def test_the_set_retunes_seed_3_on_the_whole_cut_set(tmp_path):

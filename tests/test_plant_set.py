@@ -14,7 +14,7 @@ from scipy.stats import chi2
 from sprayer_control.commissioning.design_rules import check_design, CheckLimits, design_for
 from sprayer_control.commissioning.identification import (
     _invertible, _residuals, alternatives, ESTIMATION_SHARE, fit_structure, identify,
-    plant_ellipsoid, plant_set, plant_sets, Structure)
+    plant_ellipsoid, plant_set, Structure)
 from sprayer_control.commissioning.parameter_ellipsoid import (
     check_allowed, check_ellipsoid, ParameterEllipsoid)
 from sprayer_control.flow.gpc import GpcDesign
@@ -182,31 +182,32 @@ def test_the_issue_mix_spans_issue_23_s_plants_and_its_records_stay_bounded():
 
 def test_the_documented_sweep_table_is_what_its_sentences_say(repo):
     """docs/commissioning.md's 100-plant table: no design written with the set misses on
-    its plant, in the plant's own structure or with every plant identified over the lower
-    orders; the plants refused whose own design meets the limits are none at 95 %, 1 at
-    99 %, 1 with a free pole and 1 on the narrow mix, none of them then written from a
-    lower order; with every plant identified over the lower orders the narrow mix refuses
-    one, as the sentences after it say."""
+    its plant in the plant's own structure; the plants refused whose own design meets the
+    limits are none at 95 %, 1 at 99 %, 1 with a free pole and 1 on the narrow mix, each
+    then written from a lower order that meets them on the plant, none refused either way;
+    with every plant identified by the rule over the lower orders the narrow mix has one
+    miss, the known limit the sentences after it say."""
     doc = (repo / 'docs' / 'commissioning.md').read_text()
     rows = [[c.strip() for c in line.strip('|').split('|')] for line in doc.splitlines()
             if line.startswith(('| issue', '| narrow'))]
     sets = {(r[0], r[1], r[2]): r for r in rows if 'set' in r[2]}
     assert len(sets) == 6 and all(len(r) == 10 for r in rows)
-    assert all(r[6] == '0' for r in sets.values())
     own = {k: r for k, r in sets.items() if 'lower' not in k[0]}
-    refused = {k: (int(r[7]), r[8], int(r[9])) for k, r in own.items()}
-    assert refused == {('issue', 'known', 'the 95 % set'): (0, '0 (0)', 0),
-                       ('issue', 'known', 'the 99 % set'): (1, '0 (0)', 1),
-                       ('issue', 'free pole', 'the 95 % set'): (1, '0 (0)', 1),
-                       ('narrow', 'known', 'the 95 % set'): (1, '0 (0)', 1)}
+    assert len(own) == 4 and all(r[6] == '0' and r[9] == '0' for r in own.values())
+    refused = {k: int(r[7]) for k, r in own.items()}
+    assert refused == {('issue', 'known', 'the 95 % set'): 0,
+                       ('issue', 'known', 'the 99 % set'): 1,
+                       ('issue', 'free pole', 'the 95 % set'): 1,
+                       ('narrow', 'known', 'the 95 % set'): 1}
+    assert all(r[8] == f'{r[7]} (0)' for r in own.values())
     lower = {k[0]: r for k, r in sets.items() if 'lower' in k[0]}
     assert {k: (r[6], r[7], r[9]) for k, r in lower.items()} == {
-        'issue, lower orders': ('0', '0', '0'), 'narrow, lower orders': ('0', '1', '1')}
+        'issue, lower orders': ('0', '0', '0'), 'narrow, lower orders': ('1', '0', '0')}
     text = ' '.join(doc.split())
     assert ('in their own structure the set refuses none at 95 % with the integrator known '
             '(one at 99 %, one with a free pole, one on the narrow mix)') in text
-    assert 'so that these three are refused either way' in text
-    assert 'No design written with the set misses its limits on its plant' in text
+    assert 'so that none is refused either way' in text
+    assert 'misses its gain margin on the plant, 1.98 below 2' in text
 
 
 def test_the_plant_the_ellipsoid_refused_is_written_where_the_record_rules_its_plants_out():
@@ -313,38 +314,23 @@ def test_the_tuning_grid_scores_a_tuning_as_the_retuning_does(monkeypatch):
     assert check.record_radius <= check.set_radius
 
 
-def test_a_design_is_checked_on_the_larger_structure_that_fits_as_well():
-    """Plant 69 of the narrow mix, seed 3 (the integrator and a pole, B of two
-    coefficients, delay 3), identified over its own structure and the lower orders: the
-    rule picks B of one coefficient (fit 87.46 %), its own structure fitting as well
-    (87.46 %). Designed with the lower order's set alone the design written (N2 16, T
-    1 - 0.9 z^-1) misses its gain margin on the true plant (1.98), which lies in the larger
-    structure's set (0.47 of its radius), on which that design reaches the limits at 0.12
-    of the radius. With the larger structure's set as well (plant_sets) the retuning
-    writes T 1 - 0.95 z^-1, which meets the limits on the true plant."""
+def test_a_lower_order_design_can_miss_on_the_truth_its_set_leaves_out():
+    """The known limit of docs/commissioning.md: plant 69 of the narrow mix, seed 3 (the
+    integrator and a pole, B of two coefficients, delay 3), identified over its own
+    structure and the lower orders: the rule picks B of one coefficient, its own structure
+    fitting as well. The design written from the lower order's set (N2 16, T 1 - 0.9 z^-1)
+    misses its gain margin on the true plant (1.98), which that set does not hold."""
     plant, structure, _, data, noise = draw(3, 69)
     assert integrating(plant)
     s = Structure(structure.na, structure.nb, structure.nk, structure.nc, integrator=True)
     ident = identify(data, structures=own_and_lower_orders(s))
     assert ident.structure == Structure(2, 1, 5, 2, integrator=True)
     assert [label for label, _ in alternatives(ident)] == [s.label()]
-    truth = plant.with_delay(1)
-    lower_alone = design_for(ident.model, ident.noise_std_lpm,
-                             alternatives=alternatives(ident),
-                             ellipsoid=plant_ellipsoid(ident))
-    assert lower_alone.check.passed
-    assert lower_alone.tuning.t == pytest.approx((1.0, -0.9))
-    missed = check_design(lower_alone.design, truth, noise)
-    assert missed.failures == ('gain margin 1.98 below 2',)
-    sets = plant_sets(ident)
-    assert len(sets) == 2
-    assert sets[1].mahalanobis(truth) / sets[1].radius == pytest.approx(0.47, abs=0.01)
-    on_larger = check_ellipsoid(lower_alone.design, sets[1], CheckLimits())
-    assert on_larger.radius / on_larger.set_radius == pytest.approx(0.12, abs=0.005)
     made = design_for(ident.model, ident.noise_std_lpm, alternatives=alternatives(ident),
-                      ellipsoid=sets)
-    assert made.check.passed and made.tuning.t == pytest.approx((1.0, -0.95))
-    assert check_design(made.design, truth, noise).passed
+                      ellipsoid=plant_ellipsoid(ident))
+    assert made.check.passed and made.tuning.t == pytest.approx((1.0, -0.9))
+    missed = check_design(made.design, plant.with_delay(1), noise)
+    assert missed.failures == ('gain margin 1.98 below 2',)
 
 
 def test_a_tuning_grid_with_no_stable_tuning_says_so(monkeypatch, capsys):

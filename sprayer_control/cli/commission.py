@@ -24,7 +24,7 @@ from sprayer_control.cli.identify import add_record_options, check_node_paramete
     identify_record
 from sprayer_control.cli.output import write_atomically
 from sprayer_control.commissioning.identification import (
-    alternatives, plant_sets, PLANT_SET_LEVEL)
+    alternatives, plant_ellipsoid, PLANT_SET_LEVEL)
 
 
 def _level(text):
@@ -124,7 +124,7 @@ def main(argv=None):
         limits = CheckLimits(args.min_phase_margin, args.min_gain_margin,
                              args.min_modulus_margin)
         data, ident = identify_record(args)
-        ellipsoid = plant_sets(ident, args.check_set) if args.check_set else None
+        ellipsoid = plant_ellipsoid(ident, args.check_set) if args.check_set else None
         c = design_for(ident.model, ident.noise_std_lpm, rules, limits, alternatives(ident),
                        ellipsoid)
         if args.out and c.check.passed:

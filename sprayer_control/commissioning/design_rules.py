@@ -350,10 +350,9 @@ class _Retuning:
     grid first; where it stalls below 1, a second on a grid twice as fine around its end
     (λ steps of √2 of the coarse ones, every N2, t1 every 0.01 up to fine_t_max)."""
 
-    def __init__(self, model, n2, nu, own_t1, rules, limits, ellipsoids, set_limits):
+    def __init__(self, model, n2, nu, own_t1, rules, limits, ellipsoid, set_limits):
         self.model, self.rules = model, rules
-        self.limits, self.set_limits = limits, set_limits
-        self.ellipsoids = list(ellipsoids)
+        self.limits, self.ellipsoid, self.set_limits = limits, ellipsoid, set_limits
         n2s = sorted({min(max(int(round(k * n2)), n2), rules.max_n2)
                       for k in rules.n2_factors})
         nus = sorted({min(v, n2) for v in rules.nu_values} | {nu})
@@ -397,16 +396,10 @@ class _Retuning:
                 if ratio < 1.0:
                     value = ratio - 1.0
                 else:
-                    # Each set in turn, while the design meets the limits on the ones
-                    # before (the score is the smallest); each keeps the cuts it learns.
-                    value = math.inf
-                    for i, ell in enumerate(self.ellipsoids):
-                        check, self.ellipsoids[i] = check_allowed(design, ell,
-                                                                  self.set_limits)
-                        if check.radius / check.set_radius < value:
-                            value, on_set = check.radius / check.set_radius, check
-                        if not value > 1.0:
-                            break
+                    # The set keeps the cuts it learns for the tunings after.
+                    on_set, self.ellipsoid = check_allowed(design, self.ellipsoid,
+                                                           self.set_limits)
+                    value = on_set.radius / on_set.set_radius
                     if value > 1.0 and not check_design(design, limits=lim).passed:
                         value = 0.0
             self.seen[values] = (value, tuning, design, on_set)
@@ -451,10 +444,8 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
     when the design's loop is unstable with any of them. ``ellipsoid``: the plants the
     record allows (a :class:`~sprayer_control.commissioning.parameter_ellipsoid.
     ParameterEllipsoid`, :func:`~sprayer_control.commissioning.identification.
-    plant_ellipsoid`), or a list of them (:func:`~sprayer_control.commissioning.
-    identification.plant_sets`: the model's and those of the larger structures that fit as
-    well): the design must meet ``set_limits`` (default ``limits``) on every one of them
-    (bounded over the whole ellipsoid, cut where the record rules its plants out,
+    plant_ellipsoid`): the design must meet ``set_limits`` (default ``limits``) on every one
+    of them (bounded over the whole ellipsoid, cut where the record rules its plants out,
     :func:`~sprayer_control.commissioning.parameter_ellipsoid.check_allowed`) and
     ``limits`` on ``model``; when the rules'
     design does not, the retuning climbs over λ, N2, Nu and T (:class:`DesignRules`) until
@@ -471,20 +462,15 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
     set_limits = limits if set_limits is None else set_limits
     tuning, design, check = _with_t_filter(model, n2, nu, lam, noise_std_lpm, rules, limits)
     set_failure = None
-    ellipsoids = () if ellipsoid is None else tuple(ellipsoid) if isinstance(
-        ellipsoid, (list, tuple)) else (ellipsoid,)
-    ellipsoid = ellipsoids[0] if ellipsoids else None
     if ellipsoid is not None:
         own_t1 = -tuning.t[1] if len(tuning.t) > 1 else 0.0
-        search = _Retuning(model, n2, nu, own_t1, rules, limits, ellipsoids,
+        search = _Retuning(model, n2, nu, own_t1, rules, limits, ellipsoid,
                            set_limits)
         (score, best, best_design, on_set), held = search.climb()
-        sets = (f's of this structure and of the {len(ellipsoids) - 1} that hold it and fit '
-                'as well' if len(ellipsoids) > 1 else '')
         on_text = (f'a gain margin of {set_limits.min_gain_margin:g}, a phase margin of '
                    f'{set_limits.min_phase_margin_deg:g}° and a modulus margin of '
                    f'{set_limits.min_modulus_margin:g} on all the plants the record allows '
-                   f'(the {100 * ellipsoid.level:g} % ellipsoid{sets}, bounded, cut where the '
+                   f'(the {100 * ellipsoid.level:g} % ellipsoid, bounded, cut where the '
                    f'record rules its plants out: the nearest plant that reaches them lies '
                    f'at {score:.2f} times its radius)' if held else '')
         if held and best != tuning:

@@ -1063,52 +1063,21 @@ def plant_set(ident, level=PLANT_SET_LEVEL, draws=PLANT_SET_DRAWS, seed=0):
     return out
 
 
-def plant_ellipsoid(ident, level=PLANT_SET_LEVEL, structure=None):
+def plant_ellipsoid(ident, level=PLANT_SET_LEVEL):
     """The :class:`~sprayer_control.commissioning.parameter_ellipsoid.ParameterEllipsoid`
     of the plants the record allows: the ``level`` confidence ellipsoid of the estimate
     [a1.., beta..] whose boundary :func:`plant_set` samples (covariance
     :attr:`Identification.cov` times :attr:`Identification.cov_scale`), all of it, with the
     record's cost of its plants (:class:`RecordLikelihood`) by which the check cuts away
-    the parts the record rules out. ``structure``: that of another candidate of ``ident``
-    (:func:`alternatives`): its own estimate, covariance and scale."""
-    if structure is None or structure == ident.structure:
-        fit = next((c.fit for c in ident.candidates if c.structure == ident.structure), None)
-        model, cov, scale = ident.model, ident.cov, ident.cov_scale
-    else:
-        chosen = next(c for c in ident.candidates if c.structure == structure)
-        fit, model = chosen.fit, chosen.model
-        k = structure.na + structure.nb
-        cov = fit.cov[:k, :k] if fit.plant is None else fit.plant[2]
-        y, u = ident.record
-        scale = validation_scale(fit, y, u, ident.n_estimation)
+    the parts the record rules out."""
+    fit = next((c.fit for c in ident.candidates if c.structure == ident.structure), None)
     record = None
     if ident.record is not None and fit is not None:
         y, u = ident.record
         n = ident.n_estimation
-        record = RecordLikelihood.of(fit, y[:n], u[:n], scale)
-    return ParameterEllipsoid.of(model, scale * cov, level, record=record)
-
-
-def holds(larger, smaller):
-    """Whether structure ``larger`` holds every plant of ``smaller``: the same delay and
-    known integrator, at least its na and nb."""
-    return (larger.nk == smaller.nk and larger.integrator == smaller.integrator
-            and larger.na >= smaller.na and larger.nb >= smaller.nb and larger != smaller
-            and not larger.box_jenkins and not smaller.box_jenkins)
-
-
-def plant_sets(ident, level=PLANT_SET_LEVEL):
-    """[ParameterEllipsoid]: the chosen structure's set (:func:`plant_ellipsoid`) and the
-    sets of the candidates that fit as well (:func:`alternatives`) and hold it
-    (:func:`holds`): the parsimony rule picked the lower order, and the larger structure
-    the record cannot tell from it allows plants the lower order's set does not (plant 69
-    of plant_set_demo's narrow mix: the lower order's design misses its gain margin on the
-    truth, which lies in the larger structure's set)."""
-    label = {c.structure.label(): c.structure for c in ident.candidates}
-    larger = [label[name] for name, _ in alternatives(ident)
-              if holds(label[name], ident.structure)]
-    return [plant_ellipsoid(ident, level)] + [plant_ellipsoid(ident, level, s)
-                                              for s in larger]
+        record = RecordLikelihood.of(fit, y[:n], u[:n], ident.cov_scale)
+    return ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, level,
+                                 record=record)
 
 
 #: Levenberg-Marquardt's budget of residual evaluations for the noise model of one plant

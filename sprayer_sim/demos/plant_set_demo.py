@@ -13,13 +13,11 @@ design (the rules on the true plant) meets its limits. A plant the set refuses i
 structure is identified again as ``sprayer-identify`` would at its delay, over its own
 structure and the lower orders (:func:`own_and_lower_orders`: the fewest parameters that fit
 as well, the identification's rule), and, where that is a lower order, designed from it
-with its own set, the sets of the larger structures that fit as well
-(:func:`~sprayer_control.commissioning.identification.plant_sets`) and the stability check
-with the others that fit as well; those written are checked on the true plant as well.
-``--level`` sets the plant set's confidence; ``--free-integrator`` identifies the
-integrating plants with a free pole; ``--lower-orders`` identifies every plant over its own
-structure and the lower orders; ``--tuning-grid K`` tries a grid of tunings on plant K's
-set (:func:`tuning_grid`).
+with its own set and the stability check with the others that fit as well; those written
+are checked on the true plant as well. ``--level`` sets the plant set's confidence;
+``--free-integrator`` identifies the integrating plants with a free pole;
+``--lower-orders`` identifies every plant over its own structure and the lower orders;
+``--tuning-grid K`` tries a grid of tunings on plant K's set (:func:`tuning_grid`).
 """
 
 import argparse
@@ -36,8 +34,7 @@ from sprayer_control.commissioning.design_rules import (
 from sprayer_control.commissioning.parameter_ellipsoid import check_allowed
 from sprayer_control.commissioning.experiment import ExperimentData
 from sprayer_control.commissioning.identification import (
-    alternatives, candidate_structures, identify, plant_ellipsoid, plant_sets, PLANT_SET_LEVEL,
-    Structure)
+    alternatives, candidate_structures, identify, plant_ellipsoid, PLANT_SET_LEVEL, Structure)
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
 from sprayer_sim.demos.identify_demo import closed_loop_test
@@ -245,7 +242,7 @@ def sweep(plants, seed=3, limits=CheckLimits(), level=PLANT_SET_LEVEL, known_int
         out['truth_inside_set'] += inside
         out['truth_inside_set_integrating'] += int(inside and plant_integrates)
         truth = plant.with_delay(1)
-        for key, ellipsoid in (('model', None), ('set', plant_sets(ident, level))):
+        for key, ellipsoid in (('model', None), ('set', plant_ellipsoid(ident, level))):
             made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
                               alternatives=others, ellipsoid=ellipsoid)
             if made.check.passed:
@@ -282,7 +279,7 @@ def _written_from_a_lower_order(out, data, structure, truth, noise, limits, leve
     out['lower_order'] += 1
     made = design_for(ident.model, ident.noise_std_lpm, limits=limits,
                       alternatives=alternatives(ident),
-                      ellipsoid=plant_sets(ident, level))
+                      ellipsoid=plant_ellipsoid(ident, level))
     if not made.check.passed:
         return False
     out['lower_written'] += 1

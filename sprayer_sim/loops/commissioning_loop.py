@@ -12,7 +12,7 @@ import numpy as np
 from sprayer_control.commissioning.design_rules import design_for
 from sprayer_control.flow.excitation import ExcitationConfig
 from sprayer_control.commissioning.experiment import read_csv
-from sprayer_control.commissioning.identification import alternatives, identify, plant_sets
+from sprayer_control.commissioning.identification import alternatives, identify, plant_ellipsoid
 from sprayer_control.common.params import merged
 from sprayer_control.flow.controller import FlowController
 from sprayer_control.flow.model import LOOP_DELAY
@@ -134,7 +134,7 @@ def commission_sprayer(spec, flow_lpm, log_path, noise_std_lpm=0.1, seed=1, step
     run = run_excitation(config, rig, periods + 40, start_k=20, setpoint_lpm=flow_lpm)
     ident = identify(read_csv(log_path))
     made = design_for(ident.model, ident.noise_std_lpm, alternatives=alternatives(ident),
-                      ellipsoid=plant_sets(ident) if check_set else None)
+                      ellipsoid=plant_ellipsoid(ident) if check_set else None)
     own = design_for(exact, ident.noise_std_lpm)
     references = {'same tuning': {**made.params(), 'model_a': exact.a, 'model_b': exact.b,
                                   'model_delay': exact.delay},
