@@ -30,7 +30,7 @@ import math
 import numpy as np
 from scipy.signal import lfilter
 
-from sprayer_control.commissioning.parameter_ellipsoid import check_ellipsoid
+from sprayer_control.commissioning.parameter_ellipsoid import check_allowed
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import LOOP_DELAY, SEED_FLOW_MODEL
 from sprayer_control.flow.psf import PsfStructure
@@ -396,7 +396,9 @@ class _Retuning:
                 if ratio < 1.0:
                     value = ratio - 1.0
                 else:
-                    on_set = check_ellipsoid(design, self.ellipsoid, self.set_limits)
+                    # The set keeps the cuts it learns for the tunings after.
+                    on_set, self.ellipsoid = check_allowed(design, self.ellipsoid,
+                                                           self.set_limits)
                     value = on_set.radius / on_set.set_radius
                     if value > 1.0 and not check_design(design, limits=lim).passed:
                         value = 0.0
@@ -443,8 +445,9 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
     record allows (a :class:`~sprayer_control.commissioning.parameter_ellipsoid.
     ParameterEllipsoid`, :func:`~sprayer_control.commissioning.identification.
     plant_ellipsoid`): the design must meet ``set_limits`` (default ``limits``) on every one
-    of them (bounded over the whole ellipsoid, :func:`~sprayer_control.commissioning.
-    parameter_ellipsoid.check_ellipsoid`) and ``limits`` on ``model``; when the rules'
+    of them (bounded over the whole ellipsoid, cut where the record rules its plants out,
+    :func:`~sprayer_control.commissioning.parameter_ellipsoid.check_allowed`) and
+    ``limits`` on ``model``; when the rules'
     design does not, the retuning climbs over λ, N2, Nu and T (:class:`DesignRules`) until
     one does, and the check fails when none it reaches does."""
     if not (math.isfinite(noise_std_lpm) and noise_std_lpm >= 0.0):
@@ -467,8 +470,9 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
         on_text = (f'a gain margin of {set_limits.min_gain_margin:g}, a phase margin of '
                    f'{set_limits.min_phase_margin_deg:g}° and a modulus margin of '
                    f'{set_limits.min_modulus_margin:g} on all the plants the record allows '
-                   f'(the {100 * ellipsoid.level:g} % ellipsoid, bounded: the nearest plant '
-                   f'that reaches them lies at {score:.2f} times its radius)' if held else '')
+                   f'(the {100 * ellipsoid.level:g} % ellipsoid, bounded, cut where the '
+                   f'record rules its plants out: the nearest plant that reaches them lies '
+                   f'at {score:.2f} times its radius)' if held else '')
         if held and best != tuning:
             tuning, design = best, best_design
             check = check_design(design, noise_std_lpm=noise_std_lpm, limits=limits)
