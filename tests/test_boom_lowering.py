@@ -90,3 +90,29 @@ def test_five_sensors_on_the_ridge_at_26_kmh_keep_off_the_ground_lowering_at_hal
     r = run_field('ridge', 26.0, 'full', 0, layout='five',
                   controller_config={'lowering_share': share})
     assert (r.contact_m.min() <= 0.0) == touches
+
+
+def test_an_operators_lower_is_bounded_by_the_restrictor_too():
+    """The restrictor is on the lowering line: an operator's 'lower' on the lift, ramped
+    faster than half the flow's speed (manual_speed_m_s 0.5 m/s), is commanded at most at the
+    bound; without the share it asks more."""
+    limits = BoomHydraulics()
+    gain = FullBoomController().loops[0].tuning.speed_gain_m_s_v
+    bound = -0.5 * limits.cylinders[0].speed_down_m_s / gain
+
+    def lowered(config):
+        full = FullBoomController({'manual_speed_m_s': 0.5, **config})
+        full.override('lift', 'lower')
+        out = []
+        for k in range(1, 101):
+            t = k * TS_NS
+            for i in range(3):
+                full.on_echoes(i, t - 1, t - 1, 1.5)
+            full.on_cylinders(t - 1, t - 1, [0.0] * 4)
+            out.append(full.control(t).voltages_v[0])
+        return np.array(out), full.last.steps[0].mode
+
+    half, mode = lowered({'lowering_share': 0.5})
+    assert mode == 'manual'
+    assert half.min() == pytest.approx(bound, rel=1e-12)
+    assert lowered({})[0].min() < bound

@@ -890,7 +890,7 @@ class FullBoomController(Reconfigurable):
                                                   self._at_floor(k, heights, valid)):
                 self._end_override(k)
             if self._override[k] is not None:
-                steps.append(self._manual(k, cyl[k], target))
+                steps.append(self._restricted(k, self._manual(k, cyl[k], target)))
                 continue
             if cyl[k] is None and self._implausible[k] is not None and \
                     t_ns - self._implausible[k][0] <= ctrl.tuning.cylinder_timeout_s * 1e9:

@@ -28,7 +28,8 @@ GUIDANCE_TOLERANCE_M = 0.5
 MAX_HEADING_ERROR_RAD = math.radians(45.0)
 #: How far along the path either side of the last projection :meth:`GuidancePath.project`
 #: searches first by default [m]: many section steps' travel (0.33 m at 12 km/h and
-#: 0.1 s), so the whole path is searched only at the start, after a jump or off the path.
+#: 0.1 s); the whole path is searched at the start, after a jump, off the path, and where
+#: the path comes back near the window's ends (:meth:`GuidancePath.project`).
 WINDOW_M = 10.0
 
 
