@@ -395,3 +395,17 @@ def test_the_launched_clock_waits_a_discovery_round_after_it_sees_the_graph(fiel
     the harness checks the matches themselves and does not wait)."""
     start_delay_s = field_run.params['sim_clock']['start_delay_s']
     assert start_delay_s == DISCOVERY_DELAY_S > DDS_ANNOUNCEMENT_PERIOD_S
+
+
+def test_field_drive_plans_for_the_section_controllers_overlap_setting():
+    """field_drive's overlap_pct chooses the passes' direction as the ROS-free run does for
+    the same setting (plan_for at it): on the demo field field_24m's passes at 50 % run
+    along the pond's west side, not the field's (docs/field-run.md), so a node left at 70
+    would drive another plan than a section controller at 50 expects."""
+    spec = load_sprayer('field_24m')
+    at_50, boundary, _ = field_drive('demo', spec, SPEED_KMH, 50.0)
+    at_70, _, _ = field_drive('demo', spec, SPEED_KMH)
+    run_50 = FieldDrive(plan_for(boundary, spec.layout, 50.0), SPEED_KMH, spec.layout.count)
+    np.testing.assert_array_equal(at_50.path_xy, run_50.path_xy)
+    assert at_50.path_xy.shape != at_70.path_xy.shape or \
+        not np.array_equal(at_50.path_xy, at_70.path_xy)

@@ -27,7 +27,7 @@ from rclpy.node import Node
 import msg_defs
 from sprayer_control.common.health import Health, OK
 from sprayer_control.common.params import defaults, ParamSpec
-from sprayer_control.rate.section_control import SECTION_CONTROL_PARAMS, ValveModel
+from sprayer_control.rate.section_control import OVERLAP_PCT, SECTION_CONTROL_PARAMS, ValveModel
 from sprayer_control.ros.failed_start import destroy_on_failed_start
 from sprayer_control.ros import diagnostics
 from sprayer_control.ros.parameters import declare_specs, diagnostics_period_s
@@ -51,6 +51,9 @@ FIELD_DRIVE_PARAMS = (
               'opening looked ahead by the section valves\' latency and the refill of their '
               'lines at the flow a nozzle passes at this rate and speed_kmh, as the section '
               'controller\'s [l/ha].', lo=1.0, hi=2000.0, read_only=True),
+    ParamSpec('overlap_pct', OVERLAP_PCT, 'The section controller\'s overlap_pct the '
+              'passes\' direction is chosen for (the plan that leaves the least overlap under '
+              'its rule) [%].', lo=0.0, hi=100.0, read_only=True),
     ParamSpec('guidance', True, 'Publish the planned path on field/guidance (latched) at '
               'the start: the vehicle steers along it, as with autosteer.', read_only=True),
     ParamSpec('map_frame_id', 'map', 'The odometry\'s header.frame_id: the field\'s local '
@@ -63,14 +66,16 @@ FIELD_DRIVE_PARAMS = (
 )
 
 
-def field_drive(field_file, spec, speed_kmh):
+def field_drive(field_file, spec, speed_kmh, overlap_pct=OVERLAP_PCT):
     """The :class:`FieldDrive` over ``field_file`` ('demo' or a file) for the sprayer
-    ``spec`` at ``speed_kmh`` [km/h], and the field's boundary polygon [m] and prescription
-    (or None) in the local frame the drive is in."""
+    ``spec`` at ``speed_kmh`` [km/h], the passes' direction chosen for the sections'
+    ``overlap_pct`` [%] (:func:`~sprayer_sim.scenarios.field_plan.plan_for`), and the
+    field's boundary polygon [m] and prescription (or None) in the local frame the drive
+    is in."""
     from sprayer_sim.demos.field_run import load_field
     boundary, prescription, _ = load_field(field_file)
     layout = spec.layout
-    return (FieldDrive(plan_for(boundary, layout), speed_kmh, layout.count),
+    return (FieldDrive(plan_for(boundary, layout, overlap_pct), speed_kmh, layout.count),
             boundary, prescription)
 
 
@@ -84,7 +89,8 @@ class FieldDriveNode(Node):
         super().__init__(self.NODE_NAME, **kwargs)
         values = declare_specs(self, FIELD_DRIVE_PARAMS)
         spec = load_sprayer(values['sprayer'])
-        self.drive, _, _ = field_drive(values['field_file'], spec, values['speed_kmh'])
+        self.drive, _, _ = field_drive(values['field_file'], spec, values['speed_kmh'],
+                                       values['overlap_pct'])
         #: The master switch's look-ahead of an opening (True) and a closing (False) [s].
         self.lookahead_s = dict(zip((True, False), spray_latencies_s(
             spec, values['rate_lha'], values['speed_kmh'])))
