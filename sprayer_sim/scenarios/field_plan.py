@@ -531,6 +531,13 @@ class FieldDrive:
         self._s = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
         heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
         self._xy, self._heading = xy, np.concatenate((heading, heading[-1:]))
+        self._seg = np.diff(self._s)
+        # The heading's window either side of each inner point j (between segments j - 1
+        # and j), none at a corner (:meth:`_headings`) [m].
+        self._win = np.zeros(len(self._s))
+        self._win[1:-1] = np.minimum(np.minimum(self._seg[:-1], self._seg[1:]) / 2.0,
+                                     CURVE_STEP_M / 2.0)
+        self._win[1:-1][np.abs(np.diff(heading)) > SMOOTH_TURN_RAD] = 0.0
         self._spray = np.array(spray + [False], dtype=bool)
         self._master_off = np.array(master_off + [False], dtype=bool)
         self.speed = float(speed_kmh)
@@ -570,12 +577,7 @@ class FieldDrive:
         the next: a pass's end onto a detour) the heading stays the segment's: turned on
         across it, it would point away from both (off the guidance line, which takes a
         heading within 45° of its chord)."""
-        h = self._heading[:-1]
-        seg = np.diff(self._s)
-        # The window either side of each inner point j (between segments j - 1 and j).
-        win = np.zeros(len(self._s))
-        win[1:-1] = np.minimum(np.minimum(seg[:-1], seg[1:]) / 2.0, CURVE_STEP_M / 2.0)
-        win[1:-1][np.abs(np.diff(h)) > SMOOTH_TURN_RAD] = 0.0
+        h, seg, win = self._heading[:-1], self._seg, self._win
         out = h[i].copy()
         into = s - self._s[i]
         near = (i > 0) & (into < win[i])
