@@ -155,6 +155,23 @@ def pose_at(pose, age_s, speed_m_s, yaw_rate_rad_s):
     return float(x[0]), float(y[0]), float(h[0])
 
 
+def section_samples(layout, step_m):
+    """Each section of ``layout`` (a BoomLayout) across the boom, left of the centre
+    positive, in section order: (left edges (n,), right edges (n,) [m], the sample points
+    across every section in turn, the centres of sub-stretches of at most ``step_m`` [m],
+    shape (sum of counts,), each section's count of them (n,), and where each section's
+    run of them starts (n,))."""
+    offsets = layout.section_offsets_m()
+    widths = [layout.section_width_m(i) for i in range(layout.count)]
+    left = np.array([o + w / 2.0 for o, w in zip(offsets, widths)])
+    right = np.array([o - w / 2.0 for o, w in zip(offsets, widths)])
+    across = [r + (np.arange(k) + 0.5) * (w / k) for r, w in zip(right, widths)
+              for k in [max(1, int(math.ceil(w / step_m)))]]
+    counts = np.array([len(a) for a in across])
+    return left, right, np.concatenate(across), counts, np.concatenate([[0], np.cumsum(
+        counts)[:-1]])
+
+
 class SectionControl:
     """Automatic section control of a boom ``layout`` over ``coverage`` (a
     :class:`~sprayer_control.rate.coverage.CoverageMap`, which holds the boundary).
@@ -177,18 +194,9 @@ class SectionControl:
         #: latencies (the valve model's are the same; a test may make them differ).
         self.lookahead_s = dict(self.valves.latency)
         self.overrides = ['auto'] * n
-        offsets = layout.section_offsets_m()
-        widths = [layout.section_width_m(i) for i in range(n)]
-        self._left = np.array([o + w / 2.0 for o, w in zip(offsets, widths)])
-        self._right = np.array([o - w / 2.0 for o, w in zip(offsets, widths)])
         # Sample points across each section: centres of sub-stretches at most half a cell.
-        step = coverage.grid.resolution_m / 2.0
-        self._across = [r + (np.arange(k) + 0.5) * (w / k)
-                        for r, w in zip(self._right, widths)
-                        for k in [max(1, int(math.ceil(w / step)))]]
-        self._across_all = np.concatenate(self._across)
-        self._counts = np.array([len(a) for a in self._across])
-        self._starts = np.concatenate([[0], np.cumsum(self._counts)[:-1]])
+        self._left, self._right, self._across_all, self._counts, self._starts = \
+            section_samples(layout, coverage.grid.resolution_m / 2.0)
         self._last = None
         #: The turn rate at the last step [rad/s] (from the last two poses).
         self.turn_rad_s = 0.0

@@ -55,7 +55,7 @@ from shapely.ops import substring
 
 from sprayer_control.rate.application import KMH_PER_MS
 from sprayer_control.rate.coverage import CoverageMap
-from sprayer_control.rate.section_control import OVERLAP_PCT
+from sprayer_control.rate.section_control import OVERLAP_PCT, section_samples
 
 #: The shipped demo field (made up): a GeoJSON Polygon in local metres with an obstacle.
 DEMO_FIELD = os.path.join(os.path.dirname(__file__), 'fields', 'demo_field.geojson')
@@ -412,13 +412,11 @@ def planned_coverage(boundary, pieces, layout, overlap_pct=OVERLAP_PCT,
     compares the directions by."""
     cov = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
     g, w = cov.grid, layout.width_m
-    # Section edges across the boom, right (negative) to left [m].
-    edges = np.cumsum([0.0] + [layout.section_width_m(j) for j in range(layout.count)][::-1])
-    edges -= w / 2.0
-    per = np.maximum(1, np.round(np.diff(edges) / step_m).astype(int))
-    across = np.concatenate([lo + (np.arange(n) + 0.5) * (hi - lo) / n
-                             for lo, hi, n in zip(edges[:-1], edges[1:], per)])
-    starts = np.concatenate(([0], np.cumsum(per)[:-1]))
+    _, right, across, per, starts = section_samples(layout, step_m)
+    # The sections' edges across the boom from the right (negative) to the left [m], and
+    # the section between each two.
+    order = np.argsort(right)
+    edges = np.append(right[order], w / 2.0)
     xc = g.x0_m + (np.arange(g.nx) + 0.5) * g.resolution_m
     yc = g.y0_m + (np.arange(g.ny) + 0.5) * g.resolution_m
     for p in pieces:
@@ -446,7 +444,8 @@ def planned_coverage(boundary, pieces, layout, overlap_pct=OVERLAP_PCT,
         along, side = x * u[0] + y * u[1], x * n[0] + y * n[1]
         hit = (along >= 0.0) & (along < length) & (side >= -w / 2.0) & (side < w / 2.0)
         k = np.clip((along / length * m).astype(int), 0, m - 1)
-        j = np.clip(np.searchsorted(edges, side, side='right') - 1, 0, layout.count - 1)
+        j = order[np.clip(np.searchsorted(edges, side, side='right') - 1, 0,
+                          layout.count - 1)]
         hit &= sprays[k, j]
         block = cov.counts[r0:r1, c0:c1]
         block[hit & (block < 255)] += 1
