@@ -112,11 +112,14 @@ class DesignRules:
         if 1.0 not in self.lambda_factors or 1.0 not in self.n2_factors:
             raise ValueError('lambda_factors and n2_factors must hold 1 (the rules\' own)')
 
-    def lam(self, model, n2, nu, factor=1.0):
+    def lam(self, model, n2, nu, factor=1.0, energy=None):
         """The λ rule's weight for ``model`` (a :class:`~sprayer_control.flow.model.
         PolyModel`) at horizon ``n2`` and ``nu`` moves [samples]: ``factor`` κ δ
-        mean(diag(H1ᵀH1)) (module docstring; ``factor`` the retuning's on it)."""
-        return factor * self.kappa * self.delta * _h1_energy(model, n2, nu)
+        mean(diag(H1ᵀH1)) (module docstring; ``factor`` the retuning's on it; ``energy``
+        that mean when the caller has it already)."""
+        if energy is None:
+            energy = _h1_energy(model, n2, nu)
+        return factor * self.kappa * self.delta * energy
 
 
 @dataclass(frozen=True)
@@ -454,7 +457,8 @@ def design_for(model, noise_std_lpm=0.0, rules=DesignRules(), limits=CheckLimits
         raise ValueError(f'noise std must be >= 0 l/min, got {noise_std_lpm}')
     n2, n2_reason = horizons(model, rules)
     nu = min(rules.nu, n2)
-    lam, energy = rules.lam(model, n2, nu), _h1_energy(model, n2, nu)
+    energy = _h1_energy(model, n2, nu)
+    lam = rules.lam(model, n2, nu, energy=energy)
     reasons = [n2_reason,
                f'Nu = {nu}, delta = {rules.delta:g} (seed 000)',
                f'lambda = {lam:.6g} = kappa {rules.kappa:.4f} x delta x mean diag(H1ᵀH1) '

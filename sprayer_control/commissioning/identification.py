@@ -1125,8 +1125,8 @@ class RecordLikelihood:
         theta = np.concatenate([fit.a[1:], fit.beta])
         out = cls(s, y, u, start, float(scale))
         k = s.na + s.nb
-        values, vectors = np.linalg.eigh(0.5 * (fit.cov + fit.cov.T)[:k, :k])
-        basis = vectors[:, values > 1e-12 * max(float(np.max(values)), 1e-300)]
+        _, vectors, keep = _covariance_range(fit.cov, k)
+        basis = vectors[:, keep]
         return cls(s, y, u, start, float(scale), out._minimum(theta, basis))
 
     def _minimum(self, theta, basis):
@@ -1186,7 +1186,8 @@ class RecordLikelihood:
         if not s.output_error and s.nc >= s.na:
             a = np.zeros(s.nc + 1)
             a[:s.na + 1] = np.concatenate([[1.0], theta[:s.na]])
-            starts.append(np.concatenate([_stable(a * 0.999 ** np.arange(a.size))[1:],
+            starts.append(np.concatenate([_stable(a * DIFFERENCED_START_PULL
+                                                  ** np.arange(a.size))[1:],
                                           np.zeros(s.nc)]))
         # The noise model's columns of the Jacobian: C's and the initial state's (the
         # state's alone when C is A's).
@@ -1236,6 +1237,14 @@ class RecordLikelihood:
 UNIT_ROOT_TOL = 1e-9
 
 
+def _covariance_range(cov, k):
+    """The eigen-decomposition of ``cov``'s leading k × k block (the plant's parameters),
+    symmetrised: (values (k,), vectors (k, k), the directions it spans: values above 1e-12
+    of the largest (k,) bool)."""
+    values, vectors = np.linalg.eigh(0.5 * (cov + cov.T)[:k, :k])
+    return values, vectors, values > 1e-12 * max(float(np.max(values)), 1e-300)
+
+
 def validation_scale(fit, y, u, n_est):
     """The factor (>= 1) by which the estimate's covariance is optimistic, as the
     validation part tells: the Gauss-Newton step d that the validation part's one-step
@@ -1250,8 +1259,7 @@ def validation_scale(fit, y, u, n_est):
     """
     e, psi = validation_errors(fit, y, u, n_est)
     k = fit.structure.na + fit.structure.nb
-    values, vectors = np.linalg.eigh(0.5 * (fit.cov + fit.cov.T)[:k, :k])
-    keep = values > 1e-12 * max(float(np.max(values)), 1e-300)
+    values, vectors, keep = _covariance_range(fit.cov, k)
     p = int(np.sum(keep))
     if p == 0 or e.size <= psi.shape[1]:
         return 1.0
