@@ -199,7 +199,6 @@ class Candidate:
     noise_std_lpm: float
     residuals_ok: bool
     model: PolyModel = field(default=None, compare=False, repr=False)
-    fit: object = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -245,7 +244,8 @@ class Identification:
     is then the ARMAX's, the noise C / A); cov_scale: the factor (>= 1) by which the
     validation part finds ``cov`` optimistic (:func:`validation_scale`), which
     :func:`plant_set` applies; record: the record's (flow, duty) arrays, shape (n,) each,
-    from which :func:`plant_ellipsoid` scores plants by their cost on it.
+    from which :func:`plant_ellipsoid` scores plants by their cost on it; fit: the chosen
+    structure's fit, from which it builds that cost (:class:`RecordLikelihood`).
     """
 
     model: PolyModel
@@ -266,6 +266,7 @@ class Identification:
     std_d: tuple = (0.0,)
     cov_scale: float = 1.0
     record: tuple = field(default=None, compare=False, repr=False)
+    fit: object = field(default=None, compare=False, repr=False)
 
     def as_params(self):
         """The flow_controller parameters of the model."""
@@ -989,7 +990,7 @@ def identify(data, na_max=NA_MAX, nb_max=NB_MAX, delay_max=DELAY_MAX, nc=None,
         fit = fit_percent(y[n_est:], y_sim) if y_sim is not None and np.all(
             np.isfinite(y_sim)) else -np.inf
         scored.append(Candidate(s, fit, float(np.std(e)), tests[s].ok,
-                                _model_of(f, data.sample_time_s), f))
+                                _model_of(f, data.sample_time_s)))
         if progress is not None:
             progress(len(scored), len(structures))
     scored.sort(key=lambda c: -c.fit_pct)
@@ -1022,7 +1023,7 @@ def identify(data, na_max=NA_MAX, nb_max=NB_MAX, delay_max=DELAY_MAX, nc=None,
         std_c=(0.0,) + tuple(std[s.na + s.nb:s.na + s.nb + s.nc]), candidates=tuple(scored),
         structure=s, n_estimation=n_est, n_validation=y.size - n_est,
         duty0_pct=f.duty0, cov=cov, d=d, std_d=std_d,
-        cov_scale=validation_scale(f, y, u, n_est), record=(y, u))
+        cov_scale=validation_scale(f, y, u, n_est), record=(y, u), fit=f)
 
 
 #: The plant set's confidence level and its number of random points (besides the 2 p ends
@@ -1070,12 +1071,11 @@ def plant_ellipsoid(ident, level=PLANT_SET_LEVEL):
     :attr:`Identification.cov` times :attr:`Identification.cov_scale`), all of it, with the
     record's cost of its plants (:class:`RecordLikelihood`) by which the check cuts away
     the parts the record rules out."""
-    fit = next((c.fit for c in ident.candidates if c.structure == ident.structure), None)
     record = None
-    if ident.record is not None and fit is not None:
+    if ident.record is not None and ident.fit is not None:
         y, u = ident.record
         n = ident.n_estimation
-        record = RecordLikelihood.of(fit, y[:n], u[:n], ident.cov_scale)
+        record = RecordLikelihood.of(ident.fit, y[:n], u[:n], ident.cov_scale)
     return ParameterEllipsoid.of(ident.model, ident.cov_scale * ident.cov, level,
                                  record=record)
 
