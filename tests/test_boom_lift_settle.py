@@ -58,15 +58,24 @@ def test_a_start_away_from_the_target_is_the_lifts(config):
     assert centre == pytest.approx(1.0, abs=SETTLED_M)
 
 
-def _random_field_rmsd_after(targets, start_m, after_s=20.0, duration_s=35.0):
-    """The nozzles' RMSD [m] from the last target after ``after_s`` [s] on the random field
-    (seed 0, 15 km/h) with the three sensors' full controller, the boom started at
+#: The crossings of the random field [s].
+RANDOM_S = 35.0
+
+
+def _random_crossing():
+    """The random field (seed 0) crossed at 15 km/h for :data:`RANDOM_S`, tabulated for the
+    crossing's boom: for its geometry, whatever its start height, so one crossing serves
+    the runs from every start."""
+    return Crossing(field_surface('random', 0), 15.0, RANDOM_S, make_boom(0))
+
+
+def _random_field_rmsd_after(crossing, targets, start_m, after_s=20.0):
+    """The nozzles' RMSD [m] from the last target after ``after_s`` [s] on ``crossing``
+    (:func:`_random_crossing`) with the three sensors' full controller, the boom started at
     ``start_m`` [m]."""
-    surface = field_surface('random', 0)
     boom = make_boom(0, start_m)
-    crossing = Crossing(surface, 15.0, duration_s, boom)
     ctrl = make_controller('full', boom.sensor_y_m)
-    tr = simulate_full_boom(ctrl, boom, duration_s, plant_period_s=STEP_S, targets=targets,
+    tr = simulate_full_boom(ctrl, boom, RANDOM_S, plant_period_s=STEP_S, targets=targets,
                             mount=crossing.mount, ground=crossing.ground)
     late = tr.plant['t_s'] > after_s
     target = targets[max(targets)]
@@ -79,6 +88,7 @@ def test_on_rough_ground_a_target_change_ends_in_the_band():
     settles linearly for at most LIFT_SETTLE_MAX_S, and from 20 s on the nozzles are as
     near the target as a crossing banded at 0.9 m from the start (within 0.5 mm). Linear
     for good, they were 4 mm further off."""
-    changed = _random_field_rmsd_after({0.0: 1.0, 8.0: 0.9}, 1.0)
-    banded = _random_field_rmsd_after({0.0: 0.9}, 0.9)
+    crossing = _random_crossing()
+    changed = _random_field_rmsd_after(crossing, {0.0: 1.0, 8.0: 0.9}, 1.0)
+    banded = _random_field_rmsd_after(crossing, {0.0: 0.9}, 0.9)
     assert changed <= banded + 0.0005
