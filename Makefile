@@ -46,9 +46,11 @@ psf-cases: $(STAMP)
 
 ## Two pytest-xdist workers, a test file each at a time, each worker's DDS graphs and node
 ## processes on domain ids of its own (tests/conftest.py); PYTEST_ARGS= runs it in one.
+## Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set: without it each worker
+## compiles, and rewrites the asserts of, every test module again (about 9 s of CPU a worker).
 PYTEST_ARGS ?= -n 2 --dist loadfile
 test: $(STAMP)
-	$(PY) -m pytest -q $(PYTEST_ARGS) tests
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q $(PYTEST_ARGS) tests
 
 ## The nodes on separate hosts: network namespaces on a bridge, one cable pulled (about 2 min,
 ## docs/multihost.md; figures in out/multihost.json). Needs root and iproute2; otherwise every
