@@ -176,6 +176,12 @@ class CoverageMap:
         row, col, inside = self.grid.cells(x_m, y_m)
         return inside & self.in_field[row, col]
 
+    def sprayed_or_outside(self, x_m, y_m):
+        """True where points (arrays) were sprayed or lie outside the field (outside the
+        grid included): ``covered | ~in_boundary``, the points' cells found once."""
+        row, col, inside = self.grid.cells(x_m, y_m)
+        return ~inside | (self.counts[row, col] > 0) | ~self.in_field[row, col]
+
     def summary(self):
         """{field_m2, sprayed_m2, skip_pct, overlap_pct, outside_pct}: the field's area, the
         area sprayed in it, the share of the field never sprayed, sprayed twice or more, and

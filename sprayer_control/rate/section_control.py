@@ -270,7 +270,7 @@ class SectionControl:
                 uy = np.where(dist > 1e-9, dy / dist, s)
             px = np.where(near, qx + g.resolution_m * ux, px)
             py = np.where(near, qy + g.resolution_m * uy, py)
-        bad = self.coverage.covered(px, py) | ~self.coverage.in_boundary(px, py)
+        bad = self.coverage.sprayed_or_outside(px, py)
         shares = np.add.reduceat(bad, self._starts, axis=1) / self._counts
         out = shares.reshape(len(aheads), k, -1).min(axis=1)
         return out if np.ndim(ahead_s) else out[0]
