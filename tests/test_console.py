@@ -290,8 +290,10 @@ def test_bump_manual_and_tank_through_the_node():
     with SimGraph() as graph:
         rec = graph.record([msg_defs.DIAGNOSTICS, msg_defs.FLOW_VALVE_COMMAND,
                             msg_defs.CONSOLE_COUNTERS])
+        # Diagnostics every 0.1 s (default 1 s): each step below waits for the next report.
         ctrl = graph.add(RateControllerNode, sim_time=False,
-                         params={'speed_source': 'simulated', 'manual_duty_timeout_s': 30.0})
+                         params={'speed_source': 'simulated', 'manual_duty_timeout_s': 30.0,
+                                 'diagnostics_period_s': 0.1})
         inj = graph.add(_Console, sim_time=False)
         graph.spin_until(lambda: all(inj.pubs[t.name].get_subscription_count() > 0 for t in (
             msg_defs.RATE_BUMP, msg_defs.RATE_MANUAL, msg_defs.TANK_FILL)), 10.0)
