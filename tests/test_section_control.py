@@ -185,6 +185,25 @@ def test_the_coverage_is_saved_and_restored_and_another_grid_refused(tmp_path):
         SectionSupervisor(dict(config, boundary_file=str(other)))
 
 
+def test_what_the_rule_counts_bad_is_sprayed_or_outside_the_field():
+    """The rule's one lookup (sprayed_or_outside) against the map's two (covered, and not
+    in_boundary), on points sprayed and not, in the field, in its pond and off the grid."""
+    core = _core(field=Polygon([(0, -20), (50, -20), (50, 20), (0, 20)],
+                               [[(20, -5), (30, -5), (30, 5), (20, 5)]]))
+    _drive(core, -10.0, 25.0)
+    coverage = core.coverage
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-30.0, 80.0, (40, 50)), rng.uniform(-40.0, 40.0, (40, 50))
+    expected = coverage.covered(x, y) | ~coverage.in_boundary(x, y)
+    assert np.array_equal(coverage.sprayed_or_outside(x, y), expected)
+    grid = coverage.grid
+    off = (x < grid.x0_m) | (y > grid.y0_m + grid.ny * grid.resolution_m)
+    pond = (x > 21.0) & (x < 29.0) & (y > -4.0) & (y < 4.0)
+    assert off.any() and expected[off].all() and pond.any() and expected[pond].all()
+    for sprayed in (True, False):                  # both kinds in the field
+        assert ((coverage.covered(x, y) == sprayed) & coverage.in_boundary(x, y)).any()
+
+
 def test_the_operator_overrides_a_section_and_all_of_them():
     """In the field, section 2 forced off closes it alone; all forced on opens every
     section outside the field; 'auto' gives them back to the rule; a message names them."""
