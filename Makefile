@@ -47,7 +47,8 @@ psf-cases: $(STAMP)
 ## Two pytest-xdist workers, a test file each at a time, each worker's DDS graphs and node
 ## processes on domain ids of its own (tests/conftest.py); PYTEST_ARGS= runs it in one.
 ## Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set: without it each worker
-## compiles, and rewrites the asserts of, every test module again (about 9 s of CPU a worker).
+## compiles, and rewrites the asserts of, every test module on every run (collecting tests/
+## took 10.6 s, 3.1 s with the cache), and every node process it starts compiles the package.
 PYTEST_ARGS ?= -n 2 --dist loadfile
 test: $(STAMP)
 	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q $(PYTEST_ARGS) tests
