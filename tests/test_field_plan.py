@@ -9,9 +9,10 @@ from shapely.geometry import LineString, Polygon
 
 from sprayer_control.rate.farm_files import read_boundary
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import (DEMO_FIELD, FieldDrive, pass_angle, pass_angle_for,
-                                              pass_angles, pass_strips, plan_field,
-                                              planned_coverage)
+from sprayer_sim.scenarios.field_plan import (DEMO_FIELD, FieldDrive, obstacle_offset,
+                                              OBSTACLE_CLEARANCE_M, pass_angle,
+                                              pass_angle_for, pass_angles, pass_strips,
+                                              plan_field, plan_for, planned_coverage)
 
 RECT = Polygon([(0, 0), (100, 0), (100, 50), (0, 50)])
 
@@ -127,6 +128,63 @@ def test_the_detours_go_round_the_obstacle_on_the_passes_keep_out():
     for p in detours:
         assert LineString(p.points).distance(pond) >= 12.0 - 1e-6
         assert len(p.points) > 2
+
+
+def test_the_obstacles_offset_is_the_nearest_section_edge_past_the_clearance():
+    """By hand: field_24m's six 4 m sections have right edges 0, 4, 8 and 12 m right of the
+    centre, the least at least 3 m is 4; the seed rig's (2, 1.5, 1.5, 2 m) 0, 1.5 and 3.5
+    (its tip, half the boom); a clearance past every edge leaves half the boom."""
+    wide, rig = load_sprayer('field_24m').layout, load_sprayer('seed_rig').layout
+    assert OBSTACLE_CLEARANCE_M == 3.0
+    assert obstacle_offset(wide) == pytest.approx(4.0)
+    assert obstacle_offset(wide, 4.5) == pytest.approx(8.0)
+    assert obstacle_offset(wide, 12.0) == pytest.approx(12.0)
+    assert obstacle_offset(rig) == pytest.approx(3.5)
+    assert obstacle_offset(rig, 1.0) == pytest.approx(1.5)
+    assert obstacle_offset(rig, 5.0) == pytest.approx(3.5)
+    with pytest.raises(ValueError, match='clearance'):
+        obstacle_offset(wide, 0.0)
+    with pytest.raises(ValueError, match='obstacle offset'):
+        plan_field(RECT, 10.0, obstacle_m=6.0)
+
+
+def test_the_lap_round_the_pond_runs_at_the_offset_and_the_field_is_covered():
+    """field_24m on the demo field: the lap round the pond runs 4 m off it (its legs'
+    middles 4 m from the pond's nearest side), no piece of the path (the vehicle's centre)
+    comes nearer, the detours go round on that ring, and the straights' strips, the two
+    sections right of 4 m over the pond taken off the lap's legs, still cover the field but
+    for the flat ends' cuts (under 1 %), and all of it round the pond."""
+    field = read_boundary(DEMO_FIELD).polygon
+    pond = Polygon(field.interiors[0])
+    layout = load_sprayer('field_24m').layout
+    pieces = plan_for(field, layout)
+    for p in pieces:
+        assert LineString(p.points).distance(pond) >= 4.0 - 1e-6, p.kind
+    legs = [p for p in pieces if p.kind == 'headland'
+            and LineString(p.points).distance(pond) < 12.0]
+    assert len(legs) == len(field.interiors[0].coords) - 1
+    for p in legs:
+        assert shapely.Point(p.points.mean(axis=0)).distance(pond) == pytest.approx(4.0)
+    detours = [p for p in pieces if p.kind == 'detour']
+    assert detours and all(len(p.points) > 2 for p in detours)
+    # The legs' boom left of the section edge 4 m right of the centre (8 m out to the
+    # left tip's 12: a strip of 16 m centred 4 m left of the track).
+    strips = []
+    for p in pieces:
+        if p.kind not in ('headland', 'pass', 'extension'):
+            continue
+        line = LineString(p.points)
+        if any(p is q for q in legs):
+            line = line.offset_curve(4.0)
+            strips.append(line.buffer(8.0, cap_style='flat', join_style='mitre'))
+        else:
+            strips.append(line.buffer(12.0, cap_style='flat', join_style='mitre'))
+    union = shapely.union_all(strips)
+    assert field.difference(union).area < 0.01 * field.area
+    # Round the pond, out past the passes' ends, every square metre (before: the passes
+    # ended on the pond grown by 12 m, the lap's band 16 m out, 209 m² left at its corners).
+    ring = pond.buffer(28.0, join_style='mitre').difference(pond)
+    assert ring.difference(union).area < 1.0
 
 
 def test_the_drive_turns_at_the_curves_rate_not_in_steps():

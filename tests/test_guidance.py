@@ -15,7 +15,7 @@ from sprayer_sim.loops.field_run import (guide, section_coverage, SECTION_PERIOD
                                          section_step, spray_latencies_s)
 from sprayer_sim.loops.rate_loop import pass_instants
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import FieldDrive, plan_field
+from sprayer_sim.scenarios.field_plan import FieldDrive, plan_for
 from sprayer_sim.scenarios.schedule import to_ns
 
 L, R = 30.0, 12.0            # the straight [m], the half circle's radius [m]
@@ -119,7 +119,7 @@ def test_the_field_run_reads_the_strips_ahead_on_the_drives_path():
     from the one without, which reads the arc of the turn rate; without, none does."""
     spec = load_sprayer('field_24m')
     layout = spec.layout
-    drive = FieldDrive(plan_field(POND, layout.width_m), 12.0, layout.count)
+    drive = FieldDrive(plan_for(POND, layout), 12.0, layout.count)
     runs = {}
     for guidance in (True, False):
         coverage = CoverageMap.for_boundary(POND, 0.5, layout.width_m)
@@ -194,7 +194,7 @@ def test_the_windowed_projection_is_the_whole_paths():
     round the last one is the whole path's every time, None included."""
     from sprayer_sim.demos.field_run import load_field
     spec = load_sprayer('field_24m')
-    drive = FieldDrive(plan_field(load_field('demo')[0], spec.layout.width_m), 12.0,
+    drive = FieldDrive(plan_for(load_field('demo')[0], spec.layout), 12.0,
                        spec.layout.count)
     window = GuidancePath(drive.path_xy)
     whole = GuidancePath(drive.path_xy, window_m=math.inf)

@@ -42,7 +42,7 @@ from sprayer_sim.demos.field_run import load_field
 from sprayer_sim.loops.field_run import (FIELD_OVERLAP_PCT, FIELD_RESOLUTION_M,
                                          IDEAL_STEP_S, SECTION_MODES, section_coverage)
 from sprayer_sim.plants.sprayer import known_sprayers, load_sprayer
-from sprayer_sim.scenarios.field_plan import default_angle, pass_angle_for
+from sprayer_sim.scenarios.field_plan import default_angle, obstacle_offset, pass_angle_for
 from sprayer_sim.scenarios.random_fields import random_fields
 
 #: The coverage goal (issue 24): overlap and skip at most these [% of the field], and the
@@ -101,7 +101,7 @@ def breakdown(boundary, coverage, width_m, angle_rad):
             'skip_pct': 100.0 * float(skip.sum()) / field, 'by_place': by}
 
 
-def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None):
+def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None, obstacle_m=None):
     """What sections of ``section_m`` [m] cannot avoid where they cross ground sprayed before
     at an angle θ to the passes (at ``angle_rad``, oriented as :func:`plan_field` takes it,
     default :func:`default_angle`): a triangle of s² / (2 tan θ) between the first and the
@@ -110,8 +110,9 @@ def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None):
     s L |cos θ| / 8 each of skip and overlap [m²], over the sides of the inner area (the
     boundary inset by a boom width ``width_m``, mitred) but the one the first pass lies
     against (along the passes at the bottom of the part they cover, on the direction's
-    right: no pass crosses it), and over the sides of each obstacle's lap (grown by a
-    width, mitred). At an overlap setting p the triangles' skip is (1 - p)² / 0.25 and
+    right: no pass crosses it), and over the sides of each obstacle's lap's band (the
+    obstacle grown by ``obstacle_m`` [m], the lap's offset, default half the width, and half
+    a width, mitred). At an overlap setting p the triangles' skip is (1 - p)² / 0.25 and
     their overlap p² / 0.25 of this."""
     angle = default_angle(boundary) if angle_rad is None else float(angle_rad)
     inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
@@ -119,7 +120,8 @@ def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None):
     parts = [part for part in getattr(inner, 'geoms', [inner]) if not part.is_empty]
     covered = max(range(len(parts)), key=lambda j: parts[j].area)
     rings = [part.exterior for part in parts]
-    rings += [shapely.Polygon(h).buffer(width_m, join_style='mitre').exterior
+    band = width_m / 2.0 + (width_m / 2.0 if obstacle_m is None else float(obstacle_m))
+    rings += [shapely.Polygon(h).buffer(band, join_style='mitre').exterior
               for h in boundary.interiors]
     # Across the passes (to their left) [m]: the first pass at the covered part's least.
     c, s = math.cos(angle), math.sin(angle)
@@ -160,14 +162,14 @@ def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
     auto = breakdown(boundary, section_coverage(boundary, spec, 'auto', *args,
                                                 guidance=guidance), width, angle)
     manual = section_coverage(boundary, spec, 'manual', *args).summary()
+    floor = triangle_floor_m2(boundary, width, spec.layout.section_width_m(0), angle,
+                              obstacle_offset(spec.layout))
     out = {'area_ha': boundary.area / 1e4, 'pond': len(boundary.interiors) > 0,
            'overlap_pct': auto['overlap_pct'], 'skip_pct': auto['skip_pct'],
            'manual_overlap_pct': manual['overlap_pct'],
            'less_pct': 100.0 * (1.0 - auto['overlap_pct'] / manual['overlap_pct']),
            'meets': meets_goal(auto['overlap_pct'], auto['skip_pct'], manual['overlap_pct']),
-           'floor_pct': 100.0 * triangle_floor_m2(boundary, width,
-                                                  spec.layout.section_width_m(0),
-                                                  angle) / boundary.area}
+           'floor_pct': 100.0 * floor / boundary.area}
     if ideal:
         s = section_coverage(boundary, spec, 'auto', *args, step_s=ideal_step_s,
                              foresight=foresight, guidance=guidance).summary()

@@ -8,7 +8,10 @@ counter-clockwise [rad] (REP 103).
 **The plan** (:func:`plan_field`, boom width w):
 
 * *Headland laps*: the boundary's ring inset by w/2 (mitred corners) and each obstacle's ring
-  grown by w/2, each leg driven straight and run on past both its corners until its boom
+  grown by the obstacle's offset o (mitred; :func:`obstacle_offset`: the nearest section
+  edge on the obstacle's side at least :data:`OBSTACLE_CLEARANCE_M` from the boom's centre,
+  w/2 on a boom with none: the lap's sections over the obstacle whole, its band reaching
+  o + w/2 out), each leg driven straight and run on past both its corners until its boom
   reaches the corner of the band it sprays (:func:`_reach`: w/2 at a right angle, further
   at an acute corner of the field); between legs a corner loop (a cubic Bézier curve from
   the end of one leg, tangent to both, its last w/2 straight onto the next leg).
@@ -19,9 +22,9 @@ counter-clockwise [rad] (REP 103).
   the last one at its width too
   (its outer side over the headland). A pass runs wherever any part of its boom is over the
   inner area (:func:`_pass_reach`: at a point row on past the centre's crossing until its
-  trailing side has left it); its centre keeps w/2 off each obstacle, so it runs into the
+  trailing side has left it); its centre keeps o off each obstacle, so it runs into the
   obstacle's lap and is cut there, going round the obstacle on that keep-out between its
-  pieces (the headland track's hole round it, the obstacle grown by w/2, mitred).
+  pieces (the obstacle grown by o, mitred: the lap's track).
 * *Turns*: between passes a U-turn, straight on to the later of the two ends, a half circle
   of half the distance between the passes, back to the next pass's start.
 
@@ -76,6 +79,10 @@ PLANNED_RESOLUTION_M = 0.5
 #: the loops, the detours and the transits; a U-turn's boom is over the headland).
 PLANNED_KINDS = ('headland', 'extension', 'pass')
 
+
+#: The vehicle's centre keeps at least this off an obstacle's edge [m] (assumption: half of
+#: a 3 m wide self-propelled sprayer, and 1.5 m to spare).
+OBSTACLE_CLEARANCE_M = 3.0
 
 #: Pieces on which the master switch is off whatever the sections would do: the transits
 #: (across ground not sprayed yet), the laps' corner loops and the detours round an
@@ -181,6 +188,21 @@ def _ring_lap(ring, half_m, counter_clockwise):
         pieces.append(Piece(_line(b, end), True, 'extension'))
         last = (end, u)
     return pieces
+
+
+def obstacle_offset(layout, clearance_m=OBSTACLE_CLEARANCE_M):
+    """How far the lap round an obstacle runs off its edge [m] for a boom of ``layout`` (a
+    BoomLayout), the obstacle on the boom's right (the lap is driven clockwise round it):
+    the nearest distance from the boom's centre, at least ``clearance_m`` [m], at which a
+    section's right edge lies, the boom's tip included (half the width on a boom with none
+    that far: the lap as close as the boom's own half width). The sections beyond it are
+    over the obstacle whole and close there, and the band the lap sprays reaches the offset
+    plus half a width out: the less it reaches, the less the passes cross at an angle."""
+    if not clearance_m > 0.0:
+        raise ValueError(f'the clearance must be > 0 m, got {clearance_m}')
+    _, right, _, _, _ = section_samples(layout, layout.width_m)
+    edges = sorted(-r for r in right if -r >= clearance_m - 1e-9)
+    return edges[0] if edges else layout.width_m / 2.0
 
 
 def longest_side(boundary):
@@ -289,15 +311,24 @@ def _pass_reach(inner, outer, track, y, half, step_m=0.25):
     return pieces
 
 
-def plan_field(boundary, width_m, angle_rad=None):
+def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     """The path over ``boundary`` (a shapely Polygon, holes: obstacles) [m] for a boom of
-    ``width_m`` [m], passes at ``angle_rad`` (None: :func:`pass_angle`): a list of
-    :class:`Piece` in driving order (the module's plan)."""
+    ``width_m`` [m], passes at ``angle_rad`` (None: :func:`pass_angle`), the laps round the
+    obstacles ``obstacle_m`` [m] off their edges (None: half the width;
+    :func:`obstacle_offset` for a boom's sections): a list of :class:`Piece` in driving
+    order (the module's plan)."""
     half = width_m / 2.0
+    off = half if obstacle_m is None else float(obstacle_m)
+    if not 0.0 < off <= half + 1e-9:
+        raise ValueError(f'the obstacle offset must be in (0, {half:g}] m (half the '
+                         f'boom), got {obstacle_m}')
     track = _largest(boundary.buffer(-half, join_style='mitre'))
     pieces = _ring_lap(track.exterior, half, counter_clockwise=True)
-    for hole in boundary.interiors:
-        ring = shapely.Polygon(hole).buffer(half, join_style='mitre').exterior
+    # The obstacles' keep-outs: each grown by the offset, mitred (the lap's track) and round
+    # (where the passes proper end).
+    mitred = [shapely.Polygon(h).buffer(off, join_style='mitre') for h in boundary.interiors]
+    for grown in mitred:
+        ring = grown.exterior
         lap = _ring_lap(ring, half, counter_clockwise=False)
         pieces.append(Piece(_bezier(pieces[-1].points[-1], _unit(pieces[-1]),
                                     lap[0].points[0], _unit(lap[0], start=True)), False,
@@ -306,20 +337,20 @@ def plan_field(boundary, width_m, angle_rad=None):
     # By default the first pass lies against the longest side (flush with its lap), the
     # last one, which overlaps the headland by what is left over, on the far side.
     angle = default_angle(boundary) if angle_rad is None else float(angle_rad)
-    # The passes' centre lines run over the boundary inset by a width, less half a width
-    # round each obstacle (the boom clears it; the band between is the obstacle's lap,
-    # sprayed already, where the sections close over it).
+    # The passes' centre lines run over the boundary inset by a width, less the offset round
+    # each obstacle (the band there is the obstacle's lap, sprayed already, where the
+    # sections close over it).
     outer = _largest(shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre'))
-    keep_out = shapely.union_all([shapely.Polygon(h).buffer(half) for h in boundary.interiors])
+    keep_out = shapely.union_all([shapely.Polygon(h).buffer(off) for h in boundary.interiors])
     inner = _largest(outer.difference(keep_out))
     # Plan along x in a frame turned by -angle, then turn back.
     origin = (0.0, 0.0)
     turn = (lambda g: affinity.rotate(g, -angle, origin=origin, use_radians=True))
     local, local_outer = turn(inner), turn(outer)
-    # The passes end where their centre meets the keep-out on the headland's track (the
-    # obstacle's hole in it grown by half a width, mitred, unioned with the round keep-out):
-    # the detours between their pieces go round on that ring.
-    track_clear = track.difference(keep_out)
+    # The passes end where their centre meets the lap's track round the obstacle (grown by
+    # the offset, mitred, holding the round keep-out): the detours between their pieces go
+    # round on that ring.
+    track_clear = shapely.Polygon(track.exterior).difference(shapely.union_all(mitred))
     local_track = turn(track_clear)
     _, ymin, _, ymax = local_outer.bounds
     lines, y = [], ymin + half
@@ -481,8 +512,9 @@ def _best_angle(wkb, layout, overlap_pct):
     boundary = shapely.from_wkb(wkb)
     best = None
     for a in pass_angles(boundary):
-        cov = planned_coverage(boundary, plan_field(boundary, layout.width_m, a), layout,
-                               overlap_pct)
+        cov = planned_coverage(boundary, plan_field(boundary, layout.width_m, a,
+                                                    obstacle_offset(layout)),
+                               layout, overlap_pct)
         over = cov.summary()['overlap_pct']
         if best is None or over < best[0] - 1e-9:
             best = (over, a)
@@ -502,9 +534,10 @@ def pass_angle_for(boundary, layout, overlap_pct=OVERLAP_PCT):
 
 def plan_for(boundary, layout, overlap_pct=OVERLAP_PCT, angle_rad=None):
     """The plan (:func:`plan_field`) over ``boundary`` for a boom of ``layout``, the passes at
-    ``angle_rad`` [rad] (None: :func:`pass_angle_for` at ``overlap_pct``)."""
+    ``angle_rad`` [rad] (None: :func:`pass_angle_for` at ``overlap_pct``), the obstacles'
+    laps at the layout's :func:`obstacle_offset`."""
     angle = pass_angle_for(boundary, layout, overlap_pct) if angle_rad is None else angle_rad
-    return plan_field(boundary, layout.width_m, angle)
+    return plan_field(boundary, layout.width_m, angle, obstacle_offset(layout))
 
 
 class FieldDrive:
