@@ -3,7 +3,8 @@ plan (``section_coverage``, the same as ``sprayer-field-run`` paints, without th
 each cell of the field given a place by its distance to the boundary and the obstacles.
 
 ``python -m sprayer_sim.demos.field_cover --field demo --sprayer field_24m [--ideal]
-[--sections auto|manual] [--overlap-pct 70] [--random N [--seed S]] --json``
+[--sections auto|manual] [--overlap-pct 70] [--clearance-m 3] [--random N [--seed S]]
+--json``
 (docs/field-run.md). Places, for a boom of width w, the first that holds:
 
 * ``obstacle``: within 2 w of an obstacle (its lap, and the passes' ends against it);
@@ -27,7 +28,10 @@ every S seconds (default :data:`~sprayer_sim.loops.field_run.IDEAL_STEP_S`; the 
 sections do (on the arc of the last turn rate: the step alone): what each part of the ideal
 takes off the automatic sections' overlap and skip. ``--no-guidance``: the automatic
 sections without the drive's path as their guidance line (the strips ahead on the arc of
-the last turn rate).
+the last turn rate). ``--clearance-m C``: the plan's laps round the obstacles at the nearest
+section edge at least C off them (:func:`~sprayer_sim.scenarios.field_plan.obstacle_offset`,
+default :data:`~sprayer_sim.scenarios.field_plan.OBSTACLE_CLEARANCE_M`): the results with
+the clearance assumed otherwise.
 """
 
 import argparse
@@ -42,7 +46,8 @@ from sprayer_sim.demos.field_run import load_field
 from sprayer_sim.loops.field_run import (FIELD_OVERLAP_PCT, FIELD_RESOLUTION_M,
                                          IDEAL_STEP_S, SECTION_MODES, section_coverage)
 from sprayer_sim.plants.sprayer import known_sprayers, load_sprayer
-from sprayer_sim.scenarios.field_plan import default_angle, obstacle_offset, pass_angle_for
+from sprayer_sim.scenarios.field_plan import (default_angle, OBSTACLE_CLEARANCE_M,
+                                              obstacle_offset, pass_angle_for)
 from sprayer_sim.scenarios.random_fields import random_fields
 
 #: The coverage goal (issue 24): overlap and skip at most these [% of the field], and the
@@ -148,22 +153,24 @@ def meets_goal(overlap_pct, skip_pct, manual_overlap_pct):
 
 def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
                resolution_m=FIELD_RESOLUTION_M, overlap_pct=FIELD_OVERLAP_PCT, ideal=False,
-               ideal_step_s=IDEAL_STEP_S, foresight=True, guidance=True):
+               ideal_step_s=IDEAL_STEP_S, foresight=True, guidance=True, obstacle_m=None):
     """The coverage goal on ``boundary`` for ``spec`` (a SprayerSpec): a dict of the field's
     area_ha, pond (it has an obstacle), overlap_pct and skip_pct (automatic sections),
     manual_overlap_pct, less_pct (the overlap less than the manual sections', %), meets,
     floor_pct (:func:`triangle_floor_m2`, % of the field), by_place (:func:`breakdown`)
     and with ``ideal`` ideal_overlap_pct and ideal_skip_pct (decided every ``ideal_step_s``
     [s], with ``foresight`` on the drive's own path); ``guidance``: the automatic sections
-    with the drive's path as their guidance line."""
+    with the drive's path as their guidance line; ``obstacle_m``: the laps round the
+    obstacles that far off them [m] (None: the layout's :func:`obstacle_offset`)."""
+    off = obstacle_offset(spec.layout) if obstacle_m is None else float(obstacle_m)
     args = (speed_kmh, rate_lha, resolution_m, overlap_pct)
-    angle = pass_angle_for(boundary, spec.layout, overlap_pct)
+    angle = pass_angle_for(boundary, spec.layout, overlap_pct, off)
     width = spec.layout.width_m
     auto = breakdown(boundary, section_coverage(boundary, spec, 'auto', *args,
-                                                guidance=guidance), width, angle)
-    manual = section_coverage(boundary, spec, 'manual', *args).summary()
-    floor = triangle_floor_m2(boundary, width, spec.layout.section_width_m(0), angle,
-                              obstacle_offset(spec.layout))
+                                                guidance=guidance, obstacle_m=off),
+                     width, angle)
+    manual = section_coverage(boundary, spec, 'manual', *args, obstacle_m=off).summary()
+    floor = triangle_floor_m2(boundary, width, spec.layout.section_width_m(0), angle, off)
     out = {'area_ha': boundary.area / 1e4, 'pond': len(boundary.interiors) > 0,
            'overlap_pct': auto['overlap_pct'], 'skip_pct': auto['skip_pct'],
            'manual_overlap_pct': manual['overlap_pct'],
@@ -172,7 +179,8 @@ def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
            'floor_pct': 100.0 * floor / boundary.area}
     if ideal:
         s = section_coverage(boundary, spec, 'auto', *args, step_s=ideal_step_s,
-                             foresight=foresight, guidance=guidance).summary()
+                             foresight=foresight, guidance=guidance,
+                             obstacle_m=off).summary()
         out['ideal_overlap_pct'], out['ideal_skip_pct'] = s['overlap_pct'], s['skip_pct']
     out['by_place'] = auto['by_place']
     return out
@@ -184,7 +192,7 @@ def _random(args, spec):
         rows[name] = field_goal(boundary, spec, args.speed_kmh, args.rate_lha,
                                 args.resolution_m, args.overlap_pct, args.ideal,
                                 args.ideal_step_s, not args.no_foresight,
-                                not args.no_guidance)
+                                not args.no_guidance, args.obstacle_m)
         if not args.json:
             r = rows[name]
             ideal = (f', ideal {r["ideal_overlap_pct"]:.3f} / {r["ideal_skip_pct"]:.3f} %'
@@ -224,6 +232,10 @@ def main(argv=None):
     p.add_argument('--random', type=int, default=0, metavar='N',
                    help='the coverage goal on N made-up fields instead of --field')
     p.add_argument('--seed', type=int, default=0, help='the made-up fields\' seed')
+    p.add_argument('--clearance-m', type=float, default=OBSTACLE_CLEARANCE_M,
+                   help='the vehicle\'s centre at least this off an obstacle [m]: the lap '
+                   'round it at the nearest section edge past it (default '
+                   f'{OBSTACLE_CLEARANCE_M:g})')
     p.add_argument('--json', action='store_true')
     args = p.parse_args(argv)
     try:
@@ -242,6 +254,7 @@ def main(argv=None):
         if args.random < 0:
             raise ValueError(f'--random must be >= 0, got {args.random}')
         spec = load_sprayer(args.sprayer)
+        args.obstacle_m = obstacle_offset(spec.layout, args.clearance_m)
         if args.random:
             return _random(args, spec)
         boundary = load_field(args.field, args.rate_lha)[0]
@@ -252,9 +265,10 @@ def main(argv=None):
         boundary, spec, 'auto' if args.ideal else args.sections, args.speed_kmh,
         args.rate_lha, args.resolution_m, args.overlap_pct,
         step_s=args.ideal_step_s if args.ideal else None,
-        foresight=args.ideal and not args.no_foresight, guidance=not args.no_guidance)
+        foresight=args.ideal and not args.no_foresight, guidance=not args.no_guidance,
+        obstacle_m=args.obstacle_m)
     out = breakdown(boundary, coverage, spec.layout.width_m,
-                    pass_angle_for(boundary, spec.layout, args.overlap_pct))
+                    pass_angle_for(boundary, spec.layout, args.overlap_pct, args.obstacle_m))
     if args.json:
         print(json.dumps(out, indent=1))
         return 0

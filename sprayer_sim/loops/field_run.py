@@ -123,18 +123,20 @@ def guide(core, drive, guidance=True):
 def section_coverage(boundary, sprayer='seed_rig', sections='auto', speed_kmh=12.0,
                      rate_lha=200.0, resolution_m=FIELD_RESOLUTION_M,
                      overlap_pct=FIELD_OVERLAP_PCT, angle_rad=None, step_s=None,
-                     foresight=False, guidance=True):
+                     foresight=False, guidance=True, obstacle_m=None):
     """The coverage the sections paint on the field's plan, without the plant: what
     :func:`run_field` paints (the coverage is the section core's valve model, whatever the
     rate loop does), every :data:`SECTION_PERIOD_S` over the run's control instants when
     ``step_s`` is None; or every ``step_s`` [s], with ``foresight`` each section's strip
     ahead read on the drive's own future path (:func:`ideal_coverage`); ``guidance``: the
-    drive's path is the section control's guidance line (:func:`guide`). Returns the
+    drive's path is the section control's guidance line (:func:`guide`); ``obstacle_m``: the
+    laps round the obstacles that far off them [m] (None: the layout's
+    :func:`~sprayer_sim.scenarios.field_plan.obstacle_offset`). Returns the
     :class:`~sprayer_control.rate.coverage.CoverageMap`."""
     spec = sprayer if isinstance(sprayer, SprayerSpec) else load_sprayer(sprayer)
     layout = spec.layout
-    drive = FieldDrive(plan_for(boundary, layout, overlap_pct, angle_rad), speed_kmh,
-                       layout.count)
+    drive = FieldDrive(plan_for(boundary, layout, overlap_pct, angle_rad, obstacle_m),
+                       speed_kmh, layout.count)
     coverage = CoverageMap.for_boundary(boundary, resolution_m, layout.width_m)
     period = SECTION_PERIOD_S if step_s is None else float(step_s)
     core = SectionControl(layout, coverage, overlap_pct,

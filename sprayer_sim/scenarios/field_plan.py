@@ -508,12 +508,11 @@ def pass_angles(boundary):
 
 
 @functools.lru_cache(maxsize=32)
-def _best_angle(wkb, layout, overlap_pct):
+def _best_angle(wkb, layout, overlap_pct, obstacle_m):
     boundary = shapely.from_wkb(wkb)
     best = None
     for a in pass_angles(boundary):
-        cov = planned_coverage(boundary, plan_field(boundary, layout.width_m, a,
-                                                    obstacle_offset(layout)),
+        cov = planned_coverage(boundary, plan_field(boundary, layout.width_m, a, obstacle_m),
                                layout, overlap_pct)
         over = cov.summary()['overlap_pct']
         if best is None or over < best[0] - 1e-9:
@@ -521,23 +520,27 @@ def _best_angle(wkb, layout, overlap_pct):
     return best[1]
 
 
-def pass_angle_for(boundary, layout, overlap_pct=OVERLAP_PCT):
+def pass_angle_for(boundary, layout, overlap_pct=OVERLAP_PCT, obstacle_m=None):
     """The direction of the passes [rad] (oriented, as :func:`plan_field` takes it) for a
-    boom of ``layout`` (a BoomLayout) and the rule at ``overlap_pct`` [%]: of
+    boom of ``layout`` (a BoomLayout), the obstacles' laps ``obstacle_m`` [m] off them
+    (None: :func:`obstacle_offset`), and the rule at ``overlap_pct`` [%]: of
     :func:`pass_angles`, the one whose plan leaves the least overlap by
     :func:`planned_coverage` (the default's on a tie), as a planner's swath angle is chosen
     by the cost of its plan (Fields2Cover's brute force over the angle): what a section
     cannot avoid is set by the angle the passes cross ground sprayed before at, round the
     obstacles as at the headland, and by where the passes' edges fall on it."""
-    return _best_angle(shapely.to_wkb(boundary), layout, float(overlap_pct))
+    off = obstacle_offset(layout) if obstacle_m is None else float(obstacle_m)
+    return _best_angle(shapely.to_wkb(boundary), layout, float(overlap_pct), off)
 
 
-def plan_for(boundary, layout, overlap_pct=OVERLAP_PCT, angle_rad=None):
+def plan_for(boundary, layout, overlap_pct=OVERLAP_PCT, angle_rad=None, obstacle_m=None):
     """The plan (:func:`plan_field`) over ``boundary`` for a boom of ``layout``, the passes at
     ``angle_rad`` [rad] (None: :func:`pass_angle_for` at ``overlap_pct``), the obstacles'
-    laps at the layout's :func:`obstacle_offset`."""
-    angle = pass_angle_for(boundary, layout, overlap_pct) if angle_rad is None else angle_rad
-    return plan_field(boundary, layout.width_m, angle, obstacle_offset(layout))
+    laps ``obstacle_m`` [m] off them (None: the layout's :func:`obstacle_offset`)."""
+    off = obstacle_offset(layout) if obstacle_m is None else float(obstacle_m)
+    angle = (pass_angle_for(boundary, layout, overlap_pct, off) if angle_rad is None
+             else angle_rad)
+    return plan_field(boundary, layout.width_m, angle, off)
 
 
 class FieldDrive:
