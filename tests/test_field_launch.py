@@ -76,7 +76,7 @@ def test_the_launch_pages_comparisons_hold_against_its_tables(repo):
     cells = row.split('|')
     overlap, skip, volume = (_numbers(re.search(pattern, cells[3]).group(1)) for pattern in (
         r'overlap ([\d. ]+)%', r'skip ([\d. ]+)%', r'counters ([\d. ]+) l'))
-    walls = _numbers(re.search(r'916\.8 s, ([\d. ]+) s', cells[2]).group(1))
+    walls = _numbers(re.search(r'889\.2 s, ([\d. ]+) s', cells[2]).group(1))
 
     ref_overlap, ref_skip, ref_volume, ref_wall = (float(x) for x in re.search(
         r'the graph in one process gave overlap ([\d.]+) %, skip ([\d.]+) %, ([\d.]+) l '

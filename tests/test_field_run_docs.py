@@ -9,7 +9,7 @@ import pytest
 from sprayer_control.rate.farm_files import read_boundary
 from sprayer_sim.demos.field_cover import triangle_floor_m2
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import DEMO_FIELD, pass_angle_for
+from sprayer_sim.scenarios.field_plan import DEMO_FIELD, obstacle_offset, pass_angle_for
 from sprayer_sim.scenarios.random_fields import random_fields
 
 from tests.doc_tables import pipe_table
@@ -46,18 +46,18 @@ def test_the_tables_hold_every_run(page):
         no = rows[(sprayer, 'auto', 'no')]
         for key in ('overlap %', 'skip %', 'ideal overlap %', 'ideal skip %', 'switches'):
             assert auto[key] == no[key]
-        # On the guidance line the automatic sections come within 0.03 points of the ideal's
+        # On the guidance line the automatic sections come within 0.04 points of the ideal's
         # overlap and skip on both fields.
         for r in (auto, check[sprayer]):
             for key in ('overlap %', 'skip %'):
-                assert abs(r[key] - r[f'ideal {key}']) <= 0.03, (sprayer, key)
-    # ... on the demo field under its overlap on both sprayers.
-    for sprayer in SPRAYERS:
-        auto = rows[(sprayer, 'auto', 'yes')]
-        assert auto['overlap %'] < auto['ideal overlap %'], sprayer
+                assert abs(r[key] - r[f'ideal {key}']) <= 0.04, (sprayer, key)
+    # ... on the demo field under its overlap on the seed rig (over it on field_24m).
+    over = {s: rows[(s, 'auto', 'yes')]['overlap %'] < rows[(s, 'auto', 'yes')]['ideal overlap %']
+            for s in SPRAYERS}
+    assert over == {'seed_rig': True, 'field_24m': False}
     flat = ' '.join(page[0].split())
-    assert ('they come within 0.03 points of the ideal\'s overlap and skip on both fields (the '
-            'tables below), on the demo field under its overlap on both sprayers') in flat
+    assert ('they come within 0.04 points of the ideal\'s overlap and skip on both fields (the '
+            'tables below), on the demo field under its overlap on the seed rig') in flat
 
 
 def _meets(r):
@@ -74,13 +74,19 @@ def test_the_goals_sentences(page):
     assert m and tuple(float(v) for v in m.groups()) == (
         demo['field_24m']['overlap %'], demo['field_24m']['skip %'],
         check['field_24m']['overlap %'], check['field_24m']['skip %'])
-    # At overlap_pct 50 the ideal skips beyond the goal; at 70, the table's, within it.
+    # At overlap_pct 50 the ideal and the automatic sections skip more than at 70 (the
+    # table's), within the goal; at 65 a made-up field with a pond skips beyond it, more than
+    # at 70 (the field_24m table's row).
     flat = ' '.join(text.split())
     i50 = _numbers(r"At 50 field_24m's ideal skips ([\d.]+) % of the demo field", flat)[0]
-    assert i50 > 0.5 > demo['field_24m']['ideal skip %']
-    # ... and the automatic sections at 50 close to it, past the goal too.
+    assert 0.5 > i50 > demo['field_24m']['ideal skip %']
     auto50 = _numbers(r'sections switched every 0.1 s skip ([\d.]+) %', flat)[0]
-    assert auto50 > 0.5 and auto50 == pytest.approx(i50, abs=0.03)
+    assert 0.5 > auto50 > demo['field_24m']['skip %']
+    at65, at70 = _numbers(r'at 65 field_24m skips ([\d.]+) % of random 0-5, .*?, against '
+                          r'([\d.]+) % at 70', flat)
+    section = text[text.index('## Fields no test has seen'):]
+    row = next(r for r in pipe_table(section, 'field_24m:') if r['field'] == 'random 0-5 (pond)')
+    assert at65 > 0.5 and at70 == row['skip %'] < 0.5
     assert 'met on both\n  sprayers on both fields' in text and 'at `overlap_pct` 70' in text
     less = {s: 100.0 * (1.0 - demo[s]['overlap %'] / rows[(s, 'manual', 'yes')]['overlap %'])
             for s in SPRAYERS}
@@ -97,14 +103,14 @@ def test_the_goals_sentences(page):
                   text)
     assert m and (float(m[1]), float(m[2])) == (round(gain['seed_rig'], 2),
                                                 round(gain['field_24m'], 2))
-    # Automatic sections: fewer points within ±10 % than manual, switching 2 to 3.5 times as
+    # Automatic sections: fewer points within ±10 % than manual, switching 2 to 4 times as
     # often.
-    assert re.search(r'switch\s+two to three and a half times as\s+often as the manual ones, '
+    assert re.search(r'switch\s+two to four times as\s+often as the manual ones, '
                      r'and land\s+fewer points', text)
     for s in SPRAYERS:
         auto, manual = rows[(s, 'auto', 'yes')], rows[(s, 'manual', 'yes')]
         assert auto['within ±10 %'] < manual['within ±10 %']
-        assert 2.0 <= auto['switches'] / manual['switches'] <= 3.5
+        assert 2.0 <= auto['switches'] / manual['switches'] <= 4.0
     # The operator's whole-boom switches skip less at the corners, the point rows and the
     # pond on field_24m.
     assert 'The operator\'s whole-boom switches skip less there' in text
@@ -128,31 +134,27 @@ def test_the_triangles_4_m_sections_cannot_avoid(page):
     field = read_boundary(DEMO_FIELD).polygon
     spec = load_sprayer('field_24m')
     section_m = spec.layout.section_width_m(0)
-    assert (spec.layout.width_m, section_m) == (24.0, 4.0)
-    # At the direction the run's plan takes (pass_angle_for), the first pass against its side.
-    tri = triangle_floor_m2(field, 24.0, section_m, pass_angle_for(field, spec.layout))
-    m = re.search(r'that is (\d+) m² each of skip and overlap, ([\d.]+) % of the\s+field', text)
+    assert (spec.layout.width_m, section_m, obstacle_offset(spec.layout)) == (24.0, 4.0, 4.0)
+    # At the direction the run's plan takes (pass_angle_for), the first pass against its side,
+    # round the pond lap's band at the plan's offset.
+    tri = triangle_floor_m2(field, 24.0, section_m, pass_angle_for(field, spec.layout), 4.0)
+    m = re.search(r'that is (\d+) m² each of skip and overlap, ([\d.]+) % of the field', text)
     assert m and (int(m[1]), float(m[2])) == (round(tri), round(100.0 * tri / field.area, 2))
-    # At the 50 % rule the plan takes its own direction; its ideal skips more than the
-    # triangles' floor there, and at 70 less.
-    angle50 = pass_angle_for(field, spec.layout, 50.0)
-    at50 = triangle_floor_m2(field, 24.0, section_m, angle50)
-    # The directions the sentences name: the west side's (south, the first pass against it)
-    # at 70 and along the pond's west side (from its north-west corner) at 50.
+    # At the 50 % rule the plan takes the same direction, the west side's (south, the first
+    # pass against it); its ideal skips more than the triangles' floor there, and at 70 less.
     assert math.degrees(pass_angle_for(field, spec.layout)) == pytest.approx(270.0)
-    pond = list(field.interiors[0].coords)
-    west = min(zip(pond[:-1], pond[1:]), key=lambda pq: pq[0][0] + pq[1][0])
-    assert angle50 == pytest.approx(math.atan2(west[1][1] - west[0][1],
-                                               west[1][0] - west[0][0]) % math.tau)
+    assert math.degrees(pass_angle_for(field, spec.layout, 50.0)) == pytest.approx(270.0)
     flat = ' '.join(text.split())
-    floor50, ideal = _numbers(r"where the triangles are ([\d.]+) % of the field each, and "
-                              r"field_24m's ideal skips ([\d.]+) %, more than that floor", flat)
-    assert floor50 == round(100.0 * at50 / field.area, 2) and ideal > floor50 > 0.5
+    assert 'At the 50 % rule `pass_angle_for` runs the passes along the west side too' in flat
+    ideal = _numbers(r"along the west side too, and field_24m's ideal skips ([\d.]+) %, more "
+                     r"than that floor", flat)[0]
+    floor = round(100.0 * tri / field.area, 2)
+    assert ideal > floor
     said = _numbers(r"At 50 field_24m's ideal skips ([\d.]+) % of the demo field", flat)
     assert said == (ideal,)
     assert _numbers(r"at the 50 % rule field_24m's ideal overlaps [\d.]+ % and skips ([\d.]+) % "
                     r"of the demo field, above the triangles' ([\d.]+) % each", flat) == (
-                        ideal, floor50)
+                        ideal, floor)
     row = page[1][('field_24m', 'auto', 'yes')]
     assert row['ideal skip %'] < ideal
     assert _numbers(r"at 70, the default, field_24m's ideal overlaps ([\d.]+) % and skips "
@@ -311,12 +313,13 @@ def test_the_held_out_fields_tables_and_their_verdict(page):
 
 def test_the_chosen_direction_is_not_the_least_floor(page):
     """The floor at the chosen direction (the field_24m table's) against the floor along
-    the longest side (computed from the field): the sentence's figures."""
+    the longest side (computed from the field, the pond lap at the plan's 4 m): the
+    sentence's figures."""
     text = page[0]
     section = text[text.index('## Fields no test has seen'):]
-    row = next(r for r in pipe_table(section, 'field_24m:') if r['field'] == 'random 0-1 (pond)')
-    field = random_fields(2, 0)[1][1]
-    longest = 100.0 * triangle_floor_m2(field, 24.0, 4.0) / field.area
-    said = _numbers(r'random 0-1: ([\d.]+) % against ([\d.]+) % along the\s+longest side',
+    row = next(r for r in pipe_table(section, 'field_24m:') if r['field'] == 'random 0-5 (pond)')
+    field = random_fields(6, 0)[5][1]
+    longest = 100.0 * triangle_floor_m2(field, 24.0, 4.0, obstacle_m=4.0) / field.area
+    said = _numbers(r'random 0-5: ([\d.]+) % against\s+([\d.]+) % along the\s+longest side',
                     section)
     assert said == (row['floor %'], round(longest, 3)) and said[0] > said[1]
