@@ -292,23 +292,38 @@ def test_the_random_fields_tables_and_their_verdict(page):
     assert said == (min(r['overlap %'] for r in seed), max(r['overlap %'] for r in seed))
 
 
-def test_the_held_out_fields_tables_and_their_verdict(page):
-    """Seed 1's fields (the direction's rule never looked at them): each row's `less %` and
-    `met` from its own figures, the verdict's counts from the `met` columns."""
+@pytest.mark.parametrize('seed', [1, 2])
+def test_the_other_seeds_tables_and_their_verdict(page, seed):
+    """Seeds 1 and 2 (seed 2's fields neither the direction's rule nor the obstacle's offset
+    was looked at on): each row's `less %` and `met` from its own figures, the verdict's
+    counts from the `met` columns."""
     text = page[0]
     section = text[text.index('## Fields no test has seen'):]
-    met = {}
+    met, tables = {}, {}
     for sprayer in SPRAYERS:
-        rows = pipe_table(section, f'{sprayer}, seed 1:')
-        assert [r['field'].split(' (')[0] for r in rows] == [f'random 1-{k}' for k in range(8)]
+        rows = pipe_table(section, f'{sprayer}, seed {seed}:')
+        names = [f'random {seed}-{k}' for k in range(8)]
+        assert [r['field'].split(' (')[0] for r in rows] == names
         for r in rows:
             assert r['less %'] == round(100.0 * (1.0 - r['overlap %'] / r['manual overlap %']))
             meets = r['overlap %'] <= 2.0 and r['skip %'] <= 0.5 and r['less %'] >= 60.0
             assert (r['met'] == 'yes') == meets, (sprayer, r['field'])
         met[sprayer] = sum(r['met'] == 'yes' for r in rows)
-    said = _numbers(r'On the 8 fields of seed 1 seed_rig meets the goal on (\d) and field_24m '
-                    r'on (\d)', ' '.join(text.split()))
+        tables[sprayer] = {r['field']: r for r in rows}
+    flat = ' '.join(text.split())
+    said = _numbers(rf'On the 8 fields of seed {seed} seed_rig meets the goal on (\d) and '
+                    r'field_24m on (\d)', flat)
     assert said == (met['seed_rig'], met['field_24m'])
+    if seed == 2:
+        # The one field_24m misses, its ideal too; the seed rig's on it.
+        w, r = tables['field_24m']['random 2-3 (pond)'], tables['seed_rig']['random 2-3 (pond)']
+        said = _numbers(r'random 2-3, with a pond, overlaps ([\d.]+) % and skips ([\d.]+) %, '
+                        r'and its ideal section control ([\d.]+) % and ([\d.]+) %', flat)
+        assert said == (w['overlap %'], w['skip %'], w['ideal overlap %'], w['ideal skip %'])
+        assert w['met'] == 'no' and w['ideal overlap %'] > 2.0
+        said = _numbers(r"There the seed rig's automatic sections overlap ([\d.]+) % and skip "
+                        r'([\d.]+) %, its ideal ([\d.]+) % and ([\d.]+) %', flat)
+        assert said == (r['overlap %'], r['skip %'], r['ideal overlap %'], r['ideal skip %'])
 
 
 def test_the_chosen_direction_is_not_the_least_floor(page):
