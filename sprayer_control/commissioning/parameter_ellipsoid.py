@@ -272,8 +272,9 @@ def _responses(ell, psf, w):
 
 def _with_cuts(r0, t, k, offsets, nn, rank):
     """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
-    the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (...)), t = N x0 (..., J),
-    k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,). With the cuts S active the
+    the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (m,)), t = N x0 (m, J),
+    k(i) = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ at the points i (an index array into m: shape (len(i),
+    J, J); asked only where x0 misses a cut), e = offsets (J,). With the cuts S active the
     solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``, δ = e_S - t_S,
     and ``N x = t + k_·S k_SS⁻¹ δ``; with the cuts of a pair alone the smallest is the
     least of x0, each cut active alone and both active that meets the pair (a convex
@@ -289,12 +290,12 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
     if not j:
         return r0
     tol = 1e-9 * (1.0 + np.abs(offsets))
-    met = t >= offsets - tol                                            # (..., J)
+    met = t >= offsets - tol                                            # (m, J)
     feasible = np.all(met, axis=-1)
     out = np.where(feasible, r0, np.inf)
     # Where the free solution meets the cuts it is the minimum.
-    where = np.nonzero(~feasible)
-    r0, t, k, met = r0[where], t[where], k[where], met[where]
+    where = np.flatnonzero(~feasible)
+    r0, t, k, met = r0[where], t[where], k(where), met[where]
     norm = np.sqrt(np.diag(nn))
     with np.errstate(divide='ignore', invalid='ignore'):
         d = (offsets - t) / norm                                        # (m, J)
@@ -308,7 +309,9 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
         moved_met = moved >= offsets - tol
         alone = np.where(one_ok[:, 0], r1[:, 0], np.inf)
         best = alone if j == 1 else np.full(r0.shape, -np.inf)
-        upper = best.copy() if j == 1 else np.full(r0.shape, np.inf)
+        # The points of the whole problem: a cut active alone that meets every cut, ...
+        upper = best.copy() if j == 1 else np.min(
+            np.where(np.all(moved_met, axis=-1), r1, np.inf), axis=-1)
         for a, b in itertools.combinations(range(j), 2):
             det = diag[:, a] * diag[:, b] - kn[:, a, b] ** 2
             ok = (rank >= 2) & one_ok[:, a] & (det > 1e-9)
@@ -321,28 +324,29 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
             pair = np.minimum(pair, np.where(moved_met[:, b, a], r1[:, b], np.inf))
             pair = np.minimum(pair, both)
             best = np.maximum(best, pair)
-            # The same candidates that meet every cut: points of the whole problem.
-            moved_ab = t + (np.einsum('mj,m->mj', k[:, :, a], wa / norm[a])
-                            + np.einsum('mj,m->mj', k[:, :, b], wb / norm[b]))
-            up = np.where(np.all(moved_met[:, a], axis=-1), r1[:, a], np.inf)
-            up = np.minimum(up, np.where(np.all(moved_met[:, b], axis=-1), r1[:, b], np.inf))
-            up = np.minimum(up, np.where(np.all(moved_ab >= offsets - tol, axis=-1), both,
-                                         np.inf))
-            upper = np.minimum(upper, up)
+            # ... or a pair active that meets every cut, looked at where it would be
+            # the smallest so far.
+            lower = np.flatnonzero(~(both >= upper))
+            moved_ab = t[lower] + (k[lower, :, a] * (wa[lower] / norm[a])[:, None]
+                                   + k[lower, :, b] * (wb[lower] / norm[b])[:, None])
+            upper[lower] = np.minimum(upper[lower], np.where(
+                np.all(moved_ab >= offsets - tol, axis=-1), both[lower], np.inf))
         # Where no point with at most two cuts active reaches the pairs' bound, more are
         # active at the minimum: the larger active sets there.
         open_ = np.nonzero(upper > best * (1.0 + 1e-9) + 1e-300)[0]
+        if open_.size:
+            kn_o, d_o, r0_o, t_o, k_o = kn[open_], d[open_], r0[open_], t[open_], k[open_]
         for size in range(3, min(j, rank) + 1):
             if not open_.size:
                 break
             for act in itertools.combinations(range(j), size):
                 act = list(act)
-                kss = kn[open_][:, act][:, :, act]
+                kss = kn_o[:, act][:, :, act]
                 ok = np.linalg.det(kss) > 1e-9 ** (size - 1)
                 safe = np.where(ok[:, None, None], kss, np.eye(size))
-                wv = np.linalg.solve(safe, d[open_][:, act, None])[..., 0]
-                r2 = r0[open_] + np.sum(d[open_][:, act] * wv, axis=-1)
-                mv = t[open_] + np.einsum('mja,ma->mj', k[open_][:, :, act], wv / norm[act])
+                wv = np.linalg.solve(safe, d_o[:, act, None])[..., 0]
+                r2 = r0_o + np.sum(d_o[:, act] * wv, axis=-1)
+                mv = t_o + np.einsum('mja,ma->mj', k_o[:, :, act], wv / norm[act])
                 ok &= np.all(mv >= offsets - tol, axis=-1)
                 upper[open_] = np.where(ok & (r2 < upper[open_]), r2, upper[open_])
     out[where] = upper
@@ -366,27 +370,38 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
     qr, qi = hr @ normals.T, hi @ normals.T                             # (n, k, J)
     det = a * c - b * b
     s = a + c
+    rank = dnum.shape[-1]
+    r2 = np.empty(det.shape)
+    # R Rᵀ of full rank, and of rank one (h's parts parallel, as at 0 and Nyquist).
+    full = det > 1e-12 * s * s
     with np.errstate(divide='ignore', invalid='ignore'):
+        gr_, gi_, a_, b_, c_, det_ = gr[full], gi[full], a[full], b[full], c[full], det[full]
+        qr_, qi_ = qr[full], qi[full]
         # rhs = -g0; (RRᵀ)⁻¹ = [[c, -b], [-b, a]] / det.
-        wr, wi = -(c * gr - b * gi) / det, -(a * gi - b * gr) / det
-        r0 = -(gr * wr + gi * wi)
-        t = qr * wr[..., None] + qi * wi[..., None]
-        vr = (c[..., None] * qr - b[..., None] * qi) / det[..., None]
-        vi = (a[..., None] * qi - b[..., None] * qr) / det[..., None]
-        k = nn - (qr[..., :, None] * vr[..., None, :] + qi[..., :, None] * vi[..., None, :])
-        rank = dnum.shape[-1]
-        full = _with_cuts(r0, t, k, offsets, nn, rank - 2)
-        # R Rᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation
-        # u_r Re + u_i Im, if the other holds already.
-        u_r, u_i = np.sqrt(a / s), np.where(b < 0.0, -1.0, 1.0) * np.sqrt(c / s)
-        rhs1 = -(gr * u_r + gi * u_i)
-        q1 = u_r[..., None] * qr + u_i[..., None] * qi
-        t1 = q1 * (rhs1 / s)[..., None]
-        k1 = nn - q1[..., :, None] * q1[..., None, :] / s[..., None, None]
-        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets, nn, rank - 1)
-        across = np.abs(gr * u_i - gi * u_r)
-    one = np.where(across <= 1e-9 * (np.abs(g0) + 1e-300), one, np.inf)
-    r2 = np.where(~(det > 1e-12 * s * s), one, full)
+        wr, wi = -(c_ * gr_ - b_ * gi_) / det_, -(a_ * gi_ - b_ * gr_) / det_
+        r0 = -(gr_ * wr + gi_ * wi)
+        t = qr_ * wr[..., None] + qi_ * wi[..., None]
+
+        def k(i):
+            vr = (c_[i, None] * qr_[i] - b_[i, None] * qi_[i]) / det_[i, None]
+            vi = (a_[i, None] * qi_[i] - b_[i, None] * qr_[i]) / det_[i, None]
+            return nn - (qr_[i, :, None] * vr[:, None, :] + qi_[i, :, None] * vi[:, None, :])
+        r2[full] = _with_cuts(r0, t, k, offsets, nn, rank - 2)
+        one = ~full
+        if np.any(one):
+            # The one equation u_r Re + u_i Im, if the other holds already.
+            gr_, gi_, a_, b_, c_, s_ = gr[one], gi[one], a[one], b[one], c[one], s[one]
+            u_r, u_i = np.sqrt(a_ / s_), np.where(b_ < 0.0, -1.0, 1.0) * np.sqrt(c_ / s_)
+            rhs1 = -(gr_ * u_r + gi_ * u_i)
+            q1 = u_r[:, None] * qr[one] + u_i[:, None] * qi[one]
+            t1 = q1 * (rhs1 / s_)[:, None]
+
+            def k1(i):
+                return nn - q1[i, :, None] * q1[i, None, :] / s_[i, None, None]
+            across = np.abs(gr_ * u_i - gi_ * u_r)
+            r2[one] = np.where(across <= 1e-9 * (np.abs(g0[one]) + 1e-300),
+                               _with_cuts(rhs1 * rhs1 / s_, t1, k1, offsets, nn, rank - 1),
+                               np.inf)
     r2 = np.where(np.isnan(r2), np.inf, r2)
     return np.sqrt(np.maximum(r2, 0.0))
 
