@@ -273,69 +273,94 @@ def _responses(ell, psf, w):
 def _with_cuts(r0, t, k, offsets, nn, rank):
     """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
     the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (m,)), t = N x0 (m, J),
-    k(i) = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ at the points i (an index array into m: shape (len(i),
-    J, J); asked only where x0 misses a cut), e = offsets (J,). With the cuts S active the
-    solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``, δ = e_S - t_S,
-    and ``N x = t + k_·S k_SS⁻¹ δ``; with the cuts of a pair alone the smallest is the
-    least of x0, each cut active alone and both active that meets the pair (a convex
-    problem: it is one of them). The minimum over all the cuts is at least each pair's
-    (fewer cuts), and is the largest of them when at most two cuts are active at the
-    solution (a pair that holds them has the same solution), which a point with at most
-    two active that meets every cut then reaches; where none does, more are active, and
-    the larger active sets are solved there alone (up to ``rank`` at once). ``rank``: the
-    free dimensions of x (no pair is active with fewer than 2). nn = N Nᵀ (J, J) scales
-    the test of a degenerate k_SS (a cut the equations fix, as A(-1) at Nyquist: it is met
-    by every solution or by none, and is no active set)."""
+    e = offsets (J,), and K = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ, asked only where x0 misses a cut:
+    ``k(i)`` (i an index array into m) returns ``entries(sel, rows, cols)``, K at the
+    points ``i[sel]`` (sel shape (q,)) in the rows and columns of the cut indices ``rows``
+    and ``cols`` (shapes (q or 1, R) and (q or 1, C)): shape (q, R, C). With the cuts S
+    active the solution is x0 moved by the Schur complement: ``r0 + δᵀ K_SS⁻¹ δ``,
+    δ = e_S - t_S, and ``N x = t + K_·S K_SS⁻¹ δ``; with the cuts of a pair alone the
+    smallest is the least of x0, each cut active alone and both active that meets the pair
+    (a convex problem: it is one of them). The minimum over all the cuts is at least each
+    pair's (fewer cuts), and is the largest of them when at most two cuts are active at
+    the solution (a pair that holds them has the same solution), which a point with at
+    most two active that meets every cut then reaches; where none does, more are active,
+    and the larger active sets are solved there alone (up to ``rank`` at once). ``rank``:
+    the free dimensions of x (no pair is active with fewer than 2). nn = N Nᵀ (J, J)
+    scales the test of a degenerate K_SS (a cut the equations fix, as A(-1) at Nyquist: it
+    is met by every solution or by none, and is no active set). A candidate point is
+    tested against every cut only where it would be the smallest so far and meets the cut
+    x0 misses most."""
     j = offsets.size
     if not j:
         return r0
     tol = 1e-9 * (1.0 + np.abs(offsets))
-    met = t >= offsets - tol                                            # (m, J)
+    floor = offsets - tol
+    met = t >= floor                                                    # (m, J)
     feasible = np.all(met, axis=-1)
     out = np.where(feasible, r0, np.inf)
     # Where the free solution meets the cuts it is the minimum.
     where = np.flatnonzero(~feasible)
-    r0, t, k, met = r0[where], t[where], k(where), met[where]
+    r0, t, met, entries = r0[where], t[where], met[where], k(where)
+    points, every = np.arange(r0.size), np.arange(j)[None, :]
     norm = np.sqrt(np.diag(nn))
     with np.errstate(divide='ignore', invalid='ignore'):
         d = (offsets - t) / norm                                        # (m, J)
-        kn = k / (norm[:, None] * norm[None, :])
-        diag = np.diagonal(kn, axis1=-2, axis2=-1)                      # (m, J)
+        diag = np.stack([entries(None, every[:, i:i + 1], every[:, i:i + 1])[:, 0, 0]
+                         for i in range(j)], axis=-1) / (norm * norm)
         one_ok = (diag > 1e-9) & (rank >= 1)
         w = d / np.where(one_ok, diag, 1.0)
         r1 = np.where(one_ok, r0[:, None] + d * w, np.inf)              # (m, J)
-        # moved[..., i, l]: cut l's value with cut i active alone.
-        moved = t[:, None, :] + k * (w / norm)[:, :, None]
-        moved_met = moved >= offsets - tol
         alone = np.where(one_ok[:, 0], r1[:, 0], np.inf)
         best = alone if j == 1 else np.full(r0.shape, -np.inf)
+        upper = best.copy() if j == 1 else np.full(r0.shape, np.inf)
+        # The cut x0 misses most, each candidate's value on it, and K's entries there.
+        v = np.argmax(d, axis=-1)
+        t_v, floor_v = t[points, v], floor[v]
+        k_to_v = entries(None, every, v[:, None])[:, :, 0]            # K_iv, (m, J)
+        k_from_v = entries(None, v[:, None], every)[:, 0, :]          # K_vi, (m, J)
+
+        def lowest(value, moved_v, moved):
+            # upper lowered to value where the candidate meets every cut; moved(i):
+            # its N x at the points i, shape (len(i), J).
+            lower = np.flatnonzero(~(value >= upper) & (moved_v >= floor_v))
+            upper[lower] = np.minimum(upper[lower], np.where(
+                np.all(moved(lower) >= floor, axis=-1), value[lower], np.inf))
         # The points of the whole problem: a cut active alone that meets every cut, ...
-        upper = best.copy() if j == 1 else np.min(
-            np.where(np.all(moved_met, axis=-1), r1, np.inf), axis=-1)
+        for i in range(j) if j > 1 else ():
+            lowest(r1[:, i], t_v + k_to_v[:, i] * (w[:, i] / norm[i]),
+                   lambda p: t[p] + entries(p, every[:, i:i + 1], every)[:, 0, :]
+                   * (w[p, i] / norm[i])[:, None])
         for a, b in itertools.combinations(range(j), 2):
-            det = diag[:, a] * diag[:, b] - kn[:, a, b] ** 2
+            kab = entries(None, every[:, [a, b]], every[:, [a, b]])
+            kn_ab = kab[:, 0, 1] / (norm[a] * norm[b])
+            det = diag[:, a] * diag[:, b] - kn_ab ** 2
             ok = (rank >= 2) & one_ok[:, a] & (det > 1e-9)
             det = np.where(ok, det, 1.0)
-            wa = (diag[:, b] * d[:, a] - kn[:, a, b] * d[:, b]) / det
-            wb = (diag[:, a] * d[:, b] - kn[:, a, b] * d[:, a]) / det
+            wa = (diag[:, b] * d[:, a] - kn_ab * d[:, b]) / det
+            wb = (diag[:, a] * d[:, b] - kn_ab * d[:, a]) / det
             both = np.where(ok, r0 + d[:, a] * wa + d[:, b] * wb, np.inf)
+            # The pair's own minimum: x0, a cut active alone that meets the other, both.
             pair = np.where(met[:, a] & met[:, b], r0, np.inf)
-            pair = np.minimum(pair, np.where(moved_met[:, a, b], r1[:, a], np.inf))
-            pair = np.minimum(pair, np.where(moved_met[:, b, a], r1[:, b], np.inf))
+            pair = np.minimum(pair, np.where(
+                t[:, b] + kab[:, 0, 1] * (w[:, a] / norm[a]) >= floor[b], r1[:, a], np.inf))
+            pair = np.minimum(pair, np.where(
+                t[:, a] + kab[:, 1, 0] * (w[:, b] / norm[b]) >= floor[a], r1[:, b], np.inf))
             pair = np.minimum(pair, both)
             best = np.maximum(best, pair)
-            # ... or a pair active that meets every cut, looked at where it would be
-            # the smallest so far.
-            lower = np.flatnonzero(~(both >= upper))
-            moved_ab = t[lower] + (k[lower, :, a] * (wa[lower] / norm[a])[:, None]
-                                   + k[lower, :, b] * (wb[lower] / norm[b])[:, None])
-            upper[lower] = np.minimum(upper[lower], np.where(
-                np.all(moved_ab >= offsets - tol, axis=-1), both[lower], np.inf))
+            # ... or a pair active that meets every cut.
+            lowest(both, t_v + (k_from_v[:, a] * (wa / norm[a])
+                                + k_from_v[:, b] * (wb / norm[b])),
+                   lambda p: t[p] + (entries(p, every, every[:, a:a + 1])[:, :, 0]
+                                     * (wa[p] / norm[a])[:, None]
+                                     + entries(p, every, every[:, b:b + 1])[:, :, 0]
+                                     * (wb[p] / norm[b])[:, None]))
         # Where no point with at most two cuts active reaches the pairs' bound, more are
         # active at the minimum: the larger active sets there.
         open_ = np.nonzero(upper > best * (1.0 + 1e-9) + 1e-300)[0]
         if open_.size:
-            kn_o, d_o, r0_o, t_o, k_o = kn[open_], d[open_], r0[open_], t[open_], k[open_]
+            k_o = entries(open_, every, every)
+            kn_o = k_o / (norm[:, None] * norm[None, :])
+            d_o, r0_o, t_o = d[open_], r0[open_], t[open_]
         for size in range(3, min(j, rank) + 1):
             if not open_.size:
                 break
@@ -347,10 +372,17 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
                 wv = np.linalg.solve(safe, d_o[:, act, None])[..., 0]
                 r2 = r0_o + np.sum(d_o[:, act] * wv, axis=-1)
                 mv = t_o + np.einsum('mja,ma->mj', k_o[:, :, act], wv / norm[act])
-                ok &= np.all(mv >= offsets - tol, axis=-1)
+                ok &= np.all(mv >= floor, axis=-1)
                 upper[open_] = np.where(ok & (r2 < upper[open_]), r2, upper[open_])
     out[where] = upper
     return out
+
+
+def _at(x, sel, cut):
+    """x[sel] (all the rows when sel is None) at the columns ``cut`` (shape (len(sel) or 1,
+    C)): shape (len(sel), C)."""
+    x = x if sel is None else x[sel]
+    return x[:, cut[0]] if cut.shape[0] == 1 else np.take_along_axis(x, cut, axis=1)
 
 
 def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
@@ -383,9 +415,16 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
         t = qr_ * wr[..., None] + qi_ * wi[..., None]
 
         def k(i):
-            vr = (c_[i, None] * qr_[i] - b_[i, None] * qi_[i]) / det_[i, None]
-            vi = (a_[i, None] * qi_[i] - b_[i, None] * qr_[i]) / det_[i, None]
-            return nn - (qr_[i, :, None] * vr[:, None, :] + qi_[i, :, None] * vi[:, None, :])
+            # K = N Nᵀ - (Re q) vrᵀ - (Im q) viᵀ, v = (R Rᵀ)⁻¹ R Nᵀ's parts.
+            pr, pi = qr_[i], qi_[i]
+            vr = (c_[i, None] * pr - b_[i, None] * pi) / det_[i, None]
+            vi = (a_[i, None] * pi - b_[i, None] * pr) / det_[i, None]
+
+            def entries(sel, rows, cols):
+                return nn[rows[:, :, None], cols[:, None, :]] - (
+                    _at(pr, sel, rows)[:, :, None] * _at(vr, sel, cols)[:, None, :]
+                    + _at(pi, sel, rows)[:, :, None] * _at(vi, sel, cols)[:, None, :])
+            return entries
         r2[full] = _with_cuts(r0, t, k, offsets, nn, rank - 2)
         one = ~full
         if np.any(one):
@@ -397,7 +436,13 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
             t1 = q1 * (rhs1 / s_)[:, None]
 
             def k1(i):
-                return nn - q1[i, :, None] * q1[i, None, :] / s_[i, None, None]
+                q, s_i = q1[i], s_[i]
+
+                def entries(sel, rows, cols):
+                    return nn[rows[:, :, None], cols[:, None, :]] - (
+                        _at(q, sel, rows)[:, :, None] * _at(q, sel, cols)[:, None, :]
+                        / (s_i if sel is None else s_i[sel])[:, None, None])
+                return entries
             across = np.abs(gr_ * u_i - gi_ * u_r)
             r2[one] = np.where(across <= 1e-9 * (np.abs(g0[one]) + 1e-300),
                                _with_cuts(rhs1 * rhs1 / s_, t1, k1, offsets, nn, rank - 1),
