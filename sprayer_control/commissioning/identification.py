@@ -319,16 +319,16 @@ def _fir(b, x):
     return np.convolve(b, x)[:x.size]
 
 
-def _levenberg_marquardt(residuals, x0, jacobian):
+def _levenberg_marquardt(residuals, x0, jacobian, maxfev=MAX_EVALUATIONS, gtol=1e-8):
     """MINPACK's lmder from ``x0`` (``residuals(x)``, ``jacobian(x)``: shapes (m,) and (m,
-    x.size)) with the tolerances above: least_squares(method='lm', x_scale='jac') calls the
-    same routine with the same arguments, and adds its wrappers' cost to every evaluation.
-    full_output: a search that spends its budget ends where it got, without a warning.
-    Fewer residuals than unknowns is a ValueError, as least_squares raises it."""
+    x.size)) with the tolerances above (``maxfev`` evaluations at most; ``gtol`` 0: no test
+    on the gradient): least_squares(method='lm', x_scale='jac') calls the same routine with
+    the same arguments, and adds its wrappers' cost to every evaluation. full_output: a
+    search that spends its budget ends where it got, without a warning. Fewer residuals
+    than unknowns is a ValueError, as least_squares raises it."""
     try:
         return leastsq(residuals, np.asarray(x0, float), Dfun=jacobian, full_output=True,
-                       ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE, gtol=1e-8,
-                       maxfev=MAX_EVALUATIONS)[0]
+                       ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE, gtol=gtol, maxfev=maxfev)[0]
     except TypeError as exc:            # leastsq's "Improper input"
         raise ValueError(str(exc)) from exc
 
@@ -394,6 +394,30 @@ def _jacobian(x, y, u, s, e=None, lags=None):
     zi[:, len(cols):] = np.eye(s.nc)
     return lfilter([1.0], c, np.column_stack(cols + [np.zeros((e.size, s.nc))]), axis=0,
                    zi=zi)[0]
+
+
+def _search_errors(point, y, u, s, columns=None, lags=None):
+    """(residuals(v), jacobian(v)) of a search over v: the one-step errors of structure
+    ``s`` at the parameter vector ``point(v)`` ([a1.., beta.., c1.., zi..]) and their
+    Jacobian in v, ``columns(J, v)`` of J = d e / d point (J itself when None); ``lags``:
+    :func:`_lags` of the record. MINPACK asks for the Jacobian where it has just evaluated
+    the errors: there point(v) and the errors are those it has (the same floats)."""
+    last = {}
+
+    def residuals(v):
+        v = np.array(v, float)
+        x = point(v)
+        last.update(v=v, x=x, e=_residuals(x, y, u, s))
+        return last['e']
+
+    def jacobian(v):
+        if np.array_equal(v, last.get('v')):
+            x, e = last['x'], last['e']
+        else:
+            x, e = point(np.array(v, float)), None
+        j = _jacobian(x, y, u, s, e, lags)
+        return j if columns is None else columns(j, v)
+    return residuals, jacobian
 
 
 def _stable(c):
@@ -539,15 +563,10 @@ def _fit_output_error(y, u, s, theta, duty0):
     def full(x):
         return np.concatenate([x[:na], x[na:na + nb], x[:na], x[na + nb:]])
 
-    def residuals(x):
-        return _residuals(full(x), y, u, s)
-
-    lags = _lags(y, u, s)
-
-    def jacobian(x):
-        j = _jacobian(full(x), y, u, s, lags=lags)
+    def tied(j, x):
         return np.column_stack([j[:, :na] + j[:, na + nb:2 * na + nb], j[:, na:na + nb],
                                 j[:, 2 * na + nb:]])
+    residuals, jacobian = _search_errors(full, y, u, s, tied, _lags(y, u, s))
     start = theta
     for _ in range(2):
         iv = _instrumental(y, u, s, start)
@@ -602,14 +621,9 @@ def _fit_box_jenkins(y, u, s, theta, duty0):
             cols.append(0.5 * (_box_jenkins_map(x[:p] + h, s) - _box_jenkins_map(x[:p] - h, s)))
         return np.column_stack(cols)
 
-    def residuals(x):
-        return _residuals(full(x), y, u, q)
-
-    lags = _lags(y, u, q)
-
-    def jacobian(x):
-        j = _jacobian(full(x), y, u, q, lags=lags)
+    def mapped(j, x):
         return np.column_stack([j[:, :q.parameters] @ derivative(x), j[:, q.parameters:]])
+    residuals, jacobian = _search_errors(full, y, u, q, mapped, _lags(y, u, q))
     x0 = np.concatenate([oe.a[1:], oe.beta, np.zeros(s.nc + s.nd), np.zeros(q.nc)])
     with np.errstate(all='ignore'):
         x = _levenberg_marquardt(residuals, x0, jacobian)
@@ -633,17 +647,8 @@ def _lm(y, u, s, x0, invertible):
     C's roots reflected inside the circle at every step (:func:`_invertible`). Returns
     (x with C reflected inside, the cost of that predictor, whether the search ended with
     a root of C outside the circle)."""
-    last, lags = {}, _lags(y, u, s)
     score = (lambda x: _invertible(x, s)) if invertible else (lambda x: x)
-
-    def residuals(x):
-        last['x'], last['e'] = x.copy(), _residuals(score(x), y, u, s)
-        return last['e']
-
-    def jacobian(x):
-        # Levenberg-Marquardt asks for the Jacobian where it has just evaluated e.
-        fresh = np.array_equal(x, last.get('x'))
-        return _jacobian(score(x), y, u, s, last['e'] if fresh else None, lags)
+    residuals, jacobian = _search_errors(score, y, u, s, lags=_lags(y, u, s))
     with np.errstate(all='ignore'):
         raw = _levenberg_marquardt(residuals, x0, jacobian)
         x = _invertible(raw, s)
@@ -709,16 +714,16 @@ def _differenced_start(y, u, s):
         c[:na + 2] = _tied_c(np.concatenate([[1.0], x[:na]]))
         return np.concatenate([x[:na + nb], c[1:], x[na + nb:]])
 
-    def jacobian(x):
+    def tied(j, x):
         # d c_j / d a'_i = 1 for j = i, -1 for j = i + 1 (c = a' (1 - z^-1)).
-        j = _jacobian(full(x), y, u, s)
         k = na + nb
         cols = [j[:, i] + j[:, k + i] - (j[:, k + i + 1] if i + 1 < nc else 0.0)
                 for i in range(na)]
         return np.column_stack(cols + [j[:, na:k], j[:, k + nc:]])
     x0 = np.concatenate([best[1][1:], best[2], np.zeros(nc)])
+    residuals, jacobian = _search_errors(full, y, u, s, tied, _lags(y, u, s))
     with np.errstate(all='ignore'):
-        x = full(_levenberg_marquardt(lambda x: _residuals(full(x), y, u, s), x0, jacobian))
+        x = full(_levenberg_marquardt(residuals, x0, jacobian))
     c = np.concatenate([[1.0], x[na + nb:s.parameters]])
     x[na + nb:s.parameters] = (c * DIFFERENCED_START_PULL ** np.arange(nc + 1))[1:]
     x[s.parameters:] = 0.0
@@ -1083,6 +1088,8 @@ def plant_ellipsoid(ident, level=PLANT_SET_LEVEL):
 #: Levenberg-Marquardt's budget of residual evaluations for the noise model of one plant
 #: (:class:`RecordLikelihood`).
 PROFILE_EVALUATIONS = 200
+#: Profiles a :class:`RecordLikelihood` keeps (the last ones asked for).
+PROFILES_KEPT = 32
 
 
 @dataclass(frozen=True)
@@ -1111,6 +1118,9 @@ class RecordLikelihood:
     start: np.ndarray = field(repr=False)
     scale: float = 1.0
     cost: float = np.inf
+    # The last profiles, by θ's bytes: the check's record cut asks for the gradient where
+    # its search along the segment has just profiled the plant.
+    profiles: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def of(cls, fit, y, u, scale=1.0):
@@ -1137,21 +1147,17 @@ class RecordLikelihood:
         and V(θ̂) is the log ratio's zero."""
         s, p = self.structure, basis.shape[1]
         first = s.na + s.nb + (s.nc if s.output_error else 0)
-        lags = _lags(self.y, self.u, s)
 
         def full(v):
             return _invertible(self._full(theta + basis @ v[:p], v[p:]), s)
 
-        def residuals(v):
-            return _residuals(full(v), self.y, self.u, s)
-
-        def jacobian(v):
-            j = _jacobian(full(v), self.y, self.u, s, lags=lags)
+        def columns(j, v):
             return np.column_stack([self._theta_columns(j) @ basis, j[:, first:]])
+        residuals, jacobian = _search_errors(full, self.y, self.u, s, columns,
+                                             _lags(self.y, self.u, s))
         v0 = np.concatenate([np.zeros(p), self.start])
         with np.errstate(all='ignore'):
-            v = leastsq(residuals, v0, Dfun=jacobian, ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE,
-                        maxfev=PROFILE_EVALUATIONS, full_output=True)[0]
+            v = _levenberg_marquardt(residuals, v0, jacobian, PROFILE_EVALUATIONS, gtol=0.0)
             e = residuals(v)
         found = float(e @ e)
         here = self.profile(theta)[0]
@@ -1178,7 +1184,17 @@ class RecordLikelihood:
         estimate's and, when C can hold it, C = A pulled inside, white meter noise's), the
         one-step errors, shape (N,), and the whole parameter vector [a.., beta.., c..,
         zi..] (C inside the unit circle)."""
-        s, theta = self.structure, np.asarray(theta, float)
+        theta = np.asarray(theta, float)
+        key = theta.tobytes()
+        if key not in self.profiles:
+            while len(self.profiles) >= PROFILES_KEPT:
+                del self.profiles[next(iter(self.profiles))]
+            self.profiles[key] = self._profile(theta.copy())
+        v, e, x = self.profiles[key]
+        return v, None if e is None else e.copy(), None if x is None else x.copy()
+
+    def _profile(self, theta):
+        s = self.structure
         if s.nc == 0:
             e = _residuals(theta, self.y, self.u, s)
             return float(e @ e), e, theta
@@ -1192,21 +1208,15 @@ class RecordLikelihood:
         # The noise model's columns of the Jacobian: C's and the initial state's (the
         # state's alone when C is A's).
         first = s.na + s.nb + (s.nc if s.output_error else 0)
-        lags = _lags(self.y, self.u, s)
         best = (np.inf, None, None)
-
-        def residuals(z):
-            return _residuals(_invertible(self._full(theta, z), s), self.y, self.u, s)
-
-        def jacobian(z):
-            return _jacobian(_invertible(self._full(theta, z), s), self.y, self.u, s,
-                             lags=lags)[:, first:]
+        residuals, jacobian = _search_errors(
+            lambda z: _invertible(self._full(theta, z), s), self.y, self.u, s,
+            lambda j, z: j[:, first:], _lags(self.y, self.u, s))
         for z0 in starts:
             # Scored with C's roots reflected inside: the predictor that runs (_lm).
             with np.errstate(all='ignore'):
-                z = leastsq(residuals, np.asarray(z0, float), Dfun=jacobian,
-                            ftol=FIT_TOLERANCE, xtol=FIT_TOLERANCE,
-                            maxfev=PROFILE_EVALUATIONS, full_output=True)[0]
+                z = _levenberg_marquardt(residuals, z0, jacobian, PROFILE_EVALUATIONS,
+                                         gtol=0.0)
             for found in (z, z0):
                 with np.errstate(all='ignore'):
                     x = _invertible(self._full(theta, found), s)
