@@ -385,9 +385,57 @@ def _at(x, sel, cut):
     return x[:, cut[0]] if cut.shape[0] == 1 else np.take_along_axis(x, cut, axis=1)
 
 
-def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
+#: The lower bound of a point :func:`_row_least` leaves unsolved is above what its row
+#: reaches by this fraction of it, at least (the bound and the solution are rounded).
+BOUND_MARGIN = 1e-6
+
+
+def _row_least(r0, t, k, offsets, nn, rank, rows, reached):
+    """:func:`_with_cuts` where only each row's least value is wanted: rows (m,) the row of
+    each point, reached (n,) a value each row reaches already (inf: none known). A point
+    that misses a cut is at least ``r0 + δ_v² / K_vv`` (v the cut it misses most, alone,
+    relaxed by the tolerance a cut is met to, δ in the units of the cut's normal); one
+    whose bound is over what its row reaches (by :data:`BOUND_MARGIN`) is left inf
+    unsolved, after the point of least bound in each row is solved: the rows' least
+    values and where they are stay those of :func:`_with_cuts`."""
+    if not offsets.size:
+        return _with_cuts(r0, t, k, offsets, nn, rank)
+    floor = offsets - 1e-9 * (1.0 + np.abs(offsets))
+    met = np.all(t >= floor, axis=-1)
+    out = np.where(met, r0, np.inf)
+    reached = np.array(reached, float)
+    np.minimum.at(reached, rows[met], r0[met])
+    miss = np.flatnonzero(~met)
+    if not miss.size:
+        return out
+    norm = np.sqrt(np.diag(nn))
+    entries = k(miss)
+    every = np.arange(offsets.size)[None, :]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        diag = np.stack([entries(None, every[:, i:i + 1], every[:, i:i + 1])[:, 0, 0]
+                         for i in range(offsets.size)], axis=-1) / (norm * norm)
+        d = (floor - t[miss]) / norm
+        bound = r0[miss] + np.max(np.where((d > 0.0) & (diag > 1e-9), d * d / diag, 0.0),
+                                  axis=-1)
+
+    def solve(i):
+        out[miss[i]] = _with_cuts(r0[miss[i]], t[miss[i]], lambda j: k(miss[i][j]), offsets,
+                                  nn, rank)
+        np.minimum.at(reached, rows[miss[i]], out[miss[i]])
+    by_row = np.lexsort((bound, rows[miss]))
+    first = np.ones(by_row.size, bool)
+    first[1:] = rows[miss][by_row][1:] != rows[miss][by_row][:-1]
+    solve(by_row[first])
+    rest = by_row[~first]
+    solve(rest[~(bound[rest] * (1.0 - BOUND_MARGIN) > reached[rows[miss][rest]])])
+    return out
+
+
+def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0)), least=False):
     """||x|| of the minimum-norm x with L = f and ``normals x >= offsets`` (``cut``, at
-    most two): shape (n, len(f)) (inf: no such x)."""
+    most two): shape (n, len(f)) (inf: no such x). ``least``: only each row's least value
+    (and where it is) is wanted; a point that cannot be it may be left inf
+    (:func:`_row_least`)."""
     normals, offsets = cut
     if normals.shape[0] == 0:
         normals = np.zeros((0, dnum.shape[-1]))
@@ -403,7 +451,7 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
     det = a * c - b * b
     s = a + c
     rank = dnum.shape[-1]
-    r2 = np.empty(det.shape)
+    r2 = np.full(det.shape, np.inf)
     # R Rᵀ of full rank, and of rank one (h's parts parallel, as at 0 and Nyquist).
     full = det > 1e-12 * s * s
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -425,28 +473,34 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
                     _at(pr, sel, rows)[:, :, None] * _at(vr, sel, cols)[:, None, :]
                     + _at(pi, sel, rows)[:, :, None] * _at(vi, sel, cols)[:, None, :])
             return entries
-        r2[full] = _with_cuts(r0, t, k, offsets, nn, rank - 2)
         one = ~full
         if np.any(one):
             # The one equation u_r Re + u_i Im, if the other holds already.
-            gr_, gi_, a_, b_, c_, s_ = gr[one], gi[one], a[one], b[one], c[one], s[one]
-            u_r, u_i = np.sqrt(a_ / s_), np.where(b_ < 0.0, -1.0, 1.0) * np.sqrt(c_ / s_)
-            rhs1 = -(gr_ * u_r + gi_ * u_i)
+            gr1, gi1, a1, b1, c1, s1 = gr[one], gi[one], a[one], b[one], c[one], s[one]
+            u_r, u_i = np.sqrt(a1 / s1), np.where(b1 < 0.0, -1.0, 1.0) * np.sqrt(c1 / s1)
+            rhs1 = -(gr1 * u_r + gi1 * u_i)
             q1 = u_r[:, None] * qr[one] + u_i[:, None] * qi[one]
-            t1 = q1 * (rhs1 / s_)[:, None]
+            t1 = q1 * (rhs1 / s1)[:, None]
 
             def k1(i):
-                q, s_i = q1[i], s_[i]
+                q, s_i = q1[i], s1[i]
 
                 def entries(sel, rows, cols):
                     return nn[rows[:, :, None], cols[:, None, :]] - (
                         _at(q, sel, rows)[:, :, None] * _at(q, sel, cols)[:, None, :]
                         / (s_i if sel is None else s_i[sel])[:, None, None])
                 return entries
-            across = np.abs(gr_ * u_i - gi_ * u_r)
+            across = np.abs(gr1 * u_i - gi1 * u_r)
             r2[one] = np.where(across <= 1e-9 * (np.abs(g0[one]) + 1e-300),
-                               _with_cuts(rhs1 * rhs1 / s_, t1, k1, offsets, nn, rank - 1),
+                               _with_cuts(rhs1 * rhs1 / s1, t1, k1, offsets, nn, rank - 1),
                                np.inf)
+        if least:
+            # The rank-one points first: what they reach bounds the rest of their row.
+            reached = np.where(one, np.where(np.isnan(r2), np.inf, r2), np.inf).min(axis=1)
+            r2[full] = _row_least(r0, t, k, offsets, nn, rank - 2, np.nonzero(full)[0],
+                                  reached)
+        else:
+            r2[full] = _with_cuts(r0, t, k, offsets, nn, rank - 2)
     r2 = np.where(np.isnan(r2), np.inf, r2)
     return np.sqrt(np.maximum(r2, 0.0))
 
@@ -480,7 +534,7 @@ def check_ellipsoid(design, ell, limits, points=GRID_POINTS):
     w = bound_grid(ell.sample_time_s, points)
     num0, den0, dnum, dden = _responses(ell, psf, w)
     cut = ell.cut_in_x()
-    r = _radii(num0, den0, dnum, dden, edge, cut)
+    r = _radii(num0, den0, dnum, dden, edge, cut, least=True)
     per_w = np.min(r, axis=1)
     if not np.any(np.isfinite(per_w)):
         return EllipsoidCheck(math.inf, '', math.nan, None, ell.radius)
