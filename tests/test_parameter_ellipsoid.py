@@ -10,10 +10,12 @@ from sprayer_control.commissioning.design_rules import check_design, CheckLimits
 from sprayer_control.commissioning.identification import (
     identify, plant_ellipsoid, plant_set, Structure)
 from sprayer_control.commissioning.parameter_ellipsoid import (
-    _radii, _responses, check_allowed, check_ellipsoid, ParameterEllipsoid, record_cut)
+    _radii, _responses, check_allowed, check_ellipsoid, limit_edge, ParameterEllipsoid,
+    record_cut)
 from sprayer_control.flow.gpc import GpcDesign, GpcTuning
 from sprayer_control.flow.model import PolyModel
 from sprayer_control.flow.psf import PsfStructure
+from sprayer_control.flow.robustness import bound_grid
 from sprayer_sim.demos.plant_set_demo import draw
 
 #: A second-order plant with a delay, and a covariance of [a1, a2, b1, b2] that a record
@@ -171,6 +173,31 @@ def test_the_nearest_plant_with_the_cuts_is_the_minimum_a_general_solver_finds(n
                 found.append(float(np.linalg.norm(out.x)))
         assert found, w
         assert min(found) == pytest.approx(closed, rel=1e-4), w
+
+
+def test_each_frequency_s_least_r_is_that_of_the_whole_edge_with_points_left_unsolved():
+    """check_ellipsoid reads each frequency's least r* over the limits' edge and where it
+    is (_radii(least=True)): on MODEL's set cut further by two planes across its first two
+    axes (four cuts), those of every point solved, the same floats, though points that
+    cannot be their row's least are left inf unsolved."""
+    made = design_for(MODEL, 0.05)
+    ell = ParameterEllipsoid.of(MODEL, COV, 0.95)
+    planes = []
+    for i in range(2):
+        c = -ell.axes[:, i] / np.linalg.norm(ell.axes[:, i])
+        planes.append(('a plane', c, float(c @ (ell.theta + 0.3 * ell.radius * ell.axes[:, i]))))
+    ell = ParameterEllipsoid(ell.theta, ell.axes, ell.radius, ell.na, ell.delay,
+                             ell.sample_time_s, ell.level, ell.cuts + tuple(planes))
+    edge, _ = limit_edge(CheckLimits())
+    parts = _responses(ell, PsfStructure.from_design(made.design),
+                       bound_grid(ell.sample_time_s, 40))
+    whole = _radii(*parts, edge, ell.cut_in_x())
+    least = _radii(*parts, edge, ell.cut_in_x(), least=True)
+    assert np.all(np.isfinite(whole.min(axis=1)))
+    assert np.array_equal(least.min(axis=1), whole.min(axis=1))
+    assert np.array_equal(least.argmin(axis=1), whole.argmin(axis=1))
+    assert np.array_equal(least[np.isfinite(least)], whole[np.isfinite(least)])
+    assert np.sum(np.isinf(least) & np.isfinite(whole)) > 0.5 * whole.size
 
 
 def test_a_limit_of_zero_asks_for_no_margin_and_what_is_no_margin_is_refused(narrow_plant_1):

@@ -393,11 +393,12 @@ BOUND_MARGIN = 1e-6
 def _row_least(r0, t, k, offsets, nn, rank, rows, reached):
     """:func:`_with_cuts` where only each row's least value is wanted: rows (m,) the row of
     each point, reached (n,) a value each row reaches already (inf: none known). A point
-    that misses a cut is at least ``r0 + δ_v² / K_vv`` (v the cut it misses most, alone,
-    relaxed by the tolerance a cut is met to, δ in the units of the cut's normal); one
-    whose bound is over what its row reaches (by :data:`BOUND_MARGIN`) is left inf
-    unsolved, after the point of least bound in each row is solved: the rows' least
-    values and where they are stay those of :func:`_with_cuts`."""
+    that misses cuts is at least ``r0 + δ_i² / K_ii`` for each cut i it misses (the
+    minimum with that cut alone, the cut relaxed by the tolerance it is met to, δ in the
+    units of its normal); one whose largest such bound is over what its row reaches (by
+    :data:`BOUND_MARGIN`) is left inf unsolved, after the point of least bound in each row
+    is solved: the rows' least values and where they are stay those of
+    :func:`_with_cuts`."""
     if not offsets.size:
         return _with_cuts(r0, t, k, offsets, nn, rank)
     floor = offsets - 1e-9 * (1.0 + np.abs(offsets))
