@@ -270,100 +270,121 @@ def _responses(ell, psf, w):
     return num0, den0, dnum, dden
 
 
+#: Points :func:`_with_cuts` solves at once (its arrays over the pairs of cuts stay small).
+CHUNK_POINTS = 2048
+
+
 def _with_cuts(r0, t, k, offsets, nn, rank):
     """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
     the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (m,)), t = N x0 (m, J),
     e = offsets (J,), and K = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ, asked only where x0 misses a cut:
-    ``k(i)`` (i an index array into m) returns ``entries(sel, rows, cols)``, K at the
-    points ``i[sel]`` (sel shape (q,)) in the rows and columns of the cut indices ``rows``
-    and ``cols`` (shapes (q or 1, R) and (q or 1, C)): shape (q, R, C). With the cuts S
-    active the solution is x0 moved by the Schur complement: ``r0 + δᵀ K_SS⁻¹ δ``,
-    δ = e_S - t_S, and ``N x = t + K_·S K_SS⁻¹ δ``; with the cuts of a pair alone the
-    smallest is the least of x0, each cut active alone and both active that meets the pair
-    (a convex problem: it is one of them). The minimum over all the cuts is at least each
-    pair's (fewer cuts), and is the largest of them when at most two cuts are active at
-    the solution (a pair that holds them has the same solution), which a point with at
-    most two active that meets every cut then reaches; where none does, more are active,
-    and the larger active sets are solved there alone (up to ``rank`` at once). ``rank``:
-    the free dimensions of x (no pair is active with fewer than 2). nn = N Nᵀ (J, J)
-    scales the test of a degenerate K_SS (a cut the equations fix, as A(-1) at Nyquist: it
-    is met by every solution or by none, and is no active set). A candidate point is
-    tested against every cut only where it would be the smallest so far and meets the cut
-    x0 misses most."""
-    j = offsets.size
-    if not j:
+    ``k(i)`` (i an index array into m) returns ``entries(sel, rows, cols)``, K's entries
+    (rows, cols: arrays of cut indices, broadcast together, of leading length 1 or
+    len(sel)) at the points ``i[sel]`` (all of them when sel is None), one a row. With
+    the cuts S active the solution is x0 moved by the Schur complement:
+    ``r0 + δᵀ K_SS⁻¹ δ``, δ = e_S - t_S, and ``N x = t + K_·S K_SS⁻¹ δ``; with the cuts
+    of a pair alone the smallest is the least of x0, each cut active alone and both active
+    that meets the pair (a convex problem: it is one of them). The minimum over all the
+    cuts is at least each pair's (fewer cuts), and is the largest of them when at most two
+    cuts are active at the solution (a pair that holds them has the same solution), which
+    a point with at most two active that meets every cut then reaches; where none does,
+    more are active, and the larger active sets are solved there alone (up to ``rank`` at
+    once). ``rank``: the free dimensions of x (no pair is active with fewer than 2).
+    nn = N Nᵀ (J, J) scales the test of a degenerate K_SS (a cut the equations fix, as
+    A(-1) at Nyquist: it is met by every solution or by none, and is no active set)."""
+    if not offsets.size:
         return r0
-    tol = 1e-9 * (1.0 + np.abs(offsets))
-    floor = offsets - tol
+    floor = offsets - 1e-9 * (1.0 + np.abs(offsets))
     met = t >= floor                                                    # (m, J)
-    feasible = np.all(met, axis=-1)
-    out = np.where(feasible, r0, np.inf)
     # Where the free solution meets the cuts it is the minimum.
-    where = np.flatnonzero(~feasible)
-    r0, t, met, entries = r0[where], t[where], met[where], k(where)
-    points, every = np.arange(r0.size), np.arange(j)[None, :]
+    out = np.where(np.all(met, axis=-1), r0, np.inf)
+    where = np.flatnonzero(~np.all(met, axis=-1))
+    for first in range(0, where.size, CHUNK_POINTS):
+        i = where[first:first + CHUNK_POINTS]
+        out[i] = _cut_minimum(r0[i], t[i], met[i], k(i), offsets, floor, nn, rank)
+    return out
+
+
+def _cut_minimum(r0, t, met, entries, offsets, floor, nn, rank):
+    """:func:`_with_cuts` at points whose free solution misses a cut (floor: the offsets
+    less the tolerance a cut is met to). The candidates (a cut or a pair active) that meet
+    the cut x0 misses most are tested against every cut in increasing order of their norm
+    (1, 2, 4, .. at a time), until one meets them: the least of those that do."""
+    j = offsets.size
     norm = np.sqrt(np.diag(nn))
+    cuts = np.arange(j)[None, :]
     with np.errstate(divide='ignore', invalid='ignore'):
         d = (offsets - t) / norm                                        # (m, J)
-        diag = np.stack([entries(None, every[:, i:i + 1], every[:, i:i + 1])[:, 0, 0]
-                         for i in range(j)], axis=-1) / (norm * norm)
+        diag = entries(None, cuts, cuts) / (norm * norm)
         one_ok = (diag > 1e-9) & (rank >= 1)
         w = d / np.where(one_ok, diag, 1.0)
         r1 = np.where(one_ok, r0[:, None] + d * w, np.inf)              # (m, J)
-        alone = np.where(one_ok[:, 0], r1[:, 0], np.inf)
-        best = alone if j == 1 else np.full(r0.shape, -np.inf)
-        upper = best.copy() if j == 1 else np.full(r0.shape, np.inf)
-        # The cut x0 misses most, each candidate's value on it, and K's entries there.
-        v = np.argmax(d, axis=-1)
-        t_v, floor_v = t[points, v], floor[v]
-        k_to_v = entries(None, every, v[:, None])[:, :, 0]            # K_iv, (m, J)
-        k_from_v = entries(None, v[:, None], every)[:, 0, :]          # K_vi, (m, J)
+        if j == 1:
+            return np.where(one_ok[:, 0], r1[:, 0], np.inf)
+        # Each pair's minimum alone (x0, one active that meets the other, both) is a
+        # bound from below.
+        a, b = (np.array(x)[None, :] for x in zip(*itertools.combinations(range(j), 2)))
+        k_ab = entries(None, a, b)                                      # (m, pairs)
+        kn_ab = k_ab / (norm[a] * norm[b])
+        d_a, d_b, diag_a, diag_b = d[:, a[0]], d[:, b[0]], diag[:, a[0]], diag[:, b[0]]
+        det = diag_a * diag_b - kn_ab ** 2
+        ok = (rank >= 2) & one_ok[:, a[0]] & (det > 1e-9)
+        det = np.where(ok, det, 1.0)
+        w_a = (diag_b * d_a - kn_ab * d_b) / det
+        w_b = (diag_a * d_b - kn_ab * d_a) / det
+        both = np.where(ok, r0[:, None] + d_a * w_a + d_b * w_b, np.inf)
+        shift, s_a, s_b = w / norm, w_a / norm[a], w_b / norm[b]
+        pair = np.where(met[:, a[0]] & met[:, b[0]], r0[:, None], np.inf)
+        pair = np.minimum(pair, np.where(t[:, b[0]] + k_ab * shift[:, a[0]] >= floor[b],
+                                         r1[:, a[0]], np.inf))
+        pair = np.minimum(pair, np.where(t[:, a[0]] + entries(None, b, a) * shift[:, b[0]]
+                                         >= floor[a], r1[:, b[0]], np.inf))
+        best = np.max(np.minimum(pair, both), axis=-1)
+        # The points of the whole problem: a cut or a pair active that meets every cut.
+        # Each is tested on the cut x0 misses most first, then on every cut in increasing
+        # order of its norm, until one meets them.
+        v = np.argmax(d, axis=-1)[:, None]
+        t_v, floor_v = np.take_along_axis(t, v, axis=1), floor[v]
+        value = np.concatenate([r1, both], axis=1)                      # (m, J + pairs)
+        on_v = np.concatenate([
+            t_v + entries(None, cuts, v) * shift,
+            t_v + (entries(None, v, a) * s_a + entries(None, v, b) * s_b)], axis=1) >= floor_v
 
-        def lowest(value, moved_v, moved):
-            # upper lowered to value where the candidate meets every cut; moved(i):
-            # its N x at the points i, shape (len(i), J).
-            lower = np.flatnonzero(~(value >= upper) & (moved_v >= floor_v))
-            upper[lower] = np.minimum(upper[lower], np.where(
-                np.all(moved(lower) >= floor, axis=-1), value[lower], np.inf))
-        # The points of the whole problem: a cut active alone that meets every cut, ...
-        for i in range(j) if j > 1 else ():
-            lowest(r1[:, i], t_v + k_to_v[:, i] * (w[:, i] / norm[i]),
-                   lambda p: t[p] + entries(p, every[:, i:i + 1], every)[:, 0, :]
-                   * (w[p, i] / norm[i])[:, None])
-        for a, b in itertools.combinations(range(j), 2):
-            kab = entries(None, every[:, [a, b]], every[:, [a, b]])
-            kn_ab = kab[:, 0, 1] / (norm[a] * norm[b])
-            det = diag[:, a] * diag[:, b] - kn_ab ** 2
-            ok = (rank >= 2) & one_ok[:, a] & (det > 1e-9)
-            det = np.where(ok, det, 1.0)
-            wa = (diag[:, b] * d[:, a] - kn_ab * d[:, b]) / det
-            wb = (diag[:, a] * d[:, b] - kn_ab * d[:, a]) / det
-            both = np.where(ok, r0 + d[:, a] * wa + d[:, b] * wb, np.inf)
-            # The pair's own minimum: x0, a cut active alone that meets the other, both.
-            pair = np.where(met[:, a] & met[:, b], r0, np.inf)
-            pair = np.minimum(pair, np.where(
-                t[:, b] + kab[:, 0, 1] * (w[:, a] / norm[a]) >= floor[b], r1[:, a], np.inf))
-            pair = np.minimum(pair, np.where(
-                t[:, a] + kab[:, 1, 0] * (w[:, b] / norm[b]) >= floor[a], r1[:, b], np.inf))
-            pair = np.minimum(pair, both)
-            best = np.maximum(best, pair)
-            # ... or a pair active that meets every cut.
-            lowest(both, t_v + (k_from_v[:, a] * (wa / norm[a])
-                                + k_from_v[:, b] * (wb / norm[b])),
-                   lambda p: t[p] + (entries(p, every, every[:, a:a + 1])[:, :, 0]
-                                     * (wa[p] / norm[a])[:, None]
-                                     + entries(p, every, every[:, b:b + 1])[:, :, 0]
-                                     * (wb[p] / norm[b])[:, None]))
+        def meets(p, c):
+            # Whether candidate c (a cut < J, else the pair c - J) meets every cut at p.
+            moved = np.empty((p.size, j))
+            single, i = c < j, c[c < j]
+            moved[single] = t[p[single]] + entries(p[single], i[:, None], cuts) * \
+                shift[p[single], i][:, None]
+            pp, q = p[~single], c[~single] - j
+            moved[~single] = t[pp] + (entries(pp, cuts, a[0, q][:, None]) * s_a[pp, q][:, None]
+                                      + entries(pp, cuts, b[0, q][:, None]) * s_b[pp, q][:, None])
+            return np.all(moved >= floor, axis=-1)
+        upper = np.full(r0.shape, np.inf)
+        # (A candidate of nan or -inf norm, which the minimum takes, is tested whatever
+        # its rank.)
+        p, c = np.nonzero(on_v & (np.isnan(value) | (value == -np.inf)))
+        np.minimum.at(upper, p, np.where(meets(p, c), value[p, c], np.inf))
+        ranked = on_v & np.isfinite(value)
+        order = np.argsort(np.where(ranked, value, np.inf), axis=1, kind='stable')
+        count = np.sum(ranked, axis=1)
+        active, first, width = np.flatnonzero(count), 0, 1
+        while active.size:
+            slots = np.arange(first, first + width)[None, :]
+            p, slot = np.nonzero(slots < count[active, None])
+            p, c = active[p], order[active[p], first + slot]
+            np.minimum.at(upper, p, np.where(meets(p, c), value[p, c], np.inf))
+            first, width = first + width, 2 * width
+            active = active[(count[active] > first) & ~(upper[active] < np.inf)]
         # Where no point with at most two cuts active reaches the pairs' bound, more are
         # active at the minimum: the larger active sets there.
         open_ = np.nonzero(upper > best * (1.0 + 1e-9) + 1e-300)[0]
-        if open_.size:
-            k_o = entries(open_, every, every)
-            kn_o = k_o / (norm[:, None] * norm[None, :])
-            d_o, r0_o, t_o = d[open_], r0[open_], t[open_]
+        if not (open_.size and min(j, rank) >= 3):
+            return upper
+        k_o = entries(open_, cuts[:, :, None], cuts[:, None, :])        # (o, J, J)
+        kn_o = k_o / (norm[:, None] * norm[None, :])
+        d_o, r0_o, t_o = d[open_], r0[open_], t[open_]
         for size in range(3, min(j, rank) + 1):
-            if not open_.size:
-                break
             for act in itertools.combinations(range(j), size):
                 act = list(act)
                 kss = kn_o[:, act][:, :, act]
@@ -374,15 +395,17 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
                 mv = t_o + np.einsum('mja,ma->mj', k_o[:, :, act], wv / norm[act])
                 ok &= np.all(mv >= floor, axis=-1)
                 upper[open_] = np.where(ok & (r2 < upper[open_]), r2, upper[open_])
-    out[where] = upper
-    return out
+    return upper
 
 
-def _at(x, sel, cut):
-    """x[sel] (all the rows when sel is None) at the columns ``cut`` (shape (len(sel) or 1,
-    C)): shape (len(sel), C)."""
-    x = x if sel is None else x[sel]
-    return x[:, cut[0]] if cut.shape[0] == 1 else np.take_along_axis(x, cut, axis=1)
+def _pick(x, sel, cut):
+    """x (shape (m, J)) at the points ``sel`` (all of them when None) and the cut indices
+    ``cut`` (an int array of leading length 1 or len(sel)): shape (len(sel),
+    *cut.shape[1:]), an entry of :func:`_with_cuts`' ``entries`` factor by factor."""
+    if sel is None and cut.shape[0] == 1:
+        return x[:, cut[0]]
+    p = np.arange(x.shape[0]) if sel is None else sel
+    return x[p.reshape((-1,) + (1,) * (cut.ndim - 1)), cut]
 
 
 #: The lower bound of a point :func:`_row_least` leaves unsolved is above what its row
@@ -413,8 +436,7 @@ def _row_least(r0, t, k, offsets, nn, rank, rows, reached):
     entries = k(miss)
     every = np.arange(offsets.size)[None, :]
     with np.errstate(divide='ignore', invalid='ignore'):
-        diag = np.stack([entries(None, every[:, i:i + 1], every[:, i:i + 1])[:, 0, 0]
-                         for i in range(offsets.size)], axis=-1) / (norm * norm)
+        diag = entries(None, every, every) / (norm * norm)
         d = (floor - t[miss]) / norm
         bound = r0[miss] + np.max(np.where((d > 0.0) & (diag > 1e-9), d * d / diag, 0.0),
                                   axis=-1)
@@ -470,9 +492,8 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0)), least
             vi = (a_[i, None] * pi - b_[i, None] * pr) / det_[i, None]
 
             def entries(sel, rows, cols):
-                return nn[rows[:, :, None], cols[:, None, :]] - (
-                    _at(pr, sel, rows)[:, :, None] * _at(vr, sel, cols)[:, None, :]
-                    + _at(pi, sel, rows)[:, :, None] * _at(vi, sel, cols)[:, None, :])
+                return nn[rows, cols] - (_pick(pr, sel, rows) * _pick(vr, sel, cols)
+                                         + _pick(pi, sel, rows) * _pick(vi, sel, cols))
             return entries
         one = ~full
         if np.any(one):
@@ -487,9 +508,9 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0)), least
                 q, s_i = q1[i], s1[i]
 
                 def entries(sel, rows, cols):
-                    return nn[rows[:, :, None], cols[:, None, :]] - (
-                        _at(q, sel, rows)[:, :, None] * _at(q, sel, cols)[:, None, :]
-                        / (s_i if sel is None else s_i[sel])[:, None, None])
+                    scale = s_i if sel is None else s_i[sel]
+                    return nn[rows, cols] - _pick(q, sel, rows) * _pick(q, sel, cols) / \
+                        scale.reshape((-1,) + (1,) * (np.ndim(rows) - 1))
                 return entries
             across = np.abs(gr1 * u_i - gi1 * u_r)
             r2[one] = np.where(across <= 1e-9 * (np.abs(g0[one]) + 1e-300),
