@@ -297,8 +297,9 @@ def _with_cuts(r0, t, k, offsets, nn, rank):
     floor = offsets - 1e-9 * (1.0 + np.abs(offsets))
     met = t >= floor                                                    # (m, J)
     # Where the free solution meets the cuts it is the minimum.
-    out = np.where(np.all(met, axis=-1), r0, np.inf)
-    where = np.flatnonzero(~np.all(met, axis=-1))
+    feasible = np.all(met, axis=-1)
+    out = np.where(feasible, r0, np.inf)
+    where = np.flatnonzero(~feasible)
     for first in range(0, where.size, CHUNK_POINTS):
         i = where[first:first + CHUNK_POINTS]
         out[i] = _cut_minimum(r0[i], t[i], met[i], k(i), offsets, floor, nn, rank)
