@@ -270,88 +270,196 @@ def _responses(ell, psf, w):
     return num0, den0, dnum, dden
 
 
+#: Points :func:`_with_cuts` solves at once (its arrays over the pairs of cuts stay small).
+CHUNK_POINTS = 2048
+
+
 def _with_cuts(r0, t, k, offsets, nn, rank):
     """Squared norm of the smallest x with ``R x = rhs`` and the cuts ``N x >= e``, from
-    the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (...)), t = N x0 (..., J),
-    k = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ (..., J, J), e = offsets (J,). With the cuts S active the
-    solution is x0 moved by the Schur complement: ``r0 + δᵀ k_SS⁻¹ δ``, δ = e_S - t_S,
-    and ``N x = t + k_·S k_SS⁻¹ δ``; with the cuts of a pair alone the smallest is the
-    least of x0, each cut active alone and both active that meets the pair (a convex
-    problem: it is one of them). The minimum over all the cuts is at least each pair's
-    (fewer cuts), and is the largest of them when at most two cuts are active at the
-    solution (a pair that holds them has the same solution), which a point with at most
-    two active that meets every cut then reaches; where none does, more are active, and
-    the larger active sets are solved there alone (up to ``rank`` at once). ``rank``: the
-    free dimensions of x (no pair is active with fewer than 2). nn = N Nᵀ (J, J) scales
-    the test of a degenerate k_SS (a cut the equations fix, as A(-1) at Nyquist: it is met
-    by every solution or by none, and is no active set)."""
-    j = offsets.size
-    if not j:
+    the free solution x0 = Rᵀ(RRᵀ)⁻¹rhs: r0 = ||x0||² (shape (m,)), t = N x0 (m, J),
+    e = offsets (J,), and K = N Nᵀ - N Rᵀ(RRᵀ)⁻¹R Nᵀ, asked only where x0 misses a cut:
+    ``k(i)`` (i an index array into m) returns ``entries(sel, rows, cols)``, K's entries
+    (rows, cols: arrays of cut indices, broadcast together, of leading length 1 or
+    len(sel)) at the points ``i[sel]`` (all of them when sel is None), one a row. With
+    the cuts S active the solution is x0 moved by the Schur complement:
+    ``r0 + δᵀ K_SS⁻¹ δ``, δ = e_S - t_S, and ``N x = t + K_·S K_SS⁻¹ δ``; with the cuts
+    of a pair alone the smallest is the least of x0, each cut active alone and both active
+    that meets the pair (a convex problem: it is one of them). The minimum over all the
+    cuts is at least each pair's (fewer cuts), and is the largest of them when at most two
+    cuts are active at the solution (a pair that holds them has the same solution), which
+    a point with at most two active that meets every cut then reaches; where none does,
+    more are active, and the larger active sets are solved there alone (up to ``rank`` at
+    once). ``rank``: the free dimensions of x (no pair is active with fewer than 2).
+    nn = N Nᵀ (J, J) scales the test of a degenerate K_SS (a cut the equations fix, as
+    A(-1) at Nyquist: it is met by every solution or by none, and is no active set)."""
+    if not offsets.size:
         return r0
-    tol = 1e-9 * (1.0 + np.abs(offsets))
-    met = t >= offsets - tol                                            # (..., J)
+    floor = offsets - 1e-9 * (1.0 + np.abs(offsets))
+    met = t >= floor                                                    # (m, J)
+    # Where the free solution meets the cuts it is the minimum.
     feasible = np.all(met, axis=-1)
     out = np.where(feasible, r0, np.inf)
-    # Where the free solution meets the cuts it is the minimum.
-    where = np.nonzero(~feasible)
-    r0, t, k, met = r0[where], t[where], k[where], met[where]
-    norm = np.sqrt(np.diag(nn))
-    with np.errstate(divide='ignore', invalid='ignore'):
-        d = (offsets - t) / norm                                        # (m, J)
-        kn = k / (norm[:, None] * norm[None, :])
-        diag = np.diagonal(kn, axis1=-2, axis2=-1)                      # (m, J)
-        one_ok = (diag > 1e-9) & (rank >= 1)
-        w = d / np.where(one_ok, diag, 1.0)
-        r1 = np.where(one_ok, r0[:, None] + d * w, np.inf)              # (m, J)
-        # moved[..., i, l]: cut l's value with cut i active alone.
-        moved = t[:, None, :] + k * (w / norm)[:, :, None]
-        moved_met = moved >= offsets - tol
-        alone = np.where(one_ok[:, 0], r1[:, 0], np.inf)
-        best = alone if j == 1 else np.full(r0.shape, -np.inf)
-        upper = best.copy() if j == 1 else np.full(r0.shape, np.inf)
-        for a, b in itertools.combinations(range(j), 2):
-            det = diag[:, a] * diag[:, b] - kn[:, a, b] ** 2
-            ok = (rank >= 2) & one_ok[:, a] & (det > 1e-9)
-            det = np.where(ok, det, 1.0)
-            wa = (diag[:, b] * d[:, a] - kn[:, a, b] * d[:, b]) / det
-            wb = (diag[:, a] * d[:, b] - kn[:, a, b] * d[:, a]) / det
-            both = np.where(ok, r0 + d[:, a] * wa + d[:, b] * wb, np.inf)
-            pair = np.where(met[:, a] & met[:, b], r0, np.inf)
-            pair = np.minimum(pair, np.where(moved_met[:, a, b], r1[:, a], np.inf))
-            pair = np.minimum(pair, np.where(moved_met[:, b, a], r1[:, b], np.inf))
-            pair = np.minimum(pair, both)
-            best = np.maximum(best, pair)
-            # The same candidates that meet every cut: points of the whole problem.
-            moved_ab = t + (np.einsum('mj,m->mj', k[:, :, a], wa / norm[a])
-                            + np.einsum('mj,m->mj', k[:, :, b], wb / norm[b]))
-            up = np.where(np.all(moved_met[:, a], axis=-1), r1[:, a], np.inf)
-            up = np.minimum(up, np.where(np.all(moved_met[:, b], axis=-1), r1[:, b], np.inf))
-            up = np.minimum(up, np.where(np.all(moved_ab >= offsets - tol, axis=-1), both,
-                                         np.inf))
-            upper = np.minimum(upper, up)
-        # Where no point with at most two cuts active reaches the pairs' bound, more are
-        # active at the minimum: the larger active sets there.
-        open_ = np.nonzero(upper > best * (1.0 + 1e-9) + 1e-300)[0]
-        for size in range(3, min(j, rank) + 1):
-            if not open_.size:
-                break
-            for act in itertools.combinations(range(j), size):
-                act = list(act)
-                kss = kn[open_][:, act][:, :, act]
-                ok = np.linalg.det(kss) > 1e-9 ** (size - 1)
-                safe = np.where(ok[:, None, None], kss, np.eye(size))
-                wv = np.linalg.solve(safe, d[open_][:, act, None])[..., 0]
-                r2 = r0[open_] + np.sum(d[open_][:, act] * wv, axis=-1)
-                mv = t[open_] + np.einsum('mja,ma->mj', k[open_][:, :, act], wv / norm[act])
-                ok &= np.all(mv >= offsets - tol, axis=-1)
-                upper[open_] = np.where(ok & (r2 < upper[open_]), r2, upper[open_])
-    out[where] = upper
+    where = np.flatnonzero(~feasible)
+    for first in range(0, where.size, CHUNK_POINTS):
+        i = where[first:first + CHUNK_POINTS]
+        out[i] = _cut_minimum(r0[i], t[i], met[i], k(i), offsets, floor, nn, rank)
     return out
 
 
-def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
+def _cut_minimum(r0, t, met, entries, offsets, floor, nn, rank):
+    """:func:`_with_cuts` at points whose free solution misses a cut (floor: the offsets
+    less the tolerance a cut is met to). The candidates (a cut or a pair active) that meet
+    the cut x0 misses most are tested against every cut in increasing order of their norm
+    (1, 2, 4, .. at a time), until one meets them: the least of those that do."""
+    j = offsets.size
+    norm = np.sqrt(np.diag(nn))
+    cuts = np.arange(j)[None, :]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        d = (offsets - t) / norm                                        # (m, J)
+        diag = entries(None, cuts, cuts) / (norm * norm)
+        one_ok = (diag > 1e-9) & (rank >= 1)
+        w = d / np.where(one_ok, diag, 1.0)
+        r1 = np.where(one_ok, r0[:, None] + d * w, np.inf)              # (m, J)
+        if j == 1:
+            return np.where(one_ok[:, 0], r1[:, 0], np.inf)
+        # Each pair's minimum alone (x0, one active that meets the other, both) is a
+        # bound from below.
+        a, b = (np.array(x)[None, :] for x in zip(*itertools.combinations(range(j), 2)))
+        k_ab = entries(None, a, b)                                      # (m, pairs)
+        kn_ab = k_ab / (norm[a] * norm[b])
+        d_a, d_b, diag_a, diag_b = d[:, a[0]], d[:, b[0]], diag[:, a[0]], diag[:, b[0]]
+        det = diag_a * diag_b - kn_ab ** 2
+        ok = (rank >= 2) & one_ok[:, a[0]] & (det > 1e-9)
+        det = np.where(ok, det, 1.0)
+        w_a = (diag_b * d_a - kn_ab * d_b) / det
+        w_b = (diag_a * d_b - kn_ab * d_a) / det
+        both = np.where(ok, r0[:, None] + d_a * w_a + d_b * w_b, np.inf)
+        shift, s_a, s_b = w / norm, w_a / norm[a], w_b / norm[b]
+        pair = np.where(met[:, a[0]] & met[:, b[0]], r0[:, None], np.inf)
+        pair = np.minimum(pair, np.where(t[:, b[0]] + k_ab * shift[:, a[0]] >= floor[b],
+                                         r1[:, a[0]], np.inf))
+        pair = np.minimum(pair, np.where(t[:, a[0]] + entries(None, b, a) * shift[:, b[0]]
+                                         >= floor[a], r1[:, b[0]], np.inf))
+        best = np.max(np.minimum(pair, both), axis=-1)
+        # The points of the whole problem: a cut or a pair active that meets every cut.
+        # Each is tested on the cut x0 misses most first, then on every cut in increasing
+        # order of its norm, until one meets them.
+        v = np.argmax(d, axis=-1)[:, None]
+        t_v, floor_v = np.take_along_axis(t, v, axis=1), floor[v]
+        value = np.concatenate([r1, both], axis=1)                      # (m, J + pairs)
+        on_v = np.concatenate([
+            t_v + entries(None, cuts, v) * shift,
+            t_v + (entries(None, v, a) * s_a + entries(None, v, b) * s_b)], axis=1) >= floor_v
+
+        def meets(p, c):
+            # Whether candidate c (a cut < J, else the pair c - J) meets every cut at p.
+            moved = np.empty((p.size, j))
+            single, i = c < j, c[c < j]
+            moved[single] = t[p[single]] + entries(p[single], i[:, None], cuts) * \
+                shift[p[single], i][:, None]
+            pp, q = p[~single], c[~single] - j
+            moved[~single] = t[pp] + (entries(pp, cuts, a[0, q][:, None]) * s_a[pp, q][:, None]
+                                      + entries(pp, cuts, b[0, q][:, None]) * s_b[pp, q][:, None])
+            return np.all(moved >= floor, axis=-1)
+        upper = np.full(r0.shape, np.inf)
+        # (A candidate of nan or -inf norm, which the minimum takes, is tested whatever
+        # its rank.)
+        p, c = np.nonzero(on_v & (np.isnan(value) | (value == -np.inf)))
+        np.minimum.at(upper, p, np.where(meets(p, c), value[p, c], np.inf))
+        ranked = on_v & np.isfinite(value)
+        order = np.argsort(np.where(ranked, value, np.inf), axis=1, kind='stable')
+        count = np.sum(ranked, axis=1)
+        active, first, width = np.flatnonzero(count), 0, 1
+        while active.size:
+            slots = np.arange(first, first + width)[None, :]
+            p, slot = np.nonzero(slots < count[active, None])
+            p, c = active[p], order[active[p], first + slot]
+            np.minimum.at(upper, p, np.where(meets(p, c), value[p, c], np.inf))
+            first, width = first + width, 2 * width
+            active = active[(count[active] > first) & ~(upper[active] < np.inf)]
+        # Where no point with at most two cuts active reaches the pairs' bound, more are
+        # active at the minimum: the larger active sets there.
+        open_ = np.nonzero(upper > best * (1.0 + 1e-9) + 1e-300)[0]
+        if not (open_.size and min(j, rank) >= 3):
+            return upper
+        k_o = entries(open_, cuts[:, :, None], cuts[:, None, :])        # (o, J, J)
+        kn_o = k_o / (norm[:, None] * norm[None, :])
+        d_o, r0_o, t_o = d[open_], r0[open_], t[open_]
+        for size in range(3, min(j, rank) + 1):
+            for act in itertools.combinations(range(j), size):
+                act = list(act)
+                kss = kn_o[:, act][:, :, act]
+                ok = np.linalg.det(kss) > 1e-9 ** (size - 1)
+                safe = np.where(ok[:, None, None], kss, np.eye(size))
+                wv = np.linalg.solve(safe, d_o[:, act, None])[..., 0]
+                r2 = r0_o + np.sum(d_o[:, act] * wv, axis=-1)
+                mv = t_o + np.einsum('mja,ma->mj', k_o[:, :, act], wv / norm[act])
+                ok &= np.all(mv >= floor, axis=-1)
+                upper[open_] = np.where(ok & (r2 < upper[open_]), r2, upper[open_])
+    return upper
+
+
+def _pick(x, sel, cut):
+    """x (shape (m, J)) at the points ``sel`` (all of them when None) and the cut indices
+    ``cut`` (an int array of leading length 1 or len(sel)): shape (len(sel),
+    *cut.shape[1:]), an entry of :func:`_with_cuts`' ``entries`` factor by factor."""
+    if sel is None and cut.shape[0] == 1:
+        return x[:, cut[0]]
+    p = np.arange(x.shape[0]) if sel is None else sel
+    return x[p.reshape((-1,) + (1,) * (cut.ndim - 1)), cut]
+
+
+#: The lower bound of a point :func:`_row_least` leaves unsolved is above what its row
+#: reaches by this fraction of it, at least (the bound and the solution are rounded).
+BOUND_MARGIN = 1e-6
+
+
+def _row_least(r0, t, k, offsets, nn, rank, rows, reached):
+    """:func:`_with_cuts` where only each row's least value is wanted: rows (m,) the row of
+    each point, reached (n,) a value each row reaches already (inf: none known). A point
+    that misses cuts is at least ``r0 + δ_i² / K_ii`` for each cut i it misses (the
+    minimum with that cut alone, the cut relaxed by the tolerance it is met to, δ in the
+    units of its normal); one whose largest such bound is over what its row reaches (by
+    :data:`BOUND_MARGIN`) is left inf unsolved, after the point of least bound in each row
+    is solved: the rows' least values and where they are stay those of
+    :func:`_with_cuts`."""
+    if not offsets.size:
+        return _with_cuts(r0, t, k, offsets, nn, rank)
+    floor = offsets - 1e-9 * (1.0 + np.abs(offsets))
+    met = np.all(t >= floor, axis=-1)
+    out = np.where(met, r0, np.inf)
+    reached = np.array(reached, float)
+    np.minimum.at(reached, rows[met], r0[met])
+    miss = np.flatnonzero(~met)
+    if not miss.size:
+        return out
+    norm = np.sqrt(np.diag(nn))
+    entries = k(miss)
+    every = np.arange(offsets.size)[None, :]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        diag = entries(None, every, every) / (norm * norm)
+        d = (floor - t[miss]) / norm
+        bound = r0[miss] + np.max(np.where((d > 0.0) & (diag > 1e-9), d * d / diag, 0.0),
+                                  axis=-1)
+
+    def solve(i):
+        out[miss[i]] = _with_cuts(r0[miss[i]], t[miss[i]], lambda j: k(miss[i][j]), offsets,
+                                  nn, rank)
+        np.minimum.at(reached, rows[miss[i]], out[miss[i]])
+    by_row = np.lexsort((bound, rows[miss]))
+    first = np.ones(by_row.size, bool)
+    first[1:] = rows[miss][by_row][1:] != rows[miss][by_row][:-1]
+    solve(by_row[first])
+    rest = by_row[~first]
+    solve(rest[~(bound[rest] * (1.0 - BOUND_MARGIN) > reached[rows[miss][rest]])])
+    return out
+
+
+def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0)), least=False):
     """||x|| of the minimum-norm x with L = f and ``normals x >= offsets`` (``cut``, at
-    most two): shape (n, len(f)) (inf: no such x)."""
+    most two): shape (n, len(f)) (inf: no such x). ``least``: only each row's least value
+    (and where it is) is wanted; a point that cannot be it may be left inf
+    (:func:`_row_least`)."""
     normals, offsets = cut
     if normals.shape[0] == 0:
         normals = np.zeros((0, dnum.shape[-1]))
@@ -366,27 +474,56 @@ def _radii(num0, den0, dnum, dden, f, cut=(np.zeros((0, 1)), np.zeros(0))):
     qr, qi = hr @ normals.T, hi @ normals.T                             # (n, k, J)
     det = a * c - b * b
     s = a + c
+    rank = dnum.shape[-1]
+    r2 = np.full(det.shape, np.inf)
+    # R Rᵀ of full rank, and of rank one (h's parts parallel, as at 0 and Nyquist).
+    full = det > 1e-12 * s * s
     with np.errstate(divide='ignore', invalid='ignore'):
+        gr_, gi_, a_, b_, c_, det_ = gr[full], gi[full], a[full], b[full], c[full], det[full]
+        qr_, qi_ = qr[full], qi[full]
         # rhs = -g0; (RRᵀ)⁻¹ = [[c, -b], [-b, a]] / det.
-        wr, wi = -(c * gr - b * gi) / det, -(a * gi - b * gr) / det
-        r0 = -(gr * wr + gi * wi)
-        t = qr * wr[..., None] + qi * wi[..., None]
-        vr = (c[..., None] * qr - b[..., None] * qi) / det[..., None]
-        vi = (a[..., None] * qi - b[..., None] * qr) / det[..., None]
-        k = nn - (qr[..., :, None] * vr[..., None, :] + qi[..., :, None] * vi[..., None, :])
-        rank = dnum.shape[-1]
-        full = _with_cuts(r0, t, k, offsets, nn, rank - 2)
-        # R Rᵀ of rank one (h's parts parallel, as at 0 and Nyquist): the one equation
-        # u_r Re + u_i Im, if the other holds already.
-        u_r, u_i = np.sqrt(a / s), np.where(b < 0.0, -1.0, 1.0) * np.sqrt(c / s)
-        rhs1 = -(gr * u_r + gi * u_i)
-        q1 = u_r[..., None] * qr + u_i[..., None] * qi
-        t1 = q1 * (rhs1 / s)[..., None]
-        k1 = nn - q1[..., :, None] * q1[..., None, :] / s[..., None, None]
-        one = _with_cuts(rhs1 * rhs1 / s, t1, k1, offsets, nn, rank - 1)
-        across = np.abs(gr * u_i - gi * u_r)
-    one = np.where(across <= 1e-9 * (np.abs(g0) + 1e-300), one, np.inf)
-    r2 = np.where(~(det > 1e-12 * s * s), one, full)
+        wr, wi = -(c_ * gr_ - b_ * gi_) / det_, -(a_ * gi_ - b_ * gr_) / det_
+        r0 = -(gr_ * wr + gi_ * wi)
+        t = qr_ * wr[..., None] + qi_ * wi[..., None]
+
+        def k(i):
+            # K = N Nᵀ - (Re q) vrᵀ - (Im q) viᵀ, v = (R Rᵀ)⁻¹ R Nᵀ's parts.
+            pr, pi = qr_[i], qi_[i]
+            vr = (c_[i, None] * pr - b_[i, None] * pi) / det_[i, None]
+            vi = (a_[i, None] * pi - b_[i, None] * pr) / det_[i, None]
+
+            def entries(sel, rows, cols):
+                return nn[rows, cols] - (_pick(pr, sel, rows) * _pick(vr, sel, cols)
+                                         + _pick(pi, sel, rows) * _pick(vi, sel, cols))
+            return entries
+        one = ~full
+        if np.any(one):
+            # The one equation u_r Re + u_i Im, if the other holds already.
+            gr1, gi1, a1, b1, c1, s1 = gr[one], gi[one], a[one], b[one], c[one], s[one]
+            u_r, u_i = np.sqrt(a1 / s1), np.where(b1 < 0.0, -1.0, 1.0) * np.sqrt(c1 / s1)
+            rhs1 = -(gr1 * u_r + gi1 * u_i)
+            q1 = u_r[:, None] * qr[one] + u_i[:, None] * qi[one]
+            t1 = q1 * (rhs1 / s1)[:, None]
+
+            def k1(i):
+                q, s_i = q1[i], s1[i]
+
+                def entries(sel, rows, cols):
+                    scale = s_i if sel is None else s_i[sel]
+                    return nn[rows, cols] - _pick(q, sel, rows) * _pick(q, sel, cols) / \
+                        scale.reshape((-1,) + (1,) * (np.ndim(rows) - 1))
+                return entries
+            across = np.abs(gr1 * u_i - gi1 * u_r)
+            r2[one] = np.where(across <= 1e-9 * (np.abs(g0[one]) + 1e-300),
+                               _with_cuts(rhs1 * rhs1 / s1, t1, k1, offsets, nn, rank - 1),
+                               np.inf)
+        if least:
+            # The rank-one points first: what they reach bounds the rest of their row.
+            reached = np.where(one, np.where(np.isnan(r2), np.inf, r2), np.inf).min(axis=1)
+            r2[full] = _row_least(r0, t, k, offsets, nn, rank - 2, np.nonzero(full)[0],
+                                  reached)
+        else:
+            r2[full] = _with_cuts(r0, t, k, offsets, nn, rank - 2)
     r2 = np.where(np.isnan(r2), np.inf, r2)
     return np.sqrt(np.maximum(r2, 0.0))
 
@@ -420,7 +557,7 @@ def check_ellipsoid(design, ell, limits, points=GRID_POINTS):
     w = bound_grid(ell.sample_time_s, points)
     num0, den0, dnum, dden = _responses(ell, psf, w)
     cut = ell.cut_in_x()
-    r = _radii(num0, den0, dnum, dden, edge, cut)
+    r = _radii(num0, den0, dnum, dden, edge, cut, least=True)
     per_w = np.min(r, axis=1)
     if not np.any(np.isfinite(per_w)):
         return EllipsoidCheck(math.inf, '', math.nan, None, ell.radius)
