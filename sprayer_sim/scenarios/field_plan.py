@@ -460,8 +460,7 @@ def planned_coverage(boundary, pieces, layout, overlap_pct=OVERLAP_PCT,
         t = (np.arange(m) + 0.5) * length / m
         px = a[0] + t[:, None] * u[0] + across[None, :] * n[0]
         py = a[1] + t[:, None] * u[1] + across[None, :] * n[1]
-        row, col, inside = g.cells(px, py)
-        bad = ~inside | (cov.counts[row, col] > 0) | ~cov.in_field[row, col]
+        bad = cov.sprayed_or_outside(px, py)
         sprays = np.add.reduceat(bad, starts, axis=1) / per < overlap_pct / 100.0
         # The cells whose centres lie on a spraying section's stretch, as CoverageMap.sweep
         # counts them.
