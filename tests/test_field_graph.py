@@ -3,6 +3,7 @@ rate_controller, sprayer_plant, sim_clock; launch/field_sim.launch.py's graph), 
 field with a point-row edge, held against the ROS-free section core and a mass balance."""
 
 import dataclasses
+import math
 import json
 
 import numpy as np
@@ -25,7 +26,7 @@ from sprayer_sim.loops.field_run import (guide, SECTION_PERIOD_S, section_step,
 from sprayer_sim.nodes.sim_clock import DDS_ANNOUNCEMENT_PERIOD_S
 from sprayer_sim.nodes.field_drive import field_drive
 from sprayer_sim.plants.sprayer import load_sprayer
-from sprayer_sim.scenarios.field_plan import FieldDrive, pass_strips, plan_for
+from sprayer_sim.scenarios.field_plan import FieldDrive, pass_angle_for, pass_strips, plan_for
 
 #: A small field (local metres): a rectangle with a slanted east edge, the point rows.
 FIELD = shapely.Polygon([(0.0, 0.0), (40.0, 0.0), (52.0, 24.0), (0.0, 24.0)])
@@ -399,13 +400,16 @@ def test_the_launched_clock_waits_a_discovery_round_after_it_sees_the_graph(fiel
 
 def test_field_drive_plans_for_the_section_controllers_overlap_setting():
     """field_drive's overlap_pct chooses the passes' direction as the ROS-free run does for
-    the same setting (plan_for at it): on the demo field field_24m's passes at 50 % run
-    along the pond's west side, not the field's (docs/field-run.md), so a node left at 70
-    would drive another plan than a section controller at 50 expects."""
+    the same setting (plan_for at it): on the demo field field_24m's passes at 40 % run
+    along the pond's west side (259.7°), not the field's (270°, at 50 % and up), so a node
+    left at 70 would drive another plan than a section controller at 40 expects."""
     spec = load_sprayer('field_24m')
-    at_50, boundary, _ = field_drive('demo', spec, SPEED_KMH, 50.0)
+    at_40, boundary, _ = field_drive('demo', spec, SPEED_KMH, 40.0)
     at_70, _, _ = field_drive('demo', spec, SPEED_KMH)
-    run_50 = FieldDrive(plan_for(boundary, spec.layout, 50.0), SPEED_KMH, spec.layout.count)
-    np.testing.assert_array_equal(at_50.path_xy, run_50.path_xy)
-    assert at_50.path_xy.shape != at_70.path_xy.shape or \
-        not np.array_equal(at_50.path_xy, at_70.path_xy)
+    at = math.degrees(pass_angle_for(boundary, spec.layout, 40.0))
+    assert at == pytest.approx(259.7, abs=0.1)
+    assert math.degrees(pass_angle_for(boundary, spec.layout)) == pytest.approx(270.0)
+    run_40 = FieldDrive(plan_for(boundary, spec.layout, 40.0), SPEED_KMH, spec.layout.count)
+    np.testing.assert_array_equal(at_40.path_xy, run_40.path_xy)
+    assert at_40.path_xy.shape != at_70.path_xy.shape or \
+        not np.array_equal(at_40.path_xy, at_70.path_xy)
