@@ -187,6 +187,23 @@ def test_the_lap_round_the_pond_runs_at_the_offset_and_the_field_is_covered():
     assert ring.difference(union).area < 1.0
 
 
+@pytest.mark.parametrize('gap_m', [10.0, 20.0])
+def test_an_obstacle_near_the_boundary_keeps_its_lap_at_half_a_width(gap_m):
+    """A 5 m x 60 m pond 10 or 20 m off the west side of a 200 m x 100 m field: grown by half
+    field_24m's width it meets the field's lap's track, which then runs round it, so its own
+    lap keeps half a width off it and nothing is left dry by the plan (with its lap 4 m off,
+    the band 16 m out, 120 and 568 m² were)."""
+    layout = load_sprayer('field_24m').layout
+    pond = Polygon([(gap_m, 20), (gap_m + 5, 20), (gap_m + 5, 80), (gap_m, 80)])
+    field = Polygon([(0, 0), (200, 0), (200, 100), (0, 100)], [pond.exterior.coords])
+    pieces = plan_field(field, 24.0, 0.0, obstacle_offset(layout))
+    at_half = plan_field(field, 24.0, 0.0)
+    assert len(pieces) == len(at_half) and all(
+        p.kind == q.kind and np.array_equal(p.points, q.points) for p, q in zip(pieces, at_half))
+    summary = planned_coverage(field, pieces, layout).summary()
+    assert summary['skip_pct'] == 0.0
+
+
 def test_the_drive_turns_at_the_curves_rate_not_in_steps():
     """On a U-turn's half circle of 12 m (a 24 m boom) at 12 km/h the heading turns at
     v / r = 0.278 rad/s between any two poses, 0.1 s apart as the section control reads

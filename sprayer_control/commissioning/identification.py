@@ -1088,7 +1088,7 @@ def plant_ellipsoid(ident, level=PLANT_SET_LEVEL):
 #: Levenberg-Marquardt's budget of residual evaluations for the noise model of one plant
 #: (:class:`RecordLikelihood`).
 PROFILE_EVALUATIONS = 200
-#: Profiles a :class:`RecordLikelihood` keeps (the last ones asked for).
+#: Profiles a :class:`RecordLikelihood` keeps (the first kept goes first when full).
 PROFILES_KEPT = 32
 
 

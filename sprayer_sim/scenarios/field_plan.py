@@ -80,8 +80,9 @@ PLANNED_RESOLUTION_M = 0.5
 PLANNED_KINDS = ('headland', 'extension', 'pass')
 
 
-#: The vehicle's centre keeps at least this off an obstacle's edge [m] (assumption: half of
-#: a 3 m wide self-propelled sprayer, and 1.5 m to spare).
+#: The vehicle's centre keeps at least this off an obstacle's edge on the obstacle's lap,
+#: the passes and the detours [m] (assumption: half of a 3 m wide self-propelled sprayer,
+#: and 1.5 m to spare; the transits do not look at the obstacle).
 OBSTACLE_CLEARANCE_M = 3.0
 
 #: Pieces on which the master switch is off whatever the sections would do: the transits
@@ -292,8 +293,8 @@ def _pass_reach(inner, outer, track, y, half, step_m=0.25):
     last pass keeps its width from the one before, its outer side over the headland (moved
     in to stay inside, it would overlap the one before by a strip no section can close
     exactly). The centre stays in ``track`` (the field less half a width from its edge and
-    round each obstacle): a piece ends at an obstacle's keep-out. The pass proper is where
-    the centre is over ``inner``; the rest is its extension."""
+    the obstacle's offset round each obstacle): a piece ends at an obstacle's keep-out.
+    The pass proper is where the centre is over ``inner``; the rest is its extension."""
     n = max(1, int(math.ceil(2.0 * half / step_m)))
     reach = _merged([c for o in (np.arange(n) + 0.5) / n * 2.0 * half - half
                      for c in _cuts(outer, y + o)])
@@ -311,12 +312,26 @@ def _pass_reach(inner, outer, track, y, half, step_m=0.25):
     return pieces
 
 
+def _obstacle_offset(track, hole, half_m, offset_m):
+    """The offset of the lap round ``hole`` (an obstacle's ring) [m]: ``offset_m``, but
+    ``half_m`` where the obstacle grown by ``half_m`` meets the field's lap's ``track`` (an
+    obstacle within about a width of the boundary: the field's lap then runs round it at
+    half a width, and a band reaching less than a width out from the obstacle would leave
+    the ground between the two laps dry)."""
+    wide = shapely.Polygon(hole).buffer(half_m, join_style='mitre')
+    inside = shapely.Polygon(track.exterior)
+    if inside.contains(wide) and track.exterior.distance(wide) > 1e-6:
+        return offset_m
+    return half_m
+
+
 def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     """The path over ``boundary`` (a shapely Polygon, holes: obstacles) [m] for a boom of
     ``width_m`` [m], passes at ``angle_rad`` (None: :func:`pass_angle`), the laps round the
     obstacles ``obstacle_m`` [m] off their edges (None: half the width;
-    :func:`obstacle_offset` for a boom's sections): a list of :class:`Piece` in driving
-    order (the module's plan)."""
+    :func:`obstacle_offset` for a boom's sections; half the width round an obstacle within
+    about a width of the boundary, :func:`_obstacle_offset`): a list of :class:`Piece` in
+    driving order (the module's plan)."""
     half = width_m / 2.0
     off = half if obstacle_m is None else float(obstacle_m)
     if not 0.0 < off <= half + 1e-9:
@@ -324,9 +339,11 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
                          f'boom), got {obstacle_m}')
     track = _largest(boundary.buffer(-half, join_style='mitre'))
     pieces = _ring_lap(track.exterior, half, counter_clockwise=True)
-    # The obstacles' keep-outs: each grown by the offset, mitred (the lap's track) and round
+    offsets = [_obstacle_offset(track, h, half, off) for h in boundary.interiors]
+    # The obstacles' keep-outs: each grown by its offset, mitred (the lap's track) and round
     # (where the passes proper end).
-    mitred = [shapely.Polygon(h).buffer(off, join_style='mitre') for h in boundary.interiors]
+    mitred = [shapely.Polygon(h).buffer(o, join_style='mitre')
+              for h, o in zip(boundary.interiors, offsets)]
     for grown in mitred:
         ring = grown.exterior
         lap = _ring_lap(ring, half, counter_clockwise=False)
@@ -341,7 +358,8 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     # each obstacle (the band there is the obstacle's lap, sprayed already, where the
     # sections close over it).
     outer = _largest(shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre'))
-    keep_out = shapely.union_all([shapely.Polygon(h).buffer(off) for h in boundary.interiors])
+    keep_out = shapely.union_all([shapely.Polygon(h).buffer(o)
+                                  for h, o in zip(boundary.interiors, offsets)])
     inner = _largest(outer.difference(keep_out))
     # Plan along x in a frame turned by -angle, then turn back.
     origin = (0.0, 0.0)
