@@ -9,6 +9,7 @@ from shapely.geometry import LineString, Polygon
 
 from sprayer_control.rate.farm_files import read_boundary
 from sprayer_sim.plants.sprayer import load_sprayer
+from sprayer_sim.scenarios.random_fields import random_fields
 from sprayer_sim.scenarios.field_plan import (DEMO_FIELD, FieldDrive, obstacle_offset,
                                               OBSTACLE_CLEARANCE_M, pass_angle,
                                               pass_angle_for, pass_angles, pass_strips,
@@ -202,6 +203,20 @@ def test_an_obstacle_near_the_boundary_keeps_its_lap_at_half_a_width(gap_m):
         p.kind == q.kind and np.array_equal(p.points, q.points) for p, q in zip(pieces, at_half))
     summary = planned_coverage(field, pieces, layout).summary()
     assert summary['skip_pct'] == 0.0
+
+
+def test_the_transits_go_round_the_obstacle():
+    """Made-up field random 0-1 (with a pond) at the direction field_24m's plan takes there:
+    the transit from the pond's lap to the first pass, a cubic, ran 2.7 m into the pond; it
+    now goes round on the lap's track, and no piece of the path comes within the 4 m offset
+    of the pond."""
+    field = random_fields(2, 0)[1][1]
+    pond = Polygon(field.interiors[0])
+    pieces = plan_field(field, 24.0, 4.951791663719503, 4.0)
+    transits = [p for p in pieces if p.kind == 'transit']
+    assert len(transits) == 3
+    for p in pieces:
+        assert LineString(p.points).distance(pond) >= 4.0 - 1e-6, p.kind
 
 
 def test_the_drive_turns_at_the_curves_rate_not_in_steps():

@@ -29,10 +29,11 @@ counter-clockwise [rad] (REP 103).
   of half the distance between the passes, back to the next pass's start.
 
 From the boundary's lap to each obstacle's and from the last lap to the first pass the
-vehicle *transits* (a cubic as at the corners, its last w/2 straight along the pass),
-across ground not sprayed yet. The master switch is off (:data:`MASTER_OFF_KINDS`) on the
-transits, the corner loops and the detours, automatic sections or not: the straights
-already cover what those sweep.
+vehicle *transits* (a cubic as at the corners, its last w/2 straight along the pass; round
+an obstacle's keep-out on the lap's track where the cubic would run into it,
+:func:`_transit`), across ground not sprayed yet. The master switch is off
+(:data:`MASTER_OFF_KINDS`) on the transits, the corner loops and the detours, automatic
+sections or not: the straights already cover what those sweep.
 
 Every piece carries ``spray``: True on the headland legs, the passes and their straight
 extensions, False on the turns, the corner loops, the detours and the transits: an operator
@@ -80,9 +81,8 @@ PLANNED_RESOLUTION_M = 0.5
 PLANNED_KINDS = ('headland', 'extension', 'pass')
 
 
-#: The vehicle's centre keeps at least this off an obstacle's edge on the obstacle's lap,
-#: the passes and the detours [m] (assumption: half of a 3 m wide self-propelled sprayer,
-#: and 1.5 m to spare; the transits do not look at the obstacle).
+#: The vehicle's centre keeps at least this off an obstacle's edge [m] (assumption: half of
+#: a 3 m wide self-propelled sprayer, and 1.5 m to spare).
 OBSTACLE_CLEARANCE_M = 3.0
 
 #: Pieces on which the master switch is off whatever the sections would do: the transits
@@ -263,6 +263,31 @@ def _detour(inner, a, b):
     return None
 
 
+def _transit(a, ua, b, ub, grown):
+    """A transit from ``a`` leaving along the unit vector ``ua`` to ``b`` arriving along
+    ``ub`` [m]: the cubic of :func:`_bezier`, or, where it runs into an obstacle's keep-out
+    (``grown``: each obstacle grown by its offset, mitred, the lap's track), round it: on
+    the cubic to where it first meets the keep-out's ring, along the ring's shorter way
+    (:func:`_detour`) to where it last leaves it, and on the cubic from there."""
+    pts = _bezier(a, ua, b, ub)
+    for g in grown:
+        line = LineString(pts)
+        if not line.intersects(g.buffer(-1e-6)):
+            continue
+        cross = line.intersection(g.exterior)
+        at = sorted(line.project(q) for q in getattr(cross, 'geoms', [cross])
+                    if q.geom_type == 'Point')
+        if len(at) < 2:
+            continue
+        way = _detour(g, np.asarray(line.interpolate(at[0]).coords[0]),
+                      np.asarray(line.interpolate(at[-1]).coords[0]))
+        if way is None:
+            continue
+        pts = np.vstack([np.asarray(substring(line, 0.0, at[0]).coords), way,
+                         np.asarray(substring(line, at[-1], line.length).coords)])
+    return pts
+
+
 def _cuts(area, y):
     """The intervals (x0, x1), x0 < x1, of the line at ``y`` inside ``area`` (a polygon in
     the passes' frame), sorted [m]."""
@@ -347,9 +372,9 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     for grown in mitred:
         ring = grown.exterior
         lap = _ring_lap(ring, half, counter_clockwise=False)
-        pieces.append(Piece(_bezier(pieces[-1].points[-1], _unit(pieces[-1]),
-                                    lap[0].points[0], _unit(lap[0], start=True)), False,
-                            'transit'))
+        pieces.append(Piece(_transit(pieces[-1].points[-1], _unit(pieces[-1]),
+                                     lap[0].points[0], _unit(lap[0], start=True), mitred),
+                            False, 'transit'))
         pieces += lap
     # By default the first pass lies against the longest side (flush with its lap), the
     # last one, which overlaps the headland by what is left over, on the far side.
@@ -397,7 +422,8 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     # on the arc of the last turn rate would place the first opening a period late.
     u = _unit_pts(first)
     lead = first[0] - half * u
-    pieces.append(Piece(_bezier(prev.points[-1], _unit(prev), lead, u), False, 'transit'))
+    pieces.append(Piece(_transit(prev.points[-1], _unit(prev), lead, u, mitred), False,
+                        'transit'))
     pieces.append(Piece(_line(lead, first[0]), False, 'transit'))
     for k, segs in enumerate(passes):
         for j, seg in enumerate(segs):
