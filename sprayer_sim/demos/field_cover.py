@@ -46,8 +46,9 @@ from sprayer_sim.demos.field_run import load_field
 from sprayer_sim.loops.field_run import (FIELD_OVERLAP_PCT, FIELD_RESOLUTION_M,
                                          IDEAL_STEP_S, SECTION_MODES, section_coverage)
 from sprayer_sim.plants.sprayer import known_sprayers, load_sprayer
-from sprayer_sim.scenarios.field_plan import (default_angle, OBSTACLE_CLEARANCE_M,
-                                              obstacle_offset, pass_angle_for)
+from sprayer_sim.scenarios.field_plan import (default_angle, lap_offset,
+                                              OBSTACLE_CLEARANCE_M, obstacle_offset,
+                                              pass_angle_for)
 from sprayer_sim.scenarios.random_fields import random_fields
 
 #: The coverage goal (issue 24): overlap and skip at most these [% of the field], and the
@@ -162,7 +163,7 @@ def field_goal(boundary, spec, speed_kmh=12.0, rate_lha=200.0,
     [s], with ``foresight`` on the drive's own path); ``guidance``: the automatic sections
     with the drive's path as their guidance line; ``obstacle_m``: the laps round the
     obstacles that far off them [m] (None: the layout's :func:`obstacle_offset`)."""
-    off = obstacle_offset(spec.layout) if obstacle_m is None else float(obstacle_m)
+    off = lap_offset(spec.layout, obstacle_m)
     args = (speed_kmh, rate_lha, resolution_m, overlap_pct)
     angle = pass_angle_for(boundary, spec.layout, overlap_pct, off)
     width = spec.layout.width_m

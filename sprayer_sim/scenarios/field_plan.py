@@ -206,6 +206,12 @@ def obstacle_offset(layout, clearance_m=OBSTACLE_CLEARANCE_M):
     return edges[0] if edges else layout.width_m / 2.0
 
 
+def lap_offset(layout, obstacle_m=None):
+    """The laps' offset off the obstacles [m]: ``obstacle_m``, or the layout's
+    :func:`obstacle_offset` where it is None."""
+    return obstacle_offset(layout) if obstacle_m is None else float(obstacle_m)
+
+
 def longest_side(boundary):
     """The ends (p, q) of the boundary's longest side [m], shape (2,) each."""
     coords = np.asarray(boundary.exterior.coords)
@@ -337,7 +343,7 @@ def _pass_reach(inner, outer, track, y, half, step_m=0.25):
     return pieces
 
 
-def _obstacle_offset(track, hole, half_m, offset_m):
+def _hole_offset(track, hole, half_m, offset_m):
     """The offset of the lap round ``hole`` (an obstacle's ring) [m]: ``offset_m``, but
     ``half_m`` where the obstacle grown by ``half_m`` meets the field's lap's ``track`` (an
     obstacle within about a width of the boundary: the field's lap then runs round it at
@@ -355,7 +361,7 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     ``width_m`` [m], passes at ``angle_rad`` (None: :func:`pass_angle`), the laps round the
     obstacles ``obstacle_m`` [m] off their edges (None: half the width;
     :func:`obstacle_offset` for a boom's sections; half the width round an obstacle within
-    about a width of the boundary, :func:`_obstacle_offset`): a list of :class:`Piece` in
+    about a width of the boundary, :func:`_hole_offset`): a list of :class:`Piece` in
     driving order (the module's plan)."""
     half = width_m / 2.0
     off = half if obstacle_m is None else float(obstacle_m)
@@ -364,7 +370,7 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
                          f'boom), got {obstacle_m}')
     track = _largest(boundary.buffer(-half, join_style='mitre'))
     pieces = _ring_lap(track.exterior, half, counter_clockwise=True)
-    offsets = [_obstacle_offset(track, h, half, off) for h in boundary.interiors]
+    offsets = [_hole_offset(track, h, half, off) for h in boundary.interiors]
     # The obstacles' keep-outs: each grown by its offset, mitred (the lap's track) and round
     # (where the passes proper end).
     mitred = [shapely.Polygon(h).buffer(o, join_style='mitre')
@@ -572,15 +578,15 @@ def pass_angle_for(boundary, layout, overlap_pct=OVERLAP_PCT, obstacle_m=None):
     by the cost of its plan (Fields2Cover's brute force over the angle): what a section
     cannot avoid is set by the angle the passes cross ground sprayed before at, round the
     obstacles as at the headland, and by where the passes' edges fall on it."""
-    off = obstacle_offset(layout) if obstacle_m is None else float(obstacle_m)
-    return _best_angle(shapely.to_wkb(boundary), layout, float(overlap_pct), off)
+    return _best_angle(shapely.to_wkb(boundary), layout, float(overlap_pct),
+                       lap_offset(layout, obstacle_m))
 
 
 def plan_for(boundary, layout, overlap_pct=OVERLAP_PCT, angle_rad=None, obstacle_m=None):
     """The plan (:func:`plan_field`) over ``boundary`` for a boom of ``layout``, the passes at
     ``angle_rad`` [rad] (None: :func:`pass_angle_for` at ``overlap_pct``), the obstacles'
     laps ``obstacle_m`` [m] off them (None: the layout's :func:`obstacle_offset`)."""
-    off = obstacle_offset(layout) if obstacle_m is None else float(obstacle_m)
+    off = lap_offset(layout, obstacle_m)
     angle = (pass_angle_for(boundary, layout, overlap_pct, off) if angle_rad is None
              else angle_rad)
     return plan_field(boundary, layout.width_m, angle, off)
