@@ -268,6 +268,8 @@ def test_the_random_fields_tables_and_their_verdict(page):
     for sprayer in SPRAYERS:
         rows = pipe_table(section, f'{sprayer}:')
         assert len(rows) == 8, sprayer
+        # The ideal section control beside each field's figures.
+        assert all(isinstance(r['ideal overlap %'], float) for r in rows), sprayer
         for r in rows:
             assert r['less %'] == round(100.0 * (1.0 - r['overlap %'] / r['manual overlap %']))
             meets = r['overlap %'] <= 2.0 and r['skip %'] <= 0.5 and r['less %'] >= 60.0
@@ -303,6 +305,7 @@ def test_the_other_seeds_tables_and_their_verdict(page, seed):
     for sprayer in SPRAYERS:
         rows = pipe_table(section, f'{sprayer}, seed {seed}:')
         names = [f'random {seed}-{k}' for k in range(8)]
+        assert all(isinstance(r['ideal overlap %'], float) for r in rows), sprayer
         assert [r['field'].split(' (')[0] for r in rows] == names
         for r in rows:
             assert r['less %'] == round(100.0 * (1.0 - r['overlap %'] / r['manual overlap %']))
