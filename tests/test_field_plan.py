@@ -205,6 +205,57 @@ def test_an_obstacle_near_the_boundary_keeps_its_lap_at_half_a_width(gap_m):
     assert summary['skip_pct'] == 0.0
 
 
+@pytest.mark.parametrize('gap_m', [35.0, 50.0])
+def test_a_part_an_obstacle_cuts_off_gets_its_lap_and_passes(gap_m):
+    """A 5 m x 60 m ditch 35 or 50 m off the west side of a 200 m x 100 m field, passes
+    along x: grown by half field_24m's width it reaches past the field's lap's track, so the
+    field less half a width falls apart, and so does the passes' area. Each part gets its
+    lap, and the west one passes where its lap leaves ground dry: nothing is left dry by the
+    plan (with the largest part only, 1100 and 2600 m² were, the strip west of the ditch),
+    and no piece of the path comes within the clearance of the ditch (a U-turn there ran
+    into it; so would the transit to the cut-off part and the lead onto its first pass)."""
+    layout = load_sprayer('field_24m').layout
+    ditch = Polygon([(gap_m, 20), (gap_m + 5, 20), (gap_m + 5, 80), (gap_m, 80)])
+    field = Polygon([(0, 0), (200, 0), (200, 100), (0, 100)], [ditch.exterior.coords])
+    pieces = plan_field(field, 24.0, 0.0, obstacle_offset(layout))
+    assert planned_coverage(field, pieces, layout).summary()['skip_pct'] == 0.0
+    west = [p.kind for p in pieces if p.points[:, 0].max() < gap_m]
+    # 35 m: the west part's lap covers it whole (11 m between its legs); 50 m: two passes.
+    assert west.count('headland') == 5 and west.count('pass') == (2 if gap_m == 50.0 else 0)
+    for p in pieces:
+        assert LineString(p.points).distance(ditch) >= OBSTACLE_CLEARANCE_M, p.kind
+
+
+def test_a_part_beyond_a_narrow_neck_gets_its_lap_and_passes():
+    """Two 120 m x 100 m blocks joined by a 30 m wide neck (under two widths of field_24m's
+    boom): the field less a width falls apart at the neck. Every part gets passes where its
+    laps leave ground dry, and nothing is (with the largest part only, the other block's
+    inside, 3744 m², was)."""
+    layout = load_sprayer('field_24m').layout
+    field = shapely.union_all([shapely.box(0, 0, 120, 100), shapely.box(180, 0, 300, 100),
+                               shapely.box(100, 35, 200, 65)])
+    pieces = plan_field(field, 24.0, 0.0, obstacle_offset(layout))
+    assert planned_coverage(field, pieces, layout).summary()['skip_pct'] == 0.0
+    for block in (shapely.box(0, 0, 120, 100), shapely.box(180, 0, 300, 100)):
+        assert any(p.kind == 'pass' and block.contains(LineString(p.points)) for p in pieces)
+
+
+def test_the_fields_lap_stays_out_of_an_obstacle_near_the_edge():
+    """A ditch slanted across a 200 m x 120 m field, its ends 14 m off the north and south
+    sides (field_24m's plan at its own direction): the field's lap runs round it at half a
+    width, and its legs' extensions past those corners stop at its keep-out and the loops
+    between them go round it, so no piece of the path comes within the clearance (one ran
+    into it); the two parts it cuts the field in both get passes (with the largest only,
+    7.7 % of the field was left dry)."""
+    layout = load_sprayer('field_24m').layout
+    ditch = shapely.affinity.rotate(shapely.box(40, 10, 45, 110), 20)
+    field = Polygon([(0, 0), (200, 0), (200, 120), (0, 120)], [ditch.exterior.coords])
+    pieces = plan_for(field, layout)
+    for p in pieces:
+        assert LineString(p.points).distance(ditch) >= OBSTACLE_CLEARANCE_M, p.kind
+    assert planned_coverage(field, pieces, layout).summary()['skip_pct'] < 0.2
+
+
 def test_the_transits_go_round_the_obstacle():
     """Made-up field random 0-1 (with a pond) at the direction field_24m's plan takes there:
     the transit from the pond's lap to the first pass, a cubic, ran 2.7 m into the pond; it

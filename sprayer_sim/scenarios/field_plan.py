@@ -27,6 +27,11 @@ counter-clockwise [rad] (REP 103).
   pieces (the obstacle grown by o, mitred: the lap's track).
 * *Turns*: between passes a U-turn, straight on to the later of the two ends, a half circle
   of half the distance between the passes, back to the next pass's start.
+* *Parts*: where the field less w/2 falls apart (an obstacle near the edge, a narrow neck)
+  each part gets its lap, and each part of the inner area the laps leave ground dry beside
+  its passes (:func:`_blocks`). The vehicle's centre stays out of every obstacle's
+  keep-out: extensions stop at it, and loops, transits and U-turns that would cross it go
+  round it on its track.
 
 From the boundary's lap to each obstacle's and from the last lap to the first pass the
 vehicle *transits* (a cubic as at the corners, its last w/2 straight along the pass; round
@@ -84,6 +89,10 @@ PLANNED_KINDS = ('headland', 'extension', 'pass')
 #: The vehicle's centre keeps at least this off an obstacle's edge [m] (assumption: half of
 #: a 3 m wide self-propelled sprayer, and 1.5 m to spare).
 OBSTACLE_CLEARANCE_M = 3.0
+#: A part of the passes' area cut off from the field's own (by an obstacle near the edge, a
+#: narrow neck) gets passes when the laps leave more than this dry within half a width of
+#: it [m²]: less is the laps' own corner cuts.
+MIN_BLOCK_DRY_M2 = 1.0
 
 #: Pieces on which the master switch is off whatever the sections would do: the transits
 #: (across ground not sprayed yet), the laps' corner loops and the detours round an
@@ -157,11 +166,24 @@ def _reach(turn_rad, half_m):
     return half_m * min(max(1.0, math.tan(turn_rad / 2.0)), 4.0)
 
 
-def _ring_lap(ring, half_m, counter_clockwise):
+def _short_of(a, b, keep_outs):
+    """``b``, or the point where the segment from ``a`` to ``b`` [m] first enters one of
+    ``keep_outs`` (polygons) if it does: the vehicle's centre stays out of them."""
+    seg = LineString([a, b])
+    at = [seg.project(Point(q)) for g in keep_outs
+          for part in shapely.get_parts(seg.intersection(g.buffer(-1e-6)))
+          for q in np.asarray(part.coords)]
+    return np.asarray(seg.interpolate(min(at)).coords[0] if at else b, dtype=float)
+
+
+def _ring_lap(ring, half_m, counter_clockwise, keep_outs=()):
     """The legs of a lap on ``ring`` (a closed LineString), each extended at both ends to
     reach the band's corners (:func:`_reach`), with corner loops between them: a list of
     :class:`Piece`. The band lies on the left (``counter_clockwise``: the field's ring;
-    else an obstacle's)."""
+    else an obstacle's). The vehicle stays out of ``keep_outs`` (the obstacles grown by
+    their offsets): an extension or a loop's straight that would run into one stops where
+    it meets it, and a loop that would cross one goes round it (:func:`_transit`; the
+    field's lap round an obstacle near the edge)."""
     coords = np.asarray(ring.coords)[:-1]
     if shapely.LinearRing(coords).is_ccw != counter_clockwise:
         coords = coords[::-1]
@@ -177,12 +199,13 @@ def _ring_lap(ring, half_m, counter_clockwise):
     for i in range(n):
         a, b = coords[i], coords[(i + 1) % n]
         u = d[i] / np.hypot(*d[i])
-        start = a - _reach(turn[i], half_m) * u
-        end = b + _reach(turn[(i + 1) % n], half_m) * u
+        start = _short_of(a, a - _reach(turn[i], half_m) * u, keep_outs)
+        end = _short_of(b, b + _reach(turn[(i + 1) % n], half_m) * u, keep_outs)
         if last is not None:
             # The loop's last half width straight onto the leg, as at a transit's end.
-            lead = start - half_m * u
-            pieces.append(Piece(_bezier(last[0], last[1], lead, u), False, 'corner'))
+            lead = _short_of(start, start - half_m * u, keep_outs)
+            pieces.append(Piece(_transit(last[0], last[1], lead, u, keep_outs), False,
+                                'corner'))
             pieces.append(Piece(_line(lead, start), False, 'corner'))
         pieces.append(Piece(_line(start, a), True, 'extension'))
         pieces.append(Piece(_line(a, b), True, 'headland'))
@@ -243,10 +266,11 @@ def _above(boundary, angle_rad):
     return float(-math.sin(angle_rad) * (mid - c)[0] + math.cos(angle_rad) * (mid - c)[1]) > 0.0
 
 
-def _largest(geom):
-    if geom.geom_type == 'MultiPolygon':
-        return max(geom.geoms, key=lambda g: g.area)
-    return geom
+def _parts(geom):
+    """The polygons of ``geom`` (a Polygon or MultiPolygon, possibly empty), largest
+    first."""
+    return sorted((g for g in getattr(geom, 'geoms', [geom])
+                   if g.geom_type == 'Polygon' and not g.is_empty), key=lambda g: -g.area)
 
 
 def _detour(inner, a, b):
@@ -281,8 +305,12 @@ def _transit(a, ua, b, ub, grown):
         if not line.intersects(g.buffer(-1e-6)):
             continue
         cross = line.intersection(g.exterior)
-        at = sorted(line.project(q) for q in getattr(cross, 'geoms', [cross])
-                    if q.geom_type == 'Point')
+        at = [line.project(q) for q in getattr(cross, 'geoms', [cross])
+              if q.geom_type == 'Point']
+        # An end on the ring itself (a pass starting at the keep-out) need not be among the
+        # crossings GEOS finds.
+        at = sorted(at + [d for d, q in ((0.0, pts[0]), (line.length, pts[-1]))
+                          if g.exterior.distance(Point(q)) < 1e-6])
         if len(at) < 2:
             continue
         way = _detour(g, np.asarray(line.interpolate(at[0]).coords[0]),
@@ -343,71 +371,53 @@ def _pass_reach(inner, outer, track, y, half, step_m=0.25):
     return pieces
 
 
-def _hole_offset(track, hole, half_m, offset_m):
+def _hole_offset(tracks, hole, half_m, offset_m):
     """The offset of the lap round ``hole`` (an obstacle's ring) [m]: ``offset_m``, but
-    ``half_m`` where the obstacle grown by ``half_m`` meets the field's lap's ``track`` (an
-    obstacle within about a width of the boundary: the field's lap then runs round it at
-    half a width, and a band reaching less than a width out from the obstacle would leave
-    the ground between the two laps dry)."""
+    ``half_m`` where the obstacle grown by ``half_m`` meets the field's laps' ``tracks``
+    (the parts of the field less half a width; an obstacle within about a width of the
+    boundary: the field's lap then runs round it at half a width, and a band reaching less
+    than a width out from the obstacle would leave the ground between the two laps dry)."""
     wide = shapely.Polygon(hole).buffer(half_m, join_style='mitre')
-    inside = shapely.Polygon(track.exterior)
-    if inside.contains(wide) and track.exterior.distance(wide) > 1e-6:
-        return offset_m
+    for track in tracks:
+        inside = shapely.Polygon(track.exterior)
+        if inside.contains(wide) and track.exterior.distance(wide) > 1e-6:
+            return offset_m
     return half_m
 
 
-def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
-    """The path over ``boundary`` (a shapely Polygon, holes: obstacles) [m] for a boom of
-    ``width_m`` [m], passes at ``angle_rad`` (None: :func:`pass_angle`), the laps round the
-    obstacles ``obstacle_m`` [m] off their edges (None: half the width;
-    :func:`obstacle_offset` for a boom's sections; half the width round an obstacle within
-    about a width of the boundary, :func:`_hole_offset`): a list of :class:`Piece` in
-    driving order (the module's plan)."""
+def _blocks(outers, keep_out, laps, boundary, half):
+    """The parts of the area the passes' centres cover [m]: each part of ``outers`` (the
+    field less a width, largest first) less ``keep_out``, the largest part of the largest
+    first (the field's own), then each other part that has ground the ``laps`` (their
+    pieces) leave dry within half a width of it (a part cut off by an obstacle near the
+    edge, or beyond a narrow neck of the field; a part the laps cover whole gets no
+    passes), largest first."""
+    parts = [inner for outer in outers for inner in _parts(outer.difference(keep_out))]
+    if len(parts) <= 1:
+        return parts
+    dry = boundary.difference(pass_strips(laps, 2.0 * half))
+    return parts[:1] + sorted((g for g in parts[1:]
+                               if dry.intersection(g.buffer(half)).area > MIN_BLOCK_DRY_M2),
+                              key=lambda g: -g.area)
+
+
+def _block_passes(inner, outer, track, angle, y0, width_m):
+    """The passes over ``inner`` (a part of the passes' area, :func:`_blocks`), ``outer`` the
+    part of the field less a width it lies in, ``track`` the part of the laps' track clear
+    of the obstacles it lies in, at ``angle`` [rad] on the lattice of lines ``y0`` + k ·
+    ``width_m`` across it (the passes' frame) [m]: [[(start, pass start, pass end, end) per
+    piece of a line, in driving order] per line, boustrophedon], in the field's frame."""
     half = width_m / 2.0
-    off = half if obstacle_m is None else float(obstacle_m)
-    if not 0.0 < off <= half + 1e-9:
-        raise ValueError(f'the obstacle offset must be in (0, {half:g}] m (half the '
-                         f'boom), got {obstacle_m}')
-    track = _largest(boundary.buffer(-half, join_style='mitre'))
-    pieces = _ring_lap(track.exterior, half, counter_clockwise=True)
-    offsets = [_hole_offset(track, h, half, off) for h in boundary.interiors]
-    # The obstacles' keep-outs: each grown by its offset, mitred (the lap's track) and round
-    # (where the passes proper end).
-    mitred = [shapely.Polygon(h).buffer(o, join_style='mitre')
-              for h, o in zip(boundary.interiors, offsets)]
-    for grown in mitred:
-        ring = grown.exterior
-        lap = _ring_lap(ring, half, counter_clockwise=False)
-        pieces.append(Piece(_transit(pieces[-1].points[-1], _unit(pieces[-1]),
-                                     lap[0].points[0], _unit(lap[0], start=True), mitred),
-                            False, 'transit'))
-        pieces += lap
-    # By default the first pass lies against the longest side (flush with its lap), the
-    # last one, which overlaps the headland by what is left over, on the far side.
-    angle = default_angle(boundary) if angle_rad is None else float(angle_rad)
-    # The passes' centre lines run over the boundary inset by a width, less the offset round
-    # each obstacle (the band there is the obstacle's lap, sprayed already, where the
-    # sections close over it).
-    outer = _largest(shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre'))
-    keep_out = shapely.union_all([shapely.Polygon(h).buffer(o)
-                                  for h, o in zip(boundary.interiors, offsets)])
-    inner = _largest(outer.difference(keep_out))
-    # Plan along x in a frame turned by -angle, then turn back.
-    origin = (0.0, 0.0)
-    turn = (lambda g: affinity.rotate(g, -angle, origin=origin, use_radians=True))
-    local, local_outer = turn(inner), turn(outer)
-    # The passes end where their centre meets the lap's track round the obstacle (grown by
-    # the offset, mitred, holding the round keep-out): the detours between their pieces go
-    # round on that ring.
-    track_clear = shapely.Polygon(track.exterior).difference(shapely.union_all(mitred))
-    local_track = turn(track_clear)
+    turn = (lambda g: affinity.rotate(g, -angle, origin=(0.0, 0.0), use_radians=True))
+    local, local_outer, local_track = turn(inner), turn(outer), turn(track)
     _, ymin, _, ymax = local_outer.bounds
-    lines, y = [], ymin + half
-    while y - half < ymax - 1e-6:
+    lines = []
+    for k in range(int(math.floor((ymin - y0) / width_m)),
+                   int(math.ceil((ymax - y0) / width_m)) + 1):
+        y = y0 + k * width_m
         segs = _pass_reach(local, local_outer, local_track, y, half)
         if segs:
             lines.append((y, segs))
-        y += width_m
     c, s = math.cos(angle), math.sin(angle)
 
     def back(pts):
@@ -416,25 +426,94 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
 
     passes = []
     for k, (y, segs) in enumerate(lines):
-        forward = k % 2 == 0
-        segs = segs if forward else [tuple(reversed(g)) for g in reversed(segs)]
+        segs = segs if k % 2 == 0 else [tuple(reversed(g)) for g in reversed(segs)]
         passes.append([back([(x, y) for x in g]) for g in segs])
-    if not passes:
-        # A field narrower than two widths: its laps cover it.
-        return [p for p in pieces if len(p.points) >= 2 and p.length_m > 1e-9]
-    prev = pieces[-1]
+    return passes
+
+
+def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
+    """The path over ``boundary`` (a shapely Polygon, holes: obstacles) [m] for a boom of
+    ``width_m`` [m], passes at ``angle_rad`` (None: :func:`pass_angle`), the laps round the
+    obstacles ``obstacle_m`` [m] off their edges (None: half the width;
+    :func:`obstacle_offset` for a boom's sections; half the width round an obstacle within
+    about a width of the boundary, :func:`_hole_offset`): a list of :class:`Piece` in
+    driving order (the module's plan). Where the field less half a width falls apart (an
+    obstacle near the edge cutting a strip off, a narrow neck), each part gets its lap, and
+    each part of the passes' area with ground the laps leave dry its passes
+    (:func:`_blocks`), the parts joined by transits."""
+    half = width_m / 2.0
+    off = half if obstacle_m is None else float(obstacle_m)
+    if not 0.0 < off <= half + 1e-9:
+        raise ValueError(f'the obstacle offset must be in (0, {half:g}] m (half the '
+                         f'boom), got {obstacle_m}')
+    tracks = _parts(boundary.buffer(-half, join_style='mitre'))
+    if not tracks:
+        # A field narrower than a width: nowhere for the boom's centre.
+        return []
+    offsets = [_hole_offset(tracks, h, half, off) for h in boundary.interiors]
+    # The obstacles' keep-outs: each grown by its offset, mitred (the lap's track) and round
+    # (where the passes proper end).
+    mitred = [shapely.Polygon(h).buffer(o, join_style='mitre')
+              for h, o in zip(boundary.interiors, offsets)]
+    pieces = []
+    # The field's laps (a part each), then the obstacles'.
+    for ring, field in [(t.exterior, True) for t in tracks] + [(g.exterior, False)
+                                                               for g in mitred]:
+        lap = _ring_lap(ring, half, counter_clockwise=field, keep_outs=mitred)
+        if pieces:
+            pieces.append(Piece(_transit(pieces[-1].points[-1], _unit(pieces[-1]),
+                                         lap[0].points[0], _unit(lap[0], start=True),
+                                         mitred), False, 'transit'))
+        pieces += lap
+    # By default the first pass lies against the longest side (flush with its lap), the
+    # last one, which overlaps the headland by what is left over, on the far side.
+    angle = default_angle(boundary) if angle_rad is None else float(angle_rad)
+    # The passes' centre lines run over the boundary inset by a width, less the offset round
+    # each obstacle (the band there is the obstacle's lap, sprayed already, where the
+    # sections close over it).
+    outers = _parts(shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre'))
+    keep_out = shapely.union_all([shapely.Polygon(h).buffer(o)
+                                  for h, o in zip(boundary.interiors, offsets)])
+    # The passes end where their centre meets the lap's track round the obstacle (grown by
+    # the offset, mitred, holding the round keep-out): the detours between their pieces go
+    # round on that ring.
+    clear = _parts(shapely.union_all([shapely.Polygon(t.exterior) for t in tracks])
+                   .difference(shapely.union_all(mitred)))
+    blocks = _blocks(outers, keep_out, [p for p in pieces if p.spray], boundary, half)
+    # One lattice of lines for every part, from the largest part's edge.
+    y0 = (affinity.rotate(outers[0], -angle, origin=(0.0, 0.0), use_radians=True).bounds[1]
+          + half) if outers else 0.0
+    for inner in blocks:
+        outer = max(outers, key=lambda g: g.intersection(inner).area)
+        track = max(clear, key=lambda g: g.intersection(inner).area)
+        passes = _block_passes(inner, outer, track, angle, y0, width_m)
+        if passes:
+            # From the last piece with a length (a line's last extension may have none).
+            prev = [p for p in pieces if p.length_m > 1e-9][-1]
+            pieces += _driven(passes, prev, track, mitred, half)
+    return [p for p in pieces if len(p.points) >= 2 and p.length_m > 1e-9]
+
+
+def _driven(passes, prev, track, mitred, half):
+    """The pieces driving ``passes`` (:func:`_block_passes`) from the end of ``prev`` (a
+    Piece): the transit to the first pass, its last half width (``half`` [m]) straight along
+    it (the sections' look-ahead on the arc of the last turn rate would place the first
+    opening a period late; none where that would start in an obstacle's keep-out), each
+    line's pieces with the detours between them round the obstacles on ``track``'s rings,
+    and the U-turns between lines (:func:`_u_turn`)."""
+    pieces = []
     first = passes[0][0]
-    # The transit's last half width straight along the first pass: the sections' look-ahead
-    # on the arc of the last turn rate would place the first opening a period late.
     u = _unit_pts(first)
     lead = first[0] - half * u
+    if any(LineString([lead, first[0]]).intersects(g.buffer(-1e-6)) for g in mitred):
+        lead = first[0]
     pieces.append(Piece(_transit(prev.points[-1], _unit(prev), lead, u, mitred), False,
                         'transit'))
     pieces.append(Piece(_line(lead, first[0]), False, 'transit'))
     for k, segs in enumerate(passes):
         for j, seg in enumerate(segs):
             if j:
-                way = _detour(track_clear, segs[j - 1][-1], seg[0])
+                way = _detour(track, segs[j - 1][-1], seg[0])
                 if way is None:
                     way = _line(segs[j - 1][-1], seg[0])
                 pieces.append(Piece(way, False, 'detour'))
@@ -442,18 +521,30 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
             pieces.append(Piece(seg[1:3], True, 'pass'))
             pieces.append(Piece(seg[2:4], True, 'extension'))
         if k + 1 < len(passes):
-            end, nxt = segs[-1][-1], passes[k + 1][0][0]
-            u = _unit_pts(segs[-1])
-            # The later of the two ends along the direction of travel.
-            reach = max(0.0, float(np.dot(nxt - end, u)))
-            turn_at = end + reach * u
-            pieces.append(Piece(_line(end, turn_at), True, 'extension'))
-            across = nxt - end - float(np.dot(nxt - end, u)) * u
-            far = turn_at + across
-            pieces.append(Piece(_half_circle(turn_at, far, math.atan2(u[1], u[0])), False,
-                                'turn'))
-            pieces.append(Piece(_line(far, nxt), True, 'extension'))
-    return [p for p in pieces if len(p.points) >= 2 and p.length_m > 1e-9]
+            pieces += _u_turn(segs[-1], passes[k + 1][0][0], mitred)
+    return pieces
+
+
+def _u_turn(seg, nxt, mitred):
+    """The pieces from the end of a line's last piece ``seg`` (its four points) to the next
+    line's start ``nxt`` [m]: on to the later of the two ends (sprayed), a half circle and
+    back (sprayed); where the half circle would run into an obstacle's keep-out (``mitred``:
+    the laps' tracks round them; a line ending at an obstacle near the edge, or at one that
+    cuts the passes' area apart), one turn that goes round it on its track instead
+    (:func:`_transit`)."""
+    end = seg[-1]
+    u = _unit_pts(seg)
+    # The later of the two ends along the direction of travel.
+    reach = max(0.0, float(np.dot(nxt - end, u)))
+    turn_at = end + reach * u
+    across = nxt - end - float(np.dot(nxt - end, u)) * u
+    far = turn_at + across
+    arc = _half_circle(turn_at, far, math.atan2(u[1], u[0]))
+    path = LineString(np.vstack((end, arc, nxt)))
+    if any(path.intersects(g.buffer(-1e-6)) for g in mitred):
+        return [Piece(_transit(end, u, nxt, -u, mitred), False, 'turn')]
+    return [Piece(_line(end, turn_at), True, 'extension'), Piece(arc, False, 'turn'),
+            Piece(_line(far, nxt), True, 'extension')]
 
 
 def _unit_pts(pts):
