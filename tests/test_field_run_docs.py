@@ -294,11 +294,12 @@ def test_the_random_fields_tables_and_their_verdict(page):
     assert said == (min(r['overlap %'] for r in seed), max(r['overlap %'] for r in seed))
 
 
-@pytest.mark.parametrize('seed', [1, 2])
+@pytest.mark.parametrize('seed', [1, 2, 3])
 def test_the_other_seeds_tables_and_their_verdict(page, seed):
-    """Seeds 1 and 2 (seed 2's fields neither the direction's rule nor the obstacle's offset
-    was looked at on): each row's `less %` and `met` from its own figures, the verdict's
-    counts from the `met` columns."""
+    """Seeds 1 to 3 (seed 2's fields neither the direction's rule nor the obstacle's offset
+    was looked at on, seed 3's run once as they stand): each row's `less %` and `met` from
+    its own figures, the verdict's counts from the `met` columns, and seed 3's misses from
+    its field_24m table."""
     text = page[0]
     section = text[text.index('## Fields no test has seen'):]
     met, tables = {}, {}
@@ -327,6 +328,17 @@ def test_the_other_seeds_tables_and_their_verdict(page, seed):
         said = _numbers(r"There the seed rig's automatic sections overlap ([\d.]+) % and skip "
                         r'([\d.]+) %, its ideal ([\d.]+) % and ([\d.]+) %', flat)
         assert said == (r['overlap %'], r['skip %'], r['ideal overlap %'], r['ideal skip %'])
+    if seed == 3:
+        missed = [r for r in tables['field_24m'].values() if r['met'] == 'no']
+        assert all('(pond)' in r['field'] and r['skip %'] <= 0.5 for r in missed)
+        said = _numbers(r'it skips within the goal there but overlaps ([\d.]+) to ([\d.]+) %; '
+                        r'on two of them its ideal section control misses too '
+                        r'\(([\d.]+) % and ([\d.]+) %\)', flat)
+        ideal_missed = sorted(r['ideal overlap %'] for r in missed if r['ideal overlap %'] > 2.0)
+        assert len(ideal_missed) == 2 and said == (
+            min(r['overlap %'] for r in missed), max(r['overlap %'] for r in missed),
+            *ideal_missed)
+        assert 'The three' in flat and len(missed) == 3
 
 
 def test_the_chosen_direction_is_not_the_least_floor(page):
