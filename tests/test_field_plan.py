@@ -256,6 +256,45 @@ def test_the_fields_lap_stays_out_of_an_obstacle_near_the_edge():
     assert planned_coverage(field, pieces, layout).summary()['skip_pct'] < 0.2
 
 
+def test_a_path_in_parts_is_continuous_drives_each_line_once_and_keeps_out():
+    """Fields where parts and keep-outs meet (the cases a review found): the path is one
+    continuous line (a transit onto a lap whose first extension stops at a keep-out came
+    out NaN and was dropped, a 58 m jump across an obstacle there); no stretch of a pass is driven
+    twice (two parts of the passes' area on one track drove every line twice); no piece
+    comes within the clearance of an obstacle (a point 1e-6 inside a keep-out was not seen
+    as on its ring, and a transit crossed it); and across a neck narrower than the track
+    the transits keep inside the field (one ran 29 m outside)."""
+    two = shapely.from_wkt(
+        'POLYGON ((141.9 186.8, 82.4 232, -59.6 45.3, 0 0, 141.9 186.8), (92.2 178.1, 57.8 '
+        '167.2, 59.4 162.1, 93.8 173.1, 92.2 178.1), (74.7 138, 56.2 111, 62.1 107, 80.6 '
+        '134, 74.7 138))')
+    rect = [(0, 0), (200, 0), (200, 100), (0, 100)]
+    ditch = Polygon([(100, 8), (102, 8), (102, 92), (100, 92)])
+    slab = shapely.affinity.rotate(shapely.box(100, 6, 110, 11), 20, origin=(105, 6))
+    neck = shapely.union_all([shapely.box(0, 0, 120, 100), shapely.box(180, 0, 300, 100),
+                              shapely.box(100, 35, 200, 55)])
+    cases = [('field_24m', two, 5.683), ('seed_rig', Polygon(rect, [ditch.exterior.coords]), 0.0),
+             ('seed_rig', Polygon(rect, [slab.exterior.coords]), 0.0),
+             ('field_24m', Polygon(rect, [slab.exterior.coords]), 0.0), ('field_24m', neck, 0.0)]
+    for sprayer, field, angle in cases:
+        layout = load_sprayer(sprayer).layout
+        pieces = plan_for(field, layout, angle_rad=angle)
+        for a, b in zip(pieces, pieces[1:]):
+            assert np.hypot(*(b.points[0] - a.points[-1])) < 1e-6, (sprayer, a.kind, b.kind)
+        lines = [LineString(p.points) for p in pieces if p.kind == 'pass']
+        assert shapely.union_all(lines).length == pytest.approx(
+            sum(ln.length for ln in lines), abs=1e-6)
+        # Two obstacles whose keep-outs overlap (the first field) are a limit: each lap and
+        # transit goes round one keep-out at a time.
+        for hole in field.interiors if field is not two else []:
+            for p in pieces:
+                assert LineString(p.points).distance(Polygon(hole)) >= (
+                    OBSTACLE_CLEARANCE_M), (sprayer, p.kind)
+        inside = field.buffer(1e-6)
+        assert all(inside.covers(LineString(p.points)) for p in pieces
+                   if p.kind == 'transit' and field is neck)
+
+
 def test_the_transits_go_round_the_obstacle():
     """Made-up field random 0-1 (with a pond) at the direction field_24m's plan takes there:
     the transit from the pond's lap to the first pass, a cubic, ran 2.7 m into the pond; it

@@ -28,10 +28,12 @@ counter-clockwise [rad] (REP 103).
 * *Turns*: between passes a U-turn, straight on to the later of the two ends, a half circle
   of half the distance between the passes, back to the next pass's start.
 * *Parts*: where the field less w/2 falls apart (an obstacle near the edge, a narrow neck)
-  each part gets its lap, and each part of the inner area the laps leave ground dry beside
-  its passes (:func:`_blocks`). The vehicle's centre stays out of every obstacle's
-  keep-out: extensions stop at it, and loops, transits and U-turns that would cross it go
-  round it on its track.
+  each part with ground the laps before leave dry gets its lap, and each block of the inner
+  area (a part of it on a part of the track) the laps leave ground dry beside its passes
+  (:func:`_blocks`), joined by transits inside the field (:func:`_part_transit`). The
+  vehicle's centre stays out of every obstacle's keep-out: extensions stop at it, and
+  loops, transits and U-turns that would cross it go round it on its track (one keep-out
+  at a time: two that overlap are not).
 
 From the boundary's lap to each obstacle's and from the last lap to the first pass the
 vehicle *transits* (a cubic as at the corners, its last w/2 straight along the pass; round
@@ -53,6 +55,7 @@ schedule) for :func:`sprayer_sim.loops.rate_loop.drive_pass`.
 
 from dataclasses import dataclass
 import functools
+import heapq
 import math
 import os
 
@@ -168,10 +171,12 @@ def _reach(turn_rad, half_m):
 
 def _short_of(a, b, keep_outs):
     """``b``, or the point where the segment from ``a`` to ``b`` [m] first enters one of
-    ``keep_outs`` (polygons) if it does: the vehicle's centre stays out of them."""
+    ``keep_outs`` (polygons) if it does, on its ring: the vehicle's centre stays out of
+    them (running along a ring is not entering)."""
     seg = LineString([a, b])
     at = [seg.project(Point(q)) for g in keep_outs
-          for part in shapely.get_parts(seg.intersection(g.buffer(-1e-6)))
+          for part in shapely.get_parts(seg.intersection(g))
+          if part.length > 1e-9 and part.intersects(g.buffer(-1e-6))
           for q in np.asarray(part.coords)]
     return np.asarray(seg.interpolate(min(at)).coords[0] if at else b, dtype=float)
 
@@ -322,6 +327,49 @@ def _transit(a, ua, b, ub, grown):
     return pts
 
 
+def _inside_route(a, b, region):
+    """The shortest way from ``a`` to ``b`` [m] inside ``region`` (a polygon: the field less
+    the obstacles' keep-outs), a polyline through its corners (the shortest path on the
+    graph of the corners that see each other), or None where there is none."""
+    rings = [r for g in _parts(region) for r in [g.exterior, *g.interiors]]
+    pts = [np.asarray(a, dtype=float), np.asarray(b, dtype=float)] + [
+        np.asarray(c) for r in rings for c in np.asarray(r.coords)[:-1]]
+    inside = region.buffer(1e-6)
+    shapely.prepare(inside)
+    seen, best, heap = set(), {0: (0.0, None)}, [(0.0, 0)]
+    while heap:
+        d, i = heapq.heappop(heap)
+        if i in seen:
+            continue
+        seen.add(i)
+        if i == 1:
+            path = [1]
+            while best[path[-1]][1] is not None:
+                path.append(best[path[-1]][1])
+            return np.array([pts[k] for k in reversed(path)])
+        for j in range(len(pts)):
+            if j in seen:
+                continue
+            dj = d + float(np.hypot(*(pts[j] - pts[i])))
+            seg = LineString([pts[i], pts[j]])
+            if dj < best.get(j, (math.inf,))[0] and inside.covers(seg):
+                best[j] = (dj, i)
+                heapq.heappush(heap, (dj, j))
+    return None
+
+
+def _part_transit(a, ua, b, ub, grown, boundary):
+    """A transit of :func:`plan_field` [m]: :func:`_transit`, or, where that leaves
+    ``boundary`` (between two parts of a field across a narrow neck, where no track joins
+    them), the shortest way inside it round the keep-outs ``grown``
+    (:func:`_inside_route`)."""
+    pts = _transit(a, ua, b, ub, grown)
+    if boundary.buffer(1e-6).covers(LineString(pts)):
+        return pts
+    way = _inside_route(a, b, boundary.difference(shapely.union_all(grown)))
+    return pts if way is None else way
+
+
 def _cuts(area, y):
     """The intervals (x0, x1), x0 < x1, of the line at ``y`` inside ``area`` (a polygon in
     the passes' frame), sorted [m]."""
@@ -385,20 +433,36 @@ def _hole_offset(tracks, hole, half_m, offset_m):
     return half_m
 
 
-def _blocks(outers, keep_out, laps, boundary, half):
-    """The parts of the area the passes' centres cover [m]: each part of ``outers`` (the
-    field less a width, largest first) less ``keep_out``, the largest part of the largest
-    first (the field's own), then each other part that has ground the ``laps`` (their
-    pieces) leave dry within half a width of it (a part cut off by an obstacle near the
-    edge, or beyond a narrow neck of the field; a part the laps cover whole gets no
-    passes), largest first."""
-    parts = [inner for outer in outers for inner in _parts(outer.difference(keep_out))]
-    if len(parts) <= 1:
-        return parts
-    dry = boundary.difference(pass_strips(laps, 2.0 * half))
-    return parts[:1] + sorted((g for g in parts[1:]
-                               if dry.intersection(g.buffer(half)).area > MIN_BLOCK_DRY_M2),
-                              key=lambda g: -g.area)
+def _blocks(outers, keep_out, clear, laps, boundary, half):
+    """The blocks of passes [m]: (inner, outer, track) each, ``inner`` the largest part of
+    the area the passes' centres cover of an ``outer`` (a part of ``outers``, the field
+    less a width, largest first) less ``keep_out`` on ``track``, a part of ``clear`` (the
+    laps' track clear of the obstacles: the parts the vehicle cannot cross between): a block
+    for each outer and track. The field's own block first (the largest outer's largest
+    part's), then each other with ground the ``laps`` (their pieces) leave dry within half a
+    width of its inner part (a part cut off by an obstacle near the edge, or beyond a narrow
+    neck; one the laps cover whole gets no passes), largest first. A line's pieces over the
+    other parts of the same outer on the same track are its extensions (the lines span the
+    outer)."""
+    blocks, seen = [], set()
+    for k, outer in enumerate(outers):
+        for inner in _parts(outer.difference(keep_out)):
+            j = max(range(len(clear)), key=lambda i: clear[i].intersection(inner).area)
+            if (k, j) not in seen:
+                seen.add((k, j))
+                blocks.append((inner, outer, clear[j]))
+    if len(blocks) <= 1:
+        return blocks
+    return blocks[:1] + sorted((b for b in blocks[1:]
+                                if _dry_near(boundary, laps, b[0], half) > MIN_BLOCK_DRY_M2),
+                               key=lambda b: -b[0].area)
+
+
+def _dry_near(boundary, pieces, area, half):
+    """The ground of ``boundary`` within ``half`` [m] of ``area`` (a polygon) that the sprayed
+    ``pieces`` leave dry (:func:`pass_strips` at a width of 2 ``half``) [m²]."""
+    near = boundary.intersection(area.buffer(half))
+    return near.difference(pass_strips(pieces, 2.0 * half)).area
 
 
 def _block_passes(inner, outer, track, angle, y0, width_m):
@@ -457,13 +521,20 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
               for h, o in zip(boundary.interiors, offsets)]
     pieces = []
     # The field's laps (a part each), then the obstacles'.
-    for ring, field in [(t.exterior, True) for t in tracks] + [(g.exterior, False)
-                                                               for g in mitred]:
+    rings = [(t.exterior, True) for t in tracks] + [(g.exterior, False) for g in mitred]
+    for ring, field in rings:
+        if field and pieces and _dry_near(boundary, pieces, shapely.Polygon(ring),
+                                          half) <= MIN_BLOCK_DRY_M2:
+            # A sliver of the track (a corner's tip beyond a narrow neck) the laps before
+            # already cover.
+            continue
         lap = _ring_lap(ring, half, counter_clockwise=field, keep_outs=mitred)
         if pieces:
-            pieces.append(Piece(_transit(pieces[-1].points[-1], _unit(pieces[-1]),
-                                         lap[0].points[0], _unit(lap[0], start=True),
-                                         mitred), False, 'transit'))
+            prev, nxt = _moving(pieces, -1), _moving(lap, 0)
+            way = (prev.points[-1], _unit(prev), nxt.points[0], _unit(nxt, start=True),
+                   mitred)
+            pieces.append(Piece(_part_transit(*way, boundary) if len(tracks) > 1 else
+                                _transit(*way), False, 'transit'))
         pieces += lap
     # By default the first pass lies against the longest side (flush with its lap), the
     # last one, which overlaps the headland by what is left over, on the far side.
@@ -479,36 +550,47 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     # round on that ring.
     clear = _parts(shapely.union_all([shapely.Polygon(t.exterior) for t in tracks])
                    .difference(shapely.union_all(mitred)))
-    blocks = _blocks(outers, keep_out, [p for p in pieces if p.spray], boundary, half)
+    blocks = _blocks(outers, keep_out, clear, [p for p in pieces if p.spray], boundary,
+                     half)
     # One lattice of lines for every part, from the largest part's edge.
     y0 = (affinity.rotate(outers[0], -angle, origin=(0.0, 0.0), use_radians=True).bounds[1]
           + half) if outers else 0.0
-    for inner in blocks:
-        outer = max(outers, key=lambda g: g.intersection(inner).area)
-        track = max(clear, key=lambda g: g.intersection(inner).area)
+    # A field in one part keeps its transits' cubics, which may swing over its edge.
+    inside = boundary if len(tracks) > 1 or len(blocks) > 1 else None
+    for inner, outer, track in blocks:
         passes = _block_passes(inner, outer, track, angle, y0, width_m)
         if passes:
-            # From the last piece with a length (a line's last extension may have none).
-            prev = [p for p in pieces if p.length_m > 1e-9][-1]
-            pieces += _driven(passes, prev, track, mitred, half)
+            pieces += _driven(passes, _moving(pieces, -1), track, mitred, half, inside)
+    for p in pieces:
+        if not np.isfinite(p.points).all():
+            raise RuntimeError(f'the plan has a {p.kind} piece that is not finite')
     return [p for p in pieces if len(p.points) >= 2 and p.length_m > 1e-9]
 
 
-def _driven(passes, prev, track, mitred, half):
+def _moving(pieces, at):
+    """The first (``at`` 0) or last (-1) of ``pieces`` with a length (an extension stopped
+    at a keep-out, or a line's last one, may have none)."""
+    moving = [p for p in pieces if p.length_m > 1e-9]
+    return moving[at]
+
+
+def _driven(passes, prev, track, mitred, half, boundary=None):
     """The pieces driving ``passes`` (:func:`_block_passes`) from the end of ``prev`` (a
     Piece): the transit to the first pass, its last half width (``half`` [m]) straight along
     it (the sections' look-ahead on the arc of the last turn rate would place the first
     opening a period late; none where that would start in an obstacle's keep-out), each
     line's pieces with the detours between them round the obstacles on ``track``'s rings,
-    and the U-turns between lines (:func:`_u_turn`)."""
+    and the U-turns between lines (:func:`_u_turn`); with ``boundary`` (a field in parts)
+    the transit keeps inside it (:func:`_part_transit`)."""
     pieces = []
     first = passes[0][0]
     u = _unit_pts(first)
     lead = first[0] - half * u
     if any(LineString([lead, first[0]]).intersects(g.buffer(-1e-6)) for g in mitred):
         lead = first[0]
-    pieces.append(Piece(_transit(prev.points[-1], _unit(prev), lead, u, mitred), False,
-                        'transit'))
+    way = (prev.points[-1], _unit(prev), lead, u, mitred)
+    pieces.append(Piece(_transit(*way) if boundary is None else
+                        _part_transit(*way, boundary), False, 'transit'))
     pieces.append(Piece(_line(lead, first[0]), False, 'transit'))
     for k, segs in enumerate(passes):
         for j, seg in enumerate(segs):
