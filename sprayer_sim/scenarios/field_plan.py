@@ -358,15 +358,22 @@ def _inside_route(a, b, region):
     return None
 
 
-def _part_transit(a, ua, b, ub, grown, boundary):
+def _part_transit(a, ua, b, ub, grown, boundary, lead_m):
     """A transit of :func:`plan_field` [m]: :func:`_transit`, or, where that leaves
     ``boundary`` (between two parts of a field across a narrow neck, where no track joins
     them), the shortest way inside it round the keep-outs ``grown``
-    (:func:`_inside_route`)."""
+    (:func:`_inside_route`), its last ``lead_m`` [m] straight along ``ub`` where there is
+    room (the sections look ahead on the arc of the turn rate off the path)."""
     pts = _transit(a, ua, b, ub, grown)
     if boundary.buffer(1e-6).covers(LineString(pts)):
         return pts
-    way = _inside_route(a, b, boundary.difference(shapely.union_all(grown)))
+    region = boundary.difference(shapely.union_all(grown))
+    lead = np.asarray(b, dtype=float) - lead_m * np.asarray(ub, dtype=float)
+    if region.buffer(1e-6).covers(LineString([lead, b])):
+        way = _inside_route(a, lead, region)
+        if way is not None:
+            return np.vstack((way, b))
+    way = _inside_route(a, b, region)
     return pts if way is None else way
 
 
@@ -533,7 +540,7 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
             prev, nxt = _moving(pieces, -1), _moving(lap, 0)
             way = (prev.points[-1], _unit(prev), nxt.points[0], _unit(nxt, start=True),
                    mitred)
-            pieces.append(Piece(_part_transit(*way, boundary) if len(tracks) > 1 else
+            pieces.append(Piece(_part_transit(*way, boundary, half) if len(tracks) > 1 else
                                 _transit(*way), False, 'transit'))
         pieces += lap
     # By default the first pass lies against the longest side (flush with its lap), the
@@ -590,7 +597,7 @@ def _driven(passes, prev, track, mitred, half, boundary=None):
         lead = first[0]
     way = (prev.points[-1], _unit(prev), lead, u, mitred)
     pieces.append(Piece(_transit(*way) if boundary is None else
-                        _part_transit(*way, boundary), False, 'transit'))
+                        _part_transit(*way, boundary, half), False, 'transit'))
     pieces.append(Piece(_line(lead, first[0]), False, 'transit'))
     for k, segs in enumerate(passes):
         for j, seg in enumerate(segs):
