@@ -20,6 +20,7 @@ valve, meter and sections around this algebra, and a controller computes from th
 
 import dataclasses
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -210,12 +211,22 @@ def as_states(layout, states):
     return layout.check_states(states)
 
 
+@functools.lru_cache(maxsize=4096)
+def _nozzle_counts(sections, states, bypass):
+    """(nozzles open, nozzles on the manifold, (open, nozzles) of each section) of a boom
+    of ``sections`` with section ``states`` (tuples); ``bypass``: the closed sections'
+    compensating orifices stay on the manifold. A simulated pass asks this at every
+    sub-step for the few states it switches between."""
+    n_open = sum(n for n, on in zip(sections, states) if on)
+    return n_open, sum(sections) if bypass else n_open, tuple(zip(states, sections))
+
+
 def conductances(circuit, x, states):
     """(G_b, G_r, K_m, K_open): valve ports at position ``x`` (0-1), the manifold and the
     open nozzles [l/min per sqrt(bar)]."""
     k = circuit.nozzle.conductance
-    n_open = sum(n for n, on in zip(circuit.layout.sections, states) if on)
-    n_manifold = circuit.layout.nozzles if circuit.plumbing == 'bypass' else n_open
+    n_open, n_manifold, _ = _nozzle_counts(circuit.layout.sections, tuple(states),
+                                           circuit.plumbing == 'bypass')
     return (circuit.valve_boom_conductance * circuit.opening(x),
             circuit.valve_return_conductance * circuit.opening(1.0 - x),
             k * n_manifold, k * n_open)
@@ -248,13 +259,13 @@ def flow_split(circuit, x, states, pump_flow_lpm=None):
         p_boom = (g_eq / k_m) ** 2 * p_line
     # Each outlet by its own orifice law at the pressure it sees.
     per_nozzle = circuit.nozzle.flow_lpm(p_boom)
-    section = tuple(n * per_nozzle if on else 0.0
-                    for n, on in zip(circuit.layout.sections, states))
+    each = _nozzle_counts(circuit.layout.sections, tuple(states),
+                          circuit.plumbing == 'bypass')[2]
+    section = tuple([n * per_nozzle if on else 0.0 for on, n in each])
     nozzles = math.fsum(section)
     bypass = 0.0
     if circuit.plumbing == 'bypass':
-        bypass = math.fsum(n * per_nozzle for n, on in zip(circuit.layout.sections, states)
-                           if not on)
+        bypass = math.fsum([n * per_nozzle for on, n in each if not on])
     q_return = g_r * root
     # The relief valve returns what the open orifices cannot pass at its setting.
     relief = q_p - g_total * root if relief_open else 0.0
