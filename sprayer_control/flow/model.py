@@ -145,12 +145,14 @@ class PolySimulator:
 
     def step(self, u_prev):
         """Advance one sample with ``u_prev`` held over it; return y(k)."""
-        self._u = np.roll(self._u, 1)
+        # The histories shift in place: np.roll's two new arrays a sample cost more than
+        # the sample's arithmetic (a simulated record steps this tens of thousands of times).
+        self._u[1:] = self._u[:-1]
         self._u[0] = u_prev
         y = float(self._n @ self._u - self._a @ self._y) if self._a.size else float(
             self._n @ self._u)
         if self._y.size:
-            self._y = np.roll(self._y, 1)
+            self._y[1:] = self._y[:-1]
             self._y[0] = y
         self.y = y
         return y
