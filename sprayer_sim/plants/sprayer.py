@@ -511,6 +511,8 @@ class SprayerPlant:
     def _apply_switches(self, t_s):
         """Switch the sections whose switching time has come by ``t_s``; a section that
         opens must refill its line first."""
+        if self._pending.count(None) == len(self._pending):
+            return                      # nothing commanded (most sub-steps)
         eps = 1e-9 * self.spec.substep_s
         if not any(p is not None and p[1] <= t_s + eps for p in self._pending):
             return
@@ -535,17 +537,20 @@ class SprayerPlant:
         vol['bypass'] += split.bypass_flow_lpm * to_l
         vol['return'] += split.return_flow_lpm * to_l
         vol['relief'] += split.relief_flow_lpm * to_l
+        refill, sections = self._refill, self.section_volumes_l
+        nozzles = vol['nozzles']
         for i, q in enumerate(split.section_flow_lpm):
             v = q * to_l
-            if self._refill[i] > 0.0:
-                filled = min(v, self._refill[i])
-                self._refill[i] -= filled
+            if refill[i] > 0.0:
+                filled = min(v, refill[i])
+                refill[i] -= filled
                 vol['refill'] += filled
-                if self._refill[i] <= 0.0:
+                if refill[i] <= 0.0:
                     self._filled_s[i] = t_s + h * filled / v
                 v -= filled
-            vol['nozzles'] += v
-            self.section_volumes_l[i] += v
+            nozzles += v
+            sections[i] += v
+        vol['nozzles'] = nozzles
 
     def step(self, duty_pct):
         """Hold the valve duty ``duty_pct`` [%] (clipped to ±100) over one sample; return
