@@ -92,9 +92,10 @@ PLANNED_KINDS = ('headland', 'extension', 'pass')
 #: The vehicle's centre keeps at least this off an obstacle's edge [m] (assumption: half of
 #: a 3 m wide self-propelled sprayer, and 1.5 m to spare).
 OBSTACLE_CLEARANCE_M = 3.0
-#: A part of the passes' area cut off from the field's own (by an obstacle near the edge, a
-#: narrow neck) gets passes when the laps leave more than this dry within half a width of
-#: it [m²]: less is the laps' own corner cuts.
+#: A part of the field cut off from its own part (by an obstacle near the edge, a narrow
+#: neck) gets its lap, and a part of the passes' area its passes, where the pieces before
+#: leave more than this dry within half a width of it [m²]: less is the laps' own corner
+#: cuts.
 MIN_BLOCK_DRY_M2 = 1.0
 
 #: Pieces on which the master switch is off whatever the sections would do: the transits
@@ -452,7 +453,7 @@ def _blocks(outers, keep_out, clear, laps, boundary, half):
     other parts of the same outer on the same track are its extensions (the lines span the
     outer)."""
     blocks, seen = [], set()
-    for k, outer in enumerate(outers):
+    for k, outer in enumerate(outers if clear else []):
         for inner in _parts(outer.difference(keep_out)):
             j = max(range(len(clear)), key=lambda i: clear[i].intersection(inner).area)
             if (k, j) not in seen:
