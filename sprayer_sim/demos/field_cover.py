@@ -48,7 +48,7 @@ from sprayer_sim.loops.field_run import (FIELD_OVERLAP_PCT, FIELD_RESOLUTION_M,
 from sprayer_sim.plants.sprayer import known_sprayers, load_sprayer
 from sprayer_sim.scenarios.field_plan import (default_angle, lap_offset,
                                               OBSTACLE_CLEARANCE_M, obstacle_offset,
-                                              pass_angle_for)
+                                              pass_angle_for, polygons)
 from sprayer_sim.scenarios.random_fields import random_fields
 
 #: The coverage goal (issue 24): overlap and skip at most these [% of the field], and the
@@ -122,16 +122,15 @@ def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None, obstacle_m=N
     their overlap p² / 0.25 of this."""
     angle = default_angle(boundary) if angle_rad is None else float(angle_rad)
     inner = shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre')
-    # A field with a neck narrower than two widths falls apart in parts there.
-    parts = [part for part in getattr(inner, 'geoms', [inner]) if not part.is_empty]
-    covered = max(range(len(parts)), key=lambda j: parts[j].area)
-    rings = [part.exterior for part in parts]
+    # A field with a neck narrower than two widths falls apart in parts there; the first
+    # pass lies in the largest.
+    rings = [part.exterior for part in polygons(inner)]
     band = width_m / 2.0 + (width_m / 2.0 if obstacle_m is None else float(obstacle_m))
     rings += [shapely.Polygon(h).buffer(band, join_style='mitre').exterior
               for h in boundary.interiors]
     # Across the passes (to their left) [m]: the first pass at the covered part's least.
     c, s = math.cos(angle), math.sin(angle)
-    bottom = min(-s * x + c * y for x, y in rings[covered].coords)
+    bottom = min(-s * x + c * y for x, y in rings[0].coords)
     total = 0.0
     for j, ring in enumerate(rings):
         pts = np.asarray(ring.coords)
@@ -139,7 +138,7 @@ def triangle_floor_m2(boundary, width_m, section_m, angle_rad=None, obstacle_m=N
             d = q - p
             theta = math.remainder(math.atan2(d[1], d[0]) - angle, math.pi)
             mid = (p + q) / 2.0
-            first = (j == covered and abs(math.sin(theta)) < 1e-9
+            first = (j == 0 and abs(math.sin(theta)) < 1e-9
                      and abs(-s * mid[0] + c * mid[1] - bottom) < 1e-6)
             if not first:
                 total += math.hypot(*d) * section_m * abs(math.cos(theta)) / 8.0

@@ -272,10 +272,10 @@ def _above(boundary, angle_rad):
     return float(-math.sin(angle_rad) * (mid - c)[0] + math.cos(angle_rad) * (mid - c)[1]) > 0.0
 
 
-def _parts(geom):
+def polygons(geom):
     """The polygons of ``geom`` (a Polygon or MultiPolygon, possibly empty), largest
-    first."""
-    return sorted((g for g in getattr(geom, 'geoms', [geom])
+    first: the parts a buffer of a field falls apart in."""
+    return sorted((g for g in shapely.get_parts(geom)
                    if g.geom_type == 'Polygon' and not g.is_empty), key=lambda g: -g.area)
 
 
@@ -332,7 +332,7 @@ def _inside_route(a, b, region):
     """The shortest way from ``a`` to ``b`` [m] inside ``region`` (a polygon: the field less
     the obstacles' keep-outs), a polyline through its corners (the shortest path on the
     graph of the corners that see each other), or None where there is none."""
-    rings = [r for g in _parts(region) for r in [g.exterior, *g.interiors]]
+    rings = [r for g in polygons(region) for r in [g.exterior, *g.interiors]]
     pts = [np.asarray(a, dtype=float), np.asarray(b, dtype=float)] + [
         np.asarray(c) for r in rings for c in np.asarray(r.coords)[:-1]]
     inside = region.buffer(1e-6)
@@ -359,22 +359,15 @@ def _inside_route(a, b, region):
     return None
 
 
-def _part_transit(a, ua, b, ub, grown, boundary, lead_m):
+def _part_transit(a, ua, b, ub, grown, boundary):
     """A transit of :func:`plan_field` [m]: :func:`_transit`, or, where that leaves
     ``boundary`` (between two parts of a field across a narrow neck, where no track joins
     them), the shortest way inside it round the keep-outs ``grown``
-    (:func:`_inside_route`), its last ``lead_m`` [m] straight along ``ub`` where there is
-    room (the sections look ahead on the arc of the turn rate off the path)."""
+    (:func:`_inside_route`)."""
     pts = _transit(a, ua, b, ub, grown)
     if boundary.buffer(1e-6).covers(LineString(pts)):
         return pts
-    region = boundary.difference(shapely.union_all(grown))
-    lead = np.asarray(b, dtype=float) - lead_m * np.asarray(ub, dtype=float)
-    if region.buffer(1e-6).covers(LineString([lead, b])):
-        way = _inside_route(a, lead, region)
-        if way is not None:
-            return np.vstack((way, b))
-    way = _inside_route(a, b, region)
+    way = _inside_route(a, b, boundary.difference(shapely.union_all(grown)))
     return pts if way is None else way
 
 
@@ -454,7 +447,7 @@ def _blocks(outers, keep_out, clear, laps, boundary, half):
     outer)."""
     blocks, seen = [], set()
     for k, outer in enumerate(outers if clear else []):
-        for inner in _parts(outer.difference(keep_out)):
+        for inner in polygons(outer.difference(keep_out)):
             j = max(range(len(clear)), key=lambda i: clear[i].intersection(inner).area)
             if (k, j) not in seen:
                 seen.add((k, j))
@@ -518,7 +511,7 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     if not 0.0 < off <= half + 1e-9:
         raise ValueError(f'the obstacle offset must be in (0, {half:g}] m (half the '
                          f'boom), got {obstacle_m}')
-    tracks = _parts(boundary.buffer(-half, join_style='mitre'))
+    tracks = polygons(boundary.buffer(-half, join_style='mitre'))
     if not tracks:
         # A field narrower than a width: nowhere for the boom's centre.
         return []
@@ -541,7 +534,7 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
             prev, nxt = _moving(pieces, -1), _moving(lap, 0)
             way = (prev.points[-1], _unit(prev), nxt.points[0], _unit(nxt, start=True),
                    mitred)
-            pieces.append(Piece(_part_transit(*way, boundary, half) if len(tracks) > 1 else
+            pieces.append(Piece(_part_transit(*way, boundary) if len(tracks) > 1 else
                                 _transit(*way), False, 'transit'))
         pieces += lap
     # By default the first pass lies against the longest side (flush with its lap), the
@@ -550,14 +543,14 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
     # The passes' centre lines run over the boundary inset by a width, less the offset round
     # each obstacle (the band there is the obstacle's lap, sprayed already, where the
     # sections close over it).
-    outers = _parts(shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre'))
+    outers = polygons(shapely.Polygon(boundary.exterior).buffer(-width_m, join_style='mitre'))
     keep_out = shapely.union_all([shapely.Polygon(h).buffer(o)
                                   for h, o in zip(boundary.interiors, offsets)])
     # The passes end where their centre meets the lap's track round the obstacle (grown by
     # the offset, mitred, holding the round keep-out): the detours between their pieces go
     # round on that ring.
-    clear = _parts(shapely.union_all([shapely.Polygon(t.exterior) for t in tracks])
-                   .difference(shapely.union_all(mitred)))
+    clear = polygons(shapely.union_all([shapely.Polygon(t.exterior) for t in tracks])
+                     .difference(shapely.union_all(mitred)))
     blocks = _blocks(outers, keep_out, clear, [p for p in pieces if p.spray], boundary,
                      half)
     # One lattice of lines for every part, from the largest part's edge.
@@ -578,27 +571,24 @@ def plan_field(boundary, width_m, angle_rad=None, obstacle_m=None):
 def _moving(pieces, at):
     """The first (``at`` 0) or last (-1) of ``pieces`` with a length (an extension stopped
     at a keep-out, or a line's last one, may have none)."""
-    moving = [p for p in pieces if p.length_m > 1e-9]
-    return moving[at]
+    return next(p for p in (pieces if at == 0 else reversed(pieces)) if p.length_m > 1e-9)
 
 
 def _driven(passes, prev, track, mitred, half, boundary=None):
     """The pieces driving ``passes`` (:func:`_block_passes`) from the end of ``prev`` (a
     Piece): the transit to the first pass, its last half width (``half`` [m]) straight along
     it (the sections' look-ahead on the arc of the last turn rate would place the first
-    opening a period late; none where that would start in an obstacle's keep-out), each
+    opening a period late; stopped at an obstacle's keep-out, :func:`_short_of`), each
     line's pieces with the detours between them round the obstacles on ``track``'s rings,
     and the U-turns between lines (:func:`_u_turn`); with ``boundary`` (a field in parts)
     the transit keeps inside it (:func:`_part_transit`)."""
     pieces = []
     first = passes[0][0]
     u = _unit_pts(first)
-    lead = first[0] - half * u
-    if any(LineString([lead, first[0]]).intersects(g.buffer(-1e-6)) for g in mitred):
-        lead = first[0]
+    lead = _short_of(first[0], first[0] - half * u, mitred)
     way = (prev.points[-1], _unit(prev), lead, u, mitred)
     pieces.append(Piece(_transit(*way) if boundary is None else
-                        _part_transit(*way, boundary, half), False, 'transit'))
+                        _part_transit(*way, boundary), False, 'transit'))
     pieces.append(Piece(_line(lead, first[0]), False, 'transit'))
     for k, segs in enumerate(passes):
         for j, seg in enumerate(segs):
